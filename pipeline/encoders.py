@@ -1,0 +1,531 @@
+"""CLIP image encoders (OpenAI checkpoints through ``clip-anytorch``), weight loading, encoder modes.
+
+Models
+    RN101 (stage I), RN50x16 (stage II; RN50x64 and ViT-L/14 selectable), ViT-B/32 (evaluation).
+    Any name of ``clip.available_models()`` works; :data:`ARCHITECTURES` holds the hyperparameters
+    of the OpenAI checkpoints (the ones ``clip.model.build_model`` infers from their state dicts).
+
+Activations (:class:`ClipEncoder.forward`)
+    ResNets: ``[stem, layer1, layer2, layer3, layer4]`` (stem = after the stem's avgpool) and the
+    attnpool output as the embedding. RN101 at 224^2: layer2 512x28x28, layer3 1024x14x14;
+    RN50x16 at 384^2: 768x48x48, 1536x24x24.
+    ViTs: the output of every residual block, patch tokens only (CLS dropped), reshaped to
+    (B, width, grid, grid) so that spatial weighting is spatial; the embedding is ``encode_image``.
+
+The networks are frozen (every parameter ``requires_grad=False``), always in eval mode, fp32 on the
+CPU (fp16 is allowed on CUDA with ``half=True``). Only the visual tower is kept.
+
+Weights
+    Looked for in :func:`weights_dir` (explicit argument = config ``run.weights_dir``, else
+    ``$WIR3D_WEIGHTS``) and then in the usual caches (``~/.cache/clip`` for CLIP, the torch hub
+    checkpoint folder for the VGG/AlexNet backbones of LPIPS), under the file names of the official
+    URLs (``RN101.pt``, ``RN50x16.pt``, ``ViT-B-32.pt``, ``vgg16-397923af.pth``, ...). A missing file
+    is downloaded by the libraries' own code when the host is reachable (and ``$WIR3D_OFFLINE`` is
+    not set); otherwise :class:`~pipeline.errors.UserError` names the file and how to get it, without
+    waiting on the network. Files found on disk are loaded as they are (no SHA-256 check).
+
+Encoder modes (:func:`resolve_encoder`)
+    ``clip``        real weights or a one-line UserError;
+    ``lines``       no encoder (the caller uses the weight-free line loss);
+    ``auto``        ``clip`` if the weights load, else ``lines`` plus a warning for metrics.json;
+    ``clip-random`` randomly initialised networks of the exact architectures, for tests and timing
+                    only; labelled as such (``mode``, ``warning``, ``ClipEncoder.label``).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import urllib.parse
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .errors import UserError
+
+__all__ = [
+    "ARCHITECTURES",
+    "CLIP_MEAN",
+    "CLIP_STD",
+    "ENV_WEIGHTS",
+    "ENV_OFFLINE",
+    "MODES",
+    "EncoderChoice",
+    "ClipEncoder",
+    "weights_dir",
+    "checkpoint_filename",
+    "find_checkpoint",
+    "random_state_dict",
+    "load_clip_encoder",
+    "random_clip_encoder",
+    "resolve_encoder",
+    "build_lpips",
+    "LPIPS_MODES",
+]
+
+ENV_WEIGHTS = "WIR3D_WEIGHTS"
+ENV_OFFLINE = "WIR3D_OFFLINE"
+MODES = ("clip", "lines", "auto", "clip-random")
+LPIPS_MODES = ("vgg", "alex", "vgg-random", "alex-random")
+
+CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
+CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
+
+# Hyperparameters of the OpenAI checkpoints, in the argument order of clip.model.CLIP:
+# embed_dim, image_resolution, vision_layers, vision_width, vision_patch_size,
+# context_length, vocab_size, transformer_width, transformer_heads, transformer_layers.
+ARCHITECTURES: dict[str, tuple] = {
+    "RN50": (1024, 224, (3, 4, 6, 3), 64, None, 77, 49408, 512, 8, 12),
+    "RN101": (512, 224, (3, 4, 23, 3), 64, None, 77, 49408, 512, 8, 12),
+    "RN50x4": (640, 288, (4, 6, 10, 6), 80, None, 77, 49408, 640, 10, 12),
+    "RN50x16": (768, 384, (6, 8, 18, 8), 96, None, 77, 49408, 768, 12, 12),
+    "RN50x64": (1024, 448, (3, 15, 36, 10), 128, None, 77, 49408, 1024, 16, 12),
+    "ViT-B/32": (512, 224, 12, 768, 32, 77, 49408, 512, 8, 12),
+    "ViT-B/16": (512, 224, 12, 768, 16, 77, 49408, 512, 8, 12),
+    "ViT-L/14": (768, 224, 24, 1024, 14, 77, 49408, 768, 12, 12),
+    "ViT-L/14@336px": (768, 336, 24, 1024, 14, 77, 49408, 768, 12, 12),
+}
+
+_CLIP_DEFAULT_CACHE = "~/.cache/clip"
+
+
+def _import_clip():
+    """``import clip`` (clip-anytorch) with its pkg_resources deprecation warning silenced."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        import clip  # noqa: F401
+        import clip.model  # noqa: F401
+    return clip
+
+
+# --------------------------------------------------------------------------------------------------
+# Weight files
+# --------------------------------------------------------------------------------------------------
+def weights_dir(explicit: str | os.PathLike | None = None) -> Path:
+    """The user's weights directory: ``explicit`` (config ``run.weights_dir``) if non-empty, else
+    ``$WIR3D_WEIGHTS`` if set, else the CLIP cache ``~/.cache/clip``.
+
+    CLIP checkpoints and the LPIPS backbones are looked for here first, then in the usual caches
+    (``~/.cache/clip``, ``torch.hub.get_dir()/checkpoints``); downloads go here.
+    """
+    if explicit is not None and str(explicit).strip():
+        return Path(str(explicit)).expanduser()
+    env = os.environ.get(ENV_WEIGHTS, "").strip()
+    if env:
+        return Path(env).expanduser()
+    return Path(_CLIP_DEFAULT_CACHE).expanduser()
+
+
+_weights_dir = weights_dir  # alias: several functions take a `weights_dir` argument
+
+
+def _user_dir(explicit: str | os.PathLike | None) -> Path | None:
+    """The directory the user named (argument or env), or None for 'the default caches'."""
+    if explicit is not None and str(explicit).strip():
+        return Path(str(explicit)).expanduser()
+    env = os.environ.get(ENV_WEIGHTS, "").strip()
+    return Path(env).expanduser() if env else None
+
+
+def _search_dirs(explicit: str | os.PathLike | None, default: Path) -> list[Path]:
+    user = _user_dir(explicit)
+    dirs = [user] if user is not None else []
+    if default not in dirs:
+        dirs.append(default)
+    return dirs
+
+
+def _clip_url(model_name: str) -> str:
+    clip = _import_clip()
+    models = clip.clip._MODELS
+    if model_name not in models:
+        raise UserError(f"unknown CLIP model '{model_name}' (available: {', '.join(models)})")
+    return models[model_name]
+
+
+def checkpoint_filename(model_name: str) -> str:
+    """File name of an OpenAI CLIP checkpoint, e.g. ``RN101.pt``, ``ViT-B-32.pt`` (from its URL)."""
+    return os.path.basename(urllib.parse.urlparse(_clip_url(model_name)).path)
+
+
+def find_checkpoint(model_name: str, weights_dir: str | os.PathLike | None = None) -> Path | None:
+    """Path of the checkpoint file of ``model_name`` in the search directories, or None."""
+    fname = checkpoint_filename(model_name)
+    for d in _search_dirs(weights_dir, Path(_CLIP_DEFAULT_CACHE).expanduser()):
+        p = d / fname
+        if p.is_file():
+            return p
+    return None
+
+
+def _downloads_allowed(download: bool | None, url: str) -> bool:
+    """Whether to try a download: ``download`` if given, else unless ``$WIR3D_OFFLINE`` is set;
+    then a 3-second TCP probe of the host, so an offline machine fails fast instead of hanging."""
+    if download is None:
+        download = os.environ.get(ENV_OFFLINE, "").strip().lower() in ("", "0", "false", "no")
+    if not download:
+        return False
+    host = urllib.parse.urlparse(url).hostname
+    try:
+        with socket.create_connection((host, 443), timeout=3.0):
+            return True
+    except OSError:
+        return False
+
+
+# --------------------------------------------------------------------------------------------------
+# Random networks in the OpenAI format
+# --------------------------------------------------------------------------------------------------
+def _arch(model_name: str) -> tuple:
+    if model_name not in ARCHITECTURES:
+        raise UserError(f"unknown CLIP model '{model_name}' (available: {', '.join(ARCHITECTURES)})")
+    return ARCHITECTURES[model_name]
+
+
+def _random_clip(model_name: str, seed: int):
+    clip = _import_clip()
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(int(seed))
+        return clip.model.CLIP(*_arch(model_name))
+
+
+def random_state_dict(model_name: str, seed: int = 0, *, fp16: bool = True) -> dict[str, torch.Tensor]:
+    """A randomly initialised CLIP state dict in the OpenAI checkpoint format.
+
+    Same keys and shapes as the official file (conv / linear / attention weights in fp16 when
+    ``fp16``, as OpenAI ships them, plus the ``input_resolution``, ``context_length`` and
+    ``vocab_size`` entries). ``torch.save``-d under :func:`checkpoint_filename` it is accepted by
+    ``clip.load`` and so by :func:`load_clip_encoder` (for tests; its outputs mean nothing).
+    """
+    clip = _import_clip()
+    model = _random_clip(model_name, seed)
+    if fp16:
+        clip.model.convert_weights(model)
+    sd = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    arch = _arch(model_name)
+    sd["input_resolution"] = torch.tensor(arch[1])
+    sd["context_length"] = torch.tensor(arch[5])
+    sd["vocab_size"] = torch.tensor(arch[6])
+    return sd
+
+
+# --------------------------------------------------------------------------------------------------
+# The encoder
+# --------------------------------------------------------------------------------------------------
+def _resample_pos_embedding(pe: torch.Tensor, old_grid: int, new_grid: int) -> torch.Tensor:
+    """(1 + g^2, D) positional embedding with a leading CLS/mean row -> grid ``new_grid``."""
+    if old_grid == new_grid:
+        return pe
+    cls, grid = pe[:1], pe[1:]
+    D = grid.shape[1]
+    g = grid.float().reshape(old_grid, old_grid, D).permute(2, 0, 1).unsqueeze(0)
+    g = F.interpolate(g, size=(new_grid, new_grid), mode="bicubic", align_corners=False)
+    g = g.squeeze(0).permute(1, 2, 0).reshape(new_grid * new_grid, D).to(pe.dtype)
+    return torch.cat([cls, g], dim=0)
+
+
+class ClipEncoder(nn.Module):
+    """Frozen CLIP image tower that returns intermediate activations and the embedding.
+
+    Args:
+        visual: ``clip.model.ModifiedResNet`` or ``clip.model.VisionTransformer``.
+        name: model name (``RN101``, ...).
+        random_init: True for randomly initialised weights (labelled in :attr:`label`).
+        device: torch device.
+        half: fp16 weights and activations; honoured on CUDA only (fp32 on the CPU).
+        res: input side; None = the model's own. Another value resamples the positional embedding
+            (bicubic) and must be a multiple of 32 (ResNets) / the patch size (ViTs).
+
+    Attributes:
+        input_res: input side R; :meth:`forward` takes (B, 3, R, R) CLIP-normalised images.
+        layer_names: names of the activations returned by :meth:`forward`.
+        is_vit, is_random, label, name, embed_dim.
+    """
+
+    def __init__(self, visual: nn.Module, name: str, *, random_init: bool = False,
+                 device: str | torch.device = "cpu", half: bool = False, res: int | None = None) -> None:
+        super().__init__()
+        clip = _import_clip()
+        self.name = name
+        self.is_random = bool(random_init)
+        self.is_vit = isinstance(visual, clip.model.VisionTransformer)
+        native = int(visual.input_resolution)
+        res = native if res is None or int(res) <= 0 else int(res)
+        if res != native:
+            self._set_resolution(visual, native, res)
+        self.input_res = res
+        self.embed_dim = int(visual.output_dim)
+        if self.is_vit:
+            self.layer_names = [f"resblock{i}" for i in range(len(visual.transformer.resblocks))]
+        else:
+            self.layer_names = ["stem", "layer1", "layer2", "layer3", "layer4"]
+        device = torch.device(device)
+        self.half = bool(half) and device.type == "cuda"
+        visual = visual.float()
+        if self.half:
+            clip.model.convert_weights(visual)
+        self.visual = visual.to(device)
+        for p in self.visual.parameters():
+            p.requires_grad_(False)
+        self.register_buffer("mean", torch.tensor(CLIP_MEAN).view(1, 3, 1, 1).to(device), persistent=False)
+        self.register_buffer("std", torch.tensor(CLIP_STD).view(1, 3, 1, 1).to(device), persistent=False)
+        super().train(False)
+        label = name
+        if res != native:
+            label += f" @{res}px"
+        self.label = label + (" (random init - for tests and timing only)" if self.is_random else "")
+
+    def _set_resolution(self, visual: nn.Module, native: int, res: int) -> None:
+        if self.is_vit:
+            ps = int(visual.conv1.kernel_size[0])
+            if res % ps:
+                raise UserError(f"CLIP input size {res} must be a multiple of the patch size {ps} of {self.name}")
+            with torch.no_grad():
+                pe = _resample_pos_embedding(visual.positional_embedding.data, native // ps, res // ps)
+            visual.positional_embedding = nn.Parameter(pe)
+        else:
+            if res % 32:
+                raise UserError(f"CLIP input size {res} must be a multiple of 32 for {self.name}")
+            ap = visual.attnpool
+            with torch.no_grad():
+                pe = _resample_pos_embedding(ap.positional_embedding.data, native // 32, res // 32)
+            ap.positional_embedding = nn.Parameter(pe)
+        visual.input_resolution = res
+
+    def train(self, mode: bool = True) -> "ClipEncoder":  # always eval: BN statistics stay frozen
+        return super().train(False)
+
+    @property
+    def device(self) -> torch.device:
+        return self.mean.device
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.visual.conv1.weight.dtype
+
+    def normalize(self, rgb: torch.Tensor) -> torch.Tensor:
+        """RGB in [0, 1] -> CLIP-normalised input."""
+        return (rgb - self.mean.to(rgb.dtype)) / self.std.to(rgb.dtype)
+
+    def forward(self, x: torch.Tensor) -> tuple[list[torch.Tensor], torch.Tensor]:
+        """x: (B, 3, R, R) normalised -> (activations [(B, C_l, h_l, w_l)], embedding (B, D)), fp32."""
+        R = self.input_res
+        if x.ndim != 4 or x.shape[1] != 3 or tuple(x.shape[-2:]) != (R, R):
+            raise ValueError(f"{self.name} expects (B, 3, {R}, {R}) input, got {tuple(x.shape)}")
+        x = x.to(self.dtype)
+        acts, emb = self._vit(x) if self.is_vit else self._resnet(x)
+        return [a.float() for a in acts], emb.float()
+
+    def _resnet(self, x: torch.Tensor) -> tuple[list[torch.Tensor], torch.Tensor]:
+        v = self.visual
+        x = v.relu1(v.bn1(v.conv1(x)))
+        x = v.relu2(v.bn2(v.conv2(x)))
+        x = v.relu3(v.bn3(v.conv3(x)))
+        x = v.avgpool(x)
+        acts = [x]
+        for layer in (v.layer1, v.layer2, v.layer3, v.layer4):
+            x = layer(x)
+            acts.append(x)
+        return acts, v.attnpool(x)
+
+    def _vit(self, x: torch.Tensor) -> tuple[list[torch.Tensor], torch.Tensor]:
+        v = self.visual
+        x = v.conv1(x)  # (B, W, g, g)
+        B, W, g, _ = x.shape
+        x = x.reshape(B, W, g * g).permute(0, 2, 1)
+        cls = v.class_embedding.to(x.dtype).view(1, 1, W).expand(B, 1, W)
+        x = torch.cat([cls, x], dim=1) + v.positional_embedding.to(x.dtype)
+        x = v.ln_pre(x).permute(1, 0, 2)  # LND
+        acts = []
+        for blk in v.transformer.resblocks:
+            x = blk(x)
+            acts.append(x[1:].permute(1, 2, 0).reshape(B, W, g, g))  # patch tokens -> grid
+        emb = v.ln_post(x[0])
+        if v.proj is not None:
+            emb = emb @ v.proj
+        return acts, emb
+
+
+def _check_architecture(model: nn.Module, model_name: str, path: Path) -> None:
+    arch = _arch(model_name)
+    v = model.visual
+    res, layers, width = arch[1], arch[2], arch[3]
+    if isinstance(layers, tuple):
+        got = (getattr(v, "input_resolution", None),
+               tuple(len(getattr(v, f"layer{i}", ())) for i in range(1, 5)) if hasattr(v, "layer1") else None,
+               v.layer1[0].conv1.out_channels if hasattr(v, "layer1") else None)
+    else:
+        got = (getattr(v, "input_resolution", None),
+               len(v.transformer.resblocks) if hasattr(v, "transformer") else None,
+               v.conv1.out_channels)
+    if got != (res, layers, width):
+        raise UserError(f"{path} does not hold a {model_name} checkpoint (input {got[0]}, layers {got[1]}, "
+                        f"width {got[2]}; expected {res}, {layers}, {width})")
+
+
+def load_clip_encoder(model_name: str, *, weights_dir: str | os.PathLike | None = None,
+                      device: str | torch.device = "cpu", half: bool = False, res: int | None = None,
+                      download: bool | None = None) -> ClipEncoder:
+    """The real OpenAI CLIP ``model_name`` as a :class:`ClipEncoder`.
+
+    The checkpoint (``checkpoint_filename(model_name)``) is taken from the weights directory or
+    ``~/.cache/clip``; if it is absent and downloads are possible, ``clip.load`` downloads it there.
+    Raises :class:`UserError` (one line naming the file) when it is absent offline or unreadable.
+    """
+    clip = _import_clip()
+    url = _clip_url(model_name)
+    fname = checkpoint_filename(model_name)
+    path = find_checkpoint(model_name, weights_dir)
+    target = _weights_dir(weights_dir)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            if path is not None:
+                model, _ = clip.load(str(path), device="cpu", jit=False)
+            elif _downloads_allowed(download, url):
+                target.mkdir(parents=True, exist_ok=True)
+                model, _ = clip.load(model_name, device="cpu", jit=False, download_root=str(target))
+                path = target / fname
+            else:
+                dirs = " or ".join(str(d) for d in _search_dirs(weights_dir, Path(_CLIP_DEFAULT_CACHE).expanduser()))
+                raise UserError(
+                    f"CLIP weights for {model_name} not found: no file {fname} in {dirs}; download {url} "
+                    f"on a machine with network and copy it into {target} (or point config "
+                    f"run.weights_dir / ${ENV_WEIGHTS} to its folder), or use encoder 'lines' or 'auto'")
+    except UserError:
+        raise
+    except Exception as e:  # unreadable file, failed download, checksum mismatch
+        where = path if path is not None else target / fname
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise UserError(f"could not load CLIP {model_name} from {where}: {type(e).__name__}: {msg}") from None
+    _check_architecture(model, model_name, Path(path))
+    visual = model.visual
+    del model
+    return ClipEncoder(visual, model_name, random_init=False, device=device, half=half, res=res)
+
+
+def random_clip_encoder(model_name: str, *, seed: int = 0, device: str | torch.device = "cpu",
+                        half: bool = False, res: int | None = None) -> ClipEncoder:
+    """A randomly initialised ``model_name`` (exact architecture, CLIP's own init), labelled random."""
+    model = _random_clip(model_name, seed)
+    return ClipEncoder(model.visual, model_name, random_init=True, device=device, half=half, res=res)
+
+
+@dataclass
+class EncoderChoice:
+    """What :func:`resolve_encoder` settled on.
+
+    Attributes:
+        encoder: the encoder, or None for the weight-free line loss.
+        mode: ``'clip'``, ``'clip-random'`` or ``'lines'`` (the encoder actually used; record it).
+        warning: a line for the run's metrics / log, or None.
+    """
+
+    encoder: "ClipEncoder | None"
+    mode: str
+    warning: str | None
+
+
+def resolve_encoder(mode: str, model_name: str, *, weights_dir: str | os.PathLike | None = None,
+                    device: str | torch.device = "cpu", seed: int = 0, half: bool = False,
+                    res: int | None = None, download: bool | None = None) -> EncoderChoice:
+    """Pick the encoder for an encoder ``mode`` (``clip | lines | auto | clip-random``).
+
+    ``res`` (None or 0 = the model's own input size) and ``half`` go to :class:`ClipEncoder`;
+    ``download`` (None = unless ``$WIR3D_OFFLINE``) to :func:`load_clip_encoder`.
+    """
+    if mode not in MODES:
+        raise UserError(f"unknown encoder mode '{mode}' (choose one of {', '.join(MODES)})")
+    if mode == "lines":
+        return EncoderChoice(None, "lines", None)
+    _arch(model_name)  # unknown model names fail in every CLIP mode
+    if mode == "clip-random":
+        enc = random_clip_encoder(model_name, seed=seed, device=device, half=half, res=res)
+        return EncoderChoice(enc, "clip-random",
+                             f"encoder 'clip-random': {model_name} has random weights; for tests and timing "
+                             f"only, its results mean nothing")
+    if mode == "clip":
+        enc = load_clip_encoder(model_name, weights_dir=weights_dir, device=device, half=half, res=res,
+                                download=download)
+        return EncoderChoice(enc, "clip", None)
+    try:  # auto
+        enc = load_clip_encoder(model_name, weights_dir=weights_dir, device=device, half=half, res=res,
+                                download=download)
+    except UserError as e:
+        return EncoderChoice(None, "lines", f"encoder 'auto' fell back to the weight-free line loss: {e}")
+    return EncoderChoice(enc, "clip", None)
+
+
+# --------------------------------------------------------------------------------------------------
+# LPIPS
+# --------------------------------------------------------------------------------------------------
+def _backbone_url(net: str) -> str:
+    from torchvision import models as tvm
+    return (tvm.VGG16_Weights.IMAGENET1K_V1 if net == "vgg" else tvm.AlexNet_Weights.IMAGENET1K_V1).url
+
+
+def build_lpips(mode: str, *, weights_dir: str | os.PathLike | None = None,
+                download: bool | None = None) -> nn.Module:
+    """A frozen ``lpips.LPIPS`` (v0.1 linear heads, shipped with the package) in eval mode.
+
+    Modes: ``vgg`` (optimisation, as the supplement says) / ``alex`` with the ImageNet backbone
+    from the weights directory or ``torch.hub.get_dir()/checkpoints`` (``vgg16-397923af.pth``,
+    ``alexnet-owt-7be5be79.pth``; downloaded there by torch hub when online), ``vgg-random`` /
+    ``alex-random`` with a randomly initialised backbone (``pnet_rand=True``; tests and timing only).
+
+    Inputs of the returned module are RGB in [-1, 1] (``lpips`` applies its own ImageNet scaling).
+    Attributes set: ``is_random``, ``label``.
+    """
+    if mode not in LPIPS_MODES:
+        raise UserError(f"unknown LPIPS mode '{mode}' (choose one of {', '.join(LPIPS_MODES)})")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        import lpips
+        from torchvision import models as tvm
+        net = mode.split("-")[0]
+        random_init = mode.endswith("-random")
+        model = lpips.LPIPS(net=net, pnet_rand=True, verbose=False)
+        if not random_init:
+            url = _backbone_url(net)
+            fname = os.path.basename(urllib.parse.urlparse(url).path)
+            hub = Path(torch.hub.get_dir()) / "checkpoints"
+            dirs = _search_dirs(weights_dir, hub)
+            path = next((d / fname for d in dirs if (d / fname).is_file()), None)
+            try:
+                if path is None:
+                    if not _downloads_allowed(download, url):
+                        raise UserError(
+                            f"LPIPS-{net} backbone weights not found: no file {fname} in "
+                            f"{' or '.join(str(d) for d in dirs)}; download {url} on a machine with network "
+                            f"and copy it into {dirs[0]} (or point config run.weights_dir / ${ENV_WEIGHTS} "
+                            f"to its folder)")
+                    target = _user_dir(weights_dir) or hub
+                    target.mkdir(parents=True, exist_ok=True)
+                    sd = torch.hub.load_state_dict_from_url(url, model_dir=str(target), map_location="cpu",
+                                                            progress=False)
+                else:
+                    sd = torch.load(path, map_location="cpu", weights_only=True)
+                ref = tvm.vgg16(weights=None) if net == "vgg" else tvm.alexnet(weights=None)
+                ref.load_state_dict(sd)
+            except UserError:
+                raise
+            except Exception as e:
+                msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+                raise UserError(f"could not load the LPIPS-{net} backbone {path or fname}: "
+                                f"{type(e).__name__}: {msg}") from None
+            # lpips' slices keep torchvision's feature indices as module names.
+            for sl in (getattr(model.net, f"slice{i}") for i in range(1, model.net.N_slices + 1)):
+                for idx, mod in sl.named_children():
+                    mod.load_state_dict(ref.features[int(idx)].state_dict())
+    for p in model.parameters():
+        p.requires_grad_(False)
+    model.eval()
+    model.is_random = random_init
+    model.label = f"lpips-{net}" + (" (random backbone - for tests and timing only)" if random_init else "")
+    return model

@@ -1,0 +1,166 @@
+"""Weight-free losses: the line loss used whenever CLIP weights are unavailable, and the regularisers.
+
+Image losses follow the project's ``ImageLoss`` protocol (docs/ARCHITECTURE.md)::
+
+    loss(ink: (B, 1, H, W), view_ids: LongTensor (B,), uv: (B, M, 2) | None) -> (scalar, dict[str, float])
+
+``LineLoss`` = multi-scale L2 over a Gaussian pyramid (so far-away curves still get a gradient) plus a
+chamfer term in image space: every target line pixel pulls its nearest curve sample (target -> curve)
+and every curve sample is pulled onto the nearest target line through the target's distance transform
+(curve -> target).
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+__all__ = ["ImageLoss", "gaussian_pyramid", "LineLoss", "ndc_loss", "length_prior"]
+
+
+class ImageLoss(Protocol):
+    uses_points: bool
+
+    def __call__(self, ink: torch.Tensor, view_ids: torch.Tensor,
+                 uv: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, float]]: ...
+
+
+_BINOMIAL5 = torch.tensor([1.0, 4.0, 6.0, 4.0, 1.0]) / 16.0
+
+
+def _blur(x: torch.Tensor) -> torch.Tensor:
+    k = _BINOMIAL5.to(x)
+    C = x.shape[1]
+    x = F.pad(x, (2, 2, 2, 2), mode="replicate")
+    x = F.conv2d(x, k.view(1, 1, 1, 5).expand(C, 1, 1, 5), groups=C)
+    return F.conv2d(x, k.view(1, 1, 5, 1).expand(C, 1, 5, 1), groups=C)
+
+
+def gaussian_pyramid(x: torch.Tensor, levels: int) -> list[torch.Tensor]:
+    """Gaussian pyramid: level 0 is ``x``; level l+1 = 5-tap binomial blur of level l, subsampled by 2.
+
+    Args:
+        x: (B, C, H, W).
+        levels: number of levels (>= 1).
+
+    Returns:
+        list of ``levels`` tensors (B, C, H / 2^l, W / 2^l).
+    """
+    if x.ndim != 4:
+        raise ValueError(f"x must be (B, C, H, W), got {tuple(x.shape)}")
+    out = [x]
+    for _ in range(levels - 1):
+        if min(out[-1].shape[-2:]) < 4:
+            break
+        out.append(_blur(out[-1])[..., ::2, ::2])
+    return out
+
+
+class LineLoss:
+    """Weight-free line-drawing loss against fixed target ink maps.
+
+    Args:
+        targets: (N, 1, H, W) target ink in [0, 1], one per training view.
+        levels: Gaussian pyramid levels (>= 4 recommended).
+        w_pyramid: weight of the pyramid L2 term; each level's squared error is divided by the target's
+            energy at that level, so all levels count alike.
+        w_chamfer: weight of the two chamfer terms (in units of the image side, squared for
+            target -> curve, plain for curve -> target).
+        n_target_points: target line pixels kept per view for the target -> curve term (fixed, seeded).
+        seed: seeds that subsample.
+    """
+
+    uses_points = True
+
+    def __init__(self, targets: torch.Tensor, *, levels: int = 5, w_pyramid: float = 1.0,
+                 w_chamfer: float = 1.0, n_target_points: int = 1024, seed: int = 0) -> None:
+        if targets.ndim != 4 or targets.shape[1] != 1:
+            raise ValueError(f"targets must be (N, 1, H, W), got {tuple(targets.shape)}")
+        from scipy.ndimage import distance_transform_edt
+
+        self.targets = targets.float()
+        self.res = targets.shape[-1]
+        self.w_pyramid, self.w_chamfer = float(w_pyramid), float(w_chamfer)
+        self.levels = levels
+        self.pyr = gaussian_pyramid(self.targets, levels)
+        self.energy = [p.pow(2).mean(dim=(1, 2, 3)).clamp_min(1e-6) for p in self.pyr]
+        rng = np.random.default_rng(seed)
+        pts, cnt, dts = [], [], []
+        for t in self.targets[:, 0].numpy():
+            mask = t > 0.5
+            yx = np.argwhere(mask)
+            if len(yx) > n_target_points:
+                yx = yx[rng.choice(len(yx), n_target_points, replace=False)]
+            padded = np.zeros((n_target_points, 2), np.float32)
+            padded[: len(yx)] = yx[:, ::-1] + 0.5   # (u, v) pixel centres
+            pts.append(padded)
+            cnt.append(len(yx))
+            dts.append(distance_transform_edt(~mask) if mask.any() else np.full(t.shape, float(self.res)))
+        self.tpts = torch.from_numpy(np.stack(pts))
+        self.tcount = torch.tensor(cnt)
+        self.dt = torch.from_numpy(np.stack(dts).astype(np.float32))[:, None] / self.res
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, d: dict) -> None:
+        pass
+
+    def __call__(self, ink: torch.Tensor, view_ids: torch.Tensor,
+                 uv: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+        """ink (B, 1, H, W); view_ids (B,); uv (B, M, 2) projected curve samples in pixels (optional)."""
+        if ink.shape[1:] != self.targets.shape[1:]:
+            raise ValueError(f"ink must be (B, 1, {self.res}, {self.res}), got {tuple(ink.shape)}")
+        parts: dict[str, float] = {}
+        total = ink.new_zeros(())
+        if self.w_pyramid > 0:
+            pyr = gaussian_pyramid(ink, self.levels)
+            pl = ink.new_zeros(())
+            for lvl, p in enumerate(pyr):
+                err = (p - self.pyr[lvl][view_ids]).pow(2).mean(dim=(1, 2, 3)) / self.energy[lvl][view_ids]
+                pl = pl + err.mean()
+            pl = pl / len(pyr)
+            parts["pyramid"] = float(pl)
+            total = total + self.w_pyramid * pl
+        if self.w_chamfer > 0 and uv is not None and uv.shape[1] > 0:
+            t2c = ink.new_zeros(())
+            c2t = ink.new_zeros(())
+            for b, v in enumerate(view_ids.tolist()):
+                n = int(self.tcount[v])
+                if n == 0:
+                    continue
+                q = self.tpts[v, :n]
+                d2 = torch.cdist(q, uv[b]).pow(2).min(dim=1).values
+                t2c = t2c + d2.mean() / self.res ** 2
+                grid = (uv[b] / self.res * 2.0 - 1.0).view(1, 1, -1, 2)
+                dt = F.grid_sample(self.dt[v : v + 1], grid, mode="bilinear", padding_mode="border",
+                                   align_corners=False)
+                c2t = c2t + dt.mean()
+            B = len(view_ids)
+            parts["chamfer_t2c"] = float(t2c) / B
+            parts["chamfer_c2t"] = float(c2t) / B
+            total = total + self.w_chamfer * (t2c + c2t) / B
+        return total, parts
+
+
+def ndc_loss(uv: torch.Tensor, res: int) -> torch.Tensor:
+    """View regulariser (paper eq. 7): ReLU(p - 1) + ReLU(-p) for normalised image coordinates.
+
+    Args:
+        uv: (..., 2) pixel coordinates.
+        res: image side.
+
+    Returns:
+        scalar, the *mean* over points of the summed per-coordinate penalty (the paper sums; a mean keeps
+        the weight independent of the number of samples).
+    """
+    p = uv / float(res)
+    return (F.relu(p - 1.0) + F.relu(-p)).sum(dim=-1).mean()
+
+
+def length_prior(curve_lengths: torch.Tensor, min_length: float) -> torch.Tensor:
+    """Mean ``ReLU(min_length - length)`` over curves: keeps curves from collapsing to dots."""
+    return F.relu(min_length - curve_lengths).mean()

@@ -1,0 +1,299 @@
+"""The optimisation loop of one stage (stage I and stage II share it).
+
+Per iteration: pick the next training view(s) (each view once per epoch, seeded permutation), sample the
+3D curves, project the samples with the camera, rasterize them, and descend the image loss plus the
+view (NDC) regulariser, the surface-adherence term and an optional length prior, with Adam.
+
+Curves whose length stays below ``prune_length`` for ``prune_patience`` iterations are *dead*. The
+authors drop them; we reuse their budget: a dead curve is re-initialised at the surface point furthest
+from all live curves (where coverage is worst), with fresh Adam moments.
+
+The result is the best curve set by the loss on a fixed set of validation views evaluated every
+``val_every`` iterations (not the noisy single-iteration loss). Every ``checkpoint_every`` iterations
+the whole state (curves, Adam, RNG states, pruning counters, best-so-far) is written atomically, so a
+killed stage resumes where it stopped and ends with exactly the curves of an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from . import curves as C
+from .cameras import Camera, project
+from .config import StageConfig
+from .losses import ImageLoss, length_prior, ndc_loss
+from .raster import rasterize_polylines
+from .sdf import MeshDistance
+
+__all__ = ["StageInputs", "StageResult", "optimize_stage", "view_schedule"]
+
+CKPT_VERSION = 1
+
+
+@dataclass
+class StageInputs:
+    """What a stage optimises against.
+
+    Attributes:
+        cameras: the V training cameras (one resolution R for all).
+        loss: image loss holding one target per training view (ImageLoss protocol).
+        init: (n, 4, 3) initial curves (optimised).
+        surface_points: (P, 3) surface samples for respawning dead curves.
+        mesh: exact distance to the mesh for the adherence term (None disables it).
+        frozen: (M, 4, 3) curves drawn but not optimised (stage II: the stage-I curves).
+        width: stroke width in pixels at resolution R.
+    """
+
+    cameras: list[Camera]
+    loss: ImageLoss
+    init: torch.Tensor
+    surface_points: np.ndarray
+    mesh: MeshDistance | None = None
+    frozen: torch.Tensor | None = None
+    width: float = 1.3
+
+
+@dataclass
+class StageResult:
+    curves: torch.Tensor               # (K, 4, 3) best live curves of this stage
+    best_iter: int
+    best_val: float
+    iterations: int
+    respawned: int
+    history: list[dict] = field(default_factory=list)
+    seconds: float = 0.0
+    resumed_from: int = 0
+
+
+def view_schedule(it: int, n_views: int, per_iter: int, seed: int) -> list[int]:
+    """View indices used at iteration ``it``: a seeded permutation per epoch, consumed in order.
+
+    Stateless (a function of the iteration number), so a resumed run sees the same views.
+    """
+    out = []
+    for k in range(it * per_iter, (it + 1) * per_iter):
+        epoch, pos = divmod(k, n_views)
+        g = torch.Generator().manual_seed(int(seed) * 1_000_003 + epoch)
+        out.append(int(torch.randperm(n_views, generator=g)[pos]))
+    return out
+
+
+def _validation_views(n_views: int, k: int) -> list[int]:
+    k = max(1, min(k, n_views))
+    return sorted({int(round(x)) for x in np.linspace(0, n_views - 1, k)})
+
+
+class _Stage:
+    def __init__(self, inp: StageInputs, cfg: StageConfig, seed: int) -> None:
+        self.inp, self.cfg, self.seed = inp, cfg, int(seed)
+        self.res = inp.cameras[0].res
+        self.frozen = (inp.frozen.detach().float() if inp.frozen is not None and len(inp.frozen)
+                       else torch.zeros(0, 4, 3))
+        self.params = torch.nn.Parameter(inp.init.detach().float().clone())
+        self.opt = torch.optim.Adam([self.params], lr=cfg.lr)
+        self.gen = torch.Generator().manual_seed(self.seed + 104729)
+        n = len(self.params)
+        self.short = torch.zeros(n, dtype=torch.long)
+        self.alive = torch.ones(n, dtype=torch.bool)
+        self.t_render = torch.linspace(0.0, 1.0, cfg.samples_per_curve)
+        self.val_views = _validation_views(len(inp.cameras), cfg.n_val_views)
+        self.loss_state0 = _loss_state(inp.loss)
+        self.best = (self.params.detach().clone(), self.alive.clone())
+        self.best_val = float("inf")
+        self.best_iter = -1
+        self.respawned = 0
+        self.history: list[dict] = []
+        self.it = 0
+
+    # -- one forward pass ----------------------------------------------------------------------
+    def objective(self, curves: torch.Tensor, alive: torch.Tensor, views: list[int],
+                  adherence_t: torch.Tensor | None) -> tuple[torch.Tensor, dict[str, float]]:
+        cfg = self.cfg
+        allc = torch.cat([self.frozen, curves], dim=0)
+        mask = torch.cat([torch.ones(len(self.frozen), dtype=torch.bool), alive])
+        pts = C.evaluate(allc, self.t_render)                               # (Ca, S, 3)
+        cams = [self.inp.cameras[v] for v in views]
+        uv, _ = project(pts, cams)                                          # (B, Ca, S, 2)
+        ink = rasterize_polylines(uv, self.res, self.inp.width, curve_mask=mask)
+        vids = torch.tensor(views, dtype=torch.long)
+        loss = self.inp.loss
+        if getattr(loss, "uses_points", False):
+            img, parts = loss(ink, vids, uv[:, mask].reshape(len(views), -1, 2))
+        else:
+            img, parts = loss(ink, vids)
+        total = img
+        parts = dict(parts)
+        parts["image"] = float(img)
+        new_uv = uv[:, len(self.frozen):][:, alive]
+        if cfg.w_ndc > 0 and new_uv.numel():
+            nd = ndc_loss(new_uv, self.res)
+            parts["ndc"] = float(nd)
+            total = total + cfg.w_ndc * nd
+        if cfg.w_adherence > 0 and self.inp.mesh is not None and alive.any():
+            t = adherence_t if adherence_t is not None else self.t_render
+            d = self.inp.mesh(C.evaluate(curves[alive], t)).mean()
+            parts["adherence"] = float(d)
+            total = total + cfg.w_adherence * d
+        if cfg.w_length > 0 and alive.any():
+            lp = length_prior(C.lengths(curves[alive], 32), cfg.min_length)
+            parts["length"] = float(lp)
+            total = total + cfg.w_length * lp
+        parts["total"] = float(total)
+        return total, parts
+
+    def validate(self) -> float:
+        loss = self.inp.loss
+        saved = _loss_state(loss)
+        _load_loss_state(loss, self.loss_state0)
+        with torch.no_grad():
+            vals = [float(self.objective(self.params, self.alive, [v], None)[0]) for v in self.val_views]
+        _load_loss_state(loss, saved)
+        return float(np.mean(vals))
+
+    # -- pruning / respawn ---------------------------------------------------------------------
+    def prune(self) -> None:
+        cfg = self.cfg
+        with torch.no_grad():
+            lens = C.lengths(self.params, 32)
+        short = (lens < cfg.prune_length) & self.alive
+        self.short = torch.where(short, self.short + 1, torch.zeros_like(self.short))
+        dead = torch.nonzero(self.short > cfg.prune_patience).flatten().tolist()
+        for c in dead:
+            self.short[c] = 0
+            if not cfg.respawn:
+                self.alive[c] = False
+                continue
+            self._respawn(c)
+
+    def _respawn(self, c: int) -> None:
+        others = torch.cat([self.frozen, self.params.detach()[self.alive & (torch.arange(len(self.params)) != c)]])
+        ex = C.evaluate(others.double(), 32).reshape(-1, 3).numpy() if len(others) else None
+        j = C.furthest_point_seeds(self.inp.surface_points, 1, seed=self.seed + self.respawned, existing=ex)[0]
+        start = torch.as_tensor(self.inp.surface_points[j], dtype=torch.float32)[None]
+        new = C.random_walk_curves(start, self.cfg.init_sigma, self.gen)[0]
+        with torch.no_grad():
+            self.params[c] = new
+        st = self.opt.state.get(self.params)
+        if st:
+            st["exp_avg"][c] = 0.0
+            st["exp_avg_sq"][c] = 0.0
+        self.respawned += 1
+
+    # -- checkpoints ---------------------------------------------------------------------------
+    def state(self) -> dict:
+        return {"version": CKPT_VERSION, "it": self.it, "params": self.params.detach().clone(),
+                "opt": self.opt.state_dict(), "gen": self.gen.get_state(), "short": self.short.clone(),
+                "alive": self.alive.clone(), "best": self.best, "best_val": self.best_val,
+                "best_iter": self.best_iter, "respawned": self.respawned, "history": self.history,
+                "loss_state": _loss_state(self.inp.loss), "torch_rng": torch.get_rng_state()}
+
+    def load(self, s: dict) -> None:
+        self.it = int(s["it"])
+        with torch.no_grad():
+            self.params.copy_(s["params"])
+        self.opt.load_state_dict(s["opt"])
+        self.gen.set_state(s["gen"])
+        self.short, self.alive = s["short"].clone(), s["alive"].clone()
+        self.best, self.best_val, self.best_iter = s["best"], float(s["best_val"]), int(s["best_iter"])
+        self.respawned, self.history = int(s["respawned"]), list(s["history"])
+        _load_loss_state(self.inp.loss, s["loss_state"])
+        torch.set_rng_state(s["torch_rng"])
+
+
+def _loss_state(loss: object) -> dict:
+    fn = getattr(loss, "state_dict", None)
+    return fn() if callable(fn) else {}
+
+
+def _load_loss_state(loss: object, state: dict) -> None:
+    fn = getattr(loss, "load_state_dict", None)
+    if callable(fn):
+        fn(state)
+
+
+def _save_ckpt(path: Path, state: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+
+
+def optimize_stage(inp: StageInputs, cfg: StageConfig, *, seed: int, checkpoint: str | Path | None = None,
+                   signature: str = "", progress: Callable[[int, int, dict], None] | None = None,
+                   show_bar: bool = True, desc: str = "stage") -> StageResult:
+    """Optimise ``inp.init`` against ``inp.loss``; see the module docstring.
+
+    Args:
+        inp: cameras, loss, initial/frozen curves, surface samples, mesh distance.
+        cfg: the stage's configuration.
+        seed: seeds view order, adherence samples and respawns.
+        checkpoint: file for resumable state (resumed if it exists and ``signature`` matches).
+        signature: identifies the inputs/config a checkpoint belongs to.
+        progress: called as ``progress(it, total, parts)`` every few iterations.
+
+    Returns:
+        :class:`StageResult` with the best live curves (K, 4, 3).
+    """
+    if len(inp.cameras) == 0:
+        raise ValueError("a stage needs at least one training view")
+    if inp.init.ndim != 3 or inp.init.shape[1:] != (4, 3):
+        raise ValueError(f"init must be (n, 4, 3), got {tuple(inp.init.shape)}")
+    st = _Stage(inp, cfg, seed)
+    ckpt = Path(checkpoint) if checkpoint else None
+    resumed_from = 0
+    if ckpt is not None and ckpt.is_file():
+        try:
+            saved = torch.load(ckpt, weights_only=False)
+        except Exception:  # a corrupt checkpoint is ignored, not fatal
+            saved = None
+        if saved and saved.get("version") == CKPT_VERSION and saved.get("signature") == signature:
+            st.load(saved["state"])
+            resumed_from = st.it
+    t0 = time.perf_counter()
+    total_it = cfg.iterations
+    bar = None
+    if show_bar:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total_it, initial=st.it, desc=desc, leave=False, dynamic_ncols=True, mininterval=1.0)
+    n_views = len(inp.cameras)
+    while st.it < total_it:
+        views = view_schedule(st.it, n_views, cfg.views_per_iter, seed)
+        t_adh = torch.rand(20, generator=st.gen)
+        st.opt.zero_grad(set_to_none=True)
+        total, parts = st.objective(st.params, st.alive, views, t_adh)
+        total.backward()
+        st.opt.step()
+        st.prune()
+        st.it += 1
+        if st.it % cfg.val_every == 0 or st.it == total_it:
+            val = st.validate()
+            parts["val"] = val
+            st.history.append({"it": st.it, **parts})
+            if val < st.best_val:
+                st.best_val, st.best_iter = val, st.it
+                st.best = (st.params.detach().clone(), st.alive.clone())
+        if ckpt is not None and (st.it % cfg.checkpoint_every == 0) and st.it < total_it:
+            _save_ckpt(ckpt, {"version": CKPT_VERSION, "signature": signature, "state": st.state()})
+        if bar is not None:
+            bar.update(1)
+            if st.it % 20 == 0:
+                bar.set_postfix(loss=f"{parts['total']:.4f}")
+        if progress is not None and (st.it % 50 == 0 or st.it == total_it):
+            progress(st.it, total_it, parts)
+    if bar is not None:
+        bar.close()
+    if total_it == 0:
+        st.best_val = st.validate()
+        st.best_iter = 0
+    best_curves, best_alive = st.best
+    return StageResult(curves=best_curves[best_alive].clone(), best_iter=st.best_iter, best_val=st.best_val,
+                       iterations=total_it, respawned=st.respawned, history=st.history,
+                       seconds=time.perf_counter() - t0, resumed_from=resumed_from)

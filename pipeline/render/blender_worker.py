@@ -1,0 +1,406 @@
+"""Blender (bpy 5.0.1) worker: renders every view of one job in one process.
+
+Run as ``python -m pipeline.render.blender_worker job.json`` (the parent,
+:func:`pipeline.render.render_views`, starts it through a bootstrap that imports ``bpy`` before
+anything else). It imports ``bpy`` first and never imports pymeshlab (their embree libraries clash,
+see notes/environment.md section 5), torch or the rest of ``pipeline``: everything it needs comes in
+the job file.
+
+Job file (JSON)::
+
+    {"mesh_npz": str, "texture": str | null, "out_dir": str,
+     "cameras": [{"cam_to_world": 4x4, "fov_deg": float}, ...],
+     "settings": {RenderSettings fields}, "kinds": ["freestyle", "surface", "depth"], "threads": int}
+
+One scene holds the mesh, a camera and a sun light parented to the camera; each pass only moves the
+camera. The passes run kind-major (all Freestyle views, then all surface views, then all depth views)
+so a pass's settings are set once and Cycles' persistent data can be reused between views.
+
+Stdout protocol (everything else on stdout is Blender's own noise, which the parent logs):
+
+* ``WIR3D_PROGRESS done total`` after every written image (``total`` = views x kinds);
+* ``WIR3D_RESULT {json}`` once at the end: Blender version, per-kind wall seconds, counts.
+"""
+
+import bpy  # noqa: I001  (first import of the process, before numpy and anything that loads embree)
+
+import json
+import math
+import os
+import shutil
+import sys
+import time
+
+import numpy as np
+from mathutils import Matrix
+
+# Edge-type names accepted in RenderSettings.edge_types -> Freestyle lineset flag.
+EDGE_TYPES = {
+    "silhouette": "select_silhouette",
+    "border": "select_border",
+    "crease": "select_crease",
+    "contour": "select_contour",
+    "external_contour": "select_external_contour",
+    "suggestive_contour": "select_suggestive_contour",
+    "ridge_valley": "select_ridge_valley",
+    "material_boundary": "select_material_boundary",
+    "edge_mark": "select_edge_mark",
+}
+
+# Surface lighting, in the camera frame (camera looks down -z, y up): a key sun from the upper left
+# behind the viewer plus a dim uniform ambient, so every view is lit from the front and readable.
+SUN_STRENGTH = 2.6
+SUN_TILT_DEG = (35.0, -25.0)  # rotation about camera x (light from above), then about camera y (from the left)
+AMBIENT = 0.45                 # world radiance seen by shading rays (camera rays see pure white)
+
+
+def log(msg: str) -> None:
+    print(f"[wir3d-worker] {msg}", flush=True)
+
+
+# ----------------------------------------------------------------------------------------------
+# Scene construction
+# ----------------------------------------------------------------------------------------------
+
+def weld(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Merge vertices with identical positions (trimesh splits them at UV seams).
+
+    Without this every seam would be an open boundary and Freestyle would draw it as a ``border``
+    line. Returns ``(unique_vertices, welded_faces, kept)`` where ``kept`` is a boolean mask of the
+    input faces that are still triangles after welding (the UVs are read through it).
+    """
+    uniq, inverse = np.unique(vertices, axis=0, return_inverse=True)
+    f = inverse.reshape(-1)[faces]
+    kept = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
+    return uniq, f[kept], kept
+
+
+def build_mesh_object(mesh_npz: str, texture: str | None, grey: float):
+    data = np.load(mesh_npz)
+    vertices = np.asarray(data["vertices"], dtype=np.float64)
+    faces = np.asarray(data["faces"], dtype=np.int64)
+    uv = np.asarray(data["uv"], dtype=np.float64) if "uv" in data.files else None
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
+        raise ValueError(f"bad mesh arrays: vertices {vertices.shape}, faces {faces.shape}")
+    if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
+        raise ValueError("face indices out of range")
+    verts_w, faces_w, kept = weld(vertices, faces)
+
+    me = bpy.data.meshes.new("Shape")
+    # The mesh is given in the project's y-up world frame as is: the camera matrices come from
+    # pipeline.cameras in the same frame, so no axis conversion is needed anywhere.
+    me.from_pydata(verts_w.tolist(), [], faces_w.tolist())
+    if uv is not None:
+        # Blender loops of a from_pydata triangle mesh are in face order, three per face.
+        layer = me.uv_layers.new(name="UVMap")
+        layer.data.foreach_set("uv", uv[faces[kept]].astype(np.float32).ravel())
+    me.polygons.foreach_set("use_smooth", np.ones(len(me.polygons), dtype=bool))
+    me.validate(clean_customdata=False)
+    me.update()
+    ob = bpy.data.objects.new("Shape", me)
+    bpy.context.scene.collection.objects.link(ob)
+
+    mat = bpy.data.materials.new("Surface")
+    nt = mat.node_tree
+    bsdf = next(n for n in nt.nodes if n.type == "BSDF_PRINCIPLED")
+    bsdf.inputs["Roughness"].default_value = 0.7
+    bsdf.inputs["Specular IOR Level"].default_value = 0.2
+    if texture is not None:
+        if uv is None:
+            raise ValueError("a texture was given but the mesh npz has no 'uv' array")
+        tex = nt.nodes.new("ShaderNodeTexImage")
+        tex.image = bpy.data.images.load(texture)
+        tex.interpolation = "Linear"
+        nt.links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
+    else:
+        bsdf.inputs["Base Color"].default_value = (grey, grey, grey, 1.0)
+    me.materials.append(mat)
+    return ob, len(verts_w), len(faces_w)
+
+
+def build_world(sc):
+    """Camera rays see pure white; every other ray sees a dim ambient (AMBIENT)."""
+    world = bpy.data.worlds.new("World")
+    sc.world = world
+    nt = world.node_tree
+    for n in list(nt.nodes):
+        nt.nodes.remove(n)
+    path = nt.nodes.new("ShaderNodeLightPath")
+    white = nt.nodes.new("ShaderNodeBackground")
+    white.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    white.inputs["Strength"].default_value = 1.0
+    amb = nt.nodes.new("ShaderNodeBackground")
+    amb.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
+    amb.inputs["Strength"].default_value = AMBIENT
+    mix = nt.nodes.new("ShaderNodeMixShader")
+    out = nt.nodes.new("ShaderNodeOutputWorld")
+    nt.links.new(path.outputs["Is Camera Ray"], mix.inputs["Fac"])
+    nt.links.new(amb.outputs["Background"], mix.inputs[1])
+    nt.links.new(white.outputs["Background"], mix.inputs[2])
+    nt.links.new(mix.outputs["Shader"], out.inputs["Surface"])
+    return world
+
+
+def build_camera_and_light(sc):
+    cam = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
+    sc.collection.objects.link(cam)
+    sc.camera = cam
+    cd = cam.data
+    cd.type = "PERSP"
+    cd.sensor_fit = "VERTICAL"
+    cd.clip_start = 0.01
+    cd.clip_end = 1000.0
+    cd.shift_x = cd.shift_y = 0.0
+
+    sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
+    sun.data.energy = SUN_STRENGTH
+    sun.data.angle = math.radians(5.0)
+    sc.collection.objects.link(sun)
+    sun.parent = cam  # the light moves with the camera: every view is lit from the viewer's side
+    rx, ry = (math.radians(a) for a in SUN_TILT_DEG)
+    sun.matrix_parent_inverse = Matrix.Identity(4)
+    sun.matrix_basis = Matrix.Rotation(ry, 4, "Y") @ Matrix.Rotation(rx, 4, "X")
+    return cam, sun
+
+
+def set_camera(cam, cam_to_world, fov_deg: float) -> None:
+    # Blender cameras use OpenGL axes (look down local -z, y up), exactly like Camera.cam_to_world().
+    cam.matrix_world = Matrix([list(map(float, row)) for row in cam_to_world])
+    cam.data.angle_y = math.radians(fov_deg)
+
+
+def setup_freestyle_lines(sc, s: dict):
+    vl = sc.view_layers[0]
+    vl.use_freestyle = True
+    fs = vl.freestyle_settings
+    fs.mode = "EDITOR"
+    fs.use_culling = False
+    fs.use_smoothness = False
+    fs.as_render_pass = False
+    fs.crease_angle = math.radians(float(s["crease_angle_deg"]))
+    edge_types = set(s["edge_types"])
+    unknown = edge_types - set(EDGE_TYPES)
+    if unknown:
+        raise ValueError(f"unknown Freestyle edge types {sorted(unknown)}; known: {sorted(EDGE_TYPES)}")
+    fs.use_suggestive_contours = "suggestive_contour" in edge_types
+    fs.use_ridges_and_valleys = "ridge_valley" in edge_types
+    fs.use_material_boundaries = "material_boundary" in edge_types
+    ls = fs.linesets[0] if len(fs.linesets) else fs.linesets.new("LineSet")
+    ls.show_render = True
+    # Paper: contours "without accounting for occlusions" -> no visibility selection at all.
+    ls.select_by_visibility = not bool(s["hidden_lines"])
+    ls.visibility = "VISIBLE"
+    ls.select_by_edge_types = True
+    ls.select_by_face_marks = False
+    ls.select_by_collection = False
+    ls.select_by_image_border = False
+    ls.edge_type_combination = "OR"
+    ls.edge_type_negation = "INCLUSIVE"
+    for name, attr in EDGE_TYPES.items():
+        setattr(ls, attr, name in edge_types)
+    if ls.linestyle is None:  # empty factory scene: the lineset has no linestyle
+        ls.linestyle = bpy.data.linestyles.new("LineStyle")
+    st = ls.linestyle
+    st.color = (0.0, 0.0, 0.0)
+    st.alpha = 1.0
+    st.thickness = float(s["line_width_px"])
+    st.thickness_position = "CENTER"
+    st.use_chaining = True
+    st.chaining = "PLAIN"
+    st.caps = "ROUND"
+    r = sc.render
+    r.line_thickness_mode = "ABSOLUTE"  # thickness in pixels, independent of resolution
+    r.line_thickness = 1.0
+
+
+def setup_render(sc, res: int, threads: int) -> None:
+    r = sc.render
+    r.engine = "CYCLES"
+    r.resolution_x = r.resolution_y = int(res)
+    r.resolution_percentage = 100
+    r.film_transparent = False
+    r.dither_intensity = 0.0          # default 1.0 turns white into 254/255 noise
+    r.use_persistent_data = True      # keep Cycles' scene between views that only move the camera
+    if threads > 0:
+        r.threads_mode = "FIXED"
+        r.threads = int(threads)
+    else:
+        r.threads_mode = "AUTO"
+    vs = sc.view_settings
+    vs.view_transform = "Standard"    # AgX would map white 1.0 to 197
+    vs.look = "None"
+    vs.exposure = 0.0
+    vs.gamma = 1.0
+    sc.display_settings.display_device = "sRGB"
+    c = sc.cycles
+    c.device = "CPU"
+    c.use_adaptive_sampling = False
+    c.use_denoising = False
+    c.pixel_filter_type = "BLACKMAN_HARRIS"
+    c.use_light_tree = False          # one sun: the tree only costs time
+
+
+def build_depth_compositor(sc, tmp_dir: str):
+    sc.view_layers[0].use_pass_z = True
+    ng = bpy.data.node_groups.new("Comp", "CompositorNodeTree")
+    rl = ng.nodes.new("CompositorNodeRLayers")
+    fo = ng.nodes.new("CompositorNodeOutputFile")
+    fo.directory = tmp_dir
+    fo.format.media_type = "IMAGE"
+    fo.format.file_format = "OPEN_EXR"
+    fo.format.color_depth = "32"
+    fo.format.color_mode = "BW"
+    fo.file_output_items.clear()
+    fo.file_output_items.new("FLOAT", "Depth")
+    ng.links.new(rl.outputs["Depth"], fo.inputs["Depth"])
+    go = ng.nodes.new("NodeGroupOutput")
+    ng.interface.new_socket("Image", in_out="OUTPUT", socket_type="NodeSocketColor")
+    ng.links.new(rl.outputs["Image"], go.inputs[0])
+    return ng, fo
+
+
+def read_exr_depth(path: str) -> np.ndarray:
+    site = os.path.join(bpy.utils.resource_path("LOCAL"), "python", "lib",
+                        f"python{sys.version_info.major}.{sys.version_info.minor}", "site-packages")
+    if site not in sys.path:
+        sys.path.append(site)
+    import OpenImageIO as oiio  # ships inside the bpy wheel
+
+    inp = oiio.ImageInput.open(path)
+    if inp is None:
+        raise RuntimeError(f"cannot open depth EXR {path}: {oiio.geterror()}")
+    try:
+        z = np.asarray(inp.read_image(format="float"), dtype=np.float32)
+    finally:
+        inp.close()
+    if z.ndim == 3:
+        z = z[..., 0]
+    z = z.copy()
+    z[z >= 1e9] = np.inf  # Cycles writes 1e10 where no surface was hit
+    return z
+
+
+# ----------------------------------------------------------------------------------------------
+# Passes
+# ----------------------------------------------------------------------------------------------
+
+def configure_pass(sc, ob, kind: str, s: dict, comp) -> None:
+    r, c = sc.render, sc.cycles
+    vl = sc.view_layers[0]
+    if kind == "freestyle":
+        r.use_freestyle = True
+        vl.use_freestyle = True
+        ob.visible_camera = False           # surface invisible; Freestyle still draws its lines
+        c.samples = int(s["freestyle_samples"])
+        c.max_bounces = 0
+        c.filter_width = 1.5
+        r.use_compositing = False
+        sc.compositing_node_group = None
+        r.image_settings.file_format = "PNG"
+        r.image_settings.color_mode = "BW"
+        r.image_settings.color_depth = "8"
+    elif kind == "surface":
+        r.use_freestyle = False
+        vl.use_freestyle = False
+        ob.visible_camera = True
+        c.samples = int(s["surface_samples"])
+        c.max_bounces = 2
+        c.diffuse_bounces = 1
+        c.glossy_bounces = 1
+        c.transparent_max_bounces = 0
+        c.transmission_bounces = 0
+        c.volume_bounces = 0
+        c.filter_width = 1.5
+        r.use_compositing = False
+        sc.compositing_node_group = None
+        r.image_settings.file_format = "PNG"
+        r.image_settings.color_mode = "RGB"
+        r.image_settings.color_depth = "8"
+    elif kind == "depth":
+        # One sample through a (nearly) zero-width pixel filter: Cycles averages the Z pass over the
+        # samples of a pixel (misses count as 0), so anti-aliasing would corrupt edge depths. One
+        # ray through the pixel centre gives the exact depth there.
+        r.use_freestyle = False
+        vl.use_freestyle = False
+        ob.visible_camera = True
+        c.samples = 1
+        c.max_bounces = 0
+        c.filter_width = 0.01
+        r.use_compositing = True
+        sc.compositing_node_group = comp
+    else:
+        raise ValueError(f"unknown render kind {kind!r}")
+
+
+def render_job(job: dict) -> dict:
+    t_start = time.time()
+    out_dir = job["out_dir"]
+    s = job["settings"]
+    kinds = list(job["kinds"])
+    cams = job["cameras"]
+    res = int(s["res"])
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    sc = bpy.context.scene
+    ob, nv, nf = build_mesh_object(job["mesh_npz"], job.get("texture"), float(s["grey"]))
+    build_world(sc)
+    cam, _sun = build_camera_and_light(sc)
+    setup_render(sc, res, int(job.get("threads", 0)))
+    if "freestyle" in kinds:
+        setup_freestyle_lines(sc, s)
+    tmp_depth = os.path.join(out_dir, "_depth_exr")
+    comp = None
+    if "depth" in kinds:
+        os.makedirs(tmp_depth, exist_ok=True)
+        comp, fo = build_depth_compositor(sc, tmp_depth)
+    t_setup = time.time() - t_start
+    log(f"scene ready: {nv} vertices, {nf} faces, {len(cams)} views, kinds {kinds}, setup {t_setup:.2f}s")
+
+    total, done = len(cams) * len(kinds), 0
+    seconds: dict[str, float] = {}
+    per_view: dict[str, list[float]] = {}
+    for kind in kinds:
+        configure_pass(sc, ob, kind, s, comp)
+        kdir = os.path.join(out_dir, kind)
+        os.makedirs(kdir, exist_ok=True)
+        t_kind = time.time()
+        per_view[kind] = []
+        for i, c in enumerate(cams):
+            t0 = time.time()
+            set_camera(cam, c["cam_to_world"], float(c["fov_deg"]))
+            if kind == "depth":
+                fo.file_name = f"{i:04d}_"
+                bpy.ops.render.render(write_still=False)
+                exr = [f for f in os.listdir(tmp_depth) if f.startswith(f"{i:04d}_") and f.endswith(".exr")]
+                if len(exr) != 1:
+                    raise RuntimeError(f"depth EXR for view {i} not found in {tmp_depth}: {exr}")
+                z = read_exr_depth(os.path.join(tmp_depth, exr[0]))
+                if z.shape != (res, res):
+                    raise RuntimeError(f"depth map of view {i} has shape {z.shape}, expected {(res, res)}")
+                np.save(os.path.join(kdir, f"{i:04d}.npy"), z)
+            else:
+                sc.render.filepath = os.path.join(kdir, f"{i:04d}.png")
+                bpy.ops.render.render(write_still=True)
+            per_view[kind].append(time.time() - t0)
+            done += 1
+            print(f"WIR3D_PROGRESS {done} {total}", flush=True)
+        seconds[kind] = time.time() - t_kind
+    shutil.rmtree(tmp_depth, ignore_errors=True)
+    return {"blender": bpy.app.version_string, "vertices": nv, "faces": nf, "views": len(cams),
+            "setup_s": t_setup, "seconds": seconds, "per_view_s": per_view,
+            "total_s": time.time() - t_start}
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) != 2:
+        print("usage: python -m pipeline.render.blender_worker job.json", file=sys.stderr)
+        return 2
+    with open(argv[1]) as f:
+        job = json.load(f)
+    result = render_job(job)
+    print("WIR3D_RESULT " + json.dumps(result), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))
