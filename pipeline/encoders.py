@@ -188,11 +188,48 @@ def _arch(model_name: str) -> tuple:
     return ARCHITECTURES[model_name]
 
 
+def _calibration_images(n: int, res: int, generator: torch.Generator) -> torch.Tensor:
+    """``n`` synthetic CLIP-normalised images: white paper with smooth dark blobs and strokes."""
+    low = torch.rand(n, 1, 12, 12, generator=generator)
+    field = F.interpolate(low, size=(res, res), mode="bicubic", align_corners=False)
+    ink = torch.sigmoid((field - 0.75) * 40.0) + torch.sigmoid((0.03 - (field - 0.5).abs()) * 200.0)
+    rgb = (1.0 - ink.clamp(0, 1)).expand(n, 3, res, res)
+    mean = torch.tensor(CLIP_MEAN).view(1, 3, 1, 1)
+    std = torch.tensor(CLIP_STD).view(1, 3, 1, 1)
+    return (rgb - mean) / std
+
+
+def _calibrate_batchnorm(visual: nn.Module, res: int, seed: int, n: int = 2) -> None:
+    """Data-dependent init of a random ModifiedResNet: residual-branch gates (bn3) set to 1 and every
+    BatchNorm's running statistics set from one batch of synthetic line images, so activations are
+    well scaled instead of vanishing (CLIP's own init zero-gates the residual branches). Same
+    architecture and cost as the real network."""
+    bns = [m for m in visual.modules() if isinstance(m, nn.BatchNorm2d)]
+    if not bns:
+        return
+    for name, p in visual.named_parameters():
+        if name.endswith("bn3.weight") and ".layer" not in f".{name}"[:1] and name.startswith("layer"):
+            nn.init.ones_(p)
+    x = _calibration_images(n, res, torch.Generator().manual_seed(int(seed) + 12345))
+    modes = [(m, m.momentum) for m in bns]
+    for m in bns:
+        m.reset_running_stats()
+        m.momentum = None  # cumulative average over the calibration batch
+    visual.train()
+    with torch.no_grad():
+        visual(x)
+    for m, mom in modes:
+        m.momentum = mom
+    visual.eval()
+
+
 def _random_clip(model_name: str, seed: int):
     clip = _import_clip()
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(int(seed))
-        return clip.model.CLIP(*_arch(model_name))
+        model = clip.model.CLIP(*_arch(model_name))
+    _calibrate_batchnorm(model.visual, int(model.visual.input_resolution), seed)
+    return model.eval()
 
 
 def random_state_dict(model_name: str, seed: int = 0, *, fp16: bool = True) -> dict[str, torch.Tensor]:

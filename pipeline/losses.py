@@ -34,7 +34,7 @@ _BINOMIAL5 = torch.tensor([1.0, 4.0, 6.0, 4.0, 1.0]) / 16.0
 def _blur(x: torch.Tensor) -> torch.Tensor:
     k = _BINOMIAL5.to(x)
     C = x.shape[1]
-    x = F.pad(x, (2, 2, 2, 2), mode="replicate")
+    x = F.pad(x, (2, 2, 2, 2))  # zero padding: outside the image is white paper (no ink)
     x = F.conv2d(x, k.view(1, 1, 1, 5).expand(C, 1, 1, 5), groups=C)
     return F.conv2d(x, k.view(1, 1, 5, 1).expand(C, 1, 5, 1), groups=C)
 
@@ -123,7 +123,7 @@ class LineLoss:
                 err = (p - self.pyr[lvl][view_ids]).pow(2).mean(dim=(1, 2, 3)) / self.energy[lvl][view_ids]
                 pl = pl + err.mean()
             pl = pl / len(pyr)
-            parts["pyramid"] = float(pl)
+            parts["pyramid"] = float(pl.detach())
             total = total + self.w_pyramid * pl
         if self.w_chamfer > 0 and uv is not None and uv.shape[1] > 0:
             t2c = ink.new_zeros(())
@@ -140,8 +140,8 @@ class LineLoss:
                                    align_corners=False)
                 c2t = c2t + dt.mean()
             B = len(view_ids)
-            parts["chamfer_t2c"] = float(t2c) / B
-            parts["chamfer_c2t"] = float(c2t) / B
+            parts["chamfer_t2c"] = float(t2c.detach()) / B
+            parts["chamfer_c2t"] = float(c2t.detach()) / B
             total = total + self.w_chamfer * (t2c + c2t) / B
         return total, parts
 

@@ -434,7 +434,8 @@ def _load_trimesh(path: Path) -> trimesh.Trimesh:
         parts = []
     if not parts:
         kind = type(loaded).__name__
-        n = len(getattr(loaded, "vertices", []) or []) if not isinstance(loaded, trimesh.Scene) else 0
+        verts = None if isinstance(loaded, trimesh.Scene) else getattr(loaded, "vertices", None)
+        n = 0 if verts is None else len(verts)
         raise UserError(f"mesh has no faces ({kind}{f' with {n} vertices' if n else ''}; "
                         f"a point cloud or an unreadable file?): {path}")
 
@@ -597,15 +598,17 @@ def _repair(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, merge_tolerance
         record(f"removed {df} duplicate faces (incl. opposite-winding copies)")
     for _ in range(3):
         m = ms.current_mesh()
-        st = topology_stats(m.vertex_number(), m.face_matrix())
-        nme = st["non_manifold_edges"]
+        nme = topology_stats(m.vertex_number(), m.face_matrix())["non_manifold_edges"]
         if nme:
-            dv, df = run("meshing_repair_non_manifold_edges", method=_NON_MANIFOLD_EDGE_METHOD)
-            record(f"repaired {nme} non-manifold edges by splitting vertices ({-dv} vertices added"
-                   + (f", {df} faces removed" if df else "") + ")")
+            v0, f0 = counts()
+            ms.meshing_repair_non_manifold_edges(method=_NON_MANIFOLD_EDGE_METHOD)
+            ms.meshing_remove_unreferenced_vertices()  # the split leaves the old copies behind
+            v1, f1 = counts()
+            record(f"repaired {nme} non-manifold edges by splitting vertices ({v1 - v0} vertices added"
+                   + (f", {f0 - f1} faces removed" if f0 != f1 else "") + ")")
         dv, _ = run("meshing_repair_non_manifold_vertices", vertdispratio=0.0)
         if dv < 0:
-            record(f"split non-manifold vertices ({-dv} vertices added)")
+            record(f"split non-manifold (pinched) vertices ({-dv} vertices added)")
         dv, _ = run("meshing_remove_unreferenced_vertices")
         if dv:
             record(f"removed {dv} vertices left unreferenced")

@@ -130,22 +130,22 @@ class _Stage:
             img, parts = loss(ink, vids)
         total = img
         parts = dict(parts)
-        parts["image"] = float(img)
+        parts["image"] = float(img.detach())
         new_uv = uv[:, len(self.frozen):][:, alive]
         if cfg.w_ndc > 0 and new_uv.numel():
             nd = ndc_loss(new_uv, self.res)
-            parts["ndc"] = float(nd)
+            parts["ndc"] = float(nd.detach())
             total = total + cfg.w_ndc * nd
         if cfg.w_adherence > 0 and self.inp.mesh is not None and alive.any():
             t = adherence_t if adherence_t is not None else self.t_render
             d = self.inp.mesh(C.evaluate(curves[alive], t)).mean()
-            parts["adherence"] = float(d)
+            parts["adherence"] = float(d.detach())
             total = total + cfg.w_adherence * d
         if cfg.w_length > 0 and alive.any():
             lp = length_prior(C.lengths(curves[alive], 32), cfg.min_length)
-            parts["length"] = float(lp)
+            parts["length"] = float(lp.detach())
             total = total + cfg.w_length * lp
-        parts["total"] = float(total)
+        parts["total"] = float(total.detach())
         return total, parts
 
     def validate(self) -> float:

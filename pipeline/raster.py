@@ -37,6 +37,7 @@ __all__ = [
 _PIECE_PX = 3.0
 _EPS_LEN2 = 1e-12  # zero-length segments: t = 0 / eps = 0, i.e. the distance to the point
 _EPS_D2 = 1e-12  # sqrt(max(d2, eps)) keeps the gradient finite at d = 0
+_LOG_FULL = -20.0  # log(1 - c) stand-in for a fully covered pixel (see rasterize_polylines)
 
 
 def stroke_width_px(res: int, width_at_512: float = 3.0) -> float:
@@ -168,26 +169,6 @@ def rasterize_polylines_dense(points: torch.Tensor, res: int, width: float, *,
 # --------------------------------------------------------------------------------------------------
 # Fast path.
 # --------------------------------------------------------------------------------------------------
-def _first_min_per_key(key: torch.Tensor, val: torch.Tensor) -> torch.Tensor:
-    """Index of the smallest ``val`` within each group of equal ``key`` (one index per group).
-
-    ``key`` int64 >= 0, ``val`` float >= 0. float32 values whose key fits 31 bits are packed as
-    ``key << 32 | bits(val)`` (the IEEE bits of a non-negative float sort like the float) and
-    sorted once; otherwise a stable two-pass sort is used (exact for float64).
-    """
-    if val.dtype == torch.float32 and (key.numel() == 0 or int(key.max()) < (1 << 31)):
-        packed = (key << 32) | val.view(torch.int32).to(torch.int64)
-        sk, order = torch.sort(packed)
-        gk = sk >> 32
-    else:
-        order = torch.argsort(val, stable=True)
-        order = order[torch.argsort(key[order], stable=True)]
-        gk = key[order]
-    first = torch.ones_like(gk, dtype=torch.bool)
-    first[1:] = gk[1:] != gk[:-1]
-    return order[first]
-
-
 @torch.no_grad()
 def _cull(pts: torch.Tensor, res: int, R: float, curve_mask: torch.Tensor | None
           ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -263,19 +244,47 @@ def _cull(pts: torch.Tensor, res: int, R: float, curve_mask: torch.Tensor | None
     t = ((apx * dx + apy * dy) * inv_len2).clamp_(0.0, 1.0)
     ex = apx - t * dx
     ey = apy - t * dy
-    d2 = ex * ex + ey * ey
-    hit = (d2 < R * R).view(-1).nonzero().squeeze(1)
-    if hit.numel() == 0:
-        return empty, empty
-    # Integer keys: base of the window plus the in-window offset.
+    d2 = ex * ex + ey * ey  # (Np, K, K)
+    # Compact (view, curve, pixel) slots without sorting: every (view*C + curve, row) gets the
+    # column span covered by its pieces' windows (a scatter over Np x K rows, not over pixels);
+    # the spans laid end to end give each window pixel a slot in a buffer of ~(distinct pixels).
+    Np = pseg.numel()
     vc = torch.div(pseg, n_seg, rounding_mode="floor")
-    base = (vc * res + start[:, 1]) * res + start[:, 0]  # (Np,)
-    win = (off.view(K, 1) * res + off.view(1, K)).view(-1)  # (K*K,)
+    rows = ((vc * res + start[:, 1]).view(-1, 1) + off.view(1, K)).view(-1)  # (Np*K,)
+    c0 = start[:, 0].view(-1, 1).expand(Np, K).reshape(-1)
+    n_rows = V * C * res
+    rmin = torch.full((n_rows,), res, dtype=torch.int64, device=dev).scatter_reduce_(0, rows, c0, "amin")
+    rmax = torch.full((n_rows,), -1, dtype=torch.int64, device=dev).scatter_reduce_(0, rows, c0 + (K - 1), "amax")
+    span = (rmax - rmin + 1).clamp_min_(0)
+    n_slot = int(span.sum())
+    rowbase = torch.cumsum(span, 0) - span - rmin  # slot of (row r, column x) = rowbase[r] + x
+    slot = ((rowbase.index_select(0, rows) + c0).view(Np, K, 1) + off.view(1, 1, K)).view(-1)
+    pair = torch.arange(Np * K * K, device=dev)
+    d2 = d2.view(-1)
+    if dt == torch.float32:
+        # One scatter-min of (distance bits << 32 | pair): the IEEE bits of a float >= 0 order like
+        # the float, the low word breaks ties; pairs with d >= R lose to (or are) the threshold.
+        packed = (d2.view(torch.int32).to(torch.int64) << 32) | pair
+        big = torch.iinfo(torch.int64).max
+        buf = torch.full((n_slot,), big, dtype=torch.int64, device=dev).scatter_reduce_(0, slot, packed, "amin")
+        thr = int(torch.tensor(R * R, dtype=torch.float32).view(torch.int32)) << 32
+        best = buf[buf < thr] & 0xFFFFFFFF
+    else:  # exact two-pass version (float64, e.g. for gradcheck)
+        dmin = torch.full((n_slot,), math.inf, dtype=dt, device=dev).scatter_reduce_(0, slot, d2, "amin")
+        cand = ((d2 < R * R) & (d2 == dmin.index_select(0, slot))).nonzero().squeeze(1)
+        big = torch.iinfo(torch.int64).max
+        buf = torch.full((n_slot,), big, dtype=torch.int64, device=dev)
+        buf.scatter_reduce_(0, slot.index_select(0, cand), cand, "amin")
+        best = buf[buf != big]
+    if best.numel() == 0:
+        return empty, empty
     kk = K * K
-    piece = torch.div(hit, kk, rounding_mode="floor")
-    key = base[piece] + win[hit - piece * kk]
-    best = _first_min_per_key(key, d2.view(-1)[hit])
-    return pseg[piece[best]], key[best]
+    piece = torch.div(best, kk, rounding_mode="floor")
+    rem = best - piece * kk
+    ii = torch.div(rem, K, rounding_mode="floor")
+    st = start.index_select(0, piece)
+    key = (vc.index_select(0, piece) * res + st[:, 1] + ii) * res + st[:, 0] + (rem - ii * K)
+    return pseg.index_select(0, piece), key
 
 
 def rasterize_polylines(points: torch.Tensor, res: int, width: float, *,
@@ -322,9 +331,12 @@ def rasterize_polylines(points: torch.Tensor, res: int, width: float, *,
     dt = points.dtype
     d = _segment_dist(col.to(dt) + 0.5, row.to(dt) + 0.5, pa[:, 0], pa[:, 1], pb[:, 0], pb[:, 1])
     cov = _coverage(d, width)
-    # Union: 1 - prod(1 - c) = -expm1(sum log1p(-c)). A curve with c = 1 (where the clamp has zero
-    # gradient) contributes -inf, so the pixel is exactly 1 and gets exactly zero gradient.
+    # Union: 1 - prod(1 - c) = 1 - exp(sum log1p(-c)), a scatter-add into the image. A curve with
+    # c = 1 (where the clamp has zero gradient anyway) adds the constant _LOG_FULL: exp(-20) =
+    # 2e-9, so the pixel is 1 (exactly, in float32) and the other curves there get ~0 gradient.
+    # (-inf would be exact but sends torch.exp to a slow path, as do denormal results; 1 - exp is
+    # used instead of -expm1, which is several times slower on CPU, for an error of ~1e-7.)
     full = (cov >= 1.0).detach()
-    lg = torch.log1p(-cov.masked_fill(full, 0.0)).masked_fill(full, -math.inf)
+    lg = torch.log1p(-cov.masked_fill(full, 0.0)).masked_fill(full, _LOG_FULL)
     acc = torch.zeros(n_pix, dtype=dt, device=points.device).index_add(0, pix, lg)
-    return (-torch.expm1(acc)).view(V, 1, res, res)
+    return (1.0 - torch.exp(acc)).view(V, 1, res, res)

@@ -1,0 +1,465 @@
+"""CLIP semantic loss (paper eq. 2), localized keypoint loss (eqs. 3-5), LPIPS, paired augmentations.
+
+Semantic loss, per training view and augmentation (stage I: eq. 2 with lambda_fc = 0.1)::
+
+    L = sum_l w_l * mean((A_l(curve) - A_l(target))^2) + lambda_fc * dist(E(curve), E(target))
+
+``A_l`` are the activations of :class:`~pipeline.encoders.ClipEncoder` (layer weights
+``(0, 0, 1, 1, 0)`` select layer2 and layer3, the paper's l = 3, 4), ``E`` the final embedding,
+``dist`` = ``1 - cos`` (``fc_distance='cosine'``, the paper's text) or the mean squared difference
+(``'mse'``, the authors' code). Terms are means over augmentations and views.
+
+Localized keypoint loss (stage II: eq. 5 plus LPIPS)::
+
+    L = sum_l w_l * mean((W_l * (A_l(curve) - A_l(target)))^2)
+        + lambda_fc * mean_s(mean(W) * dist) + lambda_lpips * LPIPS(curve, target)
+
+``W`` is the (augmented) keypoint weight map of the view (:func:`keypoint_weight_maps`), ``W_l`` it
+resampled bilinearly to layer l's grid; it multiplies the difference *before* squaring (eq. 4). The
+fc term of each sample is weighted by the mean of its map (eq. 5).
+
+Augmentations (``num_augs`` per view, 4 in the paper; no un-augmented copy for CLIP)
+    RandomPerspective(distortion 0.5, fill 0) then RandomResizedCrop(R, scale exactly 0.8, ratio 1),
+    then CLIP normalisation. The parameters are drawn from a seeded ``torch.Generator`` (continuous
+    versions of torchvision's distributions) and applied as ONE ``grid_sample`` warp (perspective
+    homography composed with the crop) to the curve render, the target and the weight map alike,
+    so they stay aligned; the warp is differentiable w.r.t. the curve render. The images' fill is 0
+    (black, as torchvision's ``fill=0`` on RGB); the weight map's fill is its base value, so a map
+    without keypoints stays the constant base.
+
+LPIPS (``lpips_weight > 0``)
+    ``lpips`` (VGG for optimisation) on 1 + num_augs pairs at ``lpips_res`` (224): the un-augmented
+    resized pair plus the same augmentations as CLIP (same parameters, warped straight to 224^2),
+    inputs mapped to [-1, 1] (lpips' own ImageNet scaling layer does the rest). Plain LPIPS mean
+    (the authors' robust wrapper is not used). Not weighted by the keypoint map.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import OrderedDict
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .cameras import Camera, project
+from .errors import UserError
+
+__all__ = [
+    "load_keypoints",
+    "project_keypoints",
+    "keypoint_weight_maps",
+    "layer_weight_maps",
+    "sample_aug_params",
+    "aug_grid",
+    "warp",
+    "SemanticLoss",
+    "build_lpips",
+]
+
+PERSPECTIVE_DISTORTION = 0.5
+CROP_SCALE = 0.8
+
+
+def build_lpips(mode: str, *, weights_dir=None, download: bool | None = None) -> nn.Module:
+    """See :func:`pipeline.encoders.build_lpips` (re-exported here)."""
+    from .encoders import build_lpips as _build
+    return _build(mode, weights_dir=weights_dir, download=download)
+
+
+# --------------------------------------------------------------------------------------------------
+# Keypoints and weight maps
+# --------------------------------------------------------------------------------------------------
+def load_keypoints(path: str | Path, center: Sequence[float], scale: float) -> torch.Tensor:
+    """3D keypoints from a JSON file, in the normalised frame.
+
+    Args:
+        path: JSON file holding a list of ``[x, y, z]`` in the ORIGINAL mesh coordinates.
+        center, scale: the mesh normalisation (:func:`pipeline.cameras.normalization`).
+
+    Returns:
+        (K, 3) float32 ``(p - center) / scale`` (K may be 0 for an empty list).
+
+    Raises:
+        UserError: missing / unreadable file, invalid JSON, wrong shape, non-numeric or non-finite.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"keypoint file not found: {p}")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise UserError(f"cannot read keypoint file {p}: {e}") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise UserError(f"keypoint file {p} is not valid JSON: {e.msg} at line {e.lineno} column {e.colno}") from None
+    hint = "it must hold a JSON list of [x, y, z] points in the mesh's original coordinates"
+    if not isinstance(data, list):
+        raise UserError(f"keypoint file {p}: {hint}, got a JSON {type(data).__name__}")
+    for i, q in enumerate(data):
+        if not (isinstance(q, list) and len(q) == 3
+                and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in q)):
+            raise UserError(f"keypoint file {p}: {hint}; entry {i} is {json.dumps(q)[:60]}")
+        if not all(math.isfinite(c) for c in q):
+            raise UserError(f"keypoint file {p}: entry {i} is not finite: {json.dumps(q)[:60]}")
+    pts = np.asarray(data, dtype=np.float64).reshape(-1, 3)
+    c = np.asarray(center, dtype=np.float64).reshape(3)
+    s = float(scale)
+    if not (math.isfinite(s) and s > 0):
+        raise ValueError(f"scale must be a positive number, got {scale}")
+    return torch.from_numpy((pts - c) / s).to(torch.float32)
+
+
+def project_keypoints(keypoints: torch.Tensor, cameras: Sequence[Camera], depths: torch.Tensor | None = None,
+                      *, depth_tol: float = 0.02) -> tuple[torch.Tensor, torch.Tensor]:
+    """Project keypoints into each view and decide which are visible.
+
+    A keypoint is visible in a view when it is in front of the camera, inside the image, and (with
+    ``depths``) not occluded: its planar depth is at most the surface depth at its pixel plus
+    ``depth_tol`` (normalised units). Background (``inf``) never occludes.
+
+    Args:
+        keypoints: (K, 3) normalised frame.
+        cameras: N cameras (sharing res and fov).
+        depths: (N, Hd, Wd) planar depth maps of the same views (any resolution), or None.
+
+    Returns:
+        ``(p, visible)``: p (N, K, 2) in normalised image units [0, 1] (x = column / res,
+        y = row / res, row 0 at the top), visible (N, K) bool.
+    """
+    N = len(cameras)
+    kp = torch.as_tensor(keypoints, dtype=torch.float32).reshape(-1, 3)
+    uv, z = project(kp.double(), cameras)  # (N, K, 2), (N, K)
+    res = float(cameras[0].res)
+    p = (uv / res).float()
+    vis = (z > 1e-6) & (p >= 0).all(-1) & (p < 1).all(-1)
+    if depths is not None and kp.shape[0] > 0:
+        d = torch.as_tensor(depths)
+        if d.ndim != 3 or d.shape[0] != N:
+            raise ValueError(f"depths must be (N={N}, H, W), got {tuple(d.shape)}")
+        Hd, Wd = d.shape[1:]
+        col = (p[..., 0] * Wd).floor().long().clamp(0, Wd - 1)
+        row = (p[..., 1] * Hd).floor().long().clamp(0, Hd - 1)
+        surf = d.double()[torch.arange(N)[:, None], row, col]  # (N, K)
+        vis = vis & ~(z > surf + float(depth_tol))
+    return p, vis
+
+
+def keypoint_weight_maps(keypoints: torch.Tensor | None, cameras: Sequence[Camera], depths: torch.Tensor | None,
+                         *, sigma: float = 0.1, base: float = 1.0, res: int, depth_tol: float = 0.02
+                         ) -> torch.Tensor:
+    """Weight images of eq. 3: ``base + sum_p exp(-|x - p|^2 / (2 sigma^2))`` over visible keypoints.
+
+    ``x`` runs over the pixel centres of a ``res`` x ``res`` grid in normalised units
+    (``((j + 0.5) / res, (i + 0.5) / res)``), ``p`` over the keypoints visible in the view
+    (:func:`project_keypoints`; occluded or out-of-image ones contribute nothing).
+
+    Returns:
+        (N, 1, res, res) float32; constant ``base`` without keypoints.
+    """
+    N = len(cameras)
+    res = int(res)
+    out = torch.full((N, 1, res, res), float(base), dtype=torch.float32)
+    if keypoints is None or torch.as_tensor(keypoints).numel() == 0:
+        return out
+    if not (sigma > 0):
+        raise ValueError(f"sigma must be > 0, got {sigma}")
+    p, vis = project_keypoints(keypoints, cameras, depths, depth_tol=depth_tol)
+    c = (torch.arange(res, dtype=torch.float32) + 0.5) / res
+    dx2 = (c.view(1, 1, res) - p[..., 0:1]) ** 2  # (N, K, res) over columns
+    dy2 = (c.view(1, 1, res) - p[..., 1:2]) ** 2  # (N, K, res) over rows
+    s2 = 2.0 * float(sigma) ** 2
+    gx = torch.exp(-dx2 / s2) * vis[..., None]
+    gy = torch.exp(-dy2 / s2)
+    out[:, 0] += torch.einsum("nki,nkj->nij", gy, gx)  # separable Gaussian: rows i, columns j
+    return out
+
+
+def layer_weight_maps(weight: torch.Tensor, sizes: Sequence[tuple[int, int]]) -> list[torch.Tensor]:
+    """Resample (B, 1, H, W) weight maps bilinearly (antialiased) to each layer's (h, w)."""
+    out = []
+    for hw in sizes:
+        hw = tuple(int(s) for s in hw)
+        if tuple(weight.shape[-2:]) == hw:
+            out.append(weight)
+        else:
+            out.append(F.interpolate(weight, size=hw, mode="bilinear", align_corners=False, antialias=True))
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
+# Paired augmentations
+# --------------------------------------------------------------------------------------------------
+def sample_aug_params(n: int, generator: torch.Generator, *, distortion: float = PERSPECTIVE_DISTORTION,
+                      crop_scale: float = CROP_SCALE) -> torch.Tensor:
+    """(n, 10) augmentation parameters in normalised image units.
+
+    Columns 0..7: the perspective's inward corner displacements (TL, TR, BR, BL; x then y), each
+    uniform in [0, distortion / 2] of the side (torchvision: up to ``distortion * side / 2``).
+    Columns 8..9: the crop's top-left corner, uniform in [0, 1 - sqrt(crop_scale)] (a square crop
+    of area ``crop_scale``, ratio 1).
+    """
+    u = torch.rand(int(n), 10, generator=generator, dtype=torch.float64)
+    side = math.sqrt(crop_scale)
+    scale = torch.tensor([0.5 * distortion] * 8 + [1.0 - side] * 2, dtype=torch.float64)
+    return (u * scale).float()
+
+
+_CORNERS = torch.tensor([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]], dtype=torch.float64)
+_INWARD = torch.tensor([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]], dtype=torch.float64)
+
+
+def _homography(src: torch.Tensor, dst: torch.Tensor) -> torch.Tensor:
+    """(M, 3, 3) homographies mapping the 4 points ``src`` (M, 4, 2) onto ``dst`` (M, 4, 2)."""
+    M = src.shape[0]
+    x, y = src[..., 0], src[..., 1]
+    X, Y = dst[..., 0], dst[..., 1]
+    one, zero = torch.ones_like(x), torch.zeros_like(x)
+    rows_x = torch.stack([x, y, one, zero, zero, zero, -x * X, -y * X], dim=-1)
+    rows_y = torch.stack([zero, zero, zero, x, y, one, -x * Y, -y * Y], dim=-1)
+    A = torch.cat([rows_x, rows_y], dim=1)  # (M, 8, 8)
+    b = torch.cat([X, Y], dim=1)  # (M, 8)
+    h = torch.linalg.solve(A, b)
+    return torch.cat([h, torch.ones(M, 1, dtype=h.dtype)], dim=1).view(M, 3, 3)
+
+
+def aug_grid(params: torch.Tensor, out_res: int, *, crop_scale: float = CROP_SCALE) -> torch.Tensor:
+    """Sampling grid (M, out_res, out_res, 2) for ``F.grid_sample(..., align_corners=False)``.
+
+    Output pixel centre ``o`` in [0, 1]^2 -> crop ``c = offset + sqrt(crop_scale) * o`` in the
+    perspective-warped image -> source point ``H(c)``, with ``H`` the homography that maps the
+    displaced corners back to the image corners (the inverse of the forward perspective warp).
+    """
+    params = params.to(torch.float64)
+    M = params.shape[0]
+    end = _CORNERS + params[:, :8].view(M, 4, 2) * _INWARD
+    H = _homography(end, _CORNERS.expand(M, 4, 2))
+    side = math.sqrt(crop_scale)
+    o = (torch.arange(out_res, dtype=torch.float64) + 0.5) / out_res
+    cy, cx = torch.meshgrid(o, o, indexing="ij")
+    c = torch.stack([cx, cy, torch.ones_like(cx)], dim=-1).view(1, -1, 3).expand(M, -1, 3).clone()
+    c[..., :2] = params[:, None, 8:10] + side * c[..., :2]
+    q = c @ H.transpose(1, 2)
+    p = q[..., :2] / q[..., 2:3]
+    return (2.0 * p - 1.0).view(M, out_res, out_res, 2).float()
+
+
+def warp(images: torch.Tensor, grid: torch.Tensor, fill: float = 0.0) -> torch.Tensor:
+    """Bilinear warp of (M, C, H, W) by a grid of :func:`aug_grid`; outside the image -> ``fill``."""
+    grid = grid.to(images.dtype)
+    if fill == 0.0:
+        return F.grid_sample(images, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    return F.grid_sample(images - fill, grid, mode="bilinear", padding_mode="zeros", align_corners=False) + fill
+
+
+def _resize(x: torch.Tensor, res: int) -> torch.Tensor:
+    if tuple(x.shape[-2:]) == (res, res):
+        return x
+    return F.interpolate(x, size=(res, res), mode="bilinear", align_corners=False, antialias=True)
+
+
+# --------------------------------------------------------------------------------------------------
+# The loss
+# --------------------------------------------------------------------------------------------------
+class SemanticLoss:
+    """CLIP semantic / localized keypoint loss; implements the project's ``ImageLoss`` protocol.
+
+    Args:
+        encoder: a :class:`~pipeline.encoders.ClipEncoder` (frozen).
+        targets: (N, 3, H, W) RGB in [0, 1], white background, one per training view.
+        layer_weights: weight per activation of the encoder (missing trailing entries are 0).
+        fc_weight: lambda_fc.
+        fc_distance: ``'cosine'`` (1 - cos) or ``'mse'`` (mean squared difference).
+        num_augs: augmentations per view (0 = the resized image only).
+        weight_maps: (N, 1, H', W') keypoint weight maps (:func:`keypoint_weight_maps`) or None
+            (unweighted, eq. 2).
+        lpips_weight: lambda_lpips; > 0 needs ``lpips_model`` (:func:`build_lpips`).
+        seed: seed of the augmentation generator.
+        cache_targets: opt-in speed-up: every view gets a FIXED pool of ``num_augs`` augmentations
+            (drawn from ``(seed, view)``), whose target activations / embeddings are computed once
+            and cached (LRU, at most ``cache_max_mb``). This trades augmentation diversity for
+            skipping the target's forward pass.
+        lpips_res: side at which LPIPS compares images.
+        cache_max_mb: memory bound of the target cache (least recently used views are dropped).
+
+    The weight maps' fill value outside a warped image is their smallest value (the base).
+
+    Calling it with ``ink (B, 1, H, W)`` (1 = black line) and ``view_ids (B,)`` returns
+    ``(loss, {"sem_conv", "sem_fc", "lpips", "sem_total"})``.
+    """
+
+    uses_points = False
+
+    def __init__(self, encoder, targets: torch.Tensor, *, layer_weights: Sequence[float] = (0, 0, 1, 1, 0),
+                 fc_weight: float = 0.1, fc_distance: str = "cosine", num_augs: int = 4,
+                 weight_maps: torch.Tensor | None = None, lpips_weight: float = 0.0, lpips_model=None,
+                 seed: int = 0, cache_targets: bool = False, lpips_res: int = 224,
+                 cache_max_mb: float = 4096.0) -> None:
+        if encoder is None:
+            raise ValueError("SemanticLoss needs a CLIP encoder (encoder mode 'lines' uses the line loss)")
+        if targets.ndim != 4 or targets.shape[1] != 3:
+            raise ValueError(f"targets must be (N, 3, H, W) RGB, got {tuple(targets.shape)}")
+        n_layers = len(encoder.layer_names)
+        lw = [float(w) for w in layer_weights]
+        if len(lw) > n_layers:
+            raise ValueError(f"{len(lw)} layer weights for {n_layers} activations of {encoder.name}")
+        if fc_distance not in ("cosine", "mse"):
+            raise UserError(f"fc_distance must be 'cosine' or 'mse', got '{fc_distance}'")
+        if lpips_weight > 0 and lpips_model is None:
+            raise ValueError("lpips_weight > 0 needs an lpips_model (see build_lpips)")
+        if weight_maps is not None and (weight_maps.ndim != 4 or weight_maps.shape[0] != targets.shape[0]
+                                        or weight_maps.shape[1] != 1):
+            raise ValueError(f"weight_maps must be (N={targets.shape[0]}, 1, H, W), got {tuple(weight_maps.shape)}")
+        self.encoder = encoder
+        self.device = encoder.device
+        self.targets = targets.float()
+        self.n_views = int(targets.shape[0])
+        self.layers = [(i, w) for i, w in enumerate(lw) if w != 0.0]
+        self.fc_weight = float(fc_weight)
+        self.fc_distance = fc_distance
+        self.num_augs = int(num_augs)
+        self.weight_maps = None if weight_maps is None else weight_maps.float()
+        self.map_fill = 1.0 if weight_maps is None else float(weight_maps.amin())  # the base value
+        self.lpips_weight = float(lpips_weight)
+        self.lpips_model = lpips_model if self.lpips_weight > 0 else None
+        self.lpips_res = int(lpips_res)
+        self.seed = int(seed)
+        self.generator = torch.Generator().manual_seed(self.seed)
+        self.cache_targets = bool(cache_targets)
+        self.cache_max_bytes = float(cache_max_mb) * 2 ** 20
+        self._cache: OrderedDict[int, dict] = OrderedDict()
+        self._cache_bytes = 0
+        self.label = encoder.label
+
+    # -- state ------------------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        """The augmentation generator state (for an exact resume)."""
+        return {"generator": self.generator.get_state(), "seed": self.seed}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.generator.set_state(d["generator"])
+
+    # -- helpers ----------------------------------------------------------------------------------
+    def _params(self, view_ids: torch.Tensor) -> torch.Tensor:
+        A = self.num_augs
+        if not self.cache_targets:
+            return sample_aug_params(len(view_ids) * A, self.generator)
+        out = []
+        for v in view_ids.tolist():
+            g = torch.Generator().manual_seed(self.seed * 1_000_003 + 7919 * int(v) + 1)
+            out.append(sample_aug_params(A, g))
+        return torch.cat(out)
+
+    def _augment(self, img: torch.Tensor, grid: torch.Tensor | None, res: int, fill: float = 0.0) -> torch.Tensor:
+        """(B, C, h, w) -> (B * A, C, res, res): resize, repeat per augmentation, warp."""
+        img = _resize(img, res)
+        if grid is None:
+            return img
+        img = img.repeat_interleave(self.num_augs, dim=0)
+        return warp(img, grid, fill)
+
+    def _encode(self, rgb: torch.Tensor) -> tuple[list[torch.Tensor | None], torch.Tensor]:
+        acts, emb = self.encoder(self.encoder.normalize(rgb))
+        keep = {i for i, _ in self.layers}
+        return [a if i in keep else None for i, a in enumerate(acts)], emb
+
+    def _target_features(self, view_ids: torch.Tensor, grid: torch.Tensor | None):
+        """Target activations / embeddings (no grad), from the cache where enabled."""
+        R = self.encoder.input_res
+        if not self.cache_targets:
+            with torch.no_grad():
+                tgt = self._augment(self.targets[view_ids].to(self.device), grid, R)
+                return self._encode(tgt)
+        A = max(self.num_augs, 1)
+        vids = view_ids.tolist()
+        missing = [i for i, v in enumerate(vids) if v not in self._cache]
+        if missing:
+            sub = None if grid is None else grid.view(len(vids), A, *grid.shape[1:])[missing].flatten(0, 1)
+            with torch.no_grad():
+                tgt = self._augment(self.targets[view_ids[missing]].to(self.device), sub, R)
+                acts, emb = self._encode(tgt)
+            for k, i in enumerate(missing):
+                sl = slice(k * A, (k + 1) * A)
+                entry = {"acts": [None if a is None else a[sl].clone() for a in acts], "emb": emb[sl].clone()}
+                nbytes = sum(a.numel() * a.element_size() for a in entry["acts"] if a is not None)
+                nbytes += entry["emb"].numel() * entry["emb"].element_size()
+                entry["bytes"] = nbytes
+                self._cache[vids[i]] = entry
+                self._cache_bytes += nbytes
+        for v in vids:
+            self._cache.move_to_end(v)
+        entries = [self._cache[v] for v in vids]
+        acts = [None if a is None else torch.cat([e["acts"][l] for e in entries]) for l, a in enumerate(entries[0]["acts"])]
+        emb = torch.cat([e["emb"] for e in entries])
+        while self._cache_bytes > self.cache_max_bytes and len(self._cache) > len(set(vids)):
+            _, old = self._cache.popitem(last=False)
+            self._cache_bytes -= old["bytes"]
+        return acts, emb
+
+    # -- the loss ---------------------------------------------------------------------------------
+    def __call__(self, ink: torch.Tensor, view_ids: torch.Tensor, uv: torch.Tensor | None = None
+                 ) -> tuple[torch.Tensor, dict[str, float]]:
+        if ink.ndim != 4 or ink.shape[1] != 1:
+            raise ValueError(f"ink must be (B, 1, H, W), got {tuple(ink.shape)}")
+        view_ids = torch.as_tensor(view_ids, dtype=torch.long).reshape(-1).cpu()
+        B = ink.shape[0]
+        if view_ids.numel() != B:
+            raise ValueError(f"{view_ids.numel()} view ids for {B} images")
+        if B and (int(view_ids.min()) < 0 or int(view_ids.max()) >= self.n_views):
+            raise ValueError(f"view ids must be in [0, {self.n_views}), got {view_ids.tolist()}")
+        R = self.encoder.input_res
+        A = self.num_augs
+        params = self._params(view_ids) if A > 0 else None
+        grid = None if params is None else aug_grid(params, R).to(self.device)
+
+        curve = (1.0 - ink.to(self.device)).expand(-1, 3, -1, -1)
+        cur = self._augment(curve, grid, R)
+        acts_x, emb_x = self._encode(cur)
+        acts_y, emb_y = self._target_features(view_ids, grid)
+
+        wmap = None
+        if self.weight_maps is not None:
+            wmap = self._augment(self.weight_maps[view_ids].to(self.device), grid, R, fill=self.map_fill)
+
+        conv = torch.zeros((), device=self.device)
+        if self.layers:
+            sizes = [tuple(acts_x[i].shape[-2:]) for i, _ in self.layers]
+            wl = layer_weight_maps(wmap, sizes) if wmap is not None else [None] * len(sizes)
+            for (i, w), m in zip(self.layers, wl):
+                d = acts_x[i] - acts_y[i]
+                if m is not None:
+                    d = d * m
+                conv = conv + w * d.pow(2).mean()
+
+        if self.fc_distance == "cosine":
+            dist = 1.0 - F.cosine_similarity(emb_x, emb_y, dim=-1)
+        else:
+            dist = (emb_x - emb_y).pow(2).mean(-1)
+        if wmap is not None:
+            dist = dist * wmap.mean(dim=(1, 2, 3))
+        fc = dist.mean()
+        total = conv + self.fc_weight * fc
+
+        lp = torch.zeros((), device=self.device)
+        if self.lpips_model is not None:
+            Lr = self.lpips_res
+            tgt = self.targets[view_ids].to(self.device)
+            xs, ys = [_resize(curve, Lr)], [_resize(tgt, Lr)]
+            if grid is not None:
+                g2 = aug_grid(params, Lr).to(self.device)
+                xs.append(warp(_resize(curve, R).repeat_interleave(A, 0), g2))
+                ys.append(warp(_resize(tgt, R).repeat_interleave(A, 0), g2))
+            x = torch.cat(xs) * 2.0 - 1.0
+            y = torch.cat(ys) * 2.0 - 1.0
+            lp = self.lpips_model(x, y).mean()
+            total = total + self.lpips_weight * lp
+
+        info = {"sem_conv": float(conv.detach()), "sem_fc": float(fc.detach()), "lpips": float(lp.detach()),
+                "sem_total": float(total.detach())}
+        return total, info

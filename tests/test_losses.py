@@ -1,0 +1,56 @@
+import torch
+
+from pipeline.losses import LineLoss, gaussian_pyramid, length_prior, ndc_loss
+from pipeline.raster import rasterize_polylines
+
+
+def _line(y, res=64, x0=10.0, x1=54.0, n=12):
+    xs = torch.linspace(x0, x1, n)
+    return torch.stack([xs, torch.full_like(xs, y)], dim=-1)[None, None]  # (1, 1, n, 2)
+
+
+def test_pyramid_shapes_and_mass():
+    x = torch.rand(2, 1, 64, 64)
+    pyr = gaussian_pyramid(x, 5)
+    assert [p.shape[-1] for p in pyr] == [64, 32, 16, 8, 4]
+    # binomial blur preserves the mean (replicate padding, interior mass)
+    assert abs(float(pyr[1].mean()) - float(x.mean())) < 0.05
+
+
+def test_far_curve_still_gets_gradient_and_moves_toward_target():
+    res = 64
+    target = rasterize_polylines(_line(12.0), res, 2.0)
+    loss = LineLoss(target, levels=5, w_pyramid=1.0, w_chamfer=0.0)
+    y = torch.tensor(44.0, requires_grad=True)   # 32 px away: no overlap at full resolution
+    opt = torch.optim.Adam([y], lr=1.0)
+    for _ in range(60):
+        opt.zero_grad()
+        pts = _line(0.0) + torch.stack([torch.zeros(()), y])
+        ink = rasterize_polylines(pts, res, 2.0)
+        val, parts = loss(ink, torch.tensor([0]))
+        val.backward()
+        assert y.grad is not None and torch.isfinite(y.grad)
+        opt.step()
+    assert abs(float(y) - 12.0) < 3.0
+
+
+def test_chamfer_terms_zero_on_target_and_positive_off():
+    res = 64
+    pts = _line(20.0, n=40)
+    target = rasterize_polylines(pts, res, 2.0)
+    loss = LineLoss(target, levels=4, w_pyramid=0.0, w_chamfer=1.0)
+    v0, p0 = loss(target, torch.tensor([0]), pts[:, 0])
+    v1, p1 = loss(target, torch.tensor([0]), pts[:, 0] + torch.tensor([0.0, 10.0]))
+    assert p0["chamfer_t2c"] < 1e-3 and p0["chamfer_c2t"] < 0.02
+    assert p1["chamfer_t2c"] > 10 * max(p0["chamfer_t2c"], 1e-6)
+    assert float(v1) > float(v0)
+
+
+def test_ndc_loss():
+    uv = torch.tensor([[10.0, 10.0], [70.0, 32.0], [-6.4, 0.0]])
+    # res 64: (70-64)/64 = 0.09375 and 6.4/64 = 0.1 outside, mean over 3 points
+    assert abs(float(ndc_loss(uv, 64)) - (0.09375 + 0.1) / 3) < 1e-6
+
+
+def test_length_prior():
+    assert abs(float(length_prior(torch.tensor([0.5, 0.02]), 0.1)) - 0.04) < 1e-7

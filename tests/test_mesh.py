@@ -1,0 +1,392 @@
+"""Mesh cleanup stage: validation errors, repairs with counts, textures, scenes, outputs."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from PIL import Image
+
+from pipeline.errors import UserError
+from pipeline.mesh import CleanResult, clean_mesh, load_mesh, topology_stats, write_clean_mesh
+
+SHARED = (Path(__file__).resolve().parent.parent / ".." / "shared" / "meshes").resolve()
+ALL_SHARED = sorted(p.name for p in SHARED.glob("*") if (p / f"{p.name}.obj").is_file())
+
+
+def shared(name: str) -> Path:
+    p = SHARED / name / f"{name}.obj"
+    if not p.is_file():
+        pytest.skip(f"shared mesh {p} not available")
+    return p
+
+
+def write(p: Path, text: str) -> Path:
+    p.write_text(text)
+    return p
+
+
+TETRA = "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n"
+
+
+def assert_user_error(path, *fragments):
+    with pytest.raises(UserError) as ei:
+        load_mesh(path)
+    msg = str(ei.value)
+    assert "\n" not in msg
+    assert Path(path).name in msg, msg
+    for frag in fragments:
+        assert frag in msg.lower(), msg
+    with pytest.raises(UserError):  # clean_mesh reports the same
+        clean_mesh(path)
+    return msg
+
+
+# --- rejected inputs -----------------------------------------------------------------------------
+
+def test_missing_file_and_directory(tmp_path):
+    assert_user_error(tmp_path / "nope.obj", "not found")
+    d = tmp_path / "adir.obj"
+    d.mkdir()
+    assert_user_error(d, "directory")
+
+
+def test_unsupported_extension(tmp_path):
+    assert_user_error(write(tmp_path / "mesh.xyz", TETRA), "unsupported")
+    assert_user_error(write(tmp_path / "noext", TETRA), "unsupported")
+
+
+@pytest.mark.parametrize("ext", [".obj", ".ply", ".stl", ".off", ".glb"])
+def test_empty_file(tmp_path, ext):
+    p = tmp_path / f"empty{ext}"
+    p.write_bytes(b"")
+    assert_user_error(p, "empty")
+
+
+@pytest.mark.parametrize("ext", [".obj", ".ply", ".stl", ".off", ".glb"])
+def test_garbage_bytes(tmp_path, ext):
+    p = tmp_path / f"garbage{ext}"
+    p.write_bytes(np.random.default_rng(0).integers(0, 256, 4000, dtype=np.uint8).tobytes())
+    assert_user_error(p)
+
+
+def test_garbage_text_obj(tmp_path):
+    assert_user_error(write(tmp_path / "words.obj", "hello world\nthis is not a mesh\n"), "not a readable obj")
+
+
+def test_no_faces(tmp_path):
+    assert_user_error(write(tmp_path / "points.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\n"), "no faces")
+    cloud = trimesh.PointCloud(np.random.default_rng(0).random((20, 3)))
+    p = tmp_path / "cloud.ply"
+    cloud.export(p)
+    assert_user_error(p, "no faces")
+    assert_user_error(write(tmp_path / "lines.obj", "v 0 0 0\nv 1 0 0\nl 1 2\n"), "no faces")
+
+
+@pytest.mark.parametrize("bad", ["nan", "inf", "-inf"])
+def test_non_finite_coordinates(tmp_path, bad):
+    assert_user_error(write(tmp_path / "nan.obj", TETRA.replace("v 0 1 0", f"v 0 {bad} 0")),
+                      "non-finite")
+    off = f"OFF\n4 1 0\n0 0 0\n1 0 0\n0 {bad} 0\n0 0 1\n3 0 1 2\n"
+    assert_user_error(write(tmp_path / "nan.off", off), "non-finite")
+
+
+@pytest.mark.parametrize("face", ["f 1 2 5", "f 1 2 0", "f 1 2 -5", "f 1 2 99/1"])
+def test_out_of_range_obj_index_is_rejected(tmp_path, face):
+    assert_user_error(write(tmp_path / "oor.obj", TETRA + face + "\n"))
+
+
+def test_out_of_range_vt_index_is_rejected(tmp_path):
+    text = "v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nf 1/1 2/2 3/3\n"
+    assert_user_error(write(tmp_path / "oorvt.obj", text), "texture coordinate")
+
+
+def test_out_of_range_ply_index_is_rejected(tmp_path):
+    ply = ("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+           "property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n"
+           "0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n")
+    assert_user_error(write(tmp_path / "oor.ply", ply), "outside")
+
+
+def test_malformed_lines(tmp_path):
+    assert_user_error(write(tmp_path / "badv.obj", TETRA + "v 1 2\n"), "line 9")
+    assert_user_error(write(tmp_path / "badf.obj", TETRA + "f 1 x 3\n"), "malformed face")
+
+
+def test_zero_extent_and_degenerate(tmp_path):
+    same = "v 1 1 1\nv 1 1 1\nv 1 1 1\nf 1 2 3\n"
+    assert_user_error(write(tmp_path / "point.obj", same), "zero extent")
+    collinear = "v 0 0 0\nv 1 1 1\nv 2 2 2\nv 3 3 3\nf 1 2 3\nf 2 3 4\n"
+    assert_user_error(write(tmp_path / "line.obj", collinear), "zero area")
+
+
+# --- loading -------------------------------------------------------------------------------------
+
+def test_quads_and_ngons_are_triangulated(tmp_path):
+    box = trimesh.creation.box()
+    lines = [f"v {x} {y} {z}" for x, y, z in box.vertices]
+    # the 6 faces of the unit cube as quads, plus a pentagon fan check below
+    quads = [[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4], [1, 5, 7, 3]]
+    lines += ["f " + " ".join(str(i + 1) for i in q) for q in quads]
+    m = load_mesh(write(tmp_path / "quads.obj", "\n".join(lines) + "\n"))
+    assert len(m.faces) == 12
+    info = m.metadata["wir3d_load"]
+    assert info["stats"]["polygons"] == 6 and info["stats"]["faces"] == 12
+    r = clean_mesh(tmp_path / "quads.obj")
+    assert r.meta["counts_after"]["boundary_edges"] == 0
+    assert r.meta["counts_after"]["non_manifold_edges"] == 0
+    pent = "v 0 0 0\nv 2 0 0\nv 3 1 0\nv 1 2 0\nv -1 1 0\nf 1 2 3 4 5\n"
+    assert len(load_mesh(write(tmp_path / "pent.obj", pent)).faces) == 3
+
+
+def test_negative_indices_and_vertex_formats(tmp_path):
+    text = "v 0 0 0 1\nv 1 0 0 0.5 0.5 0.5\nv 0 1 0\nf -3 -2 -1\n# comment\nvn 0 0 1\ns off\n"
+    m = load_mesh(write(tmp_path / "neg.obj", text))
+    np.testing.assert_array_equal(m.faces, [[0, 1, 2]])
+
+
+def test_multi_group_obj_is_one_mesh():
+    m = load_mesh(shared("chair"))
+    assert isinstance(m, trimesh.Trimesh)
+    assert len(m.vertices) == 388 and len(m.faces) == 1546
+
+
+def test_glb_scene_is_concatenated(tmp_path):
+    a = trimesh.creation.box()
+    b = trimesh.creation.icosphere(subdivisions=1)
+    b.apply_translation([3, 0, 0])
+    scene = trimesh.Scene()
+    scene.add_geometry(a, node_name="a")
+    scene.add_geometry(b, node_name="b", transform=trimesh.transformations.translation_matrix([0, 2, 0]))
+    p = tmp_path / "scene.glb"
+    scene.export(p)
+    m = load_mesh(p)
+    assert len(m.faces) == len(a.faces) + len(b.faces)
+    # the scene-graph transform was applied
+    assert m.vertices[:, 1].max() == pytest.approx(3.0)
+    r = clean_mesh(p)
+    assert r.meta["counts_after"]["components"] == 2
+    assert r.meta["format"] == "glb" and not r.meta["textured"]
+
+
+def _textured_box(color, size=8):
+    box = trimesh.creation.box()
+    box = box.subdivide()  # 48 faces
+    uv = (box.vertices[:, :2] + 0.5).clip(0, 1)
+    img = Image.new("RGB", (size, size), color)
+    box.visual = trimesh.visual.TextureVisuals(uv=uv, image=img)
+    return box
+
+
+def test_glb_texture_kept_and_dropped(tmp_path):
+    p = tmp_path / "tex.glb"
+    _textured_box((255, 0, 0), 16).export(p)
+    r = clean_mesh(p)
+    assert r.meta["textured"] and r.texture is not None and r.texture.size == (16, 16)
+    assert r.uv is not None and r.uv.shape == (len(r.vertices), 2)
+    assert r.meta["texture_size"] == [16, 16]
+
+    scene = trimesh.Scene()
+    scene.add_geometry(_textured_box((255, 0, 0)), node_name="red")
+    scene.add_geometry(_textured_box((0, 0, 255)), node_name="blue",
+                       transform=trimesh.transformations.translation_matrix([2, 0, 0]))
+    p2 = tmp_path / "two.glb"
+    scene.export(p2)
+    r2 = clean_mesh(p2)
+    assert not r2.meta["textured"] and r2.uv is None
+    assert any("texture dropped" in w for w in r2.meta["warnings"])
+    assert r2.meta["counts_after"]["faces"] == 96
+
+
+def test_stl_soup_is_welded(tmp_path):
+    p = tmp_path / "ico.stl"
+    trimesh.creation.icosphere(subdivisions=2).export(p)
+    r = clean_mesh(p)
+    b, a = r.meta["counts_before"], r.meta["counts_after"]
+    assert b["vertices"] == 3 * 320 and b["boundary_edges"] == 3 * 320
+    assert a["vertices"] == 162 and a["boundary_edges"] == 0 and a["components"] == 1
+    assert any("duplicate vertices" in s for s in r.meta["repairs"])
+
+
+# --- textures ------------------------------------------------------------------------------------
+
+def test_textured_obj_keeps_uv_seams():
+    p = shared("spot")
+    raw = trimesh.load(p, process=False)  # independent reference: trimesh's own OBJ reader
+    r = clean_mesh(p)
+    assert r.textured and r.texture.size == (1024, 1024)
+    assert r.meta["textured"] and r.meta["texture_size"] == [1024, 1024]
+    # every cleaned (position, uv) pair exists in the file
+    ref = {tuple(np.round(np.r_[v, t], 6)) for v, t in zip(raw.vertices, raw.visual.uv)}
+    orig = r.to_original(r.vertices)
+    got = {tuple(np.round(np.r_[v, t], 6)) for v, t in zip(orig, r.uv)}
+    assert got <= ref
+    assert len(np.unique(np.round(r.uv, 6), axis=0)) >= 3225 - 5
+    # the seams were not welded (more vertices than positions) but geometry is closed once welded
+    welded = r.meta["counts_after_welded_by_position"]
+    assert welded["boundary_edges"] == 0 and welded["non_manifold_edges"] == 0
+    assert r.meta["counts_after"]["vertices"] > welded["vertices"]
+    assert r.meta["counts_after"]["faces"] == 5856
+
+
+def test_missing_mtl_and_missing_texture(tmp_path):
+    r = clean_mesh(shared("vase"))
+    assert not r.meta["textured"] and r.uv is None
+    assert any("Vase.mtl" in w and "not found" in w for w in r.meta["warnings"])
+    r = clean_mesh(shared("beetle"))
+    assert any("VWBugMesh002.mtl" in w for w in r.meta["warnings"])
+
+    text = "mtllib m.mtl\nusemtl skin\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nvt 0 0\nvt 1 0\nvt 0 1\n"
+    text += "f 1/1 3/3 2/2\nf 1/1 2/2 4/3\nf 1/1 4/3 3/2\nf 2/2 3/3 4/1\n"
+    write(tmp_path / "t.obj", text)
+    write(tmp_path / "m.mtl", "newmtl skin\nKd 1 1 1\nmap_Kd skin.png\n")
+    logs: list[str] = []
+    r = clean_mesh(tmp_path / "t.obj", log=logs.append)
+    assert not r.meta["textured"]
+    assert any("skin.png" in w for w in r.meta["warnings"])
+    assert any("skin.png" in line for line in logs)
+    Image.new("RGB", (4, 2), (10, 20, 30)).save(tmp_path / "skin.png")
+    r = clean_mesh(tmp_path / "t.obj")
+    assert r.meta["textured"] and r.texture.size == (4, 2) and r.meta["warnings"] == []
+
+
+# --- repairs -------------------------------------------------------------------------------------
+
+def _dirty_obj(tmp_path) -> Path:
+    s = trimesh.creation.icosphere(subdivisions=2)  # 162 v, 320 f, closed
+    V, F = np.asarray(s.vertices), np.asarray(s.faces)
+    V = np.vstack([V, [[5, 5, 5], [6, 6, 6], [7, 7, 7]]])                     # 3 unreferenced
+    V = np.vstack([V, V[F[0]]])                                               # duplicated positions
+    n = len(V)
+    F = np.vstack([F, [[n - 3, n - 2, n - 1]],                                 # face on the duplicates
+                   F[5:7],                                                    # 2 exact duplicates
+                   F[8:9, ::-1]])                                             # opposite winding copy
+    V = np.vstack([V, [[0, 0, 2]]])                                           # a fin on edge F[10]
+    F = np.vstack([F, [[F[10, 0], F[10, 1], len(V) - 1]]])
+    lines = [f"v {x:.9f} {y:.9f} {z:.9f}" for x, y, z in V] + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in F]
+    return write(tmp_path / "dirty.obj", "\n".join(lines) + "\n")
+
+
+def test_repairs_are_counted(tmp_path):
+    logs: list[str] = []
+    r = clean_mesh(_dirty_obj(tmp_path), log=logs.append)
+    reps = r.meta["repairs"]
+    text = " | ".join(reps)
+    assert "removed 3 unreferenced vertices" in text
+    assert "merged 3 duplicate vertices" in text
+    assert any(s.startswith("removed 4 duplicate faces") for s in reps), text  # 2 + 1 + the copy of F[0]
+    assert any("non-manifold edges" in s for s in reps), text
+    assert all(s in logs for s in reps)
+    b, a = r.meta["counts_before"], r.meta["counts_after"]
+    assert b["unreferenced_vertices"] == 3 and b["non_manifold_edges"] >= 1
+    assert a["non_manifold_edges"] == 0 and a["unreferenced_vertices"] == 0
+    assert a["faces"] == 321  # the sphere + the fin: nothing of the surface lost
+    assert r.faces.dtype == np.int64 and r.vertices.dtype == np.float64
+
+
+def test_merge_tolerance(tmp_path):
+    text = TETRA + "v 1.0000000001 0 0\nf 5 3 4\n"  # a near-duplicate of vertex 2
+    r = clean_mesh(write(tmp_path / "near.obj", text))
+    assert any("closer than" in s for s in r.meta["repairs"])
+    assert r.meta["counts_after"]["vertices"] == 4
+    r0 = clean_mesh(tmp_path / "near.obj", merge_tolerance=0.0)
+    assert r0.meta["counts_after"]["vertices"] == 5
+
+
+def test_topology_stats_simple():
+    st = topology_stats(4, np.array([[0, 1, 2]]))
+    assert st == {"vertices": 4, "faces": 1, "boundary_edges": 3, "non_manifold_edges": 0,
+                  "components": 1, "unreferenced_vertices": 1}
+
+
+# --- normalisation, decimation, outputs ----------------------------------------------------------
+
+def test_normalisation_roundtrip():
+    p = shared("suzanne")
+    raw = load_mesh(p)
+    r = clean_mesh(p)
+    assert np.linalg.norm(r.vertices, axis=1).max() == pytest.approx(1.0)
+    np.testing.assert_allclose(0.5 * (r.vertices.min(0) + r.vertices.max(0)), 0.0, atol=1e-12)
+    back = r.to_original(r.vertices)
+    np.testing.assert_allclose(back.min(0), np.asarray(raw.vertices).min(0), atol=1e-9)
+    np.testing.assert_allclose(back.max(0), np.asarray(raw.vertices).max(0), atol=1e-9)
+    assert r.meta["normalization"]["scale"] == pytest.approx(r.scale)
+
+
+def test_decimation_and_written_files(tmp_path):
+    r = clean_mesh(shared("spot"), decimate_above=3000, decimate_target=1500)
+    assert r.meta["render_mesh"]["decimated"]
+    nf = r.meta["render_mesh"]["faces"]
+    assert 1400 <= nf <= 1500 and len(r.render_faces) == nf
+    assert r.render_uv is not None and r.render_uv.shape == (len(r.render_vertices), 2)
+    assert len(r.faces) == 5856  # the reference stays full resolution
+    out = write_clean_mesh(r, tmp_path / "out")
+    for key in ("mesh_npz", "mesh_obj", "mesh_mtl", "texture", "render_mesh_npz", "meta"):
+        assert out[key].is_file(), key
+    z = np.load(out["mesh_npz"])
+    np.testing.assert_array_equal(z["vertices"], r.vertices)
+    np.testing.assert_array_equal(z["faces"], r.faces)
+    np.testing.assert_array_equal(z["uv"], r.uv)
+    rz = np.load(out["render_mesh_npz"])
+    assert len(rz["faces"]) == nf and "uv" in rz
+    meta = json.loads(out["meta"].read_text())
+    for key in ("counts_before", "counts_after", "repairs", "normalization", "textured", "texture_size",
+                "source", "render_mesh", "warnings", "seconds"):
+        assert key in meta, key
+    assert meta["render_mesh"]["faces"] == nf
+    back = trimesh.load(out["mesh_obj"], process=False)
+    assert len(back.faces) == 5856
+    assert isinstance(back.visual, trimesh.visual.TextureVisuals)
+    assert back.visual.material.image.size == (1024, 1024)
+    np.testing.assert_allclose(back.vertices, r.vertices, atol=1e-7)
+    np.testing.assert_allclose(back.visual.uv, r.uv, atol=1e-7)
+
+
+def test_untextured_outputs_without_decimation(tmp_path):
+    r = clean_mesh(shared("cow"))
+    out = write_clean_mesh(r, tmp_path)
+    assert "texture" not in out and not (tmp_path / "texture.png").exists()
+    a, b = np.load(out["mesh_npz"]), np.load(out["render_mesh_npz"])
+    np.testing.assert_array_equal(a["faces"], b["faces"])
+    assert "uv" not in a
+    back = trimesh.load(out["mesh_obj"], process=False)
+    assert len(back.faces) == len(r.faces)
+
+
+def test_untextured_decimation_geometry():
+    r = clean_mesh(shared("armadillo"), decimate_above=20000, decimate_target=8000)
+    assert 7800 <= len(r.render_faces) <= 8000 and r.render_uv is None
+    assert np.abs(r.render_vertices).max() <= 1.01
+
+
+# --- the shared benchmark set --------------------------------------------------------------------
+
+EXPECT = {  # name: (faces after, repairs that must appear)
+    "chair": (766, ["duplicate faces", "non-manifold edges"]),
+    "bunny": (69451, ["removed 1113 unreferenced vertices"]),
+    "teapot": (6320, ["duplicate vertices"]),
+    "camel": (3576, ["merged 243 duplicate vertices"]),
+    "beetle": (2053, ["47 non-manifold edges"]),
+}
+
+
+@pytest.mark.parametrize("name", ALL_SHARED)
+def test_every_shared_mesh_cleans(name):
+    t = time.perf_counter()
+    r = clean_mesh(shared(name), decimate_above=10 ** 9)  # decimation is tested separately
+    assert isinstance(r, CleanResult)
+    a = r.meta["counts_after"]
+    assert a["faces"] > 0 and a["non_manifold_edges"] == 0 and a["unreferenced_vertices"] == 0
+    assert np.isfinite(r.vertices).all()
+    assert np.linalg.norm(r.vertices, axis=1).max() == pytest.approx(1.0)
+    assert r.meta["textured"] == (name in ("spot", "blub"))
+    if name in EXPECT:
+        nf, reps = EXPECT[name]
+        assert a["faces"] == nf
+        for frag in reps:
+            assert any(frag in s for s in r.meta["repairs"]), (frag, r.meta["repairs"])
+    assert time.perf_counter() - t < 20
