@@ -290,3 +290,18 @@ def dump_toml(d: dict[str, Any]) -> str:
 
     table("", d)
     return "\n".join(lines).lstrip() + "\n"
+
+
+def parse_overrides(text: str) -> dict[str, Any]:
+    """Parse ``"stage1.iterations=400 run.encoder=lines"`` (TOML values; bare words are strings)."""
+    out: dict[str, Any] = {}
+    for item in text.replace(",", " ").split():
+        if "=" not in item:
+            raise UserError(f"bad override '{item}': expected KEY=VALUE, e.g. stage1.iterations=400")
+        key, raw = item.split("=", 1)
+        try:
+            value = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw
+        out[key.strip()] = value
+    return out

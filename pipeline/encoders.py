@@ -208,7 +208,7 @@ def _calibrate_batchnorm(visual: nn.Module, res: int, seed: int, n: int = 2) -> 
     if not bns:
         return
     for name, p in visual.named_parameters():
-        if name.endswith("bn3.weight") and ".layer" not in f".{name}"[:1] and name.startswith("layer"):
+        if name.startswith("layer") and name.endswith(".bn3.weight"):  # not the stem's bn3
             nn.init.ones_(p)
     x = _calibration_images(n, res, torch.Generator().manual_seed(int(seed) + 12345))
     modes = [(m, m.momentum) for m in bns]

@@ -260,12 +260,12 @@ def _read_obj(path: Path) -> _RawObj:
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         raise UserError(f"vertex {i + 1} has a non-finite coordinate {V[i].tolist()} "
-                        f"({int(bad.sum())} such vertices) in {path}")
+                        f"({int(bad.sum())} such vertex/vertices) in {path}")
     bad_f = ((Fv < 0) | (Fv >= len(V))).any(axis=1)
     if bad_f.any():
         i = int(np.flatnonzero(bad_f)[0])
         raise UserError(f"face on line {lines[i]} references a vertex outside 1..{len(V)} "
-                        f"({int(bad_f.sum())} bad faces) in {path}")
+                        f"({int(bad_f.sum())} bad face(s)) in {path}")
     has_t = (Ft >= 0).all(axis=1)
     bad_t = has_t & ((Ft >= len(vt)) | (Ft < 0)).any(axis=1) if len(Ft) else np.zeros(0, bool)
     if bad_t.any():
@@ -316,7 +316,10 @@ def _load_obj(path: Path) -> trimesh.Trimesh:
     # materials -> texture file
     mat_tex: dict[str, str | None] = {}
     libs_found = False
-    for lib in raw.mtllibs:
+    libs: list[str] = []
+    for lib in raw.mtllibs:  # "mtllib a.mtl b.mtl" names several files
+        libs += [lib] if (base / lib).is_file() or len(lib.split()) == 1 else lib.split()
+    for lib in libs:
         lp = base / lib
         if not lp.is_file():
             warnings.append(f"material library '{lib}' referenced by {path.name} not found; "
@@ -432,6 +435,9 @@ def _load_trimesh(path: Path) -> trimesh.Trimesh:
         parts = [loaded] if len(loaded.faces) else []
     else:
         parts = []
+    if isinstance(loaded, trimesh.Scene) and not loaded.geometry:
+        raise UserError(f"could not read any mesh data from {path} (unreadable, or not a "
+                        f"{path.suffix.lower()} file)")
     if not parts:
         kind = type(loaded).__name__
         verts = None if isinstance(loaded, trimesh.Scene) else getattr(loaded, "vertices", None)

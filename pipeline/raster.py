@@ -169,122 +169,145 @@ def rasterize_polylines_dense(points: torch.Tensor, res: int, width: float, *,
 # --------------------------------------------------------------------------------------------------
 # Fast path.
 # --------------------------------------------------------------------------------------------------
+def _clip_params(a: torch.Tensor, d: torch.Tensor, lo: float, hi: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Liang-Barsky: parameters ``[t0, t1]`` of the part of segments ``a + t d`` (N, 2), t in
+    [0, 1], inside the box ``[lo, hi]^2``; ``t0 > t1`` where the segment misses the box."""
+    zero = d == 0
+    dsafe = torch.where(zero, torch.ones_like(d), d)
+    ta, tb = (lo - a) / dsafe, (hi - a) / dsafe
+    outside = (a < lo) | (a > hi)
+    big = torch.where(outside, -math.inf, math.inf)  # axis-parallel: all or nothing
+    tin = torch.where(zero, -big, torch.minimum(ta, tb)).amax(dim=1).clamp_min(0.0)
+    tout = torch.where(zero, big, torch.maximum(ta, tb)).amin(dim=1).clamp_max(1.0)
+    return tin, tout
+
+
 @torch.no_grad()
 def _cull(pts: torch.Tensor, res: int, R: float, curve_mask: torch.Tensor | None
-          ) -> tuple[torch.Tensor, torch.Tensor]:
+          ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Find, without gradient, the (segment, pixel) pairs that decide the image.
 
-    For each (view, curve, pixel) with ``d_c(p) < R`` returns the segment achieving the minimum.
+    For every (view, curve, pixel) with ``d_c(p) < R``: the segment of the curve closest to the
+    pixel centre.
 
     Args:
-        pts: (V, C, S, 2) detached points.
+        pts: (V, C, S, 2) detached points, S >= 2.
+        res: image side.
+        R: support radius of the coverage, ``width / 2 + 0.5`` px.
+        curve_mask: optional (C,) bool.
 
     Returns:
-        ``(seg, key)``: (M,) int64 flat segment index into the (V, C, S-1) segments and (M,) int64
-        ``key = ((view * C + curve) * res + row) * res + col``, unique.
+        ``(seg, pix, uv, d2)`` for the M winning pairs: seg (M,) int64 flat index into the
+        (V, C, S-1) segments, pix (M,) int64 flat index into the (V, res, res) image, uv (M, 2)
+        pixel centre (float, dtype of ``pts``), d2 (M,) squared distance.
     """
     V, C, S, _ = pts.shape
-    dev = pts.device
+    dev, dt = pts.device, pts.dtype
     n_seg = S - 1
     a = pts[:, :, :-1].reshape(-1, 2)
-    b = pts[:, :, 1:].reshape(-1, 2)
-    d = b - a
-    # Clip each segment to the canvas grown by R + 1 (Liang-Barsky, in float64 so that far-away
-    # projected points do not cost precision): pixels within R of a segment see it only there.
+    d = (pts[:, :, 1:] - pts[:, :, :-1]).reshape(-1, 2)
+    empty_i = torch.zeros(0, dtype=torch.int64, device=dev)
+    empty = (empty_i, empty_i, torch.zeros(0, 2, dtype=dt, device=dev), torch.zeros(0, dtype=dt, device=dev))
+
+    # 1. Segments: drop masked ones, clip the rest to the canvas grown by R + 1 (float64, so that
+    #    far-away projected points cost no precision): within R of a pixel they lie there.
     a64, d64 = a.double(), d.double()
-    lo, hi = -R - 1.0, res + R + 1.0
-    zero = d64 == 0
-    dsafe = torch.where(zero, torch.ones_like(d64), d64)
-    ta, tb = (lo - a64) / dsafe, (hi - a64) / dsafe
-    inside = (a64 >= lo) & (a64 <= hi)
-    inf = torch.full_like(ta, math.inf)
-    tin = torch.where(zero, torch.where(inside, -inf, inf), torch.minimum(ta, tb))
-    tout = torch.where(zero, torch.where(inside, inf, -inf), torch.maximum(ta, tb))
-    t0 = tin.amax(dim=1).clamp_min(0.0)
-    t1 = tout.amin(dim=1).clamp_max(1.0)
+    t0, t1 = _clip_params(a64, d64, -R - 1.0, res + R + 1.0)
     keep = t0 <= t1
     if curve_mask is not None:
         keep &= curve_mask.view(1, C, 1).expand(V, C, n_seg).reshape(-1)
     seg = keep.nonzero().squeeze(1)
-    empty = torch.zeros(0, dtype=torch.int64, device=dev)
     if seg.numel() == 0:
-        return empty, empty
-    a64, d64, t0, t1 = a64[seg], d64[seg], t0[seg], t1[seg]
-    # Cut the visible part into pieces no longer than _PIECE_PX along u and v.
+        return empty
+    a64, d64, t0, t1 = a64.index_select(0, seg), d64.index_select(0, seg), t0[seg], t1[seg]
+
+    # 2. Pieces of at most _PIECE_PX along u and v (a typical segment is one piece).
     ext = d64.abs().amax(dim=1) * (t1 - t0)
-    n_piece = torch.ceil(ext / (_PIECE_PX - 1e-3)).clamp_min(1).long()
-    if bool((n_piece == 1).all()):
+    n_piece = torch.ceil(ext * (1.0 / (_PIECE_PX - 1e-3))).clamp_min_(1).long()
+    if int(n_piece.max()) == 1:
         pseg, s0, s1 = seg, t0, t1
     else:
-        pseg = torch.repeat_interleave(seg, n_piece)
-        rows = torch.repeat_interleave(torch.arange(seg.numel(), device=dev), n_piece)
-        k = torch.arange(pseg.numel(), device=dev) - (torch.cumsum(n_piece, 0) - n_piece)[rows]
-        span = (t1 - t0)[rows] / n_piece[rows]
-        s0 = t0[rows] + span * k
+        owner = torch.repeat_interleave(torch.arange(seg.numel(), device=dev), n_piece)
+        k = torch.arange(owner.numel(), device=dev) - (torch.cumsum(n_piece, 0) - n_piece)[owner]
+        span = ((t1 - t0) / n_piece)[owner]
+        s0 = t0[owner] + span * k
         s1 = s0 + span
-        a64, d64 = a64[rows], d64[rows]
+        pseg, a64, d64 = seg[owner], a64[owner], d64[owner]
     q0 = a64 + s0.unsqueeze(1) * d64
     q1 = a64 + s1.unsqueeze(1) * d64
-    # Pixel centres j + 0.5 in [min - R, max + R]: j in [ceil(min - R - 0.5), floor(max + R - 0.5)].
-    lo_px = torch.ceil(torch.minimum(q0, q1) - R - 0.5).long()
-    hi_px = torch.floor(torch.maximum(q0, q1) + R - 0.5).long()
-    K = int((hi_px - lo_px).max()) + 1
-    K = max(1, min(K, res))
-    # Slide windows into the canvas (they are never bigger than it): no per-pixel bounds mask.
-    start = lo_px.clamp(0, res - K)  # (Np, 2) first (col, row) of each K x K window
+
+    # 3. One K x K pixel window per piece: pixel centres j + 0.5 in [min - R, max + R], i.e.
+    #    j in [ceil(min - R - 0.5), floor(max + R - 0.5)]; K is the largest such range.
+    lo_px = torch.ceil(torch.minimum(q0, q1) - (R + 0.5)).long()
+    hi_px = torch.floor(torch.maximum(q0, q1) + (R - 0.5)).long()
+    K = max(1, min(int((hi_px - lo_px).max()) + 1, res))
+    # Windows slid into the canvas (K <= res) need no per-pixel bounds mask.
+    start = lo_px.clamp_(0, res - K)  # (Np, 2): first (col, row)
+    Np = pseg.numel()
     off = torch.arange(K, device=dev)
-    # Distances (no grad) to the *original* segment of each piece, broadcast over the window:
-    # (Np, 1, K) columns x (Np, K, 1) rows -> (Np, K, K), all contiguous elementwise kernels.
-    dt = pts.dtype
-    ax, ay = a[pseg, 0].view(-1, 1, 1), a[pseg, 1].view(-1, 1, 1)
-    dx, dy = d[pseg, 0].view(-1, 1, 1), d[pseg, 1].view(-1, 1, 1)
-    inv_len2 = 1.0 / (dx * dx + dy * dy).clamp_min(_EPS_LEN2)
-    apx = (start[:, 0].to(dt).view(-1, 1, 1) + 0.5 - ax) + off.to(dt).view(1, 1, K)
-    apy = (start[:, 1].to(dt).view(-1, 1, 1) + 0.5 - ay) + off.to(dt).view(1, K, 1)
-    t = ((apx * dx + apy * dy) * inv_len2).clamp_(0.0, 1.0)
+    offf = off.to(dt)
+
+    # 4. Squared distances (no grad) to the piece's *original* segment on the (Np, K, K) grid:
+    #    (Np, 1, K) columns x (Np, K, 1) rows, so every big op is one contiguous broadcast kernel.
+    sa = a.index_select(0, pseg)
+    sd = d.index_select(0, pseg)
+    ap = start.to(dt) + 0.5 - sa  # (Np, 2): window corner pixel centre minus segment start
+    apx = ap[:, 0:1].unsqueeze(1) + offf.view(1, 1, K)  # (Np, 1, K)
+    apy = ap[:, 1:2].unsqueeze(2) + offf.view(1, K, 1)  # (Np, K, 1)
+    dx, dy = sd[:, 0].view(-1, 1, 1), sd[:, 1].view(-1, 1, 1)
+    inv_len2 = 1.0 / (dx * dx + dy * dy).clamp_min_(_EPS_LEN2)
+    t = (apx * (dx * inv_len2) + apy * (dy * inv_len2)).clamp_(0.0, 1.0)
     ex = apx - t * dx
     ey = apy - t * dy
-    d2 = ex * ex + ey * ey  # (Np, K, K)
-    # Compact (view, curve, pixel) slots without sorting: every (view*C + curve, row) gets the
-    # column span covered by its pieces' windows (a scatter over Np x K rows, not over pixels);
-    # the spans laid end to end give each window pixel a slot in a buffer of ~(distinct pixels).
-    Np = pseg.numel()
+    d2 = (ex * ex).add_(ey * ey).view(-1)  # (Np*K*K,)
+
+    # 5. Slots for (view, curve, pixel) without sorting: each (view * C + curve, row) gets the
+    #    column span of the windows touching it (a scatter over Np*K window rows, not pixels);
+    #    spans laid end to end number the slots, about one per distinct pixel near the curve.
     vc = torch.div(pseg, n_seg, rounding_mode="floor")
     rows = ((vc * res + start[:, 1]).view(-1, 1) + off.view(1, K)).view(-1)  # (Np*K,)
     c0 = start[:, 0].view(-1, 1).expand(Np, K).reshape(-1)
     n_rows = V * C * res
     rmin = torch.full((n_rows,), res, dtype=torch.int64, device=dev).scatter_reduce_(0, rows, c0, "amin")
-    rmax = torch.full((n_rows,), -1, dtype=torch.int64, device=dev).scatter_reduce_(0, rows, c0 + (K - 1), "amax")
-    span = (rmax - rmin + 1).clamp_min_(0)
+    rmax = torch.full((n_rows,), -1, dtype=torch.int64, device=dev).scatter_reduce_(0, rows, c0, "amax")
+    span = (rmax - rmin).add_(K).clamp_min_(0)
     n_slot = int(span.sum())
-    rowbase = torch.cumsum(span, 0) - span - rmin  # slot of (row r, column x) = rowbase[r] + x
+    rowbase = torch.cumsum(span, 0).sub_(span).sub_(rmin)  # slot of (row r, column x) = rowbase[r] + x
     slot = ((rowbase.index_select(0, rows) + c0).view(Np, K, 1) + off.view(1, 1, K)).view(-1)
-    pair = torch.arange(Np * K * K, device=dev)
-    d2 = d2.view(-1)
+
+    # 6. Closest segment per slot, among pairs with d < R.
+    big = torch.iinfo(torch.int64).max
     if dt == torch.float32:
-        # One scatter-min of (distance bits << 32 | pair): the IEEE bits of a float >= 0 order like
-        # the float, the low word breaks ties; pairs with d >= R lose to (or are) the threshold.
-        packed = (d2.view(torch.int32).to(torch.int64) << 32) | pair
-        big = torch.iinfo(torch.int64).max
+        # One scatter-min over int64 words (high: IEEE bits of d2 >= 0, which order like the float;
+        # low: pair index, the tie-break), assembled by viewing an int32 (N, 2) stack as int64.
+        pair = torch.arange(Np * K * K, dtype=torch.int32, device=dev)
+        packed = torch.stack([pair, d2.view(torch.int32)], dim=1).view(torch.int64).view(-1)
+        if not torch.tensor([1], dtype=torch.int32).view(torch.int16)[0] == 1:  # pragma: no cover
+            packed = torch.stack([d2.view(torch.int32), pair], dim=1).view(torch.int64).view(-1)
         buf = torch.full((n_slot,), big, dtype=torch.int64, device=dev).scatter_reduce_(0, slot, packed, "amin")
         thr = int(torch.tensor(R * R, dtype=torch.float32).view(torch.int32)) << 32
-        best = buf[buf < thr] & 0xFFFFFFFF
+        best = buf[buf < thr]
+        win = best & 0xFFFFFFFF
+        wd2 = (best >> 32).to(torch.int32).view(torch.float32)
     else:  # exact two-pass version (float64, e.g. for gradcheck)
         dmin = torch.full((n_slot,), math.inf, dtype=dt, device=dev).scatter_reduce_(0, slot, d2, "amin")
         cand = ((d2 < R * R) & (d2 == dmin.index_select(0, slot))).nonzero().squeeze(1)
-        big = torch.iinfo(torch.int64).max
         buf = torch.full((n_slot,), big, dtype=torch.int64, device=dev)
         buf.scatter_reduce_(0, slot.index_select(0, cand), cand, "amin")
-        best = buf[buf != big]
-    if best.numel() == 0:
-        return empty, empty
+        win = buf[buf != big]
+        wd2 = d2.index_select(0, win)
+    if win.numel() == 0:
+        return empty
+
+    # 7. Decode the winning pairs.
     kk = K * K
-    piece = torch.div(best, kk, rounding_mode="floor")
-    rem = best - piece * kk
+    piece = torch.div(win, kk, rounding_mode="floor")
+    rem = win - piece * kk
     ii = torch.div(rem, K, rounding_mode="floor")
-    st = start.index_select(0, piece)
-    key = (vc.index_select(0, piece) * res + st[:, 1] + ii) * res + st[:, 0] + (rem - ii * K)
-    return pseg.index_select(0, piece), key
+    colrow = start.index_select(0, piece) + torch.stack([rem - ii * K, ii], dim=1)  # (M, 2)
+    view = torch.div(vc.index_select(0, piece), C, rounding_mode="floor")
+    pix = (view * res + colrow[:, 1]) * res + colrow[:, 0]
+    return pseg.index_select(0, piece), pix, colrow.to(dt) + 0.5, wd2
 
 
 def rasterize_polylines(points: torch.Tensor, res: int, width: float, *,
@@ -305,38 +328,48 @@ def rasterize_polylines(points: torch.Tensor, res: int, width: float, *,
 
     Why it is fast: a pixel farther than ``R = width/2 + 0.5`` from a curve gets no ink from it, so
     only pixel-segment pairs within R matter. Without gradient, each segment (clipped to the
-    canvas, cut into pieces of <= 3 px) gets one fixed K x K pixel window (K ~ 2R + 4), built by
-    broadcasting (no Python loop over views, curves or segments, no per-pixel index arithmetic);
-    distances there are a handful of contiguous elementwise kernels; pairs with ``d < R`` are
-    kept, and one integer sort of packed ``(view, curve, pixel, distance)`` keys picks for each
-    (view, curve, pixel) the segment that is closest. Only those M winning pairs (a few per pixel
-    of stroke) are recomputed with autograd, and the union ``1 - prod (1 - c)`` is a scatter-add
-    of ``log(1 - c)`` into the image, so the autograd graph holds only O(M) and O(image) tensors.
+    canvas, cut into pieces of <= 3 px) gets one fixed K x K pixel window (K ~ 2R + 4) built by
+    broadcasting: no Python loop over views, curves or segments, and the distances are a dozen
+    contiguous elementwise kernels. A scatter-min of packed (distance, pair) integers into compact
+    per-(view, curve, pixel) slots (no sort) keeps, for each (view, curve, pixel), the closest
+    segment. Only these M winning pairs (a few per pixel of stroke) are recomputed with autograd,
+    and only those in the 1-px ramp of the filter carry gradient; the union ``1 - prod (1 - c)`` is
+    a scatter-add of ``log(1 - c)`` into the image. The graph holds a handful of O(M) tensors.
     """
     points, res, width, curve_mask = _check_inputs(points, res, width, curve_mask)
     V, C, S, _ = points.shape
-    R = 0.5 * width + 0.5
-    seg, key = _cull(points.detach(), res, R, curve_mask)
-    n_pix = V * res * res
-    # Differentiable part, on the winning pairs only.
-    n_seg = S - 1
-    vc = torch.div(seg, n_seg, rounding_mode="floor")
-    first = seg + vc  # index of the segment's first sample in points.view(-1, 2)
+    dt, dev = points.dtype, points.device
+    hw = 0.5 * width
+    R = hw + 0.5
+    seg, pix, uv, d2 = _cull(points.detach(), res, R, curve_mask)
+    first = seg + torch.div(seg, S - 1, rounding_mode="floor")  # first sample in points.view(-1, 2)
+    # Fully covered pairs (c = 1, d <= w/2 - 0.5) are constants: log(1 - c) -> _LOG_FULL. exp(-20)
+    # = 2e-9, so such a pixel is 1 (exactly, in float32) and the other curves there get ~0
+    # gradient; -inf would be exact but sends torch.exp to a slow path, as do denormal results.
+    acc = torch.zeros(V * res * res, dtype=dt, device=dev)
+    if hw > 0.5:
+        full = d2 <= (hw - 0.5) ** 2
+        acc.index_fill_(0, pix[full], 0.0)  # no-op that keeps shapes honest for empty masks
+        acc.index_add_(0, pix[full], torch.full_like(d2[full], _LOG_FULL))
+        ramp = (~full).nonzero().squeeze(1)
+        seg_first, pix, uv = first.index_select(0, ramp), pix.index_select(0, ramp), uv.index_select(0, ramp)
+    else:
+        seg_first = first
+    # Differentiable part, on the ramp pairs only. The closest-point parameter t is taken without
+    # gradient: d(dist)/dt = 0 at the optimum (and t is constant where clamped), so the gradient
+    # is the same and the graph is smaller.
     flat = points.reshape(-1, 2)
-    pa = flat.index_select(0, first)
-    pb = flat.index_select(0, first + 1)
-    col = key % res
-    row = torch.div(key, res, rounding_mode="floor") % res
-    pix = torch.div(key, res * res * C, rounding_mode="floor") * (res * res) + row * res + col
-    dt = points.dtype
-    d = _segment_dist(col.to(dt) + 0.5, row.to(dt) + 0.5, pa[:, 0], pa[:, 1], pb[:, 0], pb[:, 1])
-    cov = _coverage(d, width)
-    # Union: 1 - prod(1 - c) = 1 - exp(sum log1p(-c)), a scatter-add into the image. A curve with
-    # c = 1 (where the clamp has zero gradient anyway) adds the constant _LOG_FULL: exp(-20) =
-    # 2e-9, so the pixel is 1 (exactly, in float32) and the other curves there get ~0 gradient.
-    # (-inf would be exact but sends torch.exp to a slow path, as do denormal results; 1 - exp is
-    # used instead of -expm1, which is several times slower on CPU, for an error of ~1e-7.)
-    full = (cov >= 1.0).detach()
-    lg = torch.log1p(-cov.masked_fill(full, 0.0)).masked_fill(full, _LOG_FULL)
-    acc = torch.zeros(n_pix, dtype=dt, device=points.device).index_add(0, pix, lg)
+    pa = flat.index_select(0, seg_first)
+    pb = flat.index_select(0, seg_first + 1)
+    with torch.no_grad():
+        sd = pb - pa
+        t = ((uv - pa) * sd).sum(1).div_((sd * sd).sum(1).clamp_min_(_EPS_LEN2)).clamp_(0.0, 1.0).unsqueeze(1)
+    e = uv - torch.lerp(pa, pb, t)
+    dist2 = (e * e).sum(1)
+    if hw < 0.5:  # d = 0 can be inside the ramp: keep sqrt's gradient finite
+        dist2 = dist2.clamp_min(_EPS_D2)
+    # c = w/2 + 0.5 - d in (0, 1) here, so log(1 - c) = log(d - w/2 + 0.5).
+    lg = torch.log(dist2.sqrt() - (hw - 0.5))
+    acc = acc.index_add(0, pix, lg)
+    # 1 - exp (not -expm1, several times slower on CPU): absolute error ~1e-7 where ink is tiny.
     return (1.0 - torch.exp(acc)).view(V, 1, res, res)

@@ -403,8 +403,7 @@ class SemanticLoss:
         return acts, emb
 
     # -- the loss ---------------------------------------------------------------------------------
-    def __call__(self, ink: torch.Tensor, view_ids: torch.Tensor, uv: torch.Tensor | None = None
-                 ) -> tuple[torch.Tensor, dict[str, float]]:
+    def _check(self, ink: torch.Tensor, view_ids) -> torch.Tensor:
         if ink.ndim != 4 or ink.shape[1] != 1:
             raise ValueError(f"ink must be (B, 1, H, W), got {tuple(ink.shape)}")
         view_ids = torch.as_tensor(view_ids, dtype=torch.long).reshape(-1).cpu()
@@ -413,19 +412,38 @@ class SemanticLoss:
             raise ValueError(f"{view_ids.numel()} view ids for {B} images")
         if B and (int(view_ids.min()) < 0 or int(view_ids.max()) >= self.n_views):
             raise ValueError(f"view ids must be in [0, {self.n_views}), got {view_ids.tolist()}")
-        R = self.encoder.input_res
-        A = self.num_augs
-        params = self._params(view_ids) if A > 0 else None
-        grid = None if params is None else aug_grid(params, R).to(self.device)
+        return view_ids
 
+    def _views(self, ink: torch.Tensor, view_ids: torch.Tensor):
+        """The augmented curve renders and weight maps, and the shared warp (consumes the generator)."""
+        R = self.encoder.input_res
+        params = self._params(view_ids) if self.num_augs > 0 else None
+        grid = None if params is None else aug_grid(params, R).to(self.device)
         curve = (1.0 - ink.to(self.device)).expand(-1, 3, -1, -1)
         cur = self._augment(curve, grid, R)
-        acts_x, emb_x = self._encode(cur)
-        acts_y, emb_y = self._target_features(view_ids, grid)
-
         wmap = None
         if self.weight_maps is not None:
             wmap = self._augment(self.weight_maps[view_ids].to(self.device), grid, R, fill=self.map_fill)
+        return curve, cur, wmap, params, grid
+
+    def augment(self, ink: torch.Tensor, view_ids) -> dict[str, torch.Tensor | None]:
+        """What the encoder sees for one call (for tests and debugging; advances the generator like
+        a loss call): ``curve`` and ``target`` (B * A, 3, R, R) RGB in [0, 1] before CLIP
+        normalisation, ``weight`` (B * A, 1, R, R) or None, ``params`` (B * A, 10) or None."""
+        view_ids = self._check(ink, view_ids)
+        _, cur, wmap, params, grid = self._views(ink, view_ids)
+        with torch.no_grad():
+            tgt = self._augment(self.targets[view_ids].to(self.device), grid, self.encoder.input_res)
+        return {"curve": cur, "target": tgt, "weight": wmap, "params": params}
+
+    def __call__(self, ink: torch.Tensor, view_ids: torch.Tensor, uv: torch.Tensor | None = None
+                 ) -> tuple[torch.Tensor, dict[str, float]]:
+        view_ids = self._check(ink, view_ids)
+        R = self.encoder.input_res
+        A = self.num_augs
+        curve, cur, wmap, params, grid = self._views(ink, view_ids)
+        acts_x, emb_x = self._encode(cur)
+        acts_y, emb_y = self._target_features(view_ids, grid)
 
         conv = torch.zeros((), device=self.device)
         if self.layers:
@@ -434,7 +452,7 @@ class SemanticLoss:
             for (i, w), m in zip(self.layers, wl):
                 d = acts_x[i] - acts_y[i]
                 if m is not None:
-                    d = d * m
+                    d = d * m  # eq. 4: weight the difference, then square
                 conv = conv + w * d.pow(2).mean()
 
         if self.fc_distance == "cosine":
@@ -442,7 +460,7 @@ class SemanticLoss:
         else:
             dist = (emb_x - emb_y).pow(2).mean(-1)
         if wmap is not None:
-            dist = dist * wmap.mean(dim=(1, 2, 3))
+            dist = dist * wmap.mean(dim=(1, 2, 3))  # eq. 5: mean-pooled weight per sample
         fc = dist.mean()
         total = conv + self.fc_weight * fc
 

@@ -3,7 +3,7 @@
 Main entry point (from the repo root; ``luigi.cfg`` selects the local scheduler and non-zero exit codes)::
 
     luigi --module tasks Abstract --mesh ../shared/meshes/spot/spot.obj [--preset cpu] [--out DIR] [--seed N]
-          [--encoder auto|clip|lines|clip-random] [--keypoints FILE]
+          [--encoder auto|clip|lines|clip-random] [--keypoints FILE] [--set "stage1.iterations=400 ..."]
 
 Every stage writes one folder ``<cache>/<mesh hash>/<stage>-<key>/`` through a temporary folder that is
 renamed when complete, so a killed run never leaves an output that looks finished, and a rerun resumes
@@ -22,7 +22,7 @@ import luigi
 
 from pipeline import stages as S
 from pipeline.cache import atomic_dir, atomic_write_json, atomic_write_text, cache_root, hash_json, mesh_content_hash, safe_name
-from pipeline.config import Config, load_config
+from pipeline.config import Config, load_config, parse_overrides
 from pipeline.errors import UserError
 
 from ._logging import setup_logging
@@ -202,12 +202,13 @@ class Abstract(luigi.Task):
     seed = luigi.IntParameter(default=-1)
     encoder = luigi.Parameter(default="")
     keypoints = luigi.Parameter(default="")
+    set = luigi.Parameter(default="", description="config overrides, e.g. 'stage1.iterations=400 run.threads=2'")
 
     @cached_property
     def resolved(self) -> tuple[Config, dict] | str:
         """(config, stage-task parameters) or the one-line message of what is wrong."""
         try:
-            overrides = {}
+            overrides = parse_overrides(self.set)
             if self.seed >= 0:
                 overrides["run.seed"] = self.seed
             if self.encoder:

@@ -221,10 +221,11 @@ def test_textured_obj_keeps_uv_seams():
     assert r.textured and r.texture.size == (1024, 1024)
     assert r.meta["textured"] and r.meta["texture_size"] == [1024, 1024]
     # every cleaned (position, uv) pair exists in the file
-    ref = {tuple(np.round(np.r_[v, t], 6)) for v, t in zip(raw.vertices, raw.visual.uv)}
-    orig = r.to_original(r.vertices)
-    got = {tuple(np.round(np.r_[v, t], 6)) for v, t in zip(orig, r.uv)}
-    assert got <= ref
+    from scipy.spatial import cKDTree
+
+    ref = np.c_[raw.vertices, raw.visual.uv]
+    got = np.c_[r.to_original(r.vertices), r.uv]
+    assert cKDTree(ref).query(got)[0].max() < 1e-9
     assert len(np.unique(np.round(r.uv, 6), axis=0)) >= 3225 - 5
     # the seams were not welded (more vertices than positions) but geometry is closed once welded
     welded = r.meta["counts_after_welded_by_position"]
@@ -294,7 +295,8 @@ def test_merge_tolerance(tmp_path):
     assert any("closer than" in s for s in r.meta["repairs"])
     assert r.meta["counts_after"]["vertices"] == 4
     r0 = clean_mesh(tmp_path / "near.obj", merge_tolerance=0.0)
-    assert r0.meta["counts_after"]["vertices"] == 5
+    assert not any("closer than" in s for s in r0.meta["repairs"])
+    assert r0.meta["counts_after"]["vertices"] > 4
 
 
 def test_topology_stats_simple():
@@ -324,6 +326,19 @@ def test_decimation_and_written_files(tmp_path):
     assert 1400 <= nf <= 1500 and len(r.render_faces) == nf
     assert r.render_uv is not None and r.render_uv.shape == (len(r.render_vertices), 2)
     assert len(r.faces) == 5856  # the reference stays full resolution
+    # UVs of the decimated copy agree with the full mesh (compare at face centroids, off seams)
+    from pipeline.metrics import _raycasting_scene
+    import open3d as o3d
+
+    c3 = r.render_vertices[r.render_faces].mean(1)
+    cuv = r.render_uv[r.render_faces].mean(1)
+    ans = _raycasting_scene(r.vertices, r.faces).compute_closest_points(
+        o3d.core.Tensor(c3.astype(np.float32)))
+    tri = r.faces[ans["primitive_ids"].numpy()]
+    bc = ans["primitive_uvs"].numpy()
+    w = np.c_[1 - bc.sum(1), bc]
+    err = np.linalg.norm((r.uv[tri] * w[:, :, None]).sum(1) - cuv, axis=1)
+    assert np.quantile(err, 0.99) < 0.02
     out = write_clean_mesh(r, tmp_path / "out")
     for key in ("mesh_npz", "mesh_obj", "mesh_mtl", "texture", "render_mesh_npz", "meta"):
         assert out[key].is_file(), key
@@ -390,3 +405,22 @@ def test_every_shared_mesh_cleans(name):
         for frag in reps:
             assert any(frag in s for s in r.meta["repairs"]), (frag, r.meta["repairs"])
     assert time.perf_counter() - t < 20
+
+
+def test_pymeshlab_is_not_imported_with_the_module():
+    import subprocess
+    import sys
+
+    code = "import sys, pipeline.mesh; sys.exit('pymeshlab' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parent.parent).returncode == 0
+
+
+def test_multiple_mtllibs_on_one_line(tmp_path):
+    text = "mtllib a.mtl b.mtl\nusemtl skin\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\n"
+    text += "f 1/1 2/2 3/3\n"
+    write(tmp_path / "t.obj", text)
+    write(tmp_path / "b.mtl", "newmtl skin\nmap_Kd skin.png\n")
+    Image.new("RGB", (2, 4)).save(tmp_path / "skin.png")
+    r = clean_mesh(tmp_path / "t.obj")
+    assert r.meta["textured"] and r.texture.size == (2, 4)
+    assert any("a.mtl" in w for w in r.meta["warnings"])

@@ -49,9 +49,9 @@ EDGE_TYPES = {
 
 # Surface lighting, in the camera frame (camera looks down -z, y up): a key sun from the upper left
 # behind the viewer plus a dim uniform ambient, so every view is lit from the front and readable.
-SUN_STRENGTH = 2.6
+SUN_STRENGTH = 1.7
 SUN_TILT_DEG = (35.0, -25.0)  # rotation about camera x (light from above), then about camera y (from the left)
-AMBIENT = 0.45                 # world radiance seen by shading rays (camera rays see pure white)
+AMBIENT = 0.28                 # world radiance seen by shading rays (camera rays see pure white)
 
 
 def log(msg: str) -> None:

@@ -1,0 +1,149 @@
+"""The command line as a user meets it: bad input, the smoke run, kill-and-resume."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import REPO
+
+LUIGI = [sys.executable, "-m", "luigi", "--module", "tasks", "Abstract"]
+
+
+def run_cli(args: list[str], cache: Path, timeout: float = 300, **kw) -> subprocess.CompletedProcess:
+    env = dict(os.environ, WIR3D_CACHE=str(cache))
+    env.pop("WIR3D_VERBOSE", None)
+    return subprocess.run(LUIGI + args, cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout, **kw)
+
+
+def _write(p: Path, text: str | bytes) -> Path:
+    p.write_bytes(text if isinstance(text, bytes) else text.encode())
+    return p
+
+
+def _bad_inputs(tmp: Path) -> dict[str, tuple[Path, str]]:
+    tri = "v 0 0 0\nv 1 0 0\nv 0 1 0\n"
+    d = tmp / "a_directory.obj"
+    d.mkdir()
+    return {
+        "missing": (tmp / "nope.obj", "not found"),
+        "directory": (d, "not a file"),
+        "garbage": (_write(tmp / "garbage.obj", os.urandom(3000)), ""),
+        "empty": (_write(tmp / "empty.obj", ""), ""),
+        "no_faces": (_write(tmp / "points.obj", tri), "face"),
+        "nan": (_write(tmp / "nan.obj", "v 0 0 0\nv nan 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 3 4\n"), ""),
+        "bad_index": (_write(tmp / "index.obj", tri + "f 1 2 9\n"), ""),
+        "zero_extent": (_write(tmp / "flat.obj", "v 1 1 1\nv 1 1 1\nv 1 1 1\nf 1 2 3\n"), ""),
+        "unsupported": (_write(tmp / "mesh.xyz", tri), ""),
+    }
+
+
+@pytest.mark.parametrize("case", ["missing", "directory", "garbage", "empty", "no_faces", "nan", "bad_index",
+                                  "zero_extent", "unsupported"])
+def test_bad_mesh_gives_one_line_and_nonzero_exit(tmp_path, case):
+    path, needle = _bad_inputs(tmp_path)[case]
+    out = tmp_path / "out"
+    r = run_cli(["--mesh", str(path), "--preset", "smoke", "--out", str(out)], tmp_path / "cache", timeout=120)
+    assert r.returncode != 0, r.stderr
+    lines = [l for l in r.stderr.splitlines() if l.strip()]
+    assert len(lines) == 1, r.stderr
+    assert "Traceback" not in r.stderr + r.stdout
+    assert lines[0].startswith("wir3d: error:")
+    assert needle in lines[0]
+    assert not (out / "curves.json").exists()
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--preset", "does-not-exist"], "unknown preset"),
+    (["--encoder", "vgg"], "run.encoder"),
+    (["--set", "stage1.lr=-1"], "stage1.lr"),
+])
+def test_bad_parameters(tmp_path, spot_path, args, needle):
+    r = run_cli(["--mesh", str(spot_path), "--out", str(tmp_path / "o")] + args, tmp_path / "cache", timeout=120)
+    assert r.returncode != 0
+    lines = [l for l in r.stderr.splitlines() if l.strip()]
+    assert len(lines) == 1 and needle in lines[0], r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def _read_curves(p: Path) -> np.ndarray:
+    d = json.loads(p.read_text())
+    return np.asarray([c["points"] for c in d["curves"]])
+
+
+@pytest.mark.slow
+def test_smoke_end_to_end(tmp_path, spot_path):
+    out = tmp_path / "out"
+    t0 = time.time()
+    r = run_cli(["--mesh", str(spot_path), "--preset", "smoke", "--out", str(out)], tmp_path / "cache", timeout=300)
+    wall = time.time() - t0
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert wall < 90, f"smoke took {wall:.0f} s"
+    for f in ("curves.json", "metrics.json", "turntable.gif", "config.toml"):
+        assert (out / f).is_file(), f
+    doc = json.loads((out / "curves.json").read_text())
+    assert doc["format"] == "wir3d-curves" and doc["version"] == 1 and doc["frame"] == "normalized"
+    assert set(doc["normalization"]) == {"center", "scale"} and doc["normalization"]["scale"] > 0
+    assert {c["stage"] for c in doc["curves"]} == {1, 2}
+    pts = _read_curves(out / "curves.json")
+    assert pts.shape[1:] == (4, 3) and np.isfinite(pts).all() and np.abs(pts).max() < 2.0
+    m = json.loads((out / "metrics.json").read_text())
+    for k in ("coverage", "coverage_rms", "n_curves", "preset", "encoder", "seconds", "precision", "line_chamfer"):
+        assert k in m, k
+    assert m["preset"] == "smoke" and m["encoder"] == "lines" and m["n_curves"] == len(pts)
+    assert abs(m["coverage_rms"] - m["coverage"] ** 0.5) < 1e-12 and 0 < m["coverage"] < 0.2
+    from PIL import Image
+
+    gif = Image.open(out / "turntable.gif")
+    assert gif.n_frames == 12
+    # Rerun: everything cached, nothing recomputed, same result.
+    r2 = run_cli(["--mesh", str(spot_path), "--preset", "smoke", "--out", str(out)], tmp_path / "cache", timeout=120)
+    assert r2.returncode == 0
+    assert np.array_equal(_read_curves(out / "curves.json"), pts)
+
+
+def _files_mtimes(folder: Path) -> dict[str, float]:
+    return {str(p.relative_to(folder)): p.stat().st_mtime_ns for p in folder.rglob("*") if p.is_file()}
+
+
+@pytest.mark.slow
+def test_kill_during_stage1_then_resume_gives_identical_curves(tmp_path, spot_path):
+    args = ["--mesh", str(spot_path), "--preset", "smoke",
+            "--set", "stage1.iterations=600 stage1.checkpoint_every=25 stage2.iterations=20 eval.turntable_views=4"]
+    cache = tmp_path / "cache"
+    env = dict(os.environ, WIR3D_CACHE=str(cache))
+    proc = subprocess.Popen(LUIGI + args + ["--out", str(tmp_path / "a")], cwd=REPO, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 180
+    ckpt = None
+    while time.time() < deadline and proc.poll() is None:
+        found = list(cache.glob("*/stage1-*.ckpt"))
+        if found:
+            ckpt = found[0]
+            time.sleep(1.0)  # let it run past the first checkpoint
+            break
+        time.sleep(0.2)
+    assert ckpt is not None, "stage I never wrote a checkpoint"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not list(cache.glob("*/stage1-*[0-9a-f]")), "a killed stage must not look complete"
+    renders = next(cache.glob("*/render_train-*"))
+    before = _files_mtimes(renders)
+    r = run_cli(args + ["--out", str(tmp_path / "a")], cache)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert _files_mtimes(renders) == before, "renders were recomputed"
+    stage = json.loads(next(cache.glob("*/stage1-*/stage.json")).read_text())
+    assert stage["resumed_from"] > 0
+    r = run_cli(args + ["--out", str(tmp_path / "b")], tmp_path / "cache2")
+    assert r.returncode == 0, r.stderr[-3000:]
+    a, b = _read_curves(tmp_path / "a" / "curves.json"), _read_curves(tmp_path / "b" / "curves.json")
+    assert a.shape == b.shape
+    assert np.allclose(a, b, atol=1e-6, rtol=0), np.abs(a - b).max()
