@@ -25,6 +25,7 @@ given to Blender in the same world frame), so both sides agree by construction; 
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Sequence
@@ -176,8 +177,14 @@ def novel_views(radius: float = 2.2, fov_deg: float = 60.0, res: int = 512) -> l
     return [make_camera(e, 15.0 + 30.0 * k, radius, fov_deg, res) for e in (5.0, 20.0) for k in range(12)]
 
 
+@functools.lru_cache(maxsize=4096)
+def _w2c_cached(cam: Camera) -> np.ndarray:
+    return cam.world_to_cam()
+
+
 def _w2c_tensor(cameras: Sequence[Camera], dtype: torch.dtype, device: torch.device | str) -> torch.Tensor:
-    return torch.tensor(np.stack([c.world_to_cam() for c in cameras]), dtype=dtype, device=device)
+    # Cameras are frozen (hashable): their matrices are computed once, not at every iteration.
+    return torch.from_numpy(np.stack([_w2c_cached(c) for c in cameras])).to(dtype=dtype, device=device)
 
 
 def project_points(points: torch.Tensor, w2c: torch.Tensor, focal: float, res: int | float

@@ -63,6 +63,7 @@ __all__ = [
     "find_checkpoint",
     "random_state_dict",
     "load_clip_encoder",
+    "require_clip_weights",
     "random_clip_encoder",
     "resolve_encoder",
     "build_lpips",
@@ -199,7 +200,7 @@ def _calibration_images(n: int, res: int, generator: torch.Generator) -> torch.T
     return (rgb - mean) / std
 
 
-def _calibrate_batchnorm(visual: nn.Module, res: int, seed: int, n: int = 2) -> None:
+def _calibrate_batchnorm(visual: nn.Module, res: int, seed: int, n: int = 1) -> None:
     """Data-dependent init of a random ModifiedResNet: residual-branch gates (bn3) set to 1 and every
     BatchNorm's running statistics set from one batch of synthetic line images, so activations are
     well scaled instead of vanishing (CLIP's own init zero-gates the residual branches). Same
@@ -297,6 +298,7 @@ class ClipEncoder(nn.Module):
         if res != native:
             self._set_resolution(visual, native, res)
         self.input_res = res
+        self.channels_last = False
         self.embed_dim = int(visual.output_dim)
         if self.is_vit:
             self.layer_names = [f"resblock{i}" for i in range(len(visual.transformer.resblocks))]
@@ -335,6 +337,17 @@ class ClipEncoder(nn.Module):
             ap.positional_embedding = nn.Parameter(pe)
         visual.input_resolution = res
 
+    def use_channels_last(self, enabled: bool = True) -> "ClipEncoder":
+        """Channels-last weights and inputs for the ResNet convolutions (a speed option; see
+        benchmarks/losses.py for whether it pays on a given machine). No effect on the values
+        beyond float rounding."""
+        self.channels_last = bool(enabled) and not self.is_vit
+        fmt = torch.channels_last if self.channels_last else torch.contiguous_format
+        for m in self.visual.modules():
+            if isinstance(m, nn.Conv2d):
+                m.weight.data = m.weight.data.contiguous(memory_format=fmt)
+        return self
+
     def train(self, mode: bool = True) -> "ClipEncoder":  # always eval: BN statistics stay frozen
         return super().train(False)
 
@@ -356,6 +369,8 @@ class ClipEncoder(nn.Module):
         if x.ndim != 4 or x.shape[1] != 3 or tuple(x.shape[-2:]) != (R, R):
             raise ValueError(f"{self.name} expects (B, 3, {R}, {R}) input, got {tuple(x.shape)}")
         x = x.to(self.dtype)
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
         acts, emb = self._vit(x) if self.is_vit else self._resnet(x)
         return [a.float() for a in acts], emb.float()
 
@@ -406,6 +421,27 @@ def _check_architecture(model: nn.Module, model_name: str, path: Path) -> None:
                         f"width {got[2]}; expected {res}, {layers}, {width})")
 
 
+def _missing_clip_message(model_name: str, weights_dir) -> str:
+    url, fname, target = _clip_url(model_name), checkpoint_filename(model_name), _weights_dir(weights_dir)
+    dirs = " or ".join(str(d) for d in _search_dirs(weights_dir, Path(_CLIP_DEFAULT_CACHE).expanduser()))
+    return (f"CLIP weights for {model_name} not found: no file {fname} in {dirs}; download {url} "
+            f"on a machine with network and copy it into {target} (or point config "
+            f"run.weights_dir / ${ENV_WEIGHTS} to its folder), or use encoder 'lines' or 'auto'")
+
+
+def require_clip_weights(model_name: str, *, weights_dir: str | os.PathLike | None = None,
+                         download: bool | None = None) -> Path | None:
+    """Cheap up-front check (nothing is loaded): the checkpoint path if present, None if it is
+    absent but would be downloaded; raises the same one-line :class:`UserError` as
+    :func:`load_clip_encoder` when it is absent and no download is possible."""
+    path = find_checkpoint(model_name, weights_dir)
+    if path is not None:
+        return path
+    if _downloads_allowed(download, _clip_url(model_name)):
+        return None
+    raise UserError(_missing_clip_message(model_name, weights_dir))
+
+
 def load_clip_encoder(model_name: str, *, weights_dir: str | os.PathLike | None = None,
                       device: str | torch.device = "cpu", half: bool = False, res: int | None = None,
                       download: bool | None = None) -> ClipEncoder:
@@ -416,27 +452,18 @@ def load_clip_encoder(model_name: str, *, weights_dir: str | os.PathLike | None 
     Raises :class:`UserError` (one line naming the file) when it is absent offline or unreadable.
     """
     clip = _import_clip()
-    url = _clip_url(model_name)
     fname = checkpoint_filename(model_name)
-    path = find_checkpoint(model_name, weights_dir)
+    path = require_clip_weights(model_name, weights_dir=weights_dir, download=download)
     target = _weights_dir(weights_dir)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             if path is not None:
                 model, _ = clip.load(str(path), device="cpu", jit=False)
-            elif _downloads_allowed(download, url):
+            else:
                 target.mkdir(parents=True, exist_ok=True)
                 model, _ = clip.load(model_name, device="cpu", jit=False, download_root=str(target))
                 path = target / fname
-            else:
-                dirs = " or ".join(str(d) for d in _search_dirs(weights_dir, Path(_CLIP_DEFAULT_CACHE).expanduser()))
-                raise UserError(
-                    f"CLIP weights for {model_name} not found: no file {fname} in {dirs}; download {url} "
-                    f"on a machine with network and copy it into {target} (or point config "
-                    f"run.weights_dir / ${ENV_WEIGHTS} to its folder), or use encoder 'lines' or 'auto'")
-    except UserError:
-        raise
     except Exception as e:  # unreadable file, failed download, checksum mismatch
         where = path if path is not None else target / fname
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
@@ -521,27 +548,27 @@ def build_lpips(mode: str, *, weights_dir: str | os.PathLike | None = None,
     """
     if mode not in LPIPS_MODES:
         raise UserError(f"unknown LPIPS mode '{mode}' (choose one of {', '.join(LPIPS_MODES)})")
+    net = mode.split("-")[0]
+    random_init = mode.endswith("-random")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         import lpips
         from torchvision import models as tvm
-        net = mode.split("-")[0]
-        random_init = mode.endswith("-random")
-        model = lpips.LPIPS(net=net, pnet_rand=True, verbose=False)
-        if not random_init:
+        ref = None
+        if not random_init:  # find / fetch the backbone before building anything
             url = _backbone_url(net)
             fname = os.path.basename(urllib.parse.urlparse(url).path)
             hub = Path(torch.hub.get_dir()) / "checkpoints"
             dirs = _search_dirs(weights_dir, hub)
             path = next((d / fname for d in dirs if (d / fname).is_file()), None)
+            if path is None and not _downloads_allowed(download, url):
+                raise UserError(
+                    f"LPIPS-{net} backbone weights not found: no file {fname} in "
+                    f"{' or '.join(str(d) for d in dirs)}; download {url} on a machine with network "
+                    f"and copy it into {dirs[0]} (or point config run.weights_dir / ${ENV_WEIGHTS} "
+                    f"to its folder)")
             try:
                 if path is None:
-                    if not _downloads_allowed(download, url):
-                        raise UserError(
-                            f"LPIPS-{net} backbone weights not found: no file {fname} in "
-                            f"{' or '.join(str(d) for d in dirs)}; download {url} on a machine with network "
-                            f"and copy it into {dirs[0]} (or point config run.weights_dir / ${ENV_WEIGHTS} "
-                            f"to its folder)")
                     target = _user_dir(weights_dir) or hub
                     target.mkdir(parents=True, exist_ok=True)
                     sd = torch.hub.load_state_dict_from_url(url, model_dir=str(target), map_location="cpu",
@@ -550,12 +577,13 @@ def build_lpips(mode: str, *, weights_dir: str | os.PathLike | None = None,
                     sd = torch.load(path, map_location="cpu", weights_only=True)
                 ref = tvm.vgg16(weights=None) if net == "vgg" else tvm.alexnet(weights=None)
                 ref.load_state_dict(sd)
-            except UserError:
-                raise
             except Exception as e:
                 msg = str(e).splitlines()[0] if str(e) else type(e).__name__
                 raise UserError(f"could not load the LPIPS-{net} backbone {path or fname}: "
                                 f"{type(e).__name__}: {msg}") from None
+        # Random trunk first (no download); the linear heads are the ones shipped with lpips.
+        model = lpips.LPIPS(net=net, pnet_rand=True, verbose=False)
+        if ref is not None:
             # lpips' slices keep torchvision's feature indices as module names.
             for sl in (getattr(model.net, f"slice{i}") for i in range(1, model.net.N_slices + 1)):
                 for idx, mod in sl.named_children():

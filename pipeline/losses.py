@@ -28,15 +28,18 @@ class ImageLoss(Protocol):
                  uv: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, float]]: ...
 
 
-_BINOMIAL5 = torch.tensor([1.0, 4.0, 6.0, 4.0, 1.0]) / 16.0
-
-
 def _blur(x: torch.Tensor) -> torch.Tensor:
-    k = _BINOMIAL5.to(x)
-    C = x.shape[1]
-    x = F.pad(x, (2, 2, 2, 2))  # zero padding: outside the image is white paper (no ink)
-    x = F.conv2d(x, k.view(1, 1, 1, 5).expand(C, 1, 1, 5), groups=C)
-    return F.conv2d(x, k.view(1, 1, 5, 1).expand(C, 1, 5, 1), groups=C)
+    """Separable 5-tap binomial blur [1 4 6 4 1] / 16 with zero padding (outside = white paper).
+
+    Written as shifted adds instead of conv2d: for one channel this is several times faster on the CPU,
+    forward and backward.
+    """
+    H, W = x.shape[-2:]
+    p = F.pad(x, (2, 2, 0, 0))
+    x = (p[..., 0:W] + p[..., 4 : W + 4] + 4.0 * (p[..., 1 : W + 1] + p[..., 3 : W + 3]) + 6.0 * p[..., 2 : W + 2]) / 16.0
+    p = F.pad(x, (0, 0, 2, 2))
+    return (p[..., 0:H, :] + p[..., 4 : H + 4, :] + 4.0 * (p[..., 1 : H + 1, :] + p[..., 3 : H + 3, :])
+            + 6.0 * p[..., 2 : H + 2, :]) / 16.0
 
 
 def gaussian_pyramid(x: torch.Tensor, levels: int) -> list[torch.Tensor]:
@@ -133,7 +136,11 @@ class LineLoss:
                 if n == 0:
                     continue
                 q = self.tpts[v, :n]
-                d2 = torch.cdist(q, uv[b]).pow(2).min(dim=1).values
+                # Nearest curve sample found without autograd (fast matmul cdist); the distance is then
+                # recomputed for the chosen pairs only, so the backward is O(K) and finite at d = 0.
+                with torch.no_grad():
+                    nn_idx = torch.cdist(q, uv[b].detach()).argmin(dim=1)
+                d2 = (q - uv[b][nn_idx]).pow(2).sum(-1)
                 t2c = t2c + d2.mean() / self.res ** 2
                 grid = (uv[b] / self.res * 2.0 - 1.0).view(1, 1, -1, 2)
                 dt = F.grid_sample(self.dt[v : v + 1], grid, mode="bilinear", padding_mode="border",

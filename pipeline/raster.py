@@ -21,8 +21,10 @@ filter), which is what the fast path exploits.
 from __future__ import annotations
 
 import math
+import sys
 
 import torch
+from torch.autograd.function import once_differentiable
 from torch.utils.checkpoint import checkpoint
 
 __all__ = [
@@ -37,6 +39,7 @@ __all__ = [
 _PIECE_PX = 3.0
 _EPS_LEN2 = 1e-12  # zero-length segments: t = 0 / eps = 0, i.e. the distance to the point
 _EPS_D2 = 1e-12  # sqrt(max(d2, eps)) keeps the gradient finite at d = 0
+_LITTLE_ENDIAN = sys.byteorder == "little"
 _LOG_FULL = -20.0  # log(1 - c) stand-in for a fully covered pixel (see rasterize_polylines)
 
 
@@ -169,6 +172,11 @@ def rasterize_polylines_dense(points: torch.Tensor, res: int, width: float, *,
 # --------------------------------------------------------------------------------------------------
 # Fast path.
 # --------------------------------------------------------------------------------------------------
+def _f32_bits(x: float) -> int:
+    """IEEE-754 bits of float32(x) as an int (for x >= 0 they order like the floats)."""
+    return int(torch.tensor(x, dtype=torch.float32).view(torch.int32))
+
+
 def _clip_params(a: torch.Tensor, d: torch.Tensor, lo: float, hi: float) -> tuple[torch.Tensor, torch.Tensor]:
     """Liang-Barsky: parameters ``[t0, t1]`` of the part of segments ``a + t d`` (N, 2), t in
     [0, 1], inside the box ``[lo, hi]^2``; ``t0 > t1`` where the segment misses the box."""
@@ -183,8 +191,8 @@ def _clip_params(a: torch.Tensor, d: torch.Tensor, lo: float, hi: float) -> tupl
 
 
 @torch.no_grad()
-def _cull(pts: torch.Tensor, res: int, R: float, curve_mask: torch.Tensor | None
-          ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+def _cull(pts: torch.Tensor, res: int, R: float, r_full: float, curve_mask: torch.Tensor | None
+          ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
     """Find, without gradient, the (segment, pixel) pairs that decide the image.
 
     For every (view, curve, pixel) with ``d_c(p) < R``: the segment of the curve closest to the
@@ -194,12 +202,15 @@ def _cull(pts: torch.Tensor, res: int, R: float, curve_mask: torch.Tensor | None
         pts: (V, C, S, 2) detached points, S >= 2.
         res: image side.
         R: support radius of the coverage, ``width / 2 + 0.5`` px.
+        r_full: radius of full coverage, ``width / 2 - 0.5`` px (none if <= 0).
         curve_mask: optional (C,) bool.
 
     Returns:
-        ``(seg, pix, uv, d2)`` for the M winning pairs: seg (M,) int64 flat index into the
-        (V, C, S-1) segments, pix (M,) int64 flat index into the (V, res, res) image, uv (M, 2)
-        pixel centre (float, dtype of ``pts``), d2 (M,) squared distance.
+        ``(first, pix, uv, n_ramp)`` for the M winning pairs, the n_ramp pairs with
+        ``r_full < d < R`` (coverage in the ramp) first, then those with ``d <= r_full``:
+        first (M,) int64 index of the segment's first sample in ``pts.view(-1, 2)``, pix (M,)
+        int64 flat index into the (V, res, res) image, uv (n_ramp, 2) pixel centres (dtype of
+        ``pts``) of the ramp pairs.
     """
     V, C, S, _ = pts.shape
     dev, dt = pts.device, pts.dtype
@@ -207,7 +218,7 @@ def _cull(pts: torch.Tensor, res: int, R: float, curve_mask: torch.Tensor | None
     a = pts[:, :, :-1].reshape(-1, 2)
     d = (pts[:, :, 1:] - pts[:, :, :-1]).reshape(-1, 2)
     empty_i = torch.zeros(0, dtype=torch.int64, device=dev)
-    empty = (empty_i, empty_i, torch.zeros(0, 2, dtype=dt, device=dev), torch.zeros(0, dtype=dt, device=dev))
+    empty = (empty_i, empty_i, torch.zeros(0, 2, dtype=dt, device=dev), 0)
 
     # 1. Segments: drop masked ones, clip the rest to the canvas grown by R + 1 (float64, so that
     #    far-away projected points cost no precision): within R of a pixel they lie there.
@@ -245,69 +256,98 @@ def _cull(pts: torch.Tensor, res: int, R: float, curve_mask: torch.Tensor | None
     start = lo_px.clamp_(0, res - K)  # (Np, 2): first (col, row)
     Np = pseg.numel()
     off = torch.arange(K, device=dev)
-    offf = off.to(dt)
 
-    # 4. Squared distances (no grad) to the piece's *original* segment on the (Np, K, K) grid:
-    #    (Np, 1, K) columns x (Np, K, 1) rows, so every big op is one contiguous broadcast kernel.
+    # 4. Squared distances (no grad) from the window pixels to the piece's *original* segment.
+    #    Layout (row ii, col jj, piece): every big op is a broadcast of (K, 1, Np) and (1, K, Np)
+    #    operands whose innermost, vectorised loop runs over the Np pieces (not over K ~ 7).
     sa = a.index_select(0, pseg)
     sd = d.index_select(0, pseg)
-    ap = start.to(dt) + 0.5 - sa  # (Np, 2): window corner pixel centre minus segment start
-    apx = ap[:, 0:1].unsqueeze(1) + offf.view(1, 1, K)  # (Np, 1, K)
-    apy = ap[:, 1:2].unsqueeze(2) + offf.view(1, K, 1)  # (Np, K, 1)
-    dx, dy = sd[:, 0].view(-1, 1, 1), sd[:, 1].view(-1, 1, 1)
-    inv_len2 = 1.0 / (dx * dx + dy * dy).clamp_min_(_EPS_LEN2)
-    t = (apx * (dx * inv_len2) + apy * (dy * inv_len2)).clamp_(0.0, 1.0)
-    ex = apx - t * dx
-    ey = apy - t * dy
-    d2 = (ex * ex).add_(ey * ey).view(-1)  # (Np*K*K,)
+    u = sd / (sd * sd).sum(1, keepdim=True).clamp_min_(_EPS_LEN2)  # (Np, 2): d / |d|^2
+    ap = (start.to(dt) + 0.5 - sa).t()  # (2, Np): window corner pixel centre minus segment start
+    offf = off.to(dt).view(K, 1)
+    apx = (ap[0] + offf).unsqueeze(0)  # (1, K, Np), by column jj
+    apy = (ap[1] + offf).unsqueeze(1)  # (K, 1, Np), by row ii
+    t = (apy * u[:, 1]).add(apx * u[:, 0]).clamp_(0.0, 1.0)  # (K, K, Np) closest-point parameter
+    ex = apx - t * sd[:, 0]
+    ey = apy - t * sd[:, 1]
+    d2 = ex.mul_(ex).add_(ey.mul_(ey)).view(-1)
 
     # 5. Slots for (view, curve, pixel) without sorting: each (view * C + curve, row) gets the
-    #    column span of the windows touching it (a scatter over Np*K window rows, not pixels);
+    #    column span of the windows touching it (a scatter over K x Np window rows, not pixels);
     #    spans laid end to end number the slots, about one per distinct pixel near the curve.
+    #    Rows are numbered within each curve's own row range, so the tables stay small.
     vc = torch.div(pseg, n_seg, rounding_mode="floor")
-    rows = ((vc * res + start[:, 1]).view(-1, 1) + off.view(1, K)).view(-1)  # (Np*K,)
-    c0 = start[:, 0].view(-1, 1).expand(Np, K).reshape(-1)
-    n_rows = V * C * res
-    rmin = torch.full((n_rows,), res, dtype=torch.int64, device=dev).scatter_reduce_(0, rows, c0, "amin")
-    rmax = torch.full((n_rows,), -1, dtype=torch.int64, device=dev).scatter_reduce_(0, rows, c0, "amax")
+    y0 = start[:, 1]
+    n_vc = V * C
+    vc_lo = torch.full((n_vc,), res, dtype=torch.int64, device=dev).scatter_reduce_(0, vc, y0, "amin")
+    vc_hi = torch.full((n_vc,), -1, dtype=torch.int64, device=dev).scatter_reduce_(0, vc, y0, "amax")
+    n_r = (vc_hi - vc_lo).add_(K).clamp_min_(0)
+    vc_row0 = torch.cumsum(n_r, 0).sub_(n_r).sub_(vc_lo)  # row id of (vc, y) = vc_row0[vc] + y
+    n_rows = int(n_r.sum())
+    rows = (vc_row0.index_select(0, vc) + y0) + off.view(K, 1)  # (K, Np)
+    c0 = start[:, 0].expand(K, Np)
+    rmin = torch.full((n_rows,), res, dtype=torch.int64, device=dev).scatter_reduce_(0, rows.reshape(-1), c0.reshape(-1), "amin")
+    rmax = torch.full((n_rows,), -1, dtype=torch.int64, device=dev).scatter_reduce_(0, rows.reshape(-1), c0.reshape(-1), "amax")
     span = (rmax - rmin).add_(K).clamp_min_(0)
     n_slot = int(span.sum())
     rowbase = torch.cumsum(span, 0).sub_(span).sub_(rmin)  # slot of (row r, column x) = rowbase[r] + x
-    slot = ((rowbase.index_select(0, rows) + c0).view(Np, K, 1) + off.view(1, 1, K)).view(-1)
+    rb = rowbase.index_select(0, rows.view(-1)).view(K, Np) + c0
+    slot = (rb.unsqueeze(1) + off.view(1, K, 1)).view(-1)  # (K * K * Np,)
 
-    # 6. Closest segment per slot, among pairs with d < R.
+    # 6. Closest segment per slot, among pairs with d < R. A pair is coded in 32 bits as
+    #    (ii * K + jj) << pb | piece.
+    pb = max(1, (Np - 1).bit_length())
+    if ((K * K) << pb) >= (1 << 31):  # pragma: no cover - millions of pieces
+        raise ValueError("too many segments for one rasterizer call; split the views")
+    code = ((torch.arange(K * K, dtype=torch.int32, device=dev) << pb).view(K, K, 1)
+            + torch.arange(Np, dtype=torch.int32, device=dev)).view(-1)
     big = torch.iinfo(torch.int64).max
     if dt == torch.float32:
-        # One scatter-min over int64 words (high: IEEE bits of d2 >= 0, which order like the float;
-        # low: pair index, the tie-break), assembled by viewing an int32 (N, 2) stack as int64.
-        pair = torch.arange(Np * K * K, dtype=torch.int32, device=dev)
-        packed = torch.stack([pair, d2.view(torch.int32)], dim=1).view(torch.int64).view(-1)
-        if not torch.tensor([1], dtype=torch.int32).view(torch.int16)[0] == 1:  # pragma: no cover
-            packed = torch.stack([d2.view(torch.int32), pair], dim=1).view(torch.int64).view(-1)
+        # One scatter-min over int64 words (high: IEEE bits of d2, which order like the float for
+        # d2 >= 0; low: the pair code, the tie-break), made by viewing an (N, 2) int32 stack.
+        words = [code, d2.view(torch.int32)] if _LITTLE_ENDIAN else [d2.view(torch.int32), code]
+        packed = torch.stack(words, dim=1).view(torch.int64).view(-1)
         buf = torch.full((n_slot,), big, dtype=torch.int64, device=dev).scatter_reduce_(0, slot, packed, "amin")
-        thr = int(torch.tensor(R * R, dtype=torch.float32).view(torch.int32)) << 32
-        best = buf[buf < thr]
-        win = best & 0xFFFFFFFF
-        wd2 = (best >> 32).to(torch.int32).view(torch.float32)
+        # Classify the slots by thresholds on the packed words.
+        thr = _f32_bits(R * R) << 32
+        ramp_m = buf < thr
+        if r_full > 0:
+            full_m = buf < ((_f32_bits(r_full * r_full) + 1) << 32)
+            ramp_m &= ~full_m
+        else:
+            full_m = torch.zeros_like(ramp_m)
+        # Branch-free compaction (nonzero is slow on CPU): ramp slots first, then full ones, at
+        # positions 1.. of the output; position 0 collects everything else.
+        pos_r = torch.cumsum(ramp_m, 0)
+        pos_f = torch.cumsum(full_m, 0)
+        n_ramp, n_full = int(pos_r[-1]), int(pos_f[-1])
+        dest = pos_r.mul_(ramp_m).add_(pos_f.add_(n_ramp).mul_(full_m))
+        best = torch.empty(n_ramp + n_full + 1, dtype=torch.int64, device=dev).scatter_(0, dest, buf)[1:]
+        win = (best & 0xFFFFFFFF).to(torch.int32)
     else:  # exact two-pass version (float64, e.g. for gradcheck)
         dmin = torch.full((n_slot,), math.inf, dtype=dt, device=dev).scatter_reduce_(0, slot, d2, "amin")
         cand = ((d2 < R * R) & (d2 == dmin.index_select(0, slot))).nonzero().squeeze(1)
         buf = torch.full((n_slot,), big, dtype=torch.int64, device=dev)
         buf.scatter_reduce_(0, slot.index_select(0, cand), cand, "amin")
-        win = buf[buf != big]
-        wd2 = d2.index_select(0, win)
+        best = buf[buf != big]
+        full = d2.index_select(0, best) <= (r_full * r_full if r_full > 0 else -1.0)
+        n_ramp = int((~full).sum())
+        win = code.index_select(0, torch.cat([best[~full], best[full]]))
     if win.numel() == 0:
         return empty
 
-    # 7. Decode the winning pairs.
-    kk = K * K
-    piece = torch.div(win, kk, rounding_mode="floor")
-    rem = win - piece * kk
-    ii = torch.div(rem, K, rounding_mode="floor")
-    colrow = start.index_select(0, piece) + torch.stack([rem - ii * K, ii], dim=1)  # (M, 2)
-    view = torch.div(vc.index_select(0, piece), C, rounding_mode="floor")
-    pix = (view * res + colrow[:, 1]) * res + colrow[:, 0]
-    return pseg.index_select(0, piece), pix, colrow.to(dt) + 0.5, wd2
+    # 7. Decode the winning pairs with masks, shifts and K*K-entry tables (no integer division).
+    piece = (win & ((1 << pb) - 1)).long()
+    q = (win >> pb).long()
+    view0 = torch.div(vc, C, rounding_mode="floor") * (res * res)
+    pix_base = view0.add_(start[:, 1] * res).add_(start[:, 0])  # (Np,) image index of the corner
+    tab_pix = (off.view(K, 1) * res + off.view(1, K)).view(-1)  # (K*K,) offset ii * res + jj
+    pix = pix_base.index_select(0, piece).add_(tab_pix.index_select(0, q))
+    pr, qr = piece[:n_ramp], q[:n_ramp]
+    tab_uv = torch.stack([off.repeat(K), off.repeat_interleave(K)], dim=1).to(dt).add_(0.5)  # (jj, ii)
+    uv = start.index_select(0, pr).to(dt).add_(tab_uv.index_select(0, qr))
+    first = pseg + vc  # (Np,) index of the segment's first sample in pts.view(-1, 2)
+    return first.index_select(0, piece), pix, uv, n_ramp
 
 
 def rasterize_polylines(points: torch.Tensor, res: int, width: float, *,
@@ -341,35 +381,63 @@ def rasterize_polylines(points: torch.Tensor, res: int, width: float, *,
     dt, dev = points.dtype, points.device
     hw = 0.5 * width
     R = hw + 0.5
-    seg, pix, uv, d2 = _cull(points.detach(), res, R, curve_mask)
-    first = seg + torch.div(seg, S - 1, rounding_mode="floor")  # first sample in points.view(-1, 2)
+    first, pix, uv, n_ramp = _cull(points.detach(), res, R, hw - 0.5, curve_mask)
     # Fully covered pairs (c = 1, d <= w/2 - 0.5) are constants: log(1 - c) -> _LOG_FULL. exp(-20)
     # = 2e-9, so such a pixel is 1 (exactly, in float32) and the other curves there get ~0
     # gradient; -inf would be exact but sends torch.exp to a slow path, as do denormal results.
-    acc = torch.zeros(V * res * res, dtype=dt, device=dev)
-    if hw > 0.5:
-        full = d2 <= (hw - 0.5) ** 2
-        acc.index_fill_(0, pix[full], 0.0)  # no-op that keeps shapes honest for empty masks
-        acc.index_add_(0, pix[full], torch.full_like(d2[full], _LOG_FULL))
-        ramp = (~full).nonzero().squeeze(1)
-        seg_first, pix, uv = first.index_select(0, ramp), pix.index_select(0, ramp), uv.index_select(0, ramp)
-    else:
-        seg_first = first
-    # Differentiable part, on the ramp pairs only. The closest-point parameter t is taken without
-    # gradient: d(dist)/dt = 0 at the optimum (and t is constant where clamped), so the gradient
-    # is the same and the graph is smaller.
-    flat = points.reshape(-1, 2)
-    pa = flat.index_select(0, seg_first)
-    pb = flat.index_select(0, seg_first + 1)
-    with torch.no_grad():
-        sd = pb - pa
-        t = ((uv - pa) * sd).sum(1).div_((sd * sd).sum(1).clamp_min_(_EPS_LEN2)).clamp_(0.0, 1.0).unsqueeze(1)
-    e = uv - torch.lerp(pa, pb, t)
-    dist2 = (e * e).sum(1)
-    if hw < 0.5:  # d = 0 can be inside the ramp: keep sqrt's gradient finite
-        dist2 = dist2.clamp_min(_EPS_D2)
-    # c = w/2 + 0.5 - d in (0, 1) here, so log(1 - c) = log(d - w/2 + 0.5).
-    lg = torch.log(dist2.sqrt() - (hw - 0.5))
-    acc = acc.index_add(0, pix, lg)
-    # 1 - exp (not -expm1, several times slower on CPU): absolute error ~1e-7 where ink is tiny.
-    return (1.0 - torch.exp(acc)).view(V, 1, res, res)
+    pix_full = pix[n_ramp:]
+    first, pix = first[:n_ramp], pix[:n_ramp]
+    ink = _StrokeInk.apply(points.reshape(-1, 2), first, uv, pix, pix_full, V * res * res, hw)
+    return ink.view(V, 1, res, res)
+
+
+class _StrokeInk(torch.autograd.Function):
+    """Distances, coverage and union of the winning pairs, with a hand-written sparse backward.
+
+    forward(flat (P, 2) points, first (M,) segment start index into ``flat``, uv (M, 2) pixel
+    centres, pix (M,) image index, pix_full (F,) image index of fully covered pairs, n_pix, hw)
+    -> (n_pix,) ink. For the M ramp pairs (``w/2 - 0.5 < d < w/2 + 0.5``):
+
+        t = clamp((uv - a).(b - a) / |b - a|^2, 0, 1),  e = uv - a - t (b - a),  d = |e|
+        x = 1 - c = d - (w/2 - 0.5),  acc[pix] += log(x),  acc[pix_full] += _LOG_FULL,
+        ink = 1 - exp(acc).
+
+    Backward, with E = exp(acc) at the pair's pixel (so E / x = prod over the *other* curves of
+    (1 - c), finite even as x -> 0): d ink / d e = -(E / x) e / d, and since t is the optimum
+    (d dist / d t = 0, or t clamped), d e / d a = -(1 - t), d e / d b = -t. Only O(M) work and
+    two index_adds into the (P, 2) point gradient: no image-sized temporaries, no autograd graph.
+    ``rasterize_polylines_dense`` (plain autograd) and gradcheck in the tests check it.
+    """
+
+    @staticmethod
+    def forward(ctx, flat, first, uv, pix, pix_full, n_pix, hw):
+        dt, dev = flat.dtype, flat.device
+        pa = flat.index_select(0, first)
+        sd = flat.index_select(0, first + 1).sub_(pa)  # b - a
+        ap = uv - pa  # exact for nearby points (Sterbenz), unlike uv - lerp(a, b, t)
+        t = (ap * sd).sum(1).div_((sd * sd).sum(1).clamp_min_(_EPS_LEN2)).clamp_(0.0, 1.0).unsqueeze(1)
+        e = ap.sub_(sd.mul_(t))
+        d = (e * e).sum(1).clamp_min_(_EPS_D2).sqrt_()
+        # 1 - c = d - w/2 + 0.5 in (0, 1) for ramp pairs; the clamp guards rounding at c -> 1.
+        x = (d - (hw - 0.5)).clamp_min_(1e-30)
+        acc = torch.zeros(n_pix, dtype=dt, device=dev)
+        acc.index_add_(0, pix_full, torch.full((pix_full.numel(),), _LOG_FULL, dtype=dt, device=dev))
+        acc.index_add_(0, pix, torch.log(x))
+        ink = acc.exp_()  # exp(acc) = prod (1 - c) = 1 - ink
+        w = ink.index_select(0, pix).div_(x).div_(d)  # E / (x d)
+        ink.neg_().add_(1.0)
+        ctx.save_for_backward(first, pix, t, e, w)
+        ctx.n_points = flat.shape[0]
+        return ink
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, grad):
+        first, pix, t, e, w = ctx.saved_tensors
+        # h = d loss / d a_eff = -(d loss / d e); d loss / d b = t h, d loss / d a = (1 - t) h.
+        h = e * grad.index_select(0, pix).mul_(w).unsqueeze(1)  # = -(dL/d ink)(d ink/d e) * -1
+        gb = h * t
+        ga = h.sub_(gb)
+        g = torch.zeros(ctx.n_points, 2, dtype=e.dtype, device=e.device)
+        g.index_add_(0, first, ga).index_add_(0, first + 1, gb)
+        return g, None, None, None, None, None, None

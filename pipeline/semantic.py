@@ -287,8 +287,8 @@ class SemanticLoss:
             skipping the target's forward pass.
         lpips_res: side at which LPIPS compares images.
         cache_max_mb: memory bound of the target cache (least recently used views are dropped).
-
-    The weight maps' fill value outside a warped image is their smallest value (the base).
+        weight_base: the maps' base value, used as their fill outside a warped image (None = the
+            smallest map value).
 
     Calling it with ``ink (B, 1, H, W)`` (1 = black line) and ``view_ids (B,)`` returns
     ``(loss, {"sem_conv", "sem_fc", "lpips", "sem_total"})``.
@@ -300,7 +300,7 @@ class SemanticLoss:
                  fc_weight: float = 0.1, fc_distance: str = "cosine", num_augs: int = 4,
                  weight_maps: torch.Tensor | None = None, lpips_weight: float = 0.0, lpips_model=None,
                  seed: int = 0, cache_targets: bool = False, lpips_res: int = 224,
-                 cache_max_mb: float = 4096.0) -> None:
+                 cache_max_mb: float = 4096.0, weight_base: float | None = None) -> None:
         if encoder is None:
             raise ValueError("SemanticLoss needs a CLIP encoder (encoder mode 'lines' uses the line loss)")
         if targets.ndim != 4 or targets.shape[1] != 3:
@@ -325,9 +325,11 @@ class SemanticLoss:
         self.fc_distance = fc_distance
         self.num_augs = int(num_augs)
         self.weight_maps = None if weight_maps is None else weight_maps.float()
-        self.map_fill = 1.0 if weight_maps is None else float(weight_maps.amin())  # the base value
+        if weight_base is None:
+            weight_base = 1.0 if weight_maps is None else float(weight_maps.amin())
+        self.map_fill = float(weight_base)  # weight of the area a warp brings in from outside
         self.lpips_weight = float(lpips_weight)
-        self.lpips_model = lpips_model if self.lpips_weight > 0 else None
+        self.lpips_model = lpips_model.to(self.device) if self.lpips_weight > 0 else None
         self.lpips_res = int(lpips_res)
         self.seed = int(seed)
         self.generator = torch.Generator().manual_seed(self.seed)

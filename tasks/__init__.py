@@ -32,11 +32,14 @@ setup_logging()
 __all__ = ["CleanMesh", "RenderViews", "StageI", "StageII", "Evaluate", "Abstract", "InvalidInput"]
 
 
-def _threads(cfg: Config) -> int:
-    if cfg.run.threads > 0:
-        return cfg.run.threads
+def _cores_per_worker() -> int:
     workers = max(1, luigi.configuration.get_config().getint("core", "workers", 1))
     return max(1, (os.cpu_count() or 1) // workers)
+
+
+def _threads(cfg: Config) -> int:
+    """Torch threads: ``run.threads`` or, when 0, the cores divided by the luigi workers."""
+    return cfg.run.threads if cfg.run.threads > 0 else _cores_per_worker()
 
 
 class _StageTask(luigi.Task):
@@ -120,7 +123,7 @@ class RenderViews(_StageTask):
             "turntable": (S.turntable_cameras(cfg), ("surface",)),
         }[self.view_set]
         with atomic_dir(self.folder()) as tmp:
-            S.render(Path(self.input().path), cams, cfg, tmp, kinds, threads=_threads(cfg),
+            S.render(Path(self.input().path), cams, cfg, tmp, kinds, threads=_cores_per_worker(),
                      progress=lambda i, n: self.set_progress_percentage(int(100 * i / max(n, 1))))
 
 

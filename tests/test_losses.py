@@ -54,3 +54,22 @@ def test_ndc_loss():
 
 def test_length_prior():
     assert abs(float(length_prior(torch.tensor([0.5, 0.02]), 0.1)) - 0.04) < 1e-7
+
+
+def test_blur_equals_binomial_convolution():
+    import torch.nn.functional as F
+
+    from pipeline.losses import _blur
+
+    x = torch.rand(2, 1, 20, 17, dtype=torch.float64)
+    k = torch.tensor([1.0, 4, 6, 4, 1], dtype=torch.float64) / 16
+    ref = F.conv2d(F.pad(x, (2, 2, 2, 2)), (k[:, None] * k[None])[None, None])
+    assert torch.allclose(_blur(x), ref, atol=1e-12)
+
+
+def test_line_loss_gradcheck_pyramid():
+    target = torch.zeros(1, 1, 16, 16, dtype=torch.float64)
+    target[0, 0, 5, 3:12] = 1.0
+    loss = LineLoss(target, levels=3, w_pyramid=1.0, w_chamfer=0.0)
+    ink = torch.rand(1, 1, 16, 16, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda z: loss(z, torch.tensor([0]))[0], (ink,))

@@ -102,7 +102,7 @@ def grey_visible(spot, tmp_path_factory):
     out = tmp_path_factory.mktemp("render") / "grey"
     settings = RenderSettings(res=RES, line_width_px=1.3, hidden_lines=False)
     result = render_views(spot["npz"], spot["cams"], out, settings=settings, kinds=("freestyle", "surface"),
-                          timeout_s=300)
+                          threads=1, timeout_s=300)
     return {"out": out, "result": result}
 
 
@@ -196,7 +196,7 @@ def test_surface_renders(spot, textured, grey_visible):
         t = tex[inner]
         assert np.abs(t - g).mean() > 15
         assert (t.mean(1) < 90).mean() > 0.02
-        assert (np.abs(t[:, 0] - t[:, 2]) > 20).mean() > 0.005 or i == 1  # view 1 sees no snout
+        assert (np.abs(t[:, 0] - t[:, 2]) > 20).mean() > 0.05          # warm-tinted texture, not grey
 
 
 def test_bad_inputs(tmp_path, spot):
@@ -218,3 +218,8 @@ def test_worker_failure_raises_with_log_tail(tmp_path, spot):
         render_views(bad, spot["cams"][:1], tmp_path / "out", settings=RenderSettings(res=32))
     assert "render.log" in str(err.value)
     assert (tmp_path / "out" / "render.log").is_file()
+
+
+def test_timeout_kills_the_worker(tmp_path, spot):
+    with pytest.raises(RuntimeError, match="timed out"):
+        render_views(spot["npz"], spot["cams"], tmp_path / "out", settings=RenderSettings(res=RES), timeout_s=0.3)

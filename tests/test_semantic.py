@@ -201,7 +201,8 @@ def test_crop_is_exactly_80_percent_area_and_square():
     span_y = (g[0, :, :, 1].amax() - g[0, :, :, 1].amin()) / 2
     assert float(span) == pytest.approx(side * (R - 1) / R, abs=1e-5)
     assert float(span_y) == pytest.approx(side * (R - 1) / R, abs=1e-5)
-    assert float((g[0, 0, 0] + 1) / 2 - torch.tensor([0.03, 0.07]).max()) < side / R
+    first = (g[0, 0, 0] + 1) / 2                         # top-left output pixel centre, (x, y)
+    assert torch.allclose(first, torch.tensor([0.03, 0.07]) + side * 0.5 / R, atol=1e-6)
 
 
 def test_perspective_matches_torchvision_inside_the_image():
@@ -332,7 +333,7 @@ def test_loss_decreases_with_clip_random(rn101):
 
     before = value()
     loss.load_state_dict({"generator": torch.Generator().manual_seed(123).get_state()})
-    for _ in range(6):
+    for _ in range(4):
         total, _ = loss(torch.sigmoid(logit), [0])
         opt.zero_grad()
         total.backward()

@@ -130,8 +130,9 @@ def render_views(mesh_npz: str | Path, cameras: list[Camera], out_dir: str | Pat
             ``total = len(cameras) * len(kinds)``.
 
     Returns:
-        ``{"views", "kinds", "images", "seconds": {kind: wall s}, "per_view_s": {kind: [s, ...]},
-        "setup_s", "worker_s", "total_s", "blender", "vertices", "faces"}``.
+        ``{"views", "kinds", "images", "seconds": {kind: wall s}, "cpu_seconds": {kind: CPU s of
+        the worker}, "per_view_s": {kind: [wall s, ...]}, "setup_s", "worker_s", "total_s",
+        "blender", "vertices", "faces"}`` (``vertices`` / ``faces`` after welding).
 
     Raises:
         RuntimeError: the worker failed or timed out (the message holds the end of ``render.log``).
@@ -158,50 +159,12 @@ def render_views(mesh_npz: str | Path, cameras: list[Camera], out_dir: str | Pat
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(REPO_ROOT)] + [p for p in [env.get("PYTHONPATH")] if p])
     env["PYTHONUNBUFFERED"] = "1"
-    result: dict | None = None
     with tempfile.TemporaryDirectory(prefix="wir3d_render_") as tmp:
         job_path = Path(tmp) / "job.json"
         job_path.write_text(json.dumps(job))
         cmd = [sys.executable, "-c", _BOOTSTRAP, str(job_path)]
-        with open(log_path, "w") as log:
-            log.write(f"# {' '.join(cmd[:2])} <bootstrap> {job_path}\n")
-            log.flush()
-            proc = subprocess.Popen(cmd, cwd=str(REPO_ROOT), env=env, stdout=subprocess.PIPE,
-                                    stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True,
-                                    errors="replace", bufsize=1)
-            lines: queue.Queue = queue.Queue()
-
-            def pump() -> None:
-                assert proc.stdout is not None
-                for line in proc.stdout:
-                    lines.put(line)
-                lines.put(None)
-
-            reader = threading.Thread(target=pump, daemon=True)
-            reader.start()
-            deadline = None if timeout_s is None else t_start + float(timeout_s)
-            timed_out = False
-            while True:
-                wait = 0.5 if deadline is None else max(0.0, min(0.5, deadline - time.time()))
-                try:
-                    line = lines.get(timeout=wait)
-                except queue.Empty:
-                    if deadline is not None and time.time() >= deadline:
-                        timed_out = True
-                        proc.kill()
-                        break
-                    continue
-                if line is None:
-                    break
-                log.write(line)
-                if line.startswith("WIR3D_PROGRESS "):
-                    if progress is not None:
-                        done, total = map(int, line.split()[1:3])
-                        progress(done, total)
-                elif line.startswith("WIR3D_RESULT "):
-                    result = json.loads(line[len("WIR3D_RESULT "):])
-            rc = proc.wait()
-            reader.join(timeout=5)
+        deadline = None if timeout_s is None else t_start + float(timeout_s)
+        rc, result, timed_out = _run_worker(cmd, env, log_path, deadline, progress)
     if timed_out:
         raise RuntimeError(f"Blender worker timed out after {timeout_s} s; end of {log_path}:\n{_tail(log_path)}")
     if rc != 0 or result is None:
@@ -218,6 +181,63 @@ def render_views(mesh_npz: str | Path, cameras: list[Camera], out_dir: str | Pat
     result.update({"views": len(cams), "kinds": list(kinds), "images": len(cams) * len(kinds),
                    "worker_s": result.pop("total_s"), "total_s": time.time() - t_start})
     return result
+
+
+def _run_worker(cmd: list[str], env: dict, log_path: Path, deadline: float | None,
+                progress: Callable[[int, int], None] | None) -> tuple[int, dict | None, bool]:
+    """Run the worker, copy its output into ``log_path``, parse the protocol lines.
+
+    Returns ``(exit code, result dict or None, timed_out)``. The worker is killed on timeout and on
+    any exception here (a raising ``progress`` callback, KeyboardInterrupt), never left behind.
+    """
+    result: dict | None = None
+    timed_out = eof = False
+    with open(log_path, "w") as log:
+        log.write(f"# {cmd[0]} -c <bootstrap: import bpy; run pipeline.render.blender_worker> {cmd[-1]}\n")
+        log.flush()
+        proc = subprocess.Popen(cmd, cwd=str(REPO_ROOT), env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True,
+                                errors="replace", bufsize=1)
+        lines: queue.Queue = queue.Queue()
+
+        def pump() -> None:
+            assert proc.stdout is not None
+            for line in proc.stdout:
+                lines.put(line)
+            lines.put(None)
+
+        reader = threading.Thread(target=pump, daemon=True)
+        reader.start()
+        try:
+            while True:
+                wait = 0.5 if deadline is None else max(0.0, min(0.5, deadline - time.time()))
+                try:
+                    line = lines.get(timeout=wait)
+                except queue.Empty:
+                    if deadline is not None and time.time() >= deadline:
+                        timed_out = True
+                        break
+                    continue
+                if line is None:
+                    eof = True
+                    break
+                log.write(line)
+                if line.startswith("WIR3D_PROGRESS "):
+                    if progress is not None:
+                        done, total = map(int, line.split()[1:3])
+                        progress(done, total)
+                elif line.startswith("WIR3D_RESULT "):
+                    result = json.loads(line[len("WIR3D_RESULT "):])
+        finally:
+            if not eof:  # timed out, or an exception here: do not leave the worker running
+                proc.kill()
+            rc = proc.wait()
+            reader.join(timeout=5)
+            while not lines.empty():  # whatever the worker wrote before it ended
+                line = lines.get()
+                if line is not None:
+                    log.write(line)
+    return rc, result, timed_out
 
 
 def make_contact_sheet(out_dir: str | Path, n_views: int, path: str | Path, max_views: int = 8,

@@ -19,7 +19,7 @@ so a pass's settings are set once and Cycles' persistent data can be reused betw
 Stdout protocol (everything else on stdout is Blender's own noise, which the parent logs):
 
 * ``WIR3D_PROGRESS done total`` after every written image (``total`` = views x kinds);
-* ``WIR3D_RESULT {json}`` once at the end: Blender version, per-kind wall seconds, counts.
+* ``WIR3D_RESULT {json}`` once at the end: Blender version, per-kind wall and CPU seconds, counts.
 """
 
 import bpy  # noqa: I001  (first import of the process, before numpy and anything that loads embree)
@@ -32,7 +32,7 @@ import sys
 import time
 
 import numpy as np
-from mathutils import Matrix
+from mathutils import Matrix, Vector
 
 # Edge-type names accepted in RenderSettings.edge_types -> Freestyle lineset flag.
 EDGE_TYPES = {
@@ -49,9 +49,9 @@ EDGE_TYPES = {
 
 # Surface lighting, in the camera frame (camera looks down -z, y up): a key sun from the upper left
 # behind the viewer plus a dim uniform ambient, so every view is lit from the front and readable.
-SUN_STRENGTH = 1.7
-SUN_TILT_DEG = (35.0, -25.0)  # rotation about camera x (light from above), then about camera y (from the left)
-AMBIENT = 0.28                 # world radiance seen by shading rays (camera rays see pure white)
+SUN_STRENGTH = 2.2
+SUN_FROM_DEG = (45.0, 40.0)   # direction the light comes from: degrees above and to the left of the view axis
+AMBIENT = 0.20                 # world radiance seen by shading rays (camera rays see pure white)
 
 
 def log(msg: str) -> None:
@@ -154,12 +154,14 @@ def build_camera_and_light(sc):
 
     sun = bpy.data.objects.new("Sun", bpy.data.lights.new("Sun", "SUN"))
     sun.data.energy = SUN_STRENGTH
-    sun.data.angle = math.radians(5.0)
+    sun.data.angle = math.radians(10.0)  # slightly soft shadows
     sc.collection.objects.link(sun)
     sun.parent = cam  # the light moves with the camera: every view is lit from the viewer's side
-    rx, ry = (math.radians(a) for a in SUN_TILT_DEG)
+    up, left = (math.radians(a) for a in SUN_FROM_DEG)
+    to_light = Vector((-math.sin(left) * math.cos(up), math.sin(up), math.cos(left) * math.cos(up)))
     sun.matrix_parent_inverse = Matrix.Identity(4)
-    sun.matrix_basis = Matrix.Rotation(ry, 4, "Y") @ Matrix.Rotation(rx, 4, "X")
+    # A sun shines along its local -z: point its +z at the light's side (camera frame).
+    sun.matrix_basis = to_light.to_track_quat("Z", "Y").to_matrix().to_4x4()
     return cam, sun
 
 
@@ -291,7 +293,13 @@ def configure_pass(sc, ob, kind: str, s: dict, comp) -> None:
         r.use_freestyle = True
         vl.use_freestyle = True
         ob.visible_camera = False           # surface invisible; Freestyle still draws its lines
+        # The strokes are rendered in a separate scene that copies the scene's samples; the main
+        # render only shows the white world (and tracing rays through an invisible mesh is not
+        # free: 16 spp of it cost more than the strokes at 30k faces). So the view layer renders
+        # 1 spp while the strokes keep freestyle_samples: identical images, ~40 % less CPU.
         c.samples = int(s["freestyle_samples"])
+        c.use_layer_samples = "USE"
+        vl.samples = 1
         c.max_bounces = 0
         c.filter_width = 1.5
         r.use_compositing = False
@@ -303,6 +311,7 @@ def configure_pass(sc, ob, kind: str, s: dict, comp) -> None:
         r.use_freestyle = False
         vl.use_freestyle = False
         ob.visible_camera = True
+        vl.samples = 0                      # 0 = the scene's samples
         c.samples = int(s["surface_samples"])
         c.max_bounces = 2
         c.diffuse_bounces = 1
@@ -323,6 +332,7 @@ def configure_pass(sc, ob, kind: str, s: dict, comp) -> None:
         r.use_freestyle = False
         vl.use_freestyle = False
         ob.visible_camera = True
+        vl.samples = 0
         c.samples = 1
         c.max_bounces = 0
         c.filter_width = 0.01
@@ -358,12 +368,13 @@ def render_job(job: dict) -> dict:
 
     total, done = len(cams) * len(kinds), 0
     seconds: dict[str, float] = {}
+    cpu_seconds: dict[str, float] = {}
     per_view: dict[str, list[float]] = {}
     for kind in kinds:
         configure_pass(sc, ob, kind, s, comp)
         kdir = os.path.join(out_dir, kind)
         os.makedirs(kdir, exist_ok=True)
-        t_kind = time.time()
+        t_kind, c_kind = time.time(), time.process_time()
         per_view[kind] = []
         for i, c in enumerate(cams):
             t0 = time.time()
@@ -385,9 +396,10 @@ def render_job(job: dict) -> dict:
             done += 1
             print(f"WIR3D_PROGRESS {done} {total}", flush=True)
         seconds[kind] = time.time() - t_kind
+        cpu_seconds[kind] = time.process_time() - c_kind
     shutil.rmtree(tmp_depth, ignore_errors=True)
     return {"blender": bpy.app.version_string, "vertices": nv, "faces": nf, "views": len(cams),
-            "setup_s": t_setup, "seconds": seconds, "per_view_s": per_view,
+            "setup_s": t_setup, "seconds": seconds, "cpu_seconds": cpu_seconds, "per_view_s": per_view,
             "total_s": time.time() - t_start}
 
 

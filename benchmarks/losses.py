@@ -1,0 +1,187 @@
+"""Seconds per iteration of the semantic losses (forward + backward), on this machine.
+
+Run from the repository root::
+
+    .venv/bin/python benchmarks/losses.py [--repeats 3] [--only stage1,stage2,...]
+
+Random weights (``clip-random``, LPIPS ``vgg-random``): the same architectures, so the same cost as
+the real checkpoints. One view per iteration; the curve image is a learnable ink image (sigmoid of a
+logit tensor) at the CLIP input size; the time covers building the augmentations, the CLIP forward
+of the curve (with grad) and of the target (no grad), the loss, LPIPS where used, and the backward
+pass to the ink. Median over ``--repeats`` timed iterations after one warm-up iteration.
+
+Cases
+    stage1            RN101 at 224^2, 4 augs, eq. 2 (layer2 + layer3, lambda_fc 0.1, cosine).
+    stage1-cached     the same with cache_targets=True (target features of a fixed augmentation pool).
+    stage1-chlast     the same with channels-last convolutions.
+    stage2            RN50x16 at 384^2, 4 augs, keypoint weight map (eq. 5, lambda_fc 75) + LPIPS-VGG
+                      (lambda 0.1) on 5 pairs at 224^2: the un-augmented pair + the 4 augmented pairs.
+    stage2-clip       stage2 without LPIPS (CLIP part only).
+    stage2-cached     stage2 with cache_targets=True (CLIP targets cached; LPIPS still runs both).
+    lpips5            LPIPS-VGG alone on 5 pairs at 224^2 (forward + backward to one side).
+
+Writes ``benchmarks/results/losses.json`` (times, thread count, device, load average).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from pipeline import encoders as E  # noqa: E402
+from pipeline import semantic as S  # noqa: E402
+from pipeline.cameras import Camera  # noqa: E402
+
+REFERENCE = {  # the issue's numbers, measured on this machine type
+    "stage1": "RN101 at 224^2: 0.8-0.95 s/iter",
+    "stage2-clip": "RN50x16 at 384^2: 5.4-6.4 s/iter",
+    "lpips5": "LPIPS-VGG on 5 images at 224^2: 2.3-6.5 s",
+}
+
+
+def _target(res: int) -> torch.Tensor:
+    t = torch.ones(1, 3, res, res)
+    a, b, w = res // 4, 3 * res // 4, max(2, res // 60)
+    t[:, :, res // 3: res // 3 + w, a:b] = 0.0
+    t[:, :, a:b, res // 2: res // 2 + w] = 0.0
+    t[:, :, b - w: b, a: res // 2] = 0.0
+    return t
+
+
+def _time_loss(loss, res: int, repeats: int) -> list[float]:
+    logit = torch.full((1, 1, res, res), -3.0)
+    logit[..., res // 5: res // 5 + 3, res // 5: 4 * res // 5] = 3.0
+    logit.requires_grad_(True)
+    times = []
+    for i in range(repeats + 1):
+        t0 = time.perf_counter()
+        total, _ = loss(torch.sigmoid(logit), torch.tensor([0]))
+        total.backward()
+        dt = time.perf_counter() - t0
+        logit.grad = None
+        if i > 0:
+            times.append(dt)
+    return times
+
+
+def _time_lpips(lp, repeats: int) -> list[float]:
+    g = torch.Generator().manual_seed(0)
+    x = (torch.rand(5, 3, 224, 224, generator=g) * 2 - 1).requires_grad_(True)
+    y = torch.rand(5, 3, 224, 224, generator=g) * 2 - 1
+    times = []
+    for i in range(repeats + 1):
+        t0 = time.perf_counter()
+        lp(x, y).mean().backward()
+        dt = time.perf_counter() - t0
+        x.grad = None
+        if i > 0:
+            times.append(dt)
+    return times
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--only", default="", help="comma-separated case names (default: all)")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "losses.json"))
+    args = ap.parse_args(argv)
+    only = {s for s in args.only.split(",") if s}
+    want = lambda name: not only or name in only  # noqa: E731
+
+    torch.manual_seed(0)
+    results = []
+    load_before = os.getloadavg()
+
+    def record(name: str, desc: str, times: list[float]) -> None:
+        med = statistics.median(times)
+        results.append({"case": name, "what": desc, "median_s": round(med, 4),
+                        "times_s": [round(t, 4) for t in times], "loadavg_1min_after": round(os.getloadavg()[0], 2)})
+        print(f"{name:15s} {med:8.3f} s/iter   ({', '.join(f'{t:.3f}' for t in times)})   {desc}", flush=True)
+
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device cpu, "
+          f"load average {load_before[0]:.2f}", flush=True)
+
+    if any(want(n) for n in ("stage1", "stage1-cached", "stage1-chlast")):
+        enc = E.resolve_encoder("clip-random", "RN101", seed=0).encoder
+        kw = dict(layer_weights=(0, 0, 1, 1, 0), fc_weight=0.1, fc_distance="cosine", num_augs=4, seed=0)
+        if want("stage1"):
+            record("stage1", "RN101 224^2, 4 augs, eq. 2", _time_loss(S.SemanticLoss(enc, _target(224), **kw), 224,
+                                                                         args.repeats))
+        if want("stage1-cached"):
+            record("stage1-cached", "stage1 + cache_targets", _time_loss(
+                S.SemanticLoss(enc, _target(224), cache_targets=True, **kw), 224, args.repeats))
+        if want("stage1-chlast"):
+            enc.use_channels_last(True)
+            record("stage1-chlast", "stage1 + channels-last", _time_loss(S.SemanticLoss(enc, _target(224), **kw),
+                                                                         224, args.repeats))
+            enc.use_channels_last(False)
+        del enc
+
+    lp = None
+    if any(want(n) for n in ("stage2", "stage2-cached", "lpips5")):
+        lp = E.build_lpips("vgg-random")
+    if want("lpips5"):
+        record("lpips5", "LPIPS-VGG, 5 pairs at 224^2, fwd+bwd", _time_lpips(lp, args.repeats))
+
+    if any(want(n) for n in ("stage2", "stage2-clip", "stage2-cached")):
+        enc = E.resolve_encoder("clip-random", "RN50x16", seed=0).encoder
+        R = enc.input_res
+        cam = [Camera(20.0, 40.0, res=R)]
+        kp = torch.tensor([[0.3, 0.2, 0.1], [-0.4, 0.1, 0.3], [0.0, -0.5, 0.0]])
+        wmaps = S.keypoint_weight_maps(kp, cam, None, sigma=0.1, base=1.0, res=R)
+        kw = dict(layer_weights=(0, 0, 1, 1, 0), fc_weight=75.0, fc_distance="cosine", num_augs=4,
+                  weight_maps=wmaps, seed=0)
+        if want("stage2"):
+            record("stage2", "RN50x16 384^2, 4 augs, eq. 5 + LPIPS-VGG (1 + 4 pairs at 224^2)", _time_loss(
+                S.SemanticLoss(enc, _target(R), lpips_weight=0.1, lpips_model=lp, **kw), R, args.repeats))
+        if want("stage2-clip"):
+            record("stage2-clip", "RN50x16 384^2, 4 augs, eq. 5 (no LPIPS)", _time_loss(
+                S.SemanticLoss(enc, _target(R), **kw), R, args.repeats))
+        if want("stage2-cached"):
+            record("stage2-cached", "stage2 + cache_targets", _time_loss(
+                S.SemanticLoss(enc, _target(R), lpips_weight=0.1, lpips_model=lp, cache_targets=True, **kw),
+                R, args.repeats))
+
+    cpu = platform.processor()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    out = {
+        "benchmark": "semantic losses, seconds per iteration (forward + backward), one view",
+        "device": "cpu", "cpu": cpu, "cores": os.cpu_count(), "threads": torch.get_num_threads(),
+        "torch": torch.__version__, "weights": "random (clip-random, lpips vgg-random): same cost as real weights",
+        "repeats": args.repeats, "statistic": "median after 1 warm-up iteration",
+        "loadavg_before": [round(x, 2) for x in load_before], "results": results, "reference": REFERENCE,
+        "note": "the machine is shared; a 1-minute load average above the thread count inflates the times",
+    }
+    path = Path(args.out)
+    if only and path.is_file():  # a partial run updates the cases it ran
+        try:
+            old = json.loads(path.read_text())
+            keep = [r for r in old.get("results", []) if r["case"] not in {r["case"] for r in results}]
+            out["results"] = keep + results
+        except (ValueError, KeyError):
+            pass
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=2) + "\n")
+    print(f"wrote {path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
