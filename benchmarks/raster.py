@@ -8,8 +8,11 @@ Run from the repository root::
 40 curves (default: deterministic synthetic cubic Bezier curves in the unit-sphere region, seeded;
 with ``--curves``: the curves of a pipeline ``curves.json``) are sampled with
 ``recommended_samples(res)`` points, projected with ``Camera(elev=15, azim=30, res=R)`` and drawn at
-224^2 and 512^2 with ``stroke_width_px(res)``. Prints a table and writes
-``benchmarks/results/raster.json``.
+224^2 and 512^2 with ``stroke_width_px(res)``. Timed: forward + backward (``ink.backward`` of a fixed
+random upstream gradient), median wall-clock ms, on ``--threads`` torch threads (default 1); the
+table also shows the median thread-CPU ms of the fast path (wall minus waiting, telling on a busy
+machine). The dense reference computes every pixel x segment pair and is timed over fewer runs.
+Prints a table and writes ``benchmarks/results/raster.json``.
 """
 
 from __future__ import annotations
@@ -69,19 +72,22 @@ def projected(ctrl: torch.Tensor, res: int) -> torch.Tensor:
     return uv.float().contiguous()  # (1, C, S, 2)
 
 
-def time_fwd_bwd(fn, pts: torch.Tensor, res: int, width: float, target: torch.Tensor,
-                 repeats: int, warmup: int) -> float:
-    times = []
+def time_fwd_bwd(fn, pts: torch.Tensor, res: int, width: float, grad_out: torch.Tensor,
+                 repeats: int, warmup: int) -> tuple[float, float]:
+    """Median wall and thread-CPU milliseconds of ``fn`` forward + backward (upstream gradient
+    ``grad_out``, as a loss would pass it), new leaf points each time."""
+    wall, cpu = [], []
     for i in range(warmup + repeats):
         p = pts.clone().requires_grad_(True)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         ink = fn(p, res, width)
-        loss = ((ink - target) ** 2).mean()
-        loss.backward()
-        t1 = time.perf_counter()
+        ink.backward(grad_out)
+        t1, c1 = time.perf_counter(), time.thread_time()
+        assert p.grad is not None
         if i >= warmup:
-            times.append((t1 - t0) * 1e3)
-    return statistics.median(times)
+            wall.append((t1 - t0) * 1e3)
+            cpu.append((c1 - c0) * 1e3)
+    return statistics.median(wall), statistics.median(cpu)
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -98,20 +104,21 @@ def main(argv: list[str] | None = None) -> dict:
     torch.set_num_threads(args.threads)
     ctrl = load_curves(args.curves) if args.curves else synthetic_curves(args.n_curves, args.seed)
     results: dict = {}
-    print(f"{'res':>5} {'S':>4} {'width':>7} {'fast ms':>9} {'dense ms':>10} {'ratio':>8} {'max|diff|':>10}")
+    print(f"{'res':>5} {'S':>4} {'width':>7} {'fast ms':>9} {'(cpu)':>7} {'dense ms':>10} {'ratio':>8} "
+          f"{'max|diff|':>10}")
     for res in (224, 512):
         pts = projected(ctrl, res)
         width = stroke_width_px(res)
         g = torch.Generator().manual_seed(args.seed + res)
-        target = (torch.rand(1, 1, res, res, generator=g) < 0.05).float()
+        grad_out = torch.randn(1, 1, res, res, generator=g)
         with torch.no_grad():
             diff = (rasterize_polylines(pts, res, width) - rasterize_polylines_dense(pts, res, width)).abs().max()
-        fast = time_fwd_bwd(rasterize_polylines, pts, res, width, target, args.repeats, warmup=5)
-        dense = time_fwd_bwd(rasterize_polylines_dense, pts, res, width, target, args.dense_repeats, warmup=1)
+        fast, fast_cpu = time_fwd_bwd(rasterize_polylines, pts, res, width, grad_out, args.repeats, warmup=5)
+        dense, _ = time_fwd_bwd(rasterize_polylines_dense, pts, res, width, grad_out, args.dense_repeats, warmup=0)
         results[str(res)] = {"ms_median": round(fast, 3), "dense_ms_median": round(dense, 1),
                              "ratio": round(dense / fast, 1)}
-        print(f"{res:>5} {pts.shape[2]:>4} {width:>7.3f} {fast:>9.2f} {dense:>10.1f} {dense / fast:>8.1f} "
-              f"{float(diff):>10.2e}")
+        print(f"{res:>5} {pts.shape[2]:>4} {width:>7.3f} {fast:>9.2f} {fast_cpu:>7.2f} {dense:>10.1f} "
+              f"{dense / fast:>8.1f} {float(diff):>10.2e}")
     results["n_curves"] = int(ctrl.shape[0])
     results["threads"] = torch.get_num_threads()
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -58,14 +58,14 @@ class StageConfig:
     n_curves: int = 20
     iterations: int = 2000
     lr: float = 1e-3
-    views_per_iter: int = 1
+    views_per_iter: int = 4
     samples_per_curve: int = 24      # points per curve for projection / rasterization
     init_sigma: float = 0.04         # authors' Gaussian random walk
     init_surface_points: int = 5000
     # weight-free line loss (encoder "lines")
     pyramid_levels: int = 5
     w_pyramid: float = 1.0
-    w_chamfer: float = 1.0
+    w_chamfer: float = 1000.0
     chamfer_target_points: int = 1024
     # regularisers
     w_ndc: float = 1.0
@@ -87,6 +87,7 @@ class StageConfig:
     fc_distance: str = "cosine"
     num_augs: int = 4
     lpips_weight: float = 0.0
+    use_keypoints: bool = True       # localized keypoint weighting (eq. 3-5) when keypoints are given
     keypoint_sigma: float = 0.1
     keypoint_base: float = 1.0
     clip_res: int = 0                # 0 = the model's own input size

@@ -70,8 +70,7 @@ class LineLoss:
         levels: Gaussian pyramid levels (>= 4 recommended).
         w_pyramid: weight of the pyramid L2 term; each level's squared error is divided by the target's
             energy at that level, so all levels count alike.
-        w_chamfer: weight of the two chamfer terms (in units of the image side, squared for
-            target -> curve, plain for curve -> target).
+        w_chamfer: weight of the two chamfer terms (squared distances in units of the image side).
         n_target_points: target line pixels kept per view for the target -> curve term (fixed, seeded).
         seed: seeds that subsample.
     """
@@ -101,10 +100,11 @@ class LineLoss:
             padded[: len(yx)] = yx[:, ::-1] + 0.5   # (u, v) pixel centres
             pts.append(padded)
             cnt.append(len(yx))
-            dts.append(distance_transform_edt(~mask) if mask.any() else np.full(t.shape, float(self.res)))
+            dt = distance_transform_edt(~mask) if mask.any() else np.full(t.shape, float(self.res))
+            dts.append((dt / self.res) ** 2)
         self.tpts = torch.from_numpy(np.stack(pts))
         self.tcount = torch.tensor(cnt)
-        self.dt = torch.from_numpy(np.stack(dts).astype(np.float32))[:, None] / self.res
+        self.dt2 = torch.from_numpy(np.stack(dts).astype(np.float32))[:, None]   # squared, image-side units
 
     def state_dict(self) -> dict:
         return {}
@@ -143,7 +143,7 @@ class LineLoss:
                 d2 = (q - uv[b][nn_idx]).pow(2).sum(-1)
                 t2c = t2c + d2.mean() / self.res ** 2
                 grid = (uv[b] / self.res * 2.0 - 1.0).view(1, 1, -1, 2)
-                dt = F.grid_sample(self.dt[v : v + 1], grid, mode="bilinear", padding_mode="border",
+                dt = F.grid_sample(self.dt2[v : v + 1], grid, mode="bilinear", padding_mode="border",
                                    align_corners=False)
                 c2t = c2t + dt.mean()
             B = len(view_ids)

@@ -15,7 +15,10 @@ Semantics (shared exactly by :func:`rasterize_polylines` and :func:`rasterize_po
 * curves composite by union: ``ink(p) = 1 - prod_c (1 - c_c(p))``; masked-out curves draw nothing.
 
 Ink is non-zero only where ``d_c(p) < R = width/2 + 0.5`` (the stroke radius plus half a pixel of
-filter), which is what the fast path exploits.
+filter), which is what the fast path exploits. The two functions agree to float rounding (~1e-7 in
+float32; the fast path writes fully covered pixels as 1 - 2e-9, exactly 1 in float32).
+
+Inputs are float32 (fast, what the optimiser uses) or float64 (e.g. for gradcheck).
 """
 
 from __future__ import annotations
@@ -77,8 +80,8 @@ def _check_inputs(points: torch.Tensor, res: int, width: float, curve_mask: torc
         raise TypeError(f"points must be a torch.Tensor, got {type(points).__name__}")
     if points.ndim != 4 or points.shape[-1] != 2:
         raise ValueError(f"points must be (V, C, S, 2), got {tuple(points.shape)}")
-    if not points.is_floating_point():
-        raise TypeError(f"points must be a floating tensor, got {points.dtype}")
+    if points.dtype not in (torch.float32, torch.float64):
+        raise TypeError(f"points must be float32 or float64, got {points.dtype}")
     if points.shape[2] < 1:
         raise ValueError("points needs at least one sample per curve (S >= 1)")
     if not bool(torch.isfinite(points.detach()).all()):
@@ -372,9 +375,11 @@ def rasterize_polylines(points: torch.Tensor, res: int, width: float, *,
     broadcasting: no Python loop over views, curves or segments, and the distances are a dozen
     contiguous elementwise kernels. A scatter-min of packed (distance, pair) integers into compact
     per-(view, curve, pixel) slots (no sort) keeps, for each (view, curve, pixel), the closest
-    segment. Only these M winning pairs (a few per pixel of stroke) are recomputed with autograd,
-    and only those in the 1-px ramp of the filter carry gradient; the union ``1 - prod (1 - c)`` is
-    a scatter-add of ``log(1 - c)`` into the image. The graph holds a handful of O(M) tensors.
+    segment. Only these M winning pairs (a few per pixel of stroke) are recomputed differentiably,
+    and only those in the 1-px ramp of the filter carry gradient (the core has c = 1): the union
+    ``1 - prod (1 - c)`` is a scatter-add of ``log(1 - c)`` into the image, and one autograd
+    Function with a hand-written sparse backward (:class:`_StrokeInk`) saves O(M) tensors and
+    makes no image-sized temporaries on the way back. No sort, no per-pixel Python work.
     """
     points, res, width, curve_mask = _check_inputs(points, res, width, curve_mask)
     V, C, S, _ = points.shape
@@ -435,7 +440,7 @@ class _StrokeInk(torch.autograd.Function):
     def backward(ctx, grad):
         first, pix, t, e, w = ctx.saved_tensors
         # h = d loss / d a_eff = -(d loss / d e); d loss / d b = t h, d loss / d a = (1 - t) h.
-        h = e * grad.index_select(0, pix).mul_(w).unsqueeze(1)  # = -(dL/d ink)(d ink/d e) * -1
+        h = e * grad.index_select(0, pix).mul_(w).unsqueeze(1)  # dL/de = -h
         gb = h * t
         ga = h.sub_(gb)
         g = torch.zeros(ctx.n_points, 2, dtype=e.dtype, device=e.device)

@@ -380,19 +380,20 @@ class SemanticLoss:
                 return self._encode(tgt)
         A = max(self.num_augs, 1)
         vids = view_ids.tolist()
-        missing = [i for i, v in enumerate(vids) if v not in self._cache]
+        missing = list(dict.fromkeys(v for v in vids if v not in self._cache))
         if missing:
-            sub = None if grid is None else grid.view(len(vids), A, *grid.shape[1:])[missing].flatten(0, 1)
+            mv = torch.tensor(missing, dtype=torch.long)
+            sub = None if grid is None else aug_grid(self._params(mv), R).to(self.device)
             with torch.no_grad():
-                tgt = self._augment(self.targets[view_ids[missing]].to(self.device), sub, R)
+                tgt = self._augment(self.targets[mv].to(self.device), sub, R)
                 acts, emb = self._encode(tgt)
-            for k, i in enumerate(missing):
+            for k, v in enumerate(missing):
                 sl = slice(k * A, (k + 1) * A)
                 entry = {"acts": [None if a is None else a[sl].clone() for a in acts], "emb": emb[sl].clone()}
                 nbytes = sum(a.numel() * a.element_size() for a in entry["acts"] if a is not None)
                 nbytes += entry["emb"].numel() * entry["emb"].element_size()
                 entry["bytes"] = nbytes
-                self._cache[vids[i]] = entry
+                self._cache[v] = entry
                 self._cache_bytes += nbytes
         for v in vids:
             self._cache.move_to_end(v)

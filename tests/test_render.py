@@ -207,6 +207,8 @@ def test_bad_inputs(tmp_path, spot):
         render_views(no_uv, cams, tmp_path / "o1", settings=RenderSettings(res=32), texture=spot["tex"])
     with pytest.raises(ValueError, match="kinds"):
         render_views(no_uv, cams, tmp_path / "o2", settings=RenderSettings(res=32), kinds=("lines",))
+    with pytest.raises(ValueError, match="edge_types"):
+        render_views(spot["npz"], cams, tmp_path / "o4", settings=RenderSettings(res=32, edge_types=("outline",)))
     with pytest.raises(FileNotFoundError):
         render_views(tmp_path / "missing.npz", cams, tmp_path / "o3", settings=RenderSettings(res=32))
 

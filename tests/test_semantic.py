@@ -285,6 +285,10 @@ def test_cached_targets_match_fresh_ones():
     loss._cache_bytes = 0
     c, ic = loss(ink, [1, 0])
     assert ic == ia
+    loss._cache.clear()
+    loss._cache_bytes = 0
+    loss(ink, [0, 0])                                    # a repeated view is computed and stored once
+    assert list(loss._cache) == [0] and loss._cache_bytes == loss._cache[0]["bytes"]
 
 
 def test_lpips_term_paired_inputs_in_range():

@@ -33,9 +33,12 @@ from typing import TYPE_CHECKING, Callable
 if TYPE_CHECKING:  # keep the import light: pipeline.cameras pulls in torch
     from pipeline.cameras import Camera
 
-__all__ = ["RenderSettings", "render_views", "KINDS", "make_contact_sheet"]
+__all__ = ["RenderSettings", "render_views", "KINDS", "EDGE_TYPES", "make_contact_sheet"]
 
 KINDS = ("freestyle", "surface", "depth")
+# Freestyle edge types (RenderSettings.edge_types); each maps to the lineset flag ``select_<name>``.
+EDGE_TYPES = ("silhouette", "border", "crease", "contour", "external_contour", "suggestive_contour",
+              "ridge_valley", "material_boundary", "edge_mark")
 REPO_ROOT = Path(__file__).resolve().parents[2]
 # Bootstrap for the worker: bpy is imported before anything else in the process (including the
 # package __init__ files that `python -m` would import first), so no other library can load a
@@ -56,8 +59,7 @@ class RenderSettings:
         crease_angle_deg: Freestyle crease angle (edges whose faces meet at a smaller angle are creases).
         freestyle_samples: Cycles samples of a line view (16 gives anti-aliased strokes).
         surface_samples: Cycles samples of a surface view.
-        edge_types: Freestyle edge types, any of ``silhouette, border, crease, contour,
-            external_contour, suggestive_contour, ridge_valley, material_boundary, edge_mark``.
+        edge_types: Freestyle edge types, any of :data:`EDGE_TYPES`.
         grey: base colour of an untextured surface.
     """
 
@@ -89,6 +91,11 @@ def _check_inputs(mesh_npz: Path, cameras: list, settings: RenderSettings, textu
         raise ValueError(f"kinds must be distinct names from {KINDS}, got {kinds}")
     if int(settings.res) < 8:
         raise ValueError(f"res must be >= 8, got {settings.res}")
+    unknown = sorted(set(settings.edge_types) - set(EDGE_TYPES))
+    if unknown or len(settings.edge_types) == 0:
+        raise ValueError(f"edge_types must be a non-empty subset of {EDGE_TYPES}, got {settings.edge_types}")
+    if int(settings.freestyle_samples) < 1 or int(settings.surface_samples) < 1:
+        raise ValueError("freestyle_samples and surface_samples must be >= 1")
     if not settings.line_width_px > 0:
         raise ValueError(f"line_width_px must be > 0, got {settings.line_width_px}")
     with np.load(mesh_npz) as data:
@@ -117,8 +124,8 @@ def render_views(mesh_npz: str | Path, cameras: list[Camera], out_dir: str | Pat
 
     Args:
         mesh_npz: ``.npz`` with ``vertices`` (V, 3) in the normalised y-up frame, ``faces`` (F, 3)
-            and optionally per-vertex ``uv`` (V, 2). Coincident vertices are welded for rendering
-            (seams split by trimesh would otherwise be drawn as borders).
+            and optionally per-vertex ``uv`` (V, 2). Coincident vertices (trimesh splits them at UV
+            seams) are welded in Blender, the UVs kept per face corner.
         cameras: views (:class:`pipeline.cameras.Camera`); rendered at ``settings.res``.
         out_dir: output folder (created); see the module docstring for its layout.
         settings: render parameters.

@@ -4,7 +4,7 @@ Run as ``python -m pipeline.render.blender_worker job.json`` (the parent,
 :func:`pipeline.render.render_views`, starts it through a bootstrap that imports ``bpy`` before
 anything else). It imports ``bpy`` first and never imports pymeshlab (their embree libraries clash,
 see notes/environment.md section 5), torch or the rest of ``pipeline``: everything it needs comes in
-the job file.
+the job file (it only reads the edge-type names from the import-light ``pipeline.render``).
 
 Job file (JSON)::
 
@@ -34,18 +34,10 @@ import time
 import numpy as np
 from mathutils import Matrix, Vector
 
+from pipeline.render import EDGE_TYPES as _EDGE_TYPE_NAMES  # stdlib-only module, no torch / bpy
+
 # Edge-type names accepted in RenderSettings.edge_types -> Freestyle lineset flag.
-EDGE_TYPES = {
-    "silhouette": "select_silhouette",
-    "border": "select_border",
-    "crease": "select_crease",
-    "contour": "select_contour",
-    "external_contour": "select_external_contour",
-    "suggestive_contour": "select_suggestive_contour",
-    "ridge_valley": "select_ridge_valley",
-    "material_boundary": "select_material_boundary",
-    "edge_mark": "select_edge_mark",
-}
+EDGE_TYPES = {name: f"select_{name}" for name in _EDGE_TYPE_NAMES}
 
 # Surface lighting, in the camera frame (camera looks down -z, y up): a key sun from the upper left
 # behind the viewer plus a dim uniform ambient, so every view is lit from the front and readable.
@@ -65,8 +57,9 @@ def log(msg: str) -> None:
 def weld(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Merge vertices with identical positions (trimesh splits them at UV seams).
 
-    Without this every seam would be an open boundary and Freestyle would draw it as a ``border``
-    line. Returns ``(unique_vertices, welded_faces, kept)`` where ``kept`` is a boolean mask of the
+    Welded, smooth shading has continuous normals across the seams (split copies would each
+    average only the faces on their side: a faint shading seam). Freestyle merges coincident vertices
+    itself, so the line drawings are the same either way (checked on spot). Returns ``(unique_vertices, welded_faces, kept)`` where ``kept`` is a boolean mask of the
     input faces that are still triangles after welding (the UVs are read through it).
     """
     uniq, inverse = np.unique(vertices, axis=0, return_inverse=True)
@@ -76,10 +69,12 @@ def weld(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 def build_mesh_object(mesh_npz: str, texture: str | None, grey: float):
-    data = np.load(mesh_npz)
-    vertices = np.asarray(data["vertices"], dtype=np.float64)
-    faces = np.asarray(data["faces"], dtype=np.int64)
-    uv = np.asarray(data["uv"], dtype=np.float64) if "uv" in data.files else None
+    with np.load(mesh_npz) as data:
+        vertices = np.asarray(data["vertices"], dtype=np.float64)
+        faces = np.asarray(data["faces"], dtype=np.int64)
+        uv = np.asarray(data["uv"], dtype=np.float64) if "uv" in data.files else None
+    if uv is not None and uv.shape != (len(vertices), 2):
+        raise ValueError(f"uv must be per-vertex (V, 2) = {(len(vertices), 2)}, got {uv.shape}")
     if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
         raise ValueError(f"bad mesh arrays: vertices {vertices.shape}, faces {faces.shape}")
     if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
@@ -95,7 +90,7 @@ def build_mesh_object(mesh_npz: str, texture: str | None, grey: float):
         layer = me.uv_layers.new(name="UVMap")
         layer.data.foreach_set("uv", uv[faces[kept]].astype(np.float32).ravel())
     me.polygons.foreach_set("use_smooth", np.ones(len(me.polygons), dtype=bool))
-    me.validate(clean_customdata=False)
+    me.validate(clean_customdata=False)  # drops duplicate faces (with their UVs) if any
     me.update()
     ob = bpy.data.objects.new("Shape", me)
     bpy.context.scene.collection.objects.link(ob)
@@ -115,7 +110,7 @@ def build_mesh_object(mesh_npz: str, texture: str | None, grey: float):
     else:
         bsdf.inputs["Base Color"].default_value = (grey, grey, grey, 1.0)
     me.materials.append(mat)
-    return ob, len(verts_w), len(faces_w)
+    return ob, len(me.vertices), len(me.polygons)
 
 
 def build_world(sc):
@@ -361,7 +356,8 @@ def render_job(job: dict) -> dict:
     tmp_depth = os.path.join(out_dir, "_depth_exr")
     comp = None
     if "depth" in kinds:
-        os.makedirs(tmp_depth, exist_ok=True)
+        shutil.rmtree(tmp_depth, ignore_errors=True)
+        os.makedirs(tmp_depth)
         comp, fo = build_depth_compositor(sc, tmp_depth)
     t_setup = time.time() - t_start
     log(f"scene ready: {nv} vertices, {nf} faces, {len(cams)} views, kinds {kinds}, setup {t_setup:.2f}s")
