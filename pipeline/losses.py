@@ -5,9 +5,12 @@ Image losses follow the project's ``ImageLoss`` protocol (docs/ARCHITECTURE.md):
     loss(ink: (B, 1, H, W), view_ids: LongTensor (B,), uv: (B, M, 2) | None) -> (scalar, dict[str, float])
 
 ``LineLoss`` = multi-scale L2 over a Gaussian pyramid (so far-away curves still get a gradient) plus a
-chamfer term in image space: every target line pixel pulls its nearest curve sample (target -> curve)
-and every curve sample is pulled onto the nearest target line through the target's distance transform
-(curve -> target).
+chamfer term in image space. The L2 is taken in its normalised form, the soft Dice
+``1 - 2<A, B> / (|A|^2 + |B|^2)`` per level: a plain L2 between sparse line images is lowered by drawing
+*less* ink (|A - B|^2 = |A|^2 + |B|^2 - 2<A, B>), which is what makes curves shrink and slide off the
+shapes; Dice keeps the attraction term and removes that bias. In the chamfer term every target line
+pixel pulls its nearest curve sample (target -> curve) and every curve sample is pulled onto the nearest
+target line through the target's distance transform (curve -> target).
 """
 
 from __future__ import annotations
@@ -68,8 +71,7 @@ class LineLoss:
     Args:
         targets: (N, 1, H, W) target ink in [0, 1], one per training view.
         levels: Gaussian pyramid levels (>= 4 recommended).
-        w_pyramid: weight of the pyramid L2 term; each level's squared error is divided by the target's
-            energy at that level, so all levels count alike.
+        w_pyramid: weight of the pyramid term (mean over levels of the soft Dice loss, in [0, 1]).
         w_chamfer: weight of the two chamfer terms (squared distances in units of the image side).
         n_target_points: target line pixels kept per view for the target -> curve term (fixed, seeded).
         seed: seeds that subsample.
@@ -88,7 +90,7 @@ class LineLoss:
         self.w_pyramid, self.w_chamfer = float(w_pyramid), float(w_chamfer)
         self.levels = levels
         self.pyr = gaussian_pyramid(self.targets, levels)
-        self.energy = [p.pow(2).mean(dim=(1, 2, 3)).clamp_min(1e-6) for p in self.pyr]
+        self.energy = [p.pow(2).sum(dim=(1, 2, 3)) for p in self.pyr]
         rng = np.random.default_rng(seed)
         pts, cnt, dts = [], [], []
         for t in self.targets[:, 0].numpy():
@@ -123,8 +125,10 @@ class LineLoss:
             pyr = gaussian_pyramid(ink, self.levels)
             pl = ink.new_zeros(())
             for lvl, p in enumerate(pyr):
-                err = (p - self.pyr[lvl][view_ids]).pow(2).mean(dim=(1, 2, 3)) / self.energy[lvl][view_ids]
-                pl = pl + err.mean()
+                t = self.pyr[lvl][view_ids]
+                inter = (p * t).sum(dim=(1, 2, 3))
+                denom = p.pow(2).sum(dim=(1, 2, 3)) + self.energy[lvl][view_ids]
+                pl = pl + (1.0 - 2.0 * inter / denom.clamp_min(1e-8)).mean()
             pl = pl / len(pyr)
             parts["pyramid"] = float(pl.detach())
             total = total + self.w_pyramid * pl

@@ -19,19 +19,29 @@ def test_pyramid_shapes_and_mass():
 
 def test_far_curve_still_gets_gradient_and_moves_toward_target():
     res = 64
-    target = rasterize_polylines(_line(12.0), res, 2.0)
+    target = rasterize_polylines(_line(12.0), res, 1.5)
     loss = LineLoss(target, levels=5, w_pyramid=1.0, w_chamfer=0.0)
-    y = torch.tensor(44.0, requires_grad=True)   # 32 px away: no overlap at full resolution
+    y = torch.tensor(44.3, requires_grad=True)   # 32 px away: no overlap at full resolution
     opt = torch.optim.Adam([y], lr=1.0)
-    for _ in range(60):
+    for _ in range(80):
         opt.zero_grad()
         pts = _line(0.0) + torch.stack([torch.zeros(()), y])
-        ink = rasterize_polylines(pts, res, 2.0)
+        ink = rasterize_polylines(pts, res, 1.5)
         val, parts = loss(ink, torch.tensor([0]))
         val.backward()
         assert y.grad is not None and torch.isfinite(y.grad)
         opt.step()
-    assert abs(float(y) - 12.0) < 3.0
+    assert abs(float(y) - 12.0) < 1.0
+
+
+def test_pyramid_term_does_not_reward_less_ink():
+    res = 64
+    target = rasterize_polylines(_line(12.0), res, 1.5)
+    loss = LineLoss(target, levels=5, w_pyramid=1.0, w_chamfer=0.0)
+    far = rasterize_polylines(_line(50.3), res, 1.5)
+    empty = torch.zeros_like(far)
+    assert float(loss(far, torch.tensor([0]))[0]) <= float(loss(empty, torch.tensor([0]))[0]) + 1e-6
+    assert float(loss(target, torch.tensor([0]))[0]) < 1e-6
 
 
 def test_chamfer_terms_zero_on_target_and_positive_off():
