@@ -20,7 +20,8 @@ Cases
     stage2-cached     stage2 with cache_targets=True (CLIP targets cached; LPIPS still runs both).
     lpips5            LPIPS-VGG alone on 5 pairs at 224^2 (forward + backward to one side).
 
-Writes ``benchmarks/results/losses.json`` (times, thread count, device, load average).
+Writes ``benchmarks/results/losses.json`` (median and min times, the other processes' CPU share during
+each timed iteration, thread count, device).
 """
 
 from __future__ import annotations
@@ -59,41 +60,83 @@ def _target(res: int) -> torch.Tensor:
     return t
 
 
-def _time_loss(loss, res: int, repeats: int) -> list[float]:
+# ---- CPU accounting: the machine is shared, so every timing records how busy the others were ----
+_HZ = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+def _jiffies() -> tuple[int, int]:
+    """(busy jiffies of the whole machine, jiffies of this process)."""
+    with open("/proc/stat") as f:
+        v = [int(x) for x in f.readline().split()[1:]]
+    busy = sum(v) - v[3] - (v[4] if len(v) > 4 else 0)  # all but idle and iowait
+    with open("/proc/self/stat") as f:
+        st = f.read().rsplit(")", 1)[1].split()
+    return busy, int(st[11]) + int(st[12])
+
+
+def _others_share(j0, j1, seconds: float) -> float:
+    """Fraction of the machine's CPU used by OTHER processes between two _jiffies() samples."""
+    cores = os.cpu_count() or 1
+    return max(0.0, ((j1[0] - j0[0]) - (j1[1] - j0[1])) / (_HZ * cores * max(seconds, 1e-9)))
+
+
+def _wait_quiet(max_wait: float, threshold: float = 0.1) -> float:
+    """Wait (up to max_wait s) for a 1-s window in which others use < threshold of the CPU."""
+    t_end = time.perf_counter() + max_wait
+    while True:
+        j0, t0 = _jiffies(), time.perf_counter()
+        time.sleep(1.0)
+        share = _others_share(j0, _jiffies(), time.perf_counter() - t0)
+        if share < threshold or time.perf_counter() > t_end:
+            return share
+
+
+def _timed(step, repeats: int, wait: float) -> tuple[list[float], list[float]]:
+    times, others = [], []
+    for i in range(repeats + 1):
+        if i > 0 and wait > 0:
+            _wait_quiet(wait)
+        j0, t0 = _jiffies(), time.perf_counter()
+        step()
+        dt = time.perf_counter() - t0
+        if i > 0:  # iteration 0 is the warm-up
+            times.append(dt)
+            others.append(_others_share(j0, _jiffies(), dt))
+    return times, others
+
+
+def _time_loss(loss, res: int, repeats: int, wait: float):
     logit = torch.full((1, 1, res, res), -3.0)
     logit[..., res // 5: res // 5 + 3, res // 5: 4 * res // 5] = 3.0
     logit.requires_grad_(True)
-    times = []
-    for i in range(repeats + 1):
-        t0 = time.perf_counter()
+
+    def step():
         total, _ = loss(torch.sigmoid(logit), torch.tensor([0]))
         total.backward()
-        dt = time.perf_counter() - t0
         logit.grad = None
-        if i > 0:
-            times.append(dt)
-    return times
+
+    return _timed(step, repeats, wait)
 
 
-def _time_lpips(lp, repeats: int) -> list[float]:
+def _time_lpips(lp, repeats: int, wait: float):
     g = torch.Generator().manual_seed(0)
     x = (torch.rand(5, 3, 224, 224, generator=g) * 2 - 1).requires_grad_(True)
     y = torch.rand(5, 3, 224, 224, generator=g) * 2 - 1
-    times = []
-    for i in range(repeats + 1):
-        t0 = time.perf_counter()
+
+    def step():
         lp(x, y).mean().backward()
-        dt = time.perf_counter() - t0
         x.grad = None
-        if i > 0:
-            times.append(dt)
-    return times
+
+    return _timed(step, repeats, wait)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--only", default="", help="comma-separated case names (default: all)")
+    ap.add_argument("--wait-quiet", type=float, default=60.0,
+                    help="before each timed iteration wait up to this many seconds for the other processes "
+                         "to use < 10%% of the CPU (0 = do not wait)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "losses.json"))
     args = ap.parse_args(argv)
     only = {s for s in args.only.split(",") if s}
@@ -103,11 +146,14 @@ def main(argv=None) -> int:
     results = []
     load_before = os.getloadavg()
 
-    def record(name: str, desc: str, times: list[float]) -> None:
+    def record(name: str, desc: str, timing) -> None:
+        times, others = timing
         med = statistics.median(times)
-        results.append({"case": name, "what": desc, "median_s": round(med, 4),
-                        "times_s": [round(t, 4) for t in times], "loadavg_1min_after": round(os.getloadavg()[0], 2)})
-        print(f"{name:15s} {med:8.3f} s/iter   ({', '.join(f'{t:.3f}' for t in times)})   {desc}", flush=True)
+        results.append({"case": name, "what": desc, "median_s": round(med, 4), "min_s": round(min(times), 4),
+                        "times_s": [round(t, 4) for t in times],
+                        "others_cpu_share": [round(o, 3) for o in others]})
+        print(f"{name:14s} {med:8.3f} s/iter  ({', '.join(f'{t:.2f}' for t in times)}; others used "
+              f"{', '.join(f'{100 * o:.0f}%' for o in others)} of the CPU)  {desc}", flush=True)
 
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device cpu, "
           f"load average {load_before[0]:.2f}", flush=True)
@@ -117,14 +163,14 @@ def main(argv=None) -> int:
         kw = dict(layer_weights=(0, 0, 1, 1, 0), fc_weight=0.1, fc_distance="cosine", num_augs=4, seed=0)
         if want("stage1"):
             record("stage1", "RN101 224^2, 4 augs, eq. 2", _time_loss(S.SemanticLoss(enc, _target(224), **kw), 224,
-                                                                         args.repeats))
+                                                                         args.repeats, args.wait_quiet))
         if want("stage1-cached"):
             record("stage1-cached", "stage1 + cache_targets", _time_loss(
-                S.SemanticLoss(enc, _target(224), cache_targets=True, **kw), 224, args.repeats))
+                S.SemanticLoss(enc, _target(224), cache_targets=True, **kw), 224, args.repeats, args.wait_quiet))
         if want("stage1-chlast"):
             enc.use_channels_last(True)
             record("stage1-chlast", "stage1 + channels-last", _time_loss(S.SemanticLoss(enc, _target(224), **kw),
-                                                                         224, args.repeats))
+                                                                         224, args.repeats, args.wait_quiet))
             enc.use_channels_last(False)
         del enc
 
@@ -132,7 +178,7 @@ def main(argv=None) -> int:
     if any(want(n) for n in ("stage2", "stage2-cached", "lpips5")):
         lp = E.build_lpips("vgg-random")
     if want("lpips5"):
-        record("lpips5", "LPIPS-VGG, 5 pairs at 224^2, fwd+bwd", _time_lpips(lp, args.repeats))
+        record("lpips5", "LPIPS-VGG, 5 pairs at 224^2, fwd+bwd", _time_lpips(lp, args.repeats, args.wait_quiet))
 
     if any(want(n) for n in ("stage2", "stage2-clip", "stage2-cached")):
         enc = E.resolve_encoder("clip-random", "RN50x16", seed=0).encoder
@@ -144,14 +190,14 @@ def main(argv=None) -> int:
                   weight_maps=wmaps, seed=0)
         if want("stage2"):
             record("stage2", "RN50x16 384^2, 4 augs, eq. 5 + LPIPS-VGG (1 + 4 pairs at 224^2)", _time_loss(
-                S.SemanticLoss(enc, _target(R), lpips_weight=0.1, lpips_model=lp, **kw), R, args.repeats))
+                S.SemanticLoss(enc, _target(R), lpips_weight=0.1, lpips_model=lp, **kw), R, args.repeats, args.wait_quiet))
         if want("stage2-clip"):
             record("stage2-clip", "RN50x16 384^2, 4 augs, eq. 5 (no LPIPS)", _time_loss(
-                S.SemanticLoss(enc, _target(R), **kw), R, args.repeats))
+                S.SemanticLoss(enc, _target(R), **kw), R, args.repeats, args.wait_quiet))
         if want("stage2-cached"):
             record("stage2-cached", "stage2 + cache_targets", _time_loss(
                 S.SemanticLoss(enc, _target(R), lpips_weight=0.1, lpips_model=lp, cache_targets=True, **kw),
-                R, args.repeats))
+                R, args.repeats, args.wait_quiet))
 
     cpu = platform.processor()
     try:
@@ -167,7 +213,9 @@ def main(argv=None) -> int:
         "torch": torch.__version__, "weights": "random (clip-random, lpips vgg-random): same cost as real weights",
         "repeats": args.repeats, "statistic": "median after 1 warm-up iteration",
         "loadavg_before": [round(x, 2) for x in load_before], "results": results, "reference": REFERENCE,
-        "note": "the machine is shared; a 1-minute load average above the thread count inflates the times",
+        "note": ("the machine is shared: before each timed iteration the benchmark waits (up to --wait-quiet s) "
+                 "for the other processes to go quiet, and others_cpu_share records the fraction of all cores "
+                 "they used during each iteration; shares well above 0 inflate that time"),
     }
     path = Path(args.out)
     if only and path.is_file():  # a partial run updates the cases it ran

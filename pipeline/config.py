@@ -47,9 +47,9 @@ class RenderConfig:
     crease_angle_deg: float = 134.43
     freestyle_samples: int = 16
     surface_samples: int = 16
-    canny_sigma: float = 1.5         # stage-II line targets: Canny edges of the surface render
-    canny_low: float = 0.05
-    canny_high: float = 0.15
+    canny_sigma: float = 2.0         # stage-II line targets: Canny edges of the surface render
+    canny_low: float = 0.08
+    canny_high: float = 0.2
 
 
 @dataclass
@@ -72,6 +72,7 @@ class StageConfig:
     w_adherence: float = 0.1         # paper stage I: 0.1 * L_SDF; stage II: 1
     w_length: float = 0.0            # prior that keeps curves from collapsing (relu(min_length - len))
     min_length: float = 0.1
+    w_smooth: float = 0.0            # bending prior: squared second differences of the control polygon
     # pruning / respawn of dead curves
     prune_length: float = 0.05
     prune_patience: int = 400

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-__all__ = ["ImageLoss", "gaussian_pyramid", "LineLoss", "ndc_loss", "length_prior"]
+__all__ = ["ImageLoss", "gaussian_pyramid", "LineLoss", "ndc_loss", "length_prior", "bending_prior"]
 
 
 class ImageLoss(Protocol):
@@ -175,3 +175,12 @@ def ndc_loss(uv: torch.Tensor, res: int) -> torch.Tensor:
 def length_prior(curve_lengths: torch.Tensor, min_length: float) -> torch.Tensor:
     """Mean ``ReLU(min_length - length)`` over curves: keeps curves from collapsing to dots."""
     return F.relu(min_length - curve_lengths).mean()
+
+
+def bending_prior(curves: torch.Tensor) -> torch.Tensor:
+    """Mean squared second difference of the control polygon, (N, 4, 3) -> scalar (normalised units^2).
+
+    Zero for control points evenly spaced on a line; large for hooks and loops.
+    """
+    d2 = curves[:, :-2] - 2.0 * curves[:, 1:-1] + curves[:, 2:]
+    return d2.pow(2).sum(-1).mean()

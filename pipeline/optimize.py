@@ -28,7 +28,7 @@ import torch
 from . import curves as C
 from .cameras import Camera, project
 from .config import StageConfig
-from .losses import ImageLoss, length_prior, ndc_loss
+from .losses import ImageLoss, bending_prior, length_prior, ndc_loss
 from .raster import rasterize_polylines
 from .sdf import MeshDistance
 
@@ -145,6 +145,10 @@ class _Stage:
             lp = length_prior(C.lengths(curves[alive], 32), cfg.min_length)
             parts["length"] = float(lp.detach())
             total = total + cfg.w_length * lp
+        if cfg.w_smooth > 0 and alive.any():
+            bp = bending_prior(curves[alive])
+            parts["bending"] = float(bp.detach())
+            total = total + cfg.w_smooth * bp
         parts["total"] = float(total.detach())
         return total, parts
 

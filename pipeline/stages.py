@@ -36,6 +36,8 @@ def _nolog(msg: str) -> None:
 def stage_keys(cfg: Config, mesh_hash: str, keypoints_hash: str = "") -> dict[str, str]:
     """Cache key of every stage: its parameters plus the keys of its inputs."""
     d = cfg.to_dict()
+    # Canny thresholds shape stage-II targets only: they are keyed there, not in the renders.
+    canny = {n: d["render"].pop(n) for n in ("canny_sigma", "canny_low", "canny_high")}
     k: dict[str, str] = {}
     k["clean"] = hash_json({"mesh": mesh_hash, "cfg": d["mesh"], "v": CODE_VERSION["clean"]})
     k["render_train"] = hash_json({"in": k["clean"], "views": d["views"], "render": d["render"],
@@ -48,7 +50,7 @@ def stage_keys(cfg: Config, mesh_hash: str, keypoints_hash: str = "") -> dict[st
     run = {"seed": cfg.run.seed, "encoder": cfg.run.encoder, "weights": cfg.run.weights_dir}
     k["stage1"] = hash_json({"in": k["render_train"], "stage": d["stage1"], "run": run,
                              "width": cfg.render.line_width_at_512, "v": CODE_VERSION["stage"]})
-    k["stage2"] = hash_json({"in": k["stage1"], "stage": d["stage2"], "run": run, "kp": keypoints_hash,
+    k["stage2"] = hash_json({"in": k["stage1"], "stage": d["stage2"], "run": run, "kp": keypoints_hash, "canny": canny,
                              "width": cfg.render.line_width_at_512, "v": CODE_VERSION["stage"]})
     k["eval"] = hash_json({"in": [k["stage2"], k["render_novel"], k["render_turntable"]], "eval": d["eval"],
                            "v": CODE_VERSION["eval"]})

@@ -83,3 +83,12 @@ def test_line_loss_gradcheck_pyramid():
     loss = LineLoss(target, levels=3, w_pyramid=1.0, w_chamfer=0.0)
     ink = torch.rand(1, 1, 16, 16, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(lambda z: loss(z, torch.tensor([0]))[0], (ink,))
+
+
+def test_bending_prior_zero_on_even_line_positive_on_hook():
+    from pipeline.losses import bending_prior
+
+    line = torch.tensor([[[0.0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]]])
+    hook = torch.tensor([[[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]]])
+    assert float(bending_prior(line)) == 0.0
+    assert float(bending_prior(hook)) > 0.5
