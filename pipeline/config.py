@@ -58,7 +58,7 @@ class StageConfig:
     n_curves: int = 20
     iterations: int = 2000
     lr: float = 1e-3
-    views_per_iter: int = 4
+    views_per_iter: int = 1          # authors: one view per iteration (cpu preset: 4)
     samples_per_curve: int = 24      # points per curve for projection / rasterization
     init_sigma: float = 0.04         # authors' Gaussian random walk
     init_surface_points: int = 5000

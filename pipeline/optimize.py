@@ -298,6 +298,8 @@ def optimize_stage(inp: StageInputs, cfg: StageConfig, *, seed: int, checkpoint:
         st.best_val = st.validate()
         st.best_iter = 0
     best_curves, best_alive = st.best
-    return StageResult(curves=best_curves[best_alive].clone(), best_iter=st.best_iter, best_val=st.best_val,
+    # Curves still shorter than the pruning length (dots that had no time to be respawned) are dropped.
+    keep = best_alive & (C.lengths(best_curves, 32) >= cfg.prune_length)
+    return StageResult(curves=best_curves[keep].clone(), best_iter=st.best_iter, best_val=st.best_val,
                        iterations=total_it, respawned=st.respawned, history=st.history,
                        seconds=time.perf_counter() - t0, resumed_from=resumed_from)

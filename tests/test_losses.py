@@ -31,7 +31,7 @@ def test_far_curve_still_gets_gradient_and_moves_toward_target():
         val.backward()
         assert y.grad is not None and torch.isfinite(y.grad)
         opt.step()
-    assert abs(float(y) - 12.0) < 1.0
+    assert abs(float(y.detach()) - 12.0) < 1.0
 
 
 def test_pyramid_term_does_not_reward_less_ink():
