@@ -12,8 +12,10 @@ pass to the ink. Median over ``--repeats`` timed iterations after one warm-up it
 
 Cases
     stage1            RN101 at 224^2, 4 augs, eq. 2 (layer2 + layer3, lambda_fc 0.1, cosine).
-    stage1-cached     the same with cache_targets=True (target features of a fixed augmentation pool).
-    stage1-chlast     the same with channels-last convolutions.
+    stage1-unfused    the same with the BatchNorms kept as separate layers (ClipEncoder(fuse_bn=False));
+                      every other case folds them into the convolutions (the default).
+    stage1-cached     stage1 with cache_targets=True (target features of a fixed augmentation pool).
+    stage1-chlast     stage1 with channels-last convolutions.
     stage2            RN50x16 at 384^2, 4 augs, keypoint weight map (eq. 5, lambda_fc 75) + LPIPS-VGG
                       (lambda 0.1) on 5 pairs at 224^2: the un-augmented pair + the 4 augmented pairs.
     stage2-clip       stage2 without LPIPS (CLIP part only).
@@ -158,9 +160,15 @@ def main(argv=None) -> int:
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device cpu, "
           f"load average {load_before[0]:.2f}", flush=True)
 
+    kw = dict(layer_weights=(0, 0, 1, 1, 0), fc_weight=0.1, fc_distance="cosine", num_augs=4, seed=0)
+    if want("stage1-unfused"):
+        model = E._random_clip("RN101", 0)
+        enc = E.ClipEncoder(model.visual, "RN101", random_init=True, fuse_bn=False)
+        record("stage1-unfused", "stage1 without BatchNorm folding", _time_loss(
+            S.SemanticLoss(enc, _target(224), **kw), 224, args.repeats, args.wait_quiet))
+        del enc, model
     if any(want(n) for n in ("stage1", "stage1-cached", "stage1-chlast")):
         enc = E.resolve_encoder("clip-random", "RN101", seed=0).encoder
-        kw = dict(layer_weights=(0, 0, 1, 1, 0), fc_weight=0.1, fc_distance="cosine", num_augs=4, seed=0)
         if want("stage1"):
             record("stage1", "RN101 224^2, 4 augs, eq. 2", _time_loss(S.SemanticLoss(enc, _target(224), **kw), 224,
                                                                          args.repeats, args.wait_quiet))

@@ -268,6 +268,28 @@ def _resample_pos_embedding(pe: torch.Tensor, old_grid: int, new_grid: int) -> t
     return torch.cat([cls, g], dim=0)
 
 
+def _fuse_batchnorm(visual: nn.Module) -> int:
+    """Fold every eval-mode BatchNorm of a ModifiedResNet into the convolution before it (conv ->
+    conv with bias, BN -> Identity). Same function up to float rounding, fewer kernels. Returns
+    the number of folded pairs."""
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    pairs = []  # (parent, conv name, bn name)
+    pairs += [(visual, f"conv{i}", f"bn{i}") for i in (1, 2, 3)]
+    for layer in (visual.layer1, visual.layer2, visual.layer3, visual.layer4):
+        for blk in layer:
+            pairs += [(blk, f"conv{i}", f"bn{i}") for i in (1, 2, 3)]
+            if blk.downsample is not None:
+                pairs.append((blk.downsample, "0", "1"))
+    for parent, c, b in pairs:
+        conv, bn = getattr(parent, c), getattr(parent, b)
+        with torch.no_grad():
+            fused = fuse_conv_bn_eval(conv.eval(), bn.eval())
+        setattr(parent, c, fused)
+        setattr(parent, b, nn.Identity())
+    return len(pairs)
+
+
 class ClipEncoder(nn.Module):
     """Frozen CLIP image tower that returns intermediate activations and the embedding.
 
@@ -279,6 +301,8 @@ class ClipEncoder(nn.Module):
         half: fp16 weights and activations; honoured on CUDA only (fp32 on the CPU).
         res: input side; None = the model's own. Another value resamples the positional embedding
             (bicubic) and must be a multiple of 32 (ResNets) / the patch size (ViTs).
+        fuse_bn: fold the (frozen, eval-mode) BatchNorms of a ResNet into its convolutions, a pure
+            speed-up (same outputs up to float rounding; see benchmarks/losses.py).
 
     Attributes:
         input_res: input side R; :meth:`forward` takes (B, 3, R, R) CLIP-normalised images.
@@ -287,7 +311,8 @@ class ClipEncoder(nn.Module):
     """
 
     def __init__(self, visual: nn.Module, name: str, *, random_init: bool = False,
-                 device: str | torch.device = "cpu", half: bool = False, res: int | None = None) -> None:
+                 device: str | torch.device = "cpu", half: bool = False, res: int | None = None,
+                 fuse_bn: bool = True) -> None:
         super().__init__()
         clip = _import_clip()
         self.name = name
@@ -306,7 +331,10 @@ class ClipEncoder(nn.Module):
             self.layer_names = ["stem", "layer1", "layer2", "layer3", "layer4"]
         device = torch.device(device)
         self.half = bool(half) and device.type == "cuda"
-        visual = visual.float()
+        visual = visual.float().eval()
+        self.fused_bn = bool(fuse_bn) and not self.is_vit
+        if self.fused_bn:
+            _fuse_batchnorm(visual)
         if self.half:
             clip.model.convert_weights(visual)
         self.visual = visual.to(device)

@@ -165,7 +165,7 @@ def _stage_image_loss(stage: int, st: StageConfig, cfg: Config, renders, keypoin
                                          base=st.keypoint_base, res=renders.res)
     lp = None
     if st.lpips_weight > 0:
-        lp = build_lpips("clip-random" if mode == "clip-random" else "vgg",
+        lp = build_lpips("vgg-random" if mode == "clip-random" else "vgg",
                          weights_dir=cfg.run.weights_dir or None)
     loss = SemanticLoss(choice.encoder, rgb, layer_weights=tuple(st.layer_weights), fc_weight=st.fc_weight,
                         fc_distance=st.fc_distance, num_augs=st.num_augs, weight_maps=wmaps,

@@ -86,6 +86,20 @@ def test_rn50x16_layer_shapes_random():
     assert all(torch.isfinite(a).all() for a in acts)
 
 
+def test_batchnorm_folding_keeps_the_function():
+    import copy
+    model = E._random_clip("RN50", 3)
+    plain = E.ClipEncoder(copy.deepcopy(model.visual), "RN50", random_init=True, fuse_bn=False)
+    fused = E.ClipEncoder(model.visual, "RN50", random_init=True)
+    assert fused.fused_bn and not any(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())
+    x = plain.normalize(torch.rand(1, 3, 224, 224))
+    with torch.no_grad():
+        a, ea = plain(x)
+        b, eb = fused(x)
+    for p, q in zip(a + [ea], b + [eb]):
+        assert float((p - q).abs().max()) <= 1e-3 * float(p.abs().max())
+
+
 def test_vit_tokens_are_spatial_grids():
     enc = E.random_clip_encoder("ViT-B/32", seed=0)
     x = enc.normalize(torch.rand(2, 3, 224, 224))
