@@ -93,17 +93,22 @@ def _wait_quiet(max_wait: float, threshold: float = 0.1) -> float:
             return share
 
 
-def _timed(step, repeats: int, wait: float) -> tuple[list[float], list[float]]:
+def _timed(step, repeats: int, wait: float, max_share: float = 0.15) -> tuple[list[float], list[float]]:
+    """Warm-up, then timed iterations until ``repeats`` of them ran while the other processes used
+    < ``max_share`` of the CPU (at most 3 * repeats tries). Returns (times, others' shares) of all
+    timed tries; the caller reports the clean ones."""
+    step()  # warm-up
     times, others = [], []
-    for i in range(repeats + 1):
-        if i > 0 and wait > 0:
+    for _ in range(3 * repeats):
+        if wait > 0:
             _wait_quiet(wait)
         j0, t0 = _jiffies(), time.perf_counter()
         step()
         dt = time.perf_counter() - t0
-        if i > 0:  # iteration 0 is the warm-up
-            times.append(dt)
-            others.append(_others_share(j0, _jiffies(), dt))
+        times.append(dt)
+        others.append(_others_share(j0, _jiffies(), dt))
+        if sum(o < max_share for o in others) >= repeats:
+            break
     return times, others
 
 
@@ -150,12 +155,15 @@ def main(argv=None) -> int:
 
     def record(name: str, desc: str, timing) -> None:
         times, others = timing
-        med = statistics.median(times)
-        results.append({"case": name, "what": desc, "median_s": round(med, 4), "min_s": round(min(times), 4),
+        clean = [t for t, o in zip(times, others) if o < 0.15]
+        use = clean or times
+        med = statistics.median(use)
+        results.append({"case": name, "what": desc, "median_s": round(med, 4), "min_s": round(min(use), 4),
+                        "clean_iterations": len(clean), "contended": not clean,
                         "times_s": [round(t, 4) for t in times],
                         "others_cpu_share": [round(o, 3) for o in others]})
-        print(f"{name:14s} {med:8.3f} s/iter  ({', '.join(f'{t:.2f}' for t in times)}; others used "
-              f"{', '.join(f'{100 * o:.0f}%' for o in others)} of the CPU)  {desc}", flush=True)
+        print(f"{name:14s} {med:8.3f} s/iter  median of {len(use)} {'clean' if clean else 'CONTENDED'} "
+              f"[{', '.join(f'{t:.2f}s/{100 * o:.0f}%' for t, o in zip(times, others))}]  {desc}", flush=True)
 
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device cpu, "
           f"load average {load_before[0]:.2f}", flush=True)
@@ -219,7 +227,7 @@ def main(argv=None) -> int:
         "benchmark": "semantic losses, seconds per iteration (forward + backward), one view",
         "device": "cpu", "cpu": cpu, "cores": os.cpu_count(), "threads": torch.get_num_threads(),
         "torch": torch.__version__, "weights": "random (clip-random, lpips vgg-random): same cost as real weights",
-        "repeats": args.repeats, "statistic": "median after 1 warm-up iteration",
+        "repeats": args.repeats, "statistic": "median of the clean iterations (others < 15% of the CPU) after 1 warm-up iteration",
         "loadavg_before": [round(x, 2) for x in load_before], "results": results, "reference": REFERENCE,
         "note": ("the machine is shared: before each timed iteration the benchmark waits (up to --wait-quiet s) "
                  "for the other processes to go quiet, and others_cpu_share records the fraction of all cores "
