@@ -266,7 +266,9 @@ def optimize_stage(inp: StageInputs, cfg: StageConfig, *, seed: int, checkpoint:
     if show_bar:
         from tqdm import tqdm
 
-        bar = tqdm(total=total_it, initial=st.it, desc=desc, leave=False, dynamic_ncols=True, mininterval=1.0)
+        # disable=None: a bar on a terminal, silence in logs and pipes
+        bar = tqdm(total=total_it, initial=st.it, desc=desc, leave=False, dynamic_ncols=True, mininterval=1.0,
+                   disable=None)
     n_views = len(inp.cameras)
     while st.it < total_it:
         views = view_schedule(st.it, n_views, cfg.views_per_iter, seed)
