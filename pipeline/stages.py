@@ -22,7 +22,7 @@ from .cameras import Camera, novel_views, view_grid, make_camera
 from .config import Config, StageConfig
 from .errors import UserError
 
-CODE_VERSION = {"clean": 1, "render": 1, "stage": 3, "eval": 1}  # bump when a stage changes results
+CODE_VERSION = {"clean": 1, "render": 1, "stage": 4, "eval": 1}  # bump when a stage changes results
 Log = Callable[[str], None]
 
 
