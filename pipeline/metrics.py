@@ -19,6 +19,7 @@ import math
 from typing import Sequence
 
 import numpy as np
+import torch
 
 __all__ = ["bezier_points", "sample_surface", "sample_curves", "coverage", "coverage_rms",
            "precision", "curve_metrics", "ink_pixels", "line_chamfer", "mean_line_chamfer"]
@@ -212,3 +213,66 @@ def mean_line_chamfer(curve_inks: Sequence | np.ndarray, target_inks: Sequence |
     if len(cs) != len(ts) or not cs:
         raise ValueError(f"need the same non-zero number of views, got {len(cs)} and {len(ts)}")
     return float(np.mean([line_chamfer(c, t, threshold) for c, t in zip(cs, ts)]))
+
+
+# --------------------------------------------------------------------------------------------------
+# Perceptual metrics (only where pretrained weights exist; never from a random-weight network)
+# --------------------------------------------------------------------------------------------------
+def _to224(rgb: torch.Tensor) -> torch.Tensor:
+    import torch.nn.functional as F
+
+    if rgb.shape[-1] == 224:
+        return rgb
+    return F.interpolate(rgb, size=(224, 224), mode="bilinear", antialias=True, align_corners=False)
+
+
+def clip_image_score(curve_rgb: torch.Tensor, target_rgb: torch.Tensor, encoder) -> float:
+    """CLIP^img: mean over views of ``(1 + cos(e_curve, e_target)) / 2`` with the encoder's final embedding.
+
+    Args:
+        curve_rgb, target_rgb: (V, 3, H, W) in [0, 1] (white background).
+        encoder: a :class:`pipeline.encoders.ClipEncoder` (ViT-B/32 for the binding metric).
+    """
+    import torch.nn.functional as F
+
+    with torch.no_grad():
+        res = encoder.input_res
+        a = F.interpolate(curve_rgb, size=(res, res), mode="bilinear", antialias=True, align_corners=False)
+        b = F.interpolate(target_rgb, size=(res, res), mode="bilinear", antialias=True, align_corners=False)
+        ea = encoder(encoder.normalize(a))[1]
+        eb = encoder(encoder.normalize(b))[1]
+        cos = F.cosine_similarity(ea, eb, dim=-1)
+    return float(((1.0 + cos) / 2.0).mean())
+
+
+def lpips_score(curve_rgb: torch.Tensor, target_rgb: torch.Tensor, model) -> float:
+    """Mean LPIPS over views at 224^2 (inputs (V, 3, H, W) in [0, 1]; the model takes [-1, 1])."""
+    with torch.no_grad():
+        d = model(_to224(curve_rgb) * 2.0 - 1.0, _to224(target_rgb) * 2.0 - 1.0)
+    return float(d.mean())
+
+
+def perceptual_metrics(curve_ink: torch.Tensor, target_rgb: torch.Tensor, *, weights_dir: str | None = None
+                       ) -> dict:
+    """LPIPS (AlexNet, v0.1) and CLIP^img (ViT-B/32) on the novel views, or ``None`` with the reason.
+
+    Nothing is downloaded here and random-weight networks are never used: a metric whose pretrained
+    weights are not on disk is reported as ``None`` together with a note saying why.
+    """
+    from .encoders import build_lpips, resolve_encoder
+    from .errors import UserError
+
+    curve_rgb = (1.0 - curve_ink).clamp(0, 1).expand(-1, 3, -1, -1)
+    out: dict = {"lpips": None, "clip_img": None, "perceptual_note": []}
+    try:
+        out["lpips"] = lpips_score(curve_rgb, target_rgb, build_lpips("alex", weights_dir=weights_dir,
+                                                                      download=False))
+    except UserError as e:
+        out["perceptual_note"].append(f"lpips: {e}")
+    try:
+        choice = resolve_encoder("clip", "ViT-B/32", weights_dir=weights_dir, download=False)
+        out["clip_img"] = clip_image_score(curve_rgb, target_rgb, choice.encoder)
+    except UserError as e:
+        out["perceptual_note"].append(f"clip_img: {e}")
+    out["perceptual_note"] = "; ".join(out["perceptual_note"]) or None
+    return out

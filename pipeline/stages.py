@@ -22,7 +22,7 @@ from .cameras import Camera, novel_views, view_grid, make_camera
 from .config import Config, StageConfig
 from .errors import UserError
 
-CODE_VERSION = {"clean": 1, "render": 1, "stage": 4, "eval": 1}  # bump when a stage changes results
+CODE_VERSION = {"clean": 1, "render": 1, "stage": 4, "eval": 2}  # bump when a stage changes results
 Log = Callable[[str], None]
 
 
@@ -42,7 +42,7 @@ def stage_keys(cfg: Config, mesh_hash: str, keypoints_hash: str = "") -> dict[st
     k["clean"] = hash_json({"mesh": mesh_hash, "cfg": d["mesh"], "v": CODE_VERSION["clean"]})
     k["render_train"] = hash_json({"in": k["clean"], "views": d["views"], "render": d["render"],
                                    "v": CODE_VERSION["render"]})
-    k["render_novel"] = hash_json({"in": k["clean"], "render": d["render"], "res": cfg.eval.res,
+    k["render_novel"] = hash_json({"in": k["clean"], "render": d["render"], "res": cfg.eval.res, "kinds": 2,
                                    "cam": [cfg.views.radius, cfg.views.fov_deg], "v": CODE_VERSION["render"]})
     k["render_turntable"] = hash_json({"in": k["clean"], "render": d["render"],
                                        "tt": [cfg.eval.turntable_views, cfg.eval.turntable_res, cfg.eval.turntable_elev],
@@ -269,10 +269,14 @@ def evaluate(cfg: Config, clean_dir: Path, final_stage_dir: Path, novel_dir: Pat
         m["line_chamfer_views"] = len(rs.cameras)
         m["line_chamfer_res"] = rs.res
     m["hidden_lines"] = cfg.render.hidden_lines
-    m["lpips"] = None
-    m["clip_img"] = None
-    m["perceptual_note"] = ("LPIPS (AlexNet) and CLIP^img (ViT-B/32) need pretrained weights; not computed "
-                            "(a random-weight network's number is never reported)")
+    m["lpips"] = m["clip_img"] = None
+    m["perceptual_note"] = "no novel-view surface renders"
+    if novel_dir is not None and len(curves):
+        rs = load_render_set(novel_dir)
+        if rs.surface is not None:
+            ink = render_curves(curves, [c.with_res(224) for c in rs.cameras],
+                                width_at_512=cfg.render.line_width_at_512)
+            m.update(M.perceptual_metrics(ink, M._to224(rs.surface), weights_dir=cfg.run.weights_dir or None))
     if turntable_dir is not None:
         rs = load_render_set(turntable_dir)
         ink = render_curves(curves, rs.cameras, width_at_512=cfg.render.line_width_at_512)

@@ -119,7 +119,7 @@ class RenderViews(_StageTask):
         cfg = self.cfg
         cams, kinds = {
             "train": (S.training_cameras(cfg), ("freestyle", "surface", "depth")),
-            "novel": (S.novel_cameras(cfg), ("freestyle",)),
+            "novel": (S.novel_cameras(cfg), ("freestyle", "surface")),  # surface: LPIPS / CLIP^img
             "turntable": (S.turntable_cameras(cfg), ("surface",)),
         }[self.view_set]
         with atomic_dir(self.folder()) as tmp:
@@ -228,12 +228,12 @@ class Abstract(luigi.Task):
                 kp = str(Path(self.keypoints).resolve())
             else:
                 kp = ""
-            if cfg.run.encoder == "clip":
-                from pipeline.encoders import resolve_encoder
+            if cfg.run.encoder == "clip":  # fail before any work, naming the missing file
+                from pipeline.encoders import require_clip_weights
 
                 for st in (cfg.stage1, cfg.stage2):
                     if st.enabled:
-                        resolve_encoder("clip", st.clip_model, weights_dir=cfg.run.weights_dir or None)
+                        require_clip_weights(st.clip_model, weights_dir=cfg.run.weights_dir or None)
         except UserError as e:
             return str(e)
         params = {"mesh": mesh, "mesh_hash": mh, "config": cfg.to_json(), "keypoints": kp, "keypoints_hash": kp_hash}

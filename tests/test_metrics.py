@@ -196,3 +196,31 @@ def test_mean_line_chamfer_batches():
     assert M.mean_line_chamfer(list(batch_c[:, 0]), torch.tensor(batch_t)) == pytest.approx(2.0)
     with pytest.raises(ValueError):
         M.mean_line_chamfer(batch_c[:2], batch_t)
+
+
+def test_perceptual_metrics_are_null_without_weights(tmp_path, monkeypatch):
+    """No pretrained weights here: both perceptual numbers are None with the reason, never a random net's."""
+    import torch
+
+    from pipeline.metrics import perceptual_metrics
+
+    monkeypatch.setenv("WIR3D_WEIGHTS", str(tmp_path))
+    monkeypatch.setenv("WIR3D_OFFLINE", "1")
+    ink = torch.zeros(2, 1, 224, 224)
+    ink[:, :, 100:103, 50:150] = 1.0
+    target = torch.ones(2, 3, 224, 224)
+    out = perceptual_metrics(ink, target, weights_dir=str(tmp_path))
+    assert out["lpips"] is None and out["clip_img"] is None
+    assert "alexnet" in out["perceptual_note"] and "ViT-B-32" in out["perceptual_note"]
+
+
+def test_clip_image_score_is_one_for_identical_images():
+    import torch
+
+    from pipeline.encoders import resolve_encoder
+    from pipeline.metrics import clip_image_score
+
+    enc = resolve_encoder("clip-random", "ViT-B/32").encoder   # code path only; never a reported number
+    img = torch.rand(2, 3, 224, 224)
+    assert abs(clip_image_score(img, img, enc) - 1.0) < 1e-5
+    assert clip_image_score(img, 1 - img, enc) < 1.0
