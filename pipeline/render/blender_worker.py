@@ -280,6 +280,15 @@ def read_exr_depth(path: str) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------
 # Passes
 # ----------------------------------------------------------------------------------------------
+def _png_output(sc, color_mode: str) -> None:
+    """Plain 8-bit PNG output of the render result, compositor off."""
+    r = sc.render
+    r.use_compositing = False
+    sc.compositing_node_group = None
+    r.image_settings.file_format = "PNG"
+    r.image_settings.color_mode = color_mode
+    r.image_settings.color_depth = "8"
+
 
 def configure_pass(sc, ob, kind: str, s: dict, comp) -> None:
     r, c = sc.render, sc.cycles
@@ -297,11 +306,7 @@ def configure_pass(sc, ob, kind: str, s: dict, comp) -> None:
         vl.samples = 1
         c.max_bounces = 0
         c.filter_width = 1.5
-        r.use_compositing = False
-        sc.compositing_node_group = None
-        r.image_settings.file_format = "PNG"
-        r.image_settings.color_mode = "BW"
-        r.image_settings.color_depth = "8"
+        _png_output(sc, "BW")
     elif kind == "surface":
         r.use_freestyle = False
         vl.use_freestyle = False
@@ -315,11 +320,7 @@ def configure_pass(sc, ob, kind: str, s: dict, comp) -> None:
         c.transmission_bounces = 0
         c.volume_bounces = 0
         c.filter_width = 1.5
-        r.use_compositing = False
-        sc.compositing_node_group = None
-        r.image_settings.file_format = "PNG"
-        r.image_settings.color_mode = "RGB"
-        r.image_settings.color_depth = "8"
+        _png_output(sc, "RGB")
     elif kind == "depth":
         # One sample through a (nearly) zero-width pixel filter: Cycles averages the Z pass over the
         # samples of a pixel (misses count as 0), so anti-aliasing would corrupt edge depths. One
