@@ -190,7 +190,7 @@ def optimize(stage: int, cfg: Config, clean_dir: Path, render_dir: Path, out_dir
     renders = load_render_set(render_dir)
     frozen = None
     if prev_dir is not None and (prev_dir / "curves.json").is_file():
-        frozen = _read_stage_curves(prev_dir / "curves.json")
+        frozen = read_stage_output(prev_dir)[0]
     surf = sample_surface(V, F, n=st.init_surface_points, seed=cfg.run.seed + 11 * stage)
     if not st.enabled or st.n_curves == 0:
         out_curves = torch.zeros(0, 4, 3)
@@ -225,12 +225,8 @@ def _write_stage_curves(path: Path, curves: torch.Tensor, stages: list[int]) -> 
     atomic_write_json(path, {"curves": curves.detach().double().tolist(), "stages": stages})
 
 
-def _read_stage_curves(path: Path) -> torch.Tensor:
-    d = json.loads(path.read_text())
-    return torch.tensor(d["curves"], dtype=torch.float32).reshape(-1, 4, 3)
-
-
 def read_stage_output(path: Path) -> tuple[torch.Tensor, list[int]]:
+    """A stage folder's curves (N, 4, 3) (frozen ones first) and the stage number of each."""
     d = json.loads((path / "curves.json").read_text())
     return torch.tensor(d["curves"], dtype=torch.float32).reshape(-1, 4, 3), list(d["stages"])
 
