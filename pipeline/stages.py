@@ -161,6 +161,7 @@ def _stage_image_loss(stage: int, st: StageConfig, cfg: Config, renders, keypoin
         rgb = renders.surface
         wmaps = None
         if keypoints is not None and st.use_keypoints:
+            info["keypoints"] = int(len(keypoints))
             wmaps = keypoint_weight_maps(keypoints, renders.cameras, renders.depth, sigma=st.keypoint_sigma,
                                          base=st.keypoint_base, res=renders.res)
     lp = None

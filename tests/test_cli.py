@@ -147,3 +147,13 @@ def test_kill_during_stage1_then_resume_gives_identical_curves(tmp_path, spot_pa
     a, b = _read_curves(tmp_path / "a" / "curves.json"), _read_curves(tmp_path / "b" / "curves.json")
     assert a.shape == b.shape
     assert np.allclose(a, b, atol=1e-6, rtol=0), np.abs(a - b).max()
+
+
+def test_bad_keypoint_file_gives_one_line(tmp_path, spot_path):
+    bad = _write(tmp_path / "kp.json", "[[0, 1]]")
+    r = run_cli(["--mesh", str(spot_path), "--preset", "smoke", "--keypoints", str(bad), "--out", str(tmp_path / "o")],
+                tmp_path / "cache", timeout=120)
+    assert r.returncode != 0
+    lines = [l for l in r.stderr.splitlines() if l.strip()]
+    assert len(lines) == 1 and "keypoint file" in lines[0], r.stderr
+    assert not (tmp_path / "o" / "curves.json").exists()
