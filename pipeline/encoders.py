@@ -34,14 +34,12 @@ Encoder modes (:func:`resolve_encoder`)
 
 from __future__ import annotations
 
-import math
 import os
 import socket
 import urllib.parse
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import torch
 import torch.nn.functional as F

@@ -45,7 +45,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,6 +53,7 @@ from typing import TYPE_CHECKING, Any, Callable
 import numpy as np
 import trimesh
 
+from pipeline.cache import atomic_open, atomic_write_text
 from pipeline.cameras import normalization
 from pipeline.errors import UserError
 
@@ -762,13 +762,6 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
 # writing
 # ----------------------------------------------------------------------------------------------
 
-def _atomic(path: Path, write: Callable[[Any], None], mode: str = "wb") -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, mode) as fh:
-        write(fh)
-    os.replace(tmp, path)
-
-
 def _obj_text(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, mtl: str | None) -> str:
     import io
 
@@ -817,7 +810,8 @@ def write_clean_mesh(result: CleanResult, out_dir: Path) -> dict:
         if uv is not None:
             arrays["uv"] = np.asarray(uv, np.float64)
         p = out_dir / name
-        _atomic(p, lambda fh: np.savez(fh, **arrays))
+        with atomic_open(p, "wb") as fh:
+            np.savez(fh, **arrays)
         return p
 
     paths["mesh_npz"] = npz("mesh.npz", result.vertices, result.faces, result.uv)
@@ -829,20 +823,20 @@ def write_clean_mesh(result: CleanResult, out_dir: Path) -> dict:
     textured = result.uv is not None and result.texture is not None
     if textured:
         tex = out_dir / "texture.png"
-        _atomic(tex, lambda fh: result.texture.save(fh, format="PNG"))
+        with atomic_open(tex, "wb") as fh:
+            result.texture.save(fh, format="PNG")
         mtl = out_dir / "mesh.mtl"
-        _atomic(mtl, lambda fh: fh.write("newmtl material0\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\n"
-                                         "illum 1\nmap_Kd texture.png\n"), mode="w")
+        atomic_write_text(mtl, "newmtl material0\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd texture.png\n")
         paths["texture"], paths["mesh_mtl"] = tex, mtl
     obj = out_dir / "mesh.obj"
     text = _obj_text(result.vertices, result.faces, result.uv if textured else None,
                      "mesh.mtl" if textured else None)
-    _atomic(obj, lambda fh: fh.write(text), mode="w")
+    atomic_write_text(obj, text)
     paths["mesh_obj"] = obj
 
     meta = dict(result.meta)
     meta["files"] = {k: p.name for k, p in paths.items()}
     meta_path = out_dir / "mesh_meta.json"
-    _atomic(meta_path, lambda fh: json.dump(_jsonable(meta), fh, indent=2), mode="w")
+    atomic_write_text(meta_path, json.dumps(_jsonable(meta), indent=2))
     paths["meta"] = meta_path
     return paths

@@ -16,7 +16,6 @@ killed stage resumes where it stopped and ends with exactly the curves of an uni
 
 from __future__ import annotations
 
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +25,7 @@ import numpy as np
 import torch
 
 from . import curves as C
+from .cache import atomic_open
 from .cameras import Camera, project
 from .config import StageConfig
 from .losses import ImageLoss, bending_prior, length_prior, ndc_loss
@@ -223,10 +223,8 @@ def _load_loss_state(loss: object, state: dict) -> None:
 
 
 def _save_ckpt(path: Path, state: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    with atomic_open(path, "wb") as f:
+        torch.save(state, f)
 
 
 def optimize_stage(inp: StageInputs, cfg: StageConfig, *, seed: int, checkpoint: str | Path | None = None,

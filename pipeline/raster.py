@@ -383,7 +383,6 @@ def rasterize_polylines(points: torch.Tensor, res: int, width: float, *,
     """
     points, res, width, curve_mask = _check_inputs(points, res, width, curve_mask)
     V, C, S, _ = points.shape
-    dt, dev = points.dtype, points.device
     hw = 0.5 * width
     R = hw + 0.5
     first, pix, uv, n_ramp = _cull(points.detach(), res, R, hw - 0.5, curve_mask)

@@ -7,8 +7,6 @@ Each function reads its inputs from the folders of earlier stages and writes its
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import time
 from pathlib import Path
 from typing import Callable
@@ -20,7 +18,7 @@ from . import curves as C
 from .cache import atomic_write_json, hash_json
 from .cameras import Camera, novel_views, view_grid, make_camera
 from .config import Config, StageConfig
-from .errors import UserError
+
 
 CODE_VERSION = {"clean": 1, "render": 1, "stage": 4, "eval": 2}  # bump when a stage changes results
 Log = Callable[[str], None]

@@ -14,14 +14,13 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 from functools import cached_property
 from pathlib import Path
 
 import luigi
 
 from pipeline import stages as S
-from pipeline.cache import atomic_dir, atomic_write_json, atomic_write_text, cache_root, hash_json, mesh_content_hash, safe_name
+from pipeline.cache import atomic_dir, atomic_write_json, cache_root, mesh_content_hash, safe_name
 from pipeline.config import Config, load_config, parse_overrides
 from pipeline.errors import UserError
 
