@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import io
 import json
-import math
 from pathlib import Path
 from typing import Sequence
 
@@ -16,7 +15,7 @@ from . import curves as C
 from .cache import atomic_write_bytes, atomic_write_json
 from .cameras import Camera, project
 from .errors import UserError
-from .raster import rasterize_polylines, stroke_width_px
+from .raster import rasterize_polylines, recommended_samples, stroke_width_px
 
 __all__ = ["curves_document", "write_curves_json", "read_curves_json", "render_curves", "write_turntable_gif"]
 
@@ -63,7 +62,7 @@ def render_curves(curves: torch.Tensor, cameras: list[Camera], *, width_at_512: 
                   samples: int | None = None, chunk: int = 8) -> torch.Tensor:
     """Ink renders of ``curves`` (N, 4, 3) in each camera: (V, 1, R, R), no gradient."""
     res = cameras[0].res
-    S = samples or max(16, int(math.ceil(res / 8)))
+    S = samples or recommended_samples(res)
     out = []
     with torch.no_grad():
         pts = C.evaluate(curves.float(), S)

@@ -218,7 +218,8 @@ def mean_line_chamfer(curve_inks: Sequence | np.ndarray, target_inks: Sequence |
 # --------------------------------------------------------------------------------------------------
 # Perceptual metrics (only where pretrained weights exist; never from a random-weight network)
 # --------------------------------------------------------------------------------------------------
-def _to224(rgb: torch.Tensor) -> torch.Tensor:
+def resize224(rgb: torch.Tensor) -> torch.Tensor:
+    """(V, 3, H, W) -> (V, 3, 224, 224), antialiased bilinear (the perceptual metrics' resolution)."""
     import torch.nn.functional as F
 
     if rgb.shape[-1] == 224:
@@ -248,7 +249,7 @@ def clip_image_score(curve_rgb: torch.Tensor, target_rgb: torch.Tensor, encoder)
 def lpips_score(curve_rgb: torch.Tensor, target_rgb: torch.Tensor, model) -> float:
     """Mean LPIPS over views at 224^2 (inputs (V, 3, H, W) in [0, 1]; the model takes [-1, 1])."""
     with torch.no_grad():
-        d = model(_to224(curve_rgb) * 2.0 - 1.0, _to224(target_rgb) * 2.0 - 1.0)
+        d = model(resize224(curve_rgb) * 2.0 - 1.0, resize224(target_rgb) * 2.0 - 1.0)
     return float(d.mean())
 
 

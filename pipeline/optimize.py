@@ -16,6 +16,7 @@ killed stage resumes where it stopped and ends with exactly the curves of an uni
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -80,9 +81,15 @@ def view_schedule(it: int, n_views: int, per_iter: int, seed: int) -> list[int]:
     out = []
     for k in range(it * per_iter, (it + 1) * per_iter):
         epoch, pos = divmod(k, n_views)
-        g = torch.Generator().manual_seed(int(seed) * 1_000_003 + epoch)
-        out.append(int(torch.randperm(n_views, generator=g)[pos]))
+        out.append(_epoch_order(n_views, int(seed), epoch)[pos])
     return out
+
+
+@functools.lru_cache(maxsize=8)
+def _epoch_order(n_views: int, seed: int, epoch: int) -> tuple[int, ...]:
+    """The seeded view permutation of one epoch (computed once, not at every iteration)."""
+    g = torch.Generator().manual_seed(seed * 1_000_003 + epoch)
+    return tuple(torch.randperm(n_views, generator=g).tolist())
 
 
 def _validation_views(n_views: int, k: int) -> list[int]:

@@ -173,10 +173,13 @@ def _stage_image_loss(stage: int, st: StageConfig, cfg: Config, renders, keypoin
 
 
 def optimize(stage: int, cfg: Config, clean_dir: Path, render_dir: Path, out_dir: Path, *,
-             prev_dir: Path | None = None, keypoints: torch.Tensor | None = None, checkpoint: Path | None = None,
+             prev_dir: Path | None = None, keypoints: str | Path | None = None, checkpoint: Path | None = None,
              signature: str = "", log: Log = _nolog,
              progress: Callable[[int, int, dict], None] | None = None) -> dict:
-    """Stage I (``stage=1``) or stage II (``stage=2``): writes ``curves.json`` and ``stage.json``."""
+    """Stage I (``stage=1``) or stage II (``stage=2``): writes ``curves.json`` and ``stage.json``.
+
+    ``keypoints`` is a JSON file of [x, y, z] in original mesh coordinates (localized loss, stage II).
+    """
     from .metrics import sample_surface
     from .optimize import StageInputs, optimize_stage
     from .raster import stroke_width_px
@@ -187,6 +190,11 @@ def optimize(stage: int, cfg: Config, clean_dir: Path, render_dir: Path, out_dir
     t0 = time.perf_counter()
     V, F, meta = load_clean_mesh(clean_dir)
     renders = load_render_set(render_dir)
+    kp = None
+    if keypoints:
+        from .semantic import load_keypoints
+
+        kp = load_keypoints(keypoints, meta["normalization"]["center"], meta["normalization"]["scale"])
     frozen = None
     if prev_dir is not None and (prev_dir / "curves.json").is_file():
         frozen = read_stage_output(prev_dir)[0]
@@ -196,7 +204,7 @@ def optimize(stage: int, cfg: Config, clean_dir: Path, render_dir: Path, out_dir
         info = {"encoder": "none", "skipped": True}
         result = None
     else:
-        loss, info = _stage_image_loss(stage, st, cfg, renders, keypoints, log)
+        loss, info = _stage_image_loss(stage, st, cfg, renders, kp, log)
         init = C.init_curves(surf, st.n_curves, sigma=st.init_sigma, seed=cfg.run.seed + 1000 * stage,
                              existing=frozen)
         mesh = MeshDistance(V, F) if st.w_adherence > 0 else None
@@ -234,15 +242,14 @@ def read_stage_output(path: Path) -> tuple[torch.Tensor, list[int]]:
 # evaluation and final outputs
 # ---------------------------------------------------------------------------------------------
 def evaluate(cfg: Config, clean_dir: Path, final_stage_dir: Path, novel_dir: Path | None,
-             turntable_dir: Path | None, out_dir: Path, *, stage_dirs: dict[str, Path] | None = None,
-             log: Log = _nolog) -> dict:
+             turntable_dir: Path | None, out_dir: Path) -> dict:
     """Metrics of notes/metrics.md plus the turntable; writes ``metrics.json`` and ``turntable.gif``."""
     from . import metrics as M
     from .export import render_curves, write_turntable_gif
     from .targets import load_render_set
 
     t0 = time.perf_counter()
-    V, F, meta = load_clean_mesh(clean_dir)
+    V, F, _ = load_clean_mesh(clean_dir)
     curves, stages = read_stage_output(final_stage_dir)
     m: dict = {"n_curves": int(len(curves)),
                "n_curves_stage1": int(sum(1 for s in stages if s == 1)),
@@ -256,22 +263,19 @@ def evaluate(cfg: Config, clean_dir: Path, final_stage_dir: Path, novel_dir: Pat
         m["precision"] = float(M.precision(V, F, cnp))
     else:
         m["coverage"] = m["coverage_rms"] = m["precision"] = None
-    m["line_chamfer"] = None
-    if novel_dir is not None and len(curves):
-        rs = load_render_set(novel_dir)
-        ink = render_curves(curves, rs.cameras, width_at_512=cfg.render.line_width_at_512)
-        m["line_chamfer"] = float(M.mean_line_chamfer(list(ink[:, 0].numpy()), list(rs.freestyle[:, 0].numpy())))
-        m["line_chamfer_views"] = len(rs.cameras)
-        m["line_chamfer_res"] = rs.res
+    m["line_chamfer"] = m["lpips"] = m["clip_img"] = None
     m["hidden_lines"] = cfg.render.hidden_lines
-    m["lpips"] = m["clip_img"] = None
     m["perceptual_note"] = "no novel-view surface renders"
     if novel_dir is not None and len(curves):
-        rs = load_render_set(novel_dir)
-        if rs.surface is not None:
-            ink = render_curves(curves, [c.with_res(224) for c in rs.cameras],
-                                width_at_512=cfg.render.line_width_at_512)
-            m.update(M.perceptual_metrics(ink, M._to224(rs.surface), weights_dir=cfg.run.weights_dir or None))
+        novel = load_render_set(novel_dir)
+        width = cfg.render.line_width_at_512
+        ink = render_curves(curves, novel.cameras, width_at_512=width)
+        m["line_chamfer"] = float(M.mean_line_chamfer(list(ink[:, 0].numpy()), list(novel.freestyle[:, 0].numpy())))
+        m["line_chamfer_views"] = len(novel.cameras)
+        m["line_chamfer_res"] = novel.res
+        if novel.surface is not None:  # perceptual metrics are defined at 224^2
+            ink224 = render_curves(curves, [c.with_res(224) for c in novel.cameras], width_at_512=width)
+            m.update(M.perceptual_metrics(ink224, M.resize224(novel.surface), weights_dir=cfg.run.weights_dir or None))
     if turntable_dir is not None:
         rs = load_render_set(turntable_dir)
         ink = render_curves(curves, rs.cameras, width_at_512=cfg.render.line_width_at_512)

@@ -140,17 +140,11 @@ class _Optimise(_StageTask):
         clean_dir = Path(self.input()["clean"].path)
         render_dir = Path(self.input()["render"].path)
         prev = Path(self.input()["prev"].path) if "prev" in self.input() else None
-        kp = None
-        if self.stage == 2 and self.keypoints:
-            from pipeline.semantic import load_keypoints
-
-            meta = json.loads((clean_dir / "mesh_meta.json").read_text())
-            norm = meta["normalization"]
-            kp = load_keypoints(self.keypoints, norm["center"], norm["scale"])
         final = self.folder()
         ckpt = final.parent / f"{final.name}.ckpt"
         with atomic_dir(final) as tmp:
-            S.optimize(self.stage, self.cfg, clean_dir, render_dir, tmp, prev_dir=prev, keypoints=kp,
+            S.optimize(self.stage, self.cfg, clean_dir, render_dir, tmp, prev_dir=prev,
+                       keypoints=self.keypoints if self.stage == 2 else None,
                        checkpoint=ckpt, signature=self.keys[self.stage_name], log=self._status,
                        progress=self._progress)
         ckpt.unlink(missing_ok=True)
