@@ -41,28 +41,6 @@ def _sha_file(h: "hashlib._Hash", path: Path) -> None:
             h.update(chunk)
 
 
-def _obj_side_files(path: Path) -> list[Path]:
-    """The .mtl files an OBJ names and the texture images those name (those that exist)."""
-    out: list[Path] = []
-    try:
-        with open(path, "r", errors="replace") as f:
-            mtls = [line.split(None, 1)[1].strip() for line in f if line.startswith("mtllib") and len(line.split()) > 1]
-    except OSError:
-        return out
-    for m in mtls:
-        mp = path.parent / m
-        if not mp.is_file():
-            continue
-        out.append(mp)
-        for line in mp.read_text(errors="replace").splitlines():
-            parts = line.strip().split()
-            if parts and parts[0].lower().startswith("map_") and len(parts) > 1:
-                tp = mp.parent / parts[-1]
-                if tp.is_file():
-                    out.append(tp)
-    return out
-
-
 def mesh_content_hash(path: str | Path, n: int = 16) -> str:
     """Hash of the mesh file's bytes plus, for OBJ, the MTL and texture files it references.
 
@@ -78,7 +56,9 @@ def mesh_content_hash(path: str | Path, n: int = 16) -> str:
     try:
         _sha_file(h, p)
         if p.suffix.lower() == ".obj":
-            for side in _obj_side_files(p):
+            from .mesh import obj_side_files  # lazy: mesh imports trimesh
+
+            for side in obj_side_files(p):
                 h.update(side.name.encode())
                 _sha_file(h, side)
     except OSError as e:

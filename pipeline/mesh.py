@@ -297,6 +297,28 @@ def _parse_mtl_file(mtl_path: Path) -> dict[str, str | None]:
     return mats
 
 
+def obj_side_files(path: str | Path) -> list[Path]:
+    """The existing MTL files an OBJ names (``mtllib``) and the texture images those name (``map_Kd``).
+
+    Cheap (only ``mtllib`` lines are read from the OBJ); used for the mesh's content hash.
+    """
+    path = Path(path)
+    out: list[Path] = []
+    try:
+        with open(path, "r", errors="replace") as f:
+            names = [line.strip()[6:].strip() for line in f if line.startswith("mtllib")]
+    except OSError:
+        return out
+    for lib in names:
+        for name in ([lib] if (path.parent / lib).is_file() else lib.split()):
+            lp = path.parent / name
+            if not lp.is_file():
+                continue
+            out.append(lp)
+            out += [lp.parent / t for t in _parse_mtl_file(lp).values() if t and (lp.parent / t).is_file()]
+    return out
+
+
 def _open_image(path: Path):
     from PIL import Image
 
