@@ -1,34 +1,39 @@
-"""Thin luigi tasks: parameters, ``requires()``, ``output()``, ``run()`` calling ``pipeline.stages``.
+"""Thin luigi tasks derived from the stage registry (``pipeline.stages.STAGES``), plus ``Abstract``.
 
 Main entry point (from the repo root; ``luigi.cfg`` selects the local scheduler and non-zero exit codes)::
 
     luigi --module tasks Abstract --mesh ../shared/meshes/spot/spot.obj [--preset cpu] [--out DIR] [--seed N]
           [--encoder auto|clip|lines|clip-random] [--keypoints FILE] [--set "stage1.iterations=400 ..."]
 
-Every stage writes one folder ``<cache>/<mesh hash>/<stage>-<key>/`` through a temporary folder that is
-renamed when complete, so a killed run never leaves an output that looks finished, and a rerun resumes
-at the first missing stage (optimisation stages also resume from their checkpoint).
+One task class per registered stage (``CleanMesh``, ``RenderTrain``, ``StageI``, ...): its ``requires()``
+are the stage's inputs, its output is the stage folder ``<cache>/<mesh hash>/<stage>-<key>/``, written
+through a temporary folder renamed when complete, so a killed run never leaves an output that looks
+finished and a rerun resumes at the first missing stage (optimisation stages also from their checkpoint).
 """
 
 from __future__ import annotations
 
 import json
 import os
+import time
+import types
 from functools import cached_property
 from pathlib import Path
 
 import luigi
 
-from pipeline import stages as S
-from pipeline.cache import atomic_dir, atomic_write_json, cache_root, mesh_content_hash, safe_name
 from pipeline.config import Config, load_config, parse_overrides
-from pipeline.errors import UserError
+from pipeline.errors import InputError, OutputError, UserError
+from pipeline.io.atomic import atomic_dir, atomic_write_json, remove_stale_temporaries
+from pipeline.io.cache import safe_name, stage_folder
+from pipeline.stages import FINAL, STAGES, keys_for
+from pipeline.stages.registry import StageContext, run_stage
 
 from ._logging import setup_logging
 
 setup_logging()
 
-__all__ = ["CleanMesh", "RenderViews", "StageI", "StageII", "Evaluate", "Abstract", "InvalidInput"]
+_T0 = time.perf_counter()
 
 
 def _cores_per_worker() -> int:
@@ -41,14 +46,19 @@ def _threads(cfg: Config) -> int:
     return cfg.run.threads if cfg.run.threads > 0 else _cores_per_worker()
 
 
-class _StageTask(luigi.Task):
-    """Common parameters of the internal stages. ``config`` is the resolved config as JSON."""
+def say(msg: str) -> None:
+    """A progress line on stdout (stderr is kept for errors and warnings)."""
+    print(f"wir3d: {msg}", flush=True)
+
+
+class StageTask(luigi.Task):
+    """A registered stage of one mesh. ``config`` is the resolved config as JSON, ``externals`` the JSON of
+    the values from outside the config (mesh hash, keypoint hash, encoders actually used)."""
 
     mesh = luigi.Parameter()
-    mesh_hash = luigi.Parameter()
     config = luigi.Parameter()
+    externals = luigi.Parameter()
     keypoints = luigi.Parameter(default="")
-    keypoints_hash = luigi.Parameter(default="")
 
     stage_name = ""
 
@@ -57,12 +67,22 @@ class _StageTask(luigi.Task):
         return Config.from_json(self.config)
 
     @cached_property
-    def keys(self) -> dict[str, str]:
-        return S.stage_keys(self.cfg, self.mesh_hash, self.keypoints_hash)
+    def ext(self) -> dict[str, str]:
+        return json.loads(self.externals)
 
-    def folder(self, name: str | None = None) -> Path:
-        name = name or self.stage_name
-        return cache_root() / self.mesh_hash / f"{name}-{self.keys[name]}"
+    @cached_property
+    def keys(self) -> dict[str, str]:
+        return keys_for(self.cfg, self.ext)
+
+    @property
+    def stage(self):
+        return STAGES[self.stage_name]
+
+    def folder(self) -> Path:
+        return stage_folder(self.ext["mesh"], self.stage_name, self.keys[self.stage_name])
+
+    def requires(self):
+        return {name: TASKS[name](**self._common()) for name in self.stage.input_names(self.cfg)}
 
     def output(self):
         return luigi.LocalTarget(str(self.folder()))
@@ -71,8 +91,7 @@ class _StageTask(luigi.Task):
         return f"{type(self).__name__}({Path(self.mesh).name}, {self.folder().name})"
 
     def _common(self) -> dict:
-        return {"mesh": self.mesh, "mesh_hash": self.mesh_hash, "config": self.config,
-                "keypoints": self.keypoints, "keypoints_hash": self.keypoints_hash}
+        return {"mesh": self.mesh, "config": self.config, "externals": self.externals, "keypoints": self.keypoints}
 
     def _status(self, msg: str) -> None:
         try:
@@ -80,117 +99,111 @@ class _StageTask(luigi.Task):
         except Exception:  # status is cosmetic; never fail a stage because of it
             pass
 
+    def _progress(self, done: int, total: int, parts: dict) -> None:
+        if "total" in parts:
+            self._status(f"iteration {done}/{total} loss {parts['total']:.4f}")
+        self.set_progress_percentage(int(100 * done / max(total, 1)))
+
+    def run(self) -> None:
+        import torch
+
+        stage = self.stage
+        final = self.folder()
+        remove_stale_temporaries(final.parent)
+        torch.set_num_threads(_threads(self.cfg))
+        say(f"{stage.title} ({Path(self.mesh).name})")
+        inputs = {name: Path(t.path) for name, t in self.input().items()}
+        ckpt = final.parent / f"{final.name}.ckpt" if stage.checkpointed else None
+        with atomic_dir(final) as tmp:
+            ctx = StageContext(cfg=self.cfg, out=tmp, inputs=inputs, mesh=self.mesh, keypoints=self.keypoints,
+                               externals=self.ext, key=self.keys[self.stage_name], checkpoint=ckpt,
+                               threads=_threads(self.cfg), cores=_cores_per_worker(), log=self._status,
+                               progress=self._progress)
+            run_stage(stage, ctx, {name: self.keys[name] for name in inputs})
+        if ckpt is not None:
+            ckpt.unlink(missing_ok=True)
+
+
+def _task_class(stage) -> type:
+    doc = f"Stage '{stage.name}' ({stage.title}); see pipeline.stages."
+    return types.new_class(stage.task, (StageTask,), {},
+                           lambda ns: ns.update({"stage_name": stage.name, "__doc__": doc, "__module__": __name__}))
+
+
+#: one luigi task class per registered stage, by stage name
+TASKS: dict[str, type] = {name: _task_class(st) for name, st in STAGES.items()}
+globals().update({cls.__name__: cls for cls in TASKS.values()})
+
 
 class InvalidInput(luigi.Task):
     """Stands in for the pipeline when the input cannot be used; fails with one clear line."""
 
     message = luigi.Parameter()
+    kind = luigi.Parameter(default="user")
 
     def complete(self) -> bool:
         return False
 
     def run(self) -> None:
-        raise UserError(self.message)
+        from pipeline import errors
+
+        cls = {c.kind: c for c in (errors.UserError, errors.InputError, errors.ConfigError,
+                                   errors.WeightsError, errors.OutputError)}.get(self.kind, UserError)
+        raise cls(self.message)
 
 
-class CleanMesh(_StageTask):
-    stage_name = "clean"
-
-    def run(self) -> None:
-        with atomic_dir(self.folder()) as tmp:
-            S.clean(self.mesh, self.cfg, tmp, log=self._status)
-
-
-class RenderViews(_StageTask):
-    """Blender renders for one view set: ``train`` (Freestyle, surface, depth), ``novel`` (the 24
-    evaluation views), ``turntable``."""
-
-    view_set = luigi.ChoiceParameter(choices=["train", "novel", "turntable"], default="train")
-
-    @property
-    def stage_name(self) -> str:  # type: ignore[override]
-        return f"render_{self.view_set}"
-
-    def requires(self):
-        return CleanMesh(**self._common())
-
-    def run(self) -> None:
-        cfg = self.cfg
-        cams, kinds = {
-            "train": (S.training_cameras(cfg), ("freestyle", "surface", "depth")),
-            "novel": (S.novel_cameras(cfg), ("freestyle", "surface")),  # surface: LPIPS / CLIP^img
-            "turntable": (S.turntable_cameras(cfg), ("surface",)),
-        }[self.view_set]
-        with atomic_dir(self.folder()) as tmp:
-            S.render(Path(self.input().path), cams, cfg, tmp, kinds, threads=_cores_per_worker(),
-                     progress=lambda i, n: self.set_progress_percentage(int(100 * i / max(n, 1))))
+def check_out_dir(out: Path) -> None:
+    """Raise :class:`OutputError` unless ``out`` is (or can become) a writable folder."""
+    p = out.expanduser()
+    if p.exists() and not p.is_dir():
+        raise OutputError(f"--out {out} names an existing file, not a folder; choose another --out")
+    anc = p
+    while not anc.exists():
+        anc = anc.parent
+    if not anc.is_dir():
+        raise OutputError(f"--out {out}: {anc} is a file, so the folder cannot be created")
+    if not os.access(anc, os.W_OK | os.X_OK):
+        raise OutputError(f"--out {out}: {anc} is not writable")
 
 
-class _Optimise(_StageTask):
-    stage = 1
+def resolve_run(mesh: str, preset: str, overrides: dict, keypoints: str) -> tuple[Config, dict[str, str], str, str]:
+    """Check every user input before work starts; returns (config, externals, mesh path, keypoint path).
 
-    def _progress(self, it: int, total: int, parts: dict) -> None:
-        self._status(f"iteration {it}/{total} loss {parts.get('total', float('nan')):.4f}")
-        self.set_progress_percentage(int(100 * it / max(total, 1)))
+    Raises:
+        UserError: the first problem found, as one line.
+    """
+    from pipeline.mesh.load import SUPPORTED_EXTENSIONS, mesh_content_hash
+    from pipeline.models.encoder import planned_mode
 
-    def run(self) -> None:
-        import torch
+    cfg = load_config(preset, overrides)
+    mesh_path = Path(mesh).expanduser().resolve()
+    mh = mesh_content_hash(mesh_path)
+    if mesh_path.suffix.lower() not in SUPPORTED_EXTENSIONS:
+        raise InputError(f"unsupported mesh format '{mesh_path.suffix}' for {mesh_path}; "
+                         f"use one of {', '.join(SUPPORTED_EXTENSIONS)}")
+    kp_path, kp_hash = "", ""
+    if keypoints:
+        from pipeline.io.hashing import files_hash
+        from pipeline.keypoints.files import load_keypoints
 
-        torch.set_num_threads(_threads(self.cfg))
-        clean_dir = Path(self.input()["clean"].path)
-        render_dir = Path(self.input()["render"].path)
-        prev = Path(self.input()["prev"].path) if "prev" in self.input() else None
-        final = self.folder()
-        ckpt = final.parent / f"{final.name}.ckpt"
-        with atomic_dir(final) as tmp:
-            S.optimize(self.stage, self.cfg, clean_dir, render_dir, tmp, prev_dir=prev,
-                       keypoints=self.keypoints if self.stage == 2 else None,
-                       checkpoint=ckpt, signature=self.keys[self.stage_name], log=self._status,
-                       progress=self._progress)
-        ckpt.unlink(missing_ok=True)
+        load_keypoints(keypoints, [0.0, 0.0, 0.0], 1.0)  # validates the file now
+        kp_path = str(Path(keypoints).expanduser().resolve())
+        kp_hash = files_hash([kp_path])
+    if cfg.run.encoder == "clip":  # fail before any work, naming the missing file
+        from pipeline.models.clip import require_clip_weights
 
-
-class StageI(_Optimise):
-    stage_name = "stage1"
-    stage = 1
-
-    def requires(self):
-        c = self._common()
-        return {"clean": CleanMesh(**c), "render": RenderViews(view_set="train", **c)}
-
-
-class StageII(_Optimise):
-    stage_name = "stage2"
-    stage = 2
-
-    def requires(self):
-        c = self._common()
-        return {"clean": CleanMesh(**c), "render": RenderViews(view_set="train", **c), "prev": StageI(**c)}
-
-
-class Evaluate(_StageTask):
-    stage_name = "eval"
-
-    def requires(self):
-        c = self._common()
-        req = {"clean": CleanMesh(**c), "final": StageII(**c), "turntable": RenderViews(view_set="turntable", **c)}
-        if self.cfg.eval.novel_views:
-            req["novel"] = RenderViews(view_set="novel", **c)
-        return req
-
-    def run(self) -> None:
-        import torch
-
-        torch.set_num_threads(_threads(self.cfg))
-        i = self.input()
-        with atomic_dir(self.folder()) as tmp:
-            S.evaluate(self.cfg, Path(i["clean"].path), Path(i["final"].path),
-                       Path(i["novel"].path) if "novel" in i else None, Path(i["turntable"].path), tmp)
+        for st in (cfg.stage1, cfg.stage2):
+            if st.enabled:
+                require_clip_weights(st.clip_model, weights_dir=cfg.run.weights_dir or None)
+    wd = cfg.run.weights_dir or None
+    externals = {"mesh": mh, "keypoints": kp_hash,
+                 "encoder_stage1": planned_mode(cfg.run.encoder, cfg.stage1.clip_model, weights_dir=wd),
+                 "encoder_stage2": planned_mode(cfg.run.encoder, cfg.stage2.clip_model, weights_dir=wd)}
+    return cfg, externals, str(mesh_path), kp_path
 
 
 class Abstract(luigi.Task):
-    """Mesh -> curves.json, metrics.json, turntable.gif, config.toml in ``--out``
-    (default ``results/<mesh stem>/``)."""
+    """Mesh -> curves.json, metrics.json, turntable.gif, config.toml in ``--out`` (default ``results/<mesh stem>/``)."""
 
     mesh = luigi.Parameter()
     preset = luigi.Parameter(default="cpu")
@@ -201,35 +214,19 @@ class Abstract(luigi.Task):
     set = luigi.Parameter(default="", description="config overrides, e.g. 'stage1.iterations=400 run.threads=2'")
 
     @cached_property
-    def resolved(self) -> tuple[Config, dict] | str:
-        """(config, stage-task parameters) or the one-line message of what is wrong."""
+    def resolved(self) -> tuple[Config, dict] | UserError:
+        """(config, stage-task parameters) or the user error that stops the run."""
         try:
             overrides = parse_overrides(self.set)
             if self.seed >= 0:
                 overrides["run.seed"] = self.seed
             if self.encoder:
                 overrides["run.encoder"] = self.encoder
-            cfg = load_config(self.preset, overrides)
-            mesh = str(Path(self.mesh).expanduser().resolve())
-            mh = mesh_content_hash(mesh)
-            kp_hash = ""
-            if self.keypoints:
-                from pipeline.semantic import load_keypoints
-
-                load_keypoints(self.keypoints, [0.0, 0.0, 0.0], 1.0)  # validates the file now
-                kp_hash = mesh_content_hash(self.keypoints)
-                kp = str(Path(self.keypoints).resolve())
-            else:
-                kp = ""
-            if cfg.run.encoder == "clip":  # fail before any work, naming the missing file
-                from pipeline.encoders import require_clip_weights
-
-                for st in (cfg.stage1, cfg.stage2):
-                    if st.enabled:
-                        require_clip_weights(st.clip_model, weights_dir=cfg.run.weights_dir or None)
+            check_out_dir(self.out_dir())
+            cfg, ext, mesh, kp = resolve_run(self.mesh, self.preset, overrides, self.keypoints)
         except UserError as e:
-            return str(e)
-        params = {"mesh": mesh, "mesh_hash": mh, "config": cfg.to_json(), "keypoints": kp, "keypoints_hash": kp_hash}
+            return e
+        params = {"mesh": mesh, "config": cfg.to_json(), "externals": json.dumps(ext, sort_keys=True), "keypoints": kp}
         return cfg, params
 
     def out_dir(self) -> Path:
@@ -237,25 +234,27 @@ class Abstract(luigi.Task):
 
     def run_key(self) -> str:
         r = self.resolved
-        if isinstance(r, str):
+        if isinstance(r, UserError):
             return ""
         cfg, p = r
-        return S.stage_keys(cfg, p["mesh_hash"], p["keypoints_hash"])["eval"]
+        return keys_for(cfg, json.loads(p["externals"]))[FINAL]
+
+    #: the stage folders the result folder is written from
+    RESULT_STAGES = ("clean", "render_train", "stage1", "stage2", "eval")
 
     def requires(self):
         r = self.resolved
-        if isinstance(r, str):
-            return InvalidInput(message=r)
-        cfg, p = r
-        return {"eval": Evaluate(**p), "final": StageII(**p), "clean": CleanMesh(**p),
-                "train": RenderViews(view_set="train", **p), "stage1": StageI(**p)}
+        if isinstance(r, UserError):
+            return InvalidInput(message=str(r), kind=r.kind)
+        _, p = r
+        return {name: TASKS[name](**p) for name in self.RESULT_STAGES}
 
     def output(self):
         d = self.out_dir()
         return {n: luigi.LocalTarget(str(d / n)) for n in ("curves.json", "metrics.json", "turntable.gif", "config.toml")}
 
     def complete(self) -> bool:
-        if isinstance(self.resolved, str):
+        if isinstance(self.resolved, UserError):
             return False
         marker = self.out_dir() / ".wir3d-run.json"
         if not all(t.exists() for t in self.output().values()) or not marker.is_file():
@@ -266,10 +265,27 @@ class Abstract(luigi.Task):
             return False
 
     def run(self) -> None:
+        from pipeline.stages.finalize import finalize
+
         cfg, p = self.resolved  # type: ignore[misc]
-        i = self.input()
         out = self.out_dir()
-        out.mkdir(parents=True, exist_ok=True)
-        S.finalize(cfg, Path(i["clean"].path), Path(i["stage1"].path), Path(i["final"].path),
-                   Path(i["eval"].path), Path(i["train"].path), out)
+        folders = {name: Path(t.path) for name, t in self.input().items()}
+        m = finalize(cfg, folders, out)
         atomic_write_json(out / ".wir3d-run.json", {"key": self.run_key(), "mesh": p["mesh"]})
+        say(summary_line(out, m, time.perf_counter() - _T0))
+
+
+def summary_line(out: Path, m: dict, seconds: float) -> str:
+    """``done: <folder>: 40 curves, coverage 0.0053, line P/R 0.71/0.82, 212 s``."""
+    parts = [f"{m.get('n_curves', 0)} curves"]
+    if m.get("coverage") is not None:
+        parts.append(f"coverage {m['coverage']:.4f}")
+    if m.get("line_precision") is not None and m.get("line_recall") is not None:
+        parts.append(f"line P/R {m['line_precision']:.2f}/{m['line_recall']:.2f}")
+    parts.append(f"{seconds:.0f} s")
+    return f"done: {out}: " + ", ".join(parts)
+
+
+__all__ = ["StageTask", "TASKS", "InvalidInput", "Abstract", "resolve_run", "check_out_dir", *TASKS]
+__all__ = ["StageTask", "TASKS", "InvalidInput", "Abstract", "resolve_run", "check_out_dir",
+           *(cls.__name__ for cls in TASKS.values())]

@@ -10,6 +10,7 @@ Output folder layout (``out_dir``)::
     freestyle/0000.png ...   8-bit grayscale, black lines on pure white (255)
     surface/0000.png ...     RGB, textured or grey, lit, white background, no lines
     depth/0000.npy ...       float32 (res, res) planar depth along the view axis, inf = no surface
+    freestyle_visible/0000.png ...  (only when asked for) like freestyle/, hidden lines always off
     cameras.json             cameras, settings, kinds, Blender version
     contact_sheet.png        a few views, Freestyle | surface side by side
     render.log               the worker's stdout / stderr
@@ -33,9 +34,14 @@ from typing import TYPE_CHECKING, Callable
 if TYPE_CHECKING:  # keep the import light: pipeline.cameras pulls in torch
     from pipeline.cameras import Camera
 
-__all__ = ["RenderSettings", "render_views", "KINDS", "EDGE_TYPES", "make_contact_sheet"]
+__all__ = ["RenderSettings", "render_views", "KINDS", "ALL_KINDS", "EDGE_TYPES", "make_contact_sheet"]
 
+# The default kinds of a job (render_views' default).
 KINDS = ("freestyle", "surface", "depth")
+# Every kind a job may ask for: the defaults plus "freestyle_visible", the same Freestyle lines
+# (edge types, width, samples) with hidden lines off whatever RenderSettings.hidden_lines says, so one
+# job writes both the hidden-line targets and the visible-only lines (3D line evidence).
+ALL_KINDS = KINDS + ("freestyle_visible",)
 # Freestyle edge types (RenderSettings.edge_types); each maps to the lineset flag ``select_<name>``.
 EDGE_TYPES = ("silhouette", "border", "crease", "contour", "external_contour", "suggestive_contour",
               "ridge_valley", "material_boundary", "edge_mark")
@@ -56,6 +62,7 @@ class RenderSettings:
         res: image side in pixels (overrides the cameras' ``res``).
         line_width_px: Freestyle stroke thickness in pixels.
         hidden_lines: draw contours through the surface (the paper's choice); False = visible only.
+            Applies to the ``freestyle`` kind; ``freestyle_visible`` is always visible only.
         crease_angle_deg: Freestyle crease angle (edges whose faces meet at a smaller angle are creases).
         freestyle_samples: Cycles samples of a line view (16 gives anti-aliased strokes).
         surface_samples: Cycles samples of a surface view.
@@ -86,9 +93,9 @@ def _check_inputs(mesh_npz: Path, cameras: list, settings: RenderSettings, textu
         raise FileNotFoundError(f"mesh npz not found: {mesh_npz}")
     if len(cameras) == 0:
         raise ValueError("need at least one camera")
-    bad = [k for k in kinds if k not in KINDS]
+    bad = [k for k in kinds if k not in ALL_KINDS]
     if bad or len(kinds) == 0 or len(set(kinds)) != len(kinds):
-        raise ValueError(f"kinds must be distinct names from {KINDS}, got {kinds}")
+        raise ValueError(f"kinds must be distinct names from {ALL_KINDS}, got {kinds}")
     if int(settings.res) < 8:
         raise ValueError(f"res must be >= 8, got {settings.res}")
     unknown = sorted(set(settings.edge_types) - set(EDGE_TYPES))
@@ -130,7 +137,8 @@ def render_views(mesh_npz: str | Path, cameras: list[Camera], out_dir: str | Pat
         out_dir: output folder (created); see the module docstring for its layout.
         settings: render parameters.
         texture: PNG/JPEG texture for the surface views (needs ``uv`` in the npz), or None for grey.
-        kinds: which of ``freestyle``, ``surface``, ``depth`` to render.
+        kinds: which of ``freestyle``, ``surface``, ``depth`` (the default) and
+            ``freestyle_visible`` (see :data:`ALL_KINDS`) to render, in this order.
         threads: Cycles threads (0 = all cores).
         timeout_s: kill the worker after this many seconds (None = no limit).
         progress: called as ``progress(done, total)`` after each written image, with

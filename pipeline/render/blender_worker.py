@@ -12,6 +12,10 @@ Job file (JSON)::
      "cameras": [{"cam_to_world": 4x4, "fov_deg": float}, ...],
      "settings": {RenderSettings fields}, "kinds": ["freestyle", "surface", "depth"], "threads": int}
 
+``kinds`` may also hold ``"freestyle_visible"``: the same Freestyle lines (same edge types, width and
+samples) with hidden lines off whatever ``settings.hidden_lines`` says, so one job can write both the
+hidden-line targets and the visible-only lines (3D line evidence, visible-line metrics).
+
 One scene holds the mesh, a camera and a sun light parented to the camera; each pass only moves the
 camera. The passes run kind-major (all Freestyle views, then all surface views, then all depth views)
 so a pass's settings are set once and Cycles' persistent data can be reused between views.
@@ -185,6 +189,7 @@ def setup_freestyle_lines(sc, s: dict):
     ls = fs.linesets[0] if len(fs.linesets) else fs.linesets.new("LineSet")
     ls.show_render = True
     # Paper: contours "without accounting for occlusions" -> no visibility selection at all.
+    # (configure_pass sets it again per pass: "freestyle_visible" always selects by visibility.)
     ls.select_by_visibility = not bool(s["hidden_lines"])
     ls.visibility = "VISIBLE"
     ls.select_by_edge_types = True
@@ -293,7 +298,12 @@ def _png_output(sc, color_mode: str) -> None:
 def configure_pass(sc, ob, kind: str, s: dict, comp) -> None:
     r, c = sc.render, sc.cycles
     vl = sc.view_layers[0]
-    if kind == "freestyle":
+    if kind in ("freestyle", "freestyle_visible"):
+        # The two line passes differ only in the lineset's visibility selection: "freestyle" follows
+        # settings.hidden_lines, "freestyle_visible" keeps only the lines Freestyle finds visible.
+        ls = vl.freestyle_settings.linesets[0]
+        ls.select_by_visibility = True if kind == "freestyle_visible" else not bool(s["hidden_lines"])
+        ls.visibility = "VISIBLE"
         r.use_freestyle = True
         vl.use_freestyle = True
         ob.visible_camera = False           # surface invisible; Freestyle still draws its lines
@@ -352,7 +362,7 @@ def render_job(job: dict) -> dict:
     build_world(sc)
     cam, _sun = build_camera_and_light(sc)
     setup_render(sc, res, int(job.get("threads", 0)))
-    if "freestyle" in kinds:
+    if "freestyle" in kinds or "freestyle_visible" in kinds:
         setup_freestyle_lines(sc, s)
     tmp_depth = os.path.join(out_dir, "_depth_exr")
     comp = None

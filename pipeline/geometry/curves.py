@@ -8,12 +8,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from ..checks import check_shape
+
 __all__ = ["bernstein", "evaluate", "lengths", "furthest_point_seeds", "random_walk_curves", "init_curves"]
-
-
-def _check_curves(curves: torch.Tensor) -> None:
-    if curves.ndim != 3 or curves.shape[1:] != (4, 3):
-        raise ValueError(f"curves must be (N, 4, 3), got {tuple(curves.shape)}")
 
 
 def bernstein(t: torch.Tensor) -> torch.Tensor:
@@ -32,7 +29,7 @@ def evaluate(curves: torch.Tensor, t: torch.Tensor | int) -> torch.Tensor:
     Returns:
         (N, S, 3) points; differentiable w.r.t. ``curves``.
     """
-    _check_curves(curves)
+    check_shape(curves, ["N", "4", "3"], "curves")
     if isinstance(t, int):
         t = torch.linspace(0.0, 1.0, t, dtype=curves.dtype, device=curves.device)
     return torch.einsum("sk,nkd->nsd", bernstein(t.to(curves.dtype)), curves)

@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from PIL import Image
 
-from .cameras import Camera
+from ..geometry.cameras import Camera
 
 __all__ = ["RenderSet", "load_render_set", "canny_ink", "stage2_line_targets"]
 

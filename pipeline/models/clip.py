@@ -1,4 +1,4 @@
-"""CLIP image encoders (OpenAI checkpoints through ``clip-anytorch``), weight loading, encoder modes.
+"""CLIP image encoders (OpenAI checkpoints through ``clip-anytorch``) and their weight loading.
 
 Models
     RN101 (stage I), RN50x16 (stage II; RN50x64 and ViT-L/14 selectable), ViT-B/32 (evaluation).
@@ -23,55 +23,24 @@ Weights
     is downloaded by the libraries' own code when the host is reachable (and ``$WIR3D_OFFLINE`` is
     not set); otherwise :class:`~pipeline.errors.UserError` names the file and how to get it, without
     waiting on the network. Files found on disk are loaded as they are (no SHA-256 check).
-
-Encoder modes (:func:`resolve_encoder`)
-    ``clip``        real weights or a one-line UserError;
-    ``lines``       no encoder (the caller uses the weight-free line loss);
-    ``auto``        ``clip`` if the weights load, else ``lines`` plus a warning for metrics.json;
-    ``clip-random`` randomly initialised networks of the exact architectures, for tests and timing
-                    only; labelled as such (``mode``, ``warning``, ``ClipEncoder.label``).
 """
 
 from __future__ import annotations
 
 import os
-import socket
 import urllib.parse
 import warnings
-from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .errors import UserError
+from ..errors import ConfigError, WeightsError
+from .weights import CLIP_DEFAULT_CACHE, ENV_WEIGHTS, downloads_allowed, search_dirs, weights_dir as _weights_dir
 
-__all__ = [
-    "ARCHITECTURES",
-    "CLIP_MEAN",
-    "CLIP_STD",
-    "ENV_WEIGHTS",
-    "ENV_OFFLINE",
-    "MODES",
-    "EncoderChoice",
-    "ClipEncoder",
-    "weights_dir",
-    "checkpoint_filename",
-    "find_checkpoint",
-    "random_state_dict",
-    "load_clip_encoder",
-    "require_clip_weights",
-    "random_clip_encoder",
-    "resolve_encoder",
-    "build_lpips",
-    "LPIPS_MODES",
-]
-
-ENV_WEIGHTS = "WIR3D_WEIGHTS"
-ENV_OFFLINE = "WIR3D_OFFLINE"
-MODES = ("clip", "lines", "auto", "clip-random")
-LPIPS_MODES = ("vgg", "alex", "vgg-random", "alex-random")
+__all__ = ["ARCHITECTURES", "CLIP_MEAN", "CLIP_STD", "ClipEncoder", "checkpoint_filename", "find_checkpoint",
+           "random_state_dict", "load_clip_encoder", "require_clip_weights", "random_clip_encoder"]
 
 CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
 CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
@@ -91,9 +60,6 @@ ARCHITECTURES: dict[str, tuple] = {
     "ViT-L/14@336px": (768, 336, 24, 1024, 14, 77, 49408, 768, 12, 12),
 }
 
-_CLIP_DEFAULT_CACHE = "~/.cache/clip"
-
-
 def _import_clip():
     """``import clip`` (clip-anytorch) with its pkg_resources deprecation warning silenced."""
     with warnings.catch_warnings():
@@ -103,48 +69,12 @@ def _import_clip():
     return clip
 
 
-# --------------------------------------------------------------------------------------------------
-# Weight files
-# --------------------------------------------------------------------------------------------------
-def weights_dir(explicit: str | os.PathLike | None = None) -> Path:
-    """The user's weights directory: ``explicit`` (config ``run.weights_dir``) if non-empty, else
-    ``$WIR3D_WEIGHTS`` if set, else the CLIP cache ``~/.cache/clip``.
-
-    CLIP checkpoints and the LPIPS backbones are looked for here first, then in the usual caches
-    (``~/.cache/clip``, ``torch.hub.get_dir()/checkpoints``); downloads go here.
-    """
-    if explicit is not None and str(explicit).strip():
-        return Path(str(explicit)).expanduser()
-    env = os.environ.get(ENV_WEIGHTS, "").strip()
-    if env:
-        return Path(env).expanduser()
-    return Path(_CLIP_DEFAULT_CACHE).expanduser()
-
-
-_weights_dir = weights_dir  # alias: several functions take a `weights_dir` argument
-
-
-def _user_dir(explicit: str | os.PathLike | None) -> Path | None:
-    """The directory the user named (argument or env), or None for 'the default caches'."""
-    if explicit is not None and str(explicit).strip():
-        return Path(str(explicit)).expanduser()
-    env = os.environ.get(ENV_WEIGHTS, "").strip()
-    return Path(env).expanduser() if env else None
-
-
-def _search_dirs(explicit: str | os.PathLike | None, default: Path) -> list[Path]:
-    user = _user_dir(explicit)
-    dirs = [user] if user is not None else []
-    if default not in dirs:
-        dirs.append(default)
-    return dirs
-
 
 def _clip_url(model_name: str) -> str:
     clip = _import_clip()
     models = clip.clip._MODELS
     if model_name not in models:
-        raise UserError(f"unknown CLIP model '{model_name}' (available: {', '.join(models)})")
+        raise ConfigError(f"unknown CLIP model '{model_name}' (available: {', '.join(models)})")
     return models[model_name]
 
 
@@ -156,26 +86,11 @@ def checkpoint_filename(model_name: str) -> str:
 def find_checkpoint(model_name: str, weights_dir: str | os.PathLike | None = None) -> Path | None:
     """Path of the checkpoint file of ``model_name`` in the search directories, or None."""
     fname = checkpoint_filename(model_name)
-    for d in _search_dirs(weights_dir, Path(_CLIP_DEFAULT_CACHE).expanduser()):
+    for d in search_dirs(weights_dir, Path(CLIP_DEFAULT_CACHE).expanduser()):
         p = d / fname
         if p.is_file():
             return p
     return None
-
-
-def _downloads_allowed(download: bool | None, url: str) -> bool:
-    """Whether to try a download: ``download`` if given, else unless ``$WIR3D_OFFLINE`` is set;
-    then a 3-second TCP probe of the host, so an offline machine fails fast instead of hanging."""
-    if download is None:
-        download = os.environ.get(ENV_OFFLINE, "").strip().lower() in ("", "0", "false", "no")
-    if not download:
-        return False
-    host = urllib.parse.urlparse(url).hostname
-    try:
-        with socket.create_connection((host, 443), timeout=3.0):
-            return True
-    except OSError:
-        return False
 
 
 # --------------------------------------------------------------------------------------------------
@@ -183,7 +98,7 @@ def _downloads_allowed(download: bool | None, url: str) -> bool:
 # --------------------------------------------------------------------------------------------------
 def _arch(model_name: str) -> tuple:
     if model_name not in ARCHITECTURES:
-        raise UserError(f"unknown CLIP model '{model_name}' (available: {', '.join(ARCHITECTURES)})")
+        raise ConfigError(f"unknown CLIP model '{model_name}' (available: {', '.join(ARCHITECTURES)})")
     return ARCHITECTURES[model_name]
 
 
@@ -350,13 +265,13 @@ class ClipEncoder(nn.Module):
         if self.is_vit:
             ps = int(visual.conv1.kernel_size[0])
             if res % ps:
-                raise UserError(f"CLIP input size {res} must be a multiple of the patch size {ps} of {self.name}")
+                raise WeightsError(f"CLIP input size {res} must be a multiple of the patch size {ps} of {self.name}")
             with torch.no_grad():
                 pe = _resample_pos_embedding(visual.positional_embedding.data, native // ps, res // ps)
             visual.positional_embedding = nn.Parameter(pe)
         else:
             if res % 32:
-                raise UserError(f"CLIP input size {res} must be a multiple of 32 for {self.name}")
+                raise WeightsError(f"CLIP input size {res} must be a multiple of 32 for {self.name}")
             ap = visual.attnpool
             with torch.no_grad():
                 pe = _resample_pos_embedding(ap.positional_embedding.data, native // 32, res // 32)
@@ -443,13 +358,13 @@ def _check_architecture(model: nn.Module, model_name: str, path: Path) -> None:
                len(v.transformer.resblocks) if hasattr(v, "transformer") else None,
                v.conv1.out_channels)
     if got != (res, layers, width):
-        raise UserError(f"{path} does not hold a {model_name} checkpoint (input {got[0]}, layers {got[1]}, "
+        raise WeightsError(f"{path} does not hold a {model_name} checkpoint (input {got[0]}, layers {got[1]}, "
                         f"width {got[2]}; expected {res}, {layers}, {width})")
 
 
 def _missing_clip_message(model_name: str, weights_dir) -> str:
     url, fname, target = _clip_url(model_name), checkpoint_filename(model_name), _weights_dir(weights_dir)
-    dirs = " or ".join(str(d) for d in _search_dirs(weights_dir, Path(_CLIP_DEFAULT_CACHE).expanduser()))
+    dirs = " or ".join(str(d) for d in search_dirs(weights_dir, Path(CLIP_DEFAULT_CACHE).expanduser()))
     return (f"CLIP weights for {model_name} not found: no file {fname} in {dirs}; download {url} "
             f"on a machine with network and copy it into {target} (or point config "
             f"run.weights_dir / ${ENV_WEIGHTS} to its folder), or use encoder 'lines' or 'auto'")
@@ -458,14 +373,14 @@ def _missing_clip_message(model_name: str, weights_dir) -> str:
 def require_clip_weights(model_name: str, *, weights_dir: str | os.PathLike | None = None,
                          download: bool | None = None) -> Path | None:
     """Cheap up-front check (nothing is loaded): the checkpoint path if present, None if it is
-    absent but would be downloaded; raises the same one-line :class:`UserError` as
+    absent but would be downloaded; raises the same one-line :class:`WeightsError` as
     :func:`load_clip_encoder` when it is absent and no download is possible."""
     path = find_checkpoint(model_name, weights_dir)
     if path is not None:
         return path
-    if _downloads_allowed(download, _clip_url(model_name)):
+    if downloads_allowed(download, _clip_url(model_name)):
         return None
-    raise UserError(_missing_clip_message(model_name, weights_dir))
+    raise WeightsError(_missing_clip_message(model_name, weights_dir))
 
 
 def load_clip_encoder(model_name: str, *, weights_dir: str | os.PathLike | None = None,
@@ -475,7 +390,7 @@ def load_clip_encoder(model_name: str, *, weights_dir: str | os.PathLike | None 
 
     The checkpoint (``checkpoint_filename(model_name)``) is taken from the weights directory or
     ``~/.cache/clip``; if it is absent and downloads are possible, ``clip.load`` downloads it there.
-    Raises :class:`UserError` (one line naming the file) when it is absent offline or unreadable.
+    Raises :class:`WeightsError` (one line naming the file) when it is absent offline or unreadable.
     """
     clip = _import_clip()
     fname = checkpoint_filename(model_name)
@@ -493,7 +408,7 @@ def load_clip_encoder(model_name: str, *, weights_dir: str | os.PathLike | None 
     except Exception as e:  # unreadable file, failed download, checksum mismatch
         where = path if path is not None else target / fname
         msg = str(e).splitlines()[0] if str(e) else type(e).__name__
-        raise UserError(f"could not load CLIP {model_name} from {where}: {type(e).__name__}: {msg}") from None
+        raise WeightsError(f"could not load CLIP {model_name} from {where}: {type(e).__name__}: {msg}") from None
     _check_architecture(model, model_name, Path(path))
     visual = model.visual
     del model
@@ -506,117 +421,3 @@ def random_clip_encoder(model_name: str, *, seed: int = 0, device: str | torch.d
     model = _random_clip(model_name, seed)
     return ClipEncoder(model.visual, model_name, random_init=True, device=device, half=half, res=res)
 
-
-@dataclass
-class EncoderChoice:
-    """What :func:`resolve_encoder` settled on.
-
-    Attributes:
-        encoder: the encoder, or None for the weight-free line loss.
-        mode: ``'clip'``, ``'clip-random'`` or ``'lines'`` (the encoder actually used; record it).
-        warning: a line for the run's metrics / log, or None.
-    """
-
-    encoder: "ClipEncoder | None"
-    mode: str
-    warning: str | None
-
-
-def resolve_encoder(mode: str, model_name: str, *, weights_dir: str | os.PathLike | None = None,
-                    device: str | torch.device = "cpu", seed: int = 0, half: bool = False,
-                    res: int | None = None, download: bool | None = None) -> EncoderChoice:
-    """Pick the encoder for an encoder ``mode`` (``clip | lines | auto | clip-random``).
-
-    ``res`` (None or 0 = the model's own input size) and ``half`` go to :class:`ClipEncoder`;
-    ``download`` (None = unless ``$WIR3D_OFFLINE``) to :func:`load_clip_encoder`.
-    """
-    if mode not in MODES:
-        raise UserError(f"unknown encoder mode '{mode}' (choose one of {', '.join(MODES)})")
-    if mode == "lines":
-        return EncoderChoice(None, "lines", None)
-    _arch(model_name)  # unknown model names fail in every CLIP mode
-    if mode == "clip-random":
-        enc = random_clip_encoder(model_name, seed=seed, device=device, half=half, res=res)
-        return EncoderChoice(enc, "clip-random",
-                             f"encoder 'clip-random': {model_name} has random weights; for tests and timing "
-                             f"only, its results mean nothing")
-    if mode == "clip":
-        enc = load_clip_encoder(model_name, weights_dir=weights_dir, device=device, half=half, res=res,
-                                download=download)
-        return EncoderChoice(enc, "clip", None)
-    try:  # auto
-        enc = load_clip_encoder(model_name, weights_dir=weights_dir, device=device, half=half, res=res,
-                                download=download)
-    except UserError as e:
-        return EncoderChoice(None, "lines", f"encoder 'auto' fell back to the weight-free line loss: {e}")
-    return EncoderChoice(enc, "clip", None)
-
-
-# --------------------------------------------------------------------------------------------------
-# LPIPS
-# --------------------------------------------------------------------------------------------------
-def _backbone_url(net: str) -> str:
-    from torchvision import models as tvm
-    return (tvm.VGG16_Weights.IMAGENET1K_V1 if net == "vgg" else tvm.AlexNet_Weights.IMAGENET1K_V1).url
-
-
-def build_lpips(mode: str, *, weights_dir: str | os.PathLike | None = None,
-                download: bool | None = None) -> nn.Module:
-    """A frozen ``lpips.LPIPS`` (v0.1 linear heads, shipped with the package) in eval mode.
-
-    Modes: ``vgg`` (optimisation, as the supplement says) / ``alex`` with the ImageNet backbone
-    from the weights directory or ``torch.hub.get_dir()/checkpoints`` (``vgg16-397923af.pth``,
-    ``alexnet-owt-7be5be79.pth``; downloaded there by torch hub when online), ``vgg-random`` /
-    ``alex-random`` with a randomly initialised backbone (``pnet_rand=True``; tests and timing only).
-
-    Inputs of the returned module are RGB in [-1, 1] (``lpips`` applies its own ImageNet scaling).
-    Attributes set: ``is_random``, ``label``.
-    """
-    if mode not in LPIPS_MODES:
-        raise UserError(f"unknown LPIPS mode '{mode}' (choose one of {', '.join(LPIPS_MODES)})")
-    net = mode.split("-")[0]
-    random_init = mode.endswith("-random")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        import lpips
-        from torchvision import models as tvm
-        ref = None
-        if not random_init:  # find / fetch the backbone before building anything
-            url = _backbone_url(net)
-            fname = os.path.basename(urllib.parse.urlparse(url).path)
-            hub = Path(torch.hub.get_dir()) / "checkpoints"
-            dirs = _search_dirs(weights_dir, hub)
-            path = next((d / fname for d in dirs if (d / fname).is_file()), None)
-            if path is None and not _downloads_allowed(download, url):
-                raise UserError(
-                    f"LPIPS-{net} backbone weights not found: no file {fname} in "
-                    f"{' or '.join(str(d) for d in dirs)}; download {url} on a machine with network "
-                    f"and copy it into {dirs[0]} (or point config run.weights_dir / ${ENV_WEIGHTS} "
-                    f"to its folder)")
-            try:
-                if path is None:
-                    target = _user_dir(weights_dir) or hub
-                    target.mkdir(parents=True, exist_ok=True)
-                    sd = torch.hub.load_state_dict_from_url(url, model_dir=str(target), map_location="cpu",
-                                                            progress=False)
-                else:
-                    sd = torch.load(path, map_location="cpu", weights_only=True)
-                ref = tvm.vgg16(weights=None) if net == "vgg" else tvm.alexnet(weights=None)
-                ref.load_state_dict(sd)
-            except Exception as e:
-                msg = str(e).splitlines()[0] if str(e) else type(e).__name__
-                raise UserError(f"could not load the LPIPS-{net} backbone {path or fname}: "
-                                f"{type(e).__name__}: {msg}") from None
-        # Random trunk first (no download); the linear heads are the ones shipped with lpips.
-        model = lpips.LPIPS(net=net, pnet_rand=True, verbose=False)
-        if ref is not None:
-            # lpips' slices keep torchvision's feature indices as module names.
-            for sl in (getattr(model.net, f"slice{i}") for i in range(1, model.net.N_slices + 1)):
-                for idx, mod in sl.named_children():
-                    mod.load_state_dict(ref.features[int(idx)].state_dict())
-    for p in model.parameters():
-        p.requires_grad_(False)
-    model.eval()
-    model.is_random = random_init
-    model.label = f"lpips-{net}" + (" (random backbone - for tests and timing only)" if random_init else "")
-    return model

@@ -1,8 +1,4 @@
-"""Weight-free losses: the line loss used whenever CLIP weights are unavailable, and the regularisers.
-
-Image losses follow the project's ``ImageLoss`` protocol (docs/ARCHITECTURE.md)::
-
-    loss(ink: (B, 1, H, W), view_ids: LongTensor (B,), uv: (B, M, 2) | None) -> (scalar, dict[str, float])
+"""The weight-free line loss, used whenever CLIP weights are unavailable (an ``ImageLoss``).
 
 ``LineLoss`` = multi-scale L2 over a Gaussian pyramid (so far-away curves still get a gradient) plus a
 chamfer term in image space. The L2 is taken in its normalised form, the soft Dice
@@ -15,20 +11,11 @@ target line through the target's distance transform (curve -> target).
 
 from __future__ import annotations
 
-from typing import Protocol
-
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-__all__ = ["ImageLoss", "gaussian_pyramid", "LineLoss", "ndc_loss", "length_prior", "bending_prior"]
-
-
-class ImageLoss(Protocol):
-    uses_points: bool
-
-    def __call__(self, ink: torch.Tensor, view_ids: torch.Tensor,
-                 uv: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, float]]: ...
+__all__ = ["gaussian_pyramid", "LineLoss"]
 
 
 def _blur(x: torch.Tensor) -> torch.Tensor:
@@ -155,32 +142,3 @@ class LineLoss:
             parts["chamfer_c2t"] = float(c2t.detach()) / B
             total = total + self.w_chamfer * (t2c + c2t) / B
         return total, parts
-
-
-def ndc_loss(uv: torch.Tensor, res: int) -> torch.Tensor:
-    """View regulariser (paper eq. 7): ReLU(p - 1) + ReLU(-p) for normalised image coordinates.
-
-    Args:
-        uv: (..., 2) pixel coordinates.
-        res: image side.
-
-    Returns:
-        scalar, the *mean* over points of the summed per-coordinate penalty (the paper sums; a mean keeps
-        the weight independent of the number of samples).
-    """
-    p = uv / float(res)
-    return (F.relu(p - 1.0) + F.relu(-p)).sum(dim=-1).mean()
-
-
-def length_prior(curve_lengths: torch.Tensor, min_length: float) -> torch.Tensor:
-    """Mean ``ReLU(min_length - length)`` over curves: keeps curves from collapsing to dots."""
-    return F.relu(min_length - curve_lengths).mean()
-
-
-def bending_prior(curves: torch.Tensor) -> torch.Tensor:
-    """Mean squared second difference of the control polygon, (N, 4, 3) -> scalar (normalised units^2).
-
-    Zero for control points evenly spaced on a line; large for hooks and loops.
-    """
-    d2 = curves[:, :-2] - 2.0 * curves[:, 1:-1] + curves[:, 2:]
-    return d2.pow(2).sum(-1).mean()

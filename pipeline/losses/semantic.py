@@ -4,7 +4,7 @@ Semantic loss, per training view and augmentation (stage I: eq. 2 with lambda_fc
 
     L = sum_l w_l * mean((A_l(curve) - A_l(target))^2) + lambda_fc * dist(E(curve), E(target))
 
-``A_l`` are the activations of :class:`~pipeline.encoders.ClipEncoder` (layer weights
+``A_l`` are the activations of :class:`~pipeline.models.clip.ClipEncoder` (layer weights
 ``(0, 0, 1, 1, 0)`` select layer2 and layer3, the paper's l = 3, 4), ``E`` the final embedding,
 ``dist`` = ``1 - cos`` (``fc_distance='cosine'``, the paper's text) or the mean squared difference
 (``'mse'``, the authors' code). Terms are means over augmentations and views.
@@ -14,7 +14,7 @@ Localized keypoint loss (stage II: eq. 5 plus LPIPS)::
     L = sum_l w_l * mean((W_l * (A_l(curve) - A_l(target)))^2)
         + lambda_fc * mean_s(mean(W) * dist) + lambda_lpips * LPIPS(curve, target)
 
-``W`` is the (augmented) keypoint weight map of the view (:func:`keypoint_weight_maps`), ``W_l`` it
+``W`` is the (augmented) keypoint weight map of the view (:func:`pipeline.keypoints.maps.keypoint_weight_maps`), ``W_l`` it
 resampled bilinearly to layer l's grid; it multiplies the difference *before* squaring (eq. 4). The
 fc term of each sample is weighted by the mean of its map (eq. 5).
 
@@ -36,149 +36,16 @@ LPIPS (``lpips_weight > 0``)
 
 from __future__ import annotations
 
-import json
-import math
+
 from collections import OrderedDict
-from pathlib import Path
 from typing import Sequence
 
-import numpy as np
 import torch
 import torch.nn.functional as F
-from torch import nn
 
-from .cameras import Camera, project
-from .errors import UserError
+from .augment import aug_grid, resize, sample_aug_params, warp
 
-__all__ = [
-    "load_keypoints",
-    "project_keypoints",
-    "keypoint_weight_maps",
-    "layer_weight_maps",
-    "sample_aug_params",
-    "aug_grid",
-    "warp",
-    "SemanticLoss",
-    "build_lpips",
-]
-
-PERSPECTIVE_DISTORTION = 0.5
-CROP_SCALE = 0.8
-
-
-def build_lpips(mode: str, *, weights_dir=None, download: bool | None = None) -> nn.Module:
-    """See :func:`pipeline.encoders.build_lpips` (re-exported here)."""
-    from .encoders import build_lpips as _build
-    return _build(mode, weights_dir=weights_dir, download=download)
-
-
-# --------------------------------------------------------------------------------------------------
-# Keypoints and weight maps
-# --------------------------------------------------------------------------------------------------
-def load_keypoints(path: str | Path, center: Sequence[float], scale: float) -> torch.Tensor:
-    """3D keypoints from a JSON file, in the normalised frame.
-
-    Args:
-        path: JSON file holding a list of ``[x, y, z]`` in the ORIGINAL mesh coordinates.
-        center, scale: the mesh normalisation (:func:`pipeline.cameras.normalization`).
-
-    Returns:
-        (K, 3) float32 ``(p - center) / scale`` (K may be 0 for an empty list).
-
-    Raises:
-        UserError: missing / unreadable file, invalid JSON, wrong shape, non-numeric or non-finite.
-    """
-    p = Path(path)
-    if not p.is_file():
-        raise UserError(f"keypoint file not found: {p}")
-    try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as e:
-        raise UserError(f"cannot read keypoint file {p}: {e}") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise UserError(f"keypoint file {p} is not valid JSON: {e.msg} at line {e.lineno} column {e.colno}") from None
-    hint = "it must hold a JSON list of [x, y, z] points in the mesh's original coordinates"
-    if not isinstance(data, list):
-        raise UserError(f"keypoint file {p}: {hint}, got a JSON {type(data).__name__}")
-    for i, q in enumerate(data):
-        if not (isinstance(q, list) and len(q) == 3
-                and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in q)):
-            raise UserError(f"keypoint file {p}: {hint}; entry {i} is {json.dumps(q)[:60]}")
-        if not all(math.isfinite(c) for c in q):
-            raise UserError(f"keypoint file {p}: entry {i} is not finite: {json.dumps(q)[:60]}")
-    pts = np.asarray(data, dtype=np.float64).reshape(-1, 3)
-    c = np.asarray(center, dtype=np.float64).reshape(3)
-    s = float(scale)
-    if not (math.isfinite(s) and s > 0):
-        raise ValueError(f"scale must be a positive number, got {scale}")
-    return torch.from_numpy((pts - c) / s).to(torch.float32)
-
-
-def project_keypoints(keypoints: torch.Tensor, cameras: Sequence[Camera], depths: torch.Tensor | None = None,
-                      *, depth_tol: float = 0.02) -> tuple[torch.Tensor, torch.Tensor]:
-    """Project keypoints into each view and decide which are visible.
-
-    A keypoint is visible in a view when it is in front of the camera, inside the image, and (with
-    ``depths``) not occluded: its planar depth is at most the surface depth at its pixel plus
-    ``depth_tol`` (normalised units). Background (``inf``) never occludes.
-
-    Args:
-        keypoints: (K, 3) normalised frame.
-        cameras: N cameras (sharing res and fov).
-        depths: (N, Hd, Wd) planar depth maps of the same views (any resolution), or None.
-
-    Returns:
-        ``(p, visible)``: p (N, K, 2) in normalised image units [0, 1] (x = column / res,
-        y = row / res, row 0 at the top), visible (N, K) bool.
-    """
-    N = len(cameras)
-    kp = torch.as_tensor(keypoints, dtype=torch.float32).reshape(-1, 3)
-    uv, z = project(kp.double(), cameras)  # (N, K, 2), (N, K)
-    res = float(cameras[0].res)
-    p = (uv / res).float()
-    vis = (z > 1e-6) & (p >= 0).all(-1) & (p < 1).all(-1)
-    if depths is not None and kp.shape[0] > 0:
-        d = torch.as_tensor(depths)
-        if d.ndim != 3 or d.shape[0] != N:
-            raise ValueError(f"depths must be (N={N}, H, W), got {tuple(d.shape)}")
-        Hd, Wd = d.shape[1:]
-        col = (p[..., 0] * Wd).floor().long().clamp(0, Wd - 1)
-        row = (p[..., 1] * Hd).floor().long().clamp(0, Hd - 1)
-        surf = d.double()[torch.arange(N)[:, None], row, col]  # (N, K)
-        vis = vis & ~(z > surf + float(depth_tol))
-    return p, vis
-
-
-def keypoint_weight_maps(keypoints: torch.Tensor | None, cameras: Sequence[Camera], depths: torch.Tensor | None,
-                         *, sigma: float = 0.1, base: float = 1.0, res: int, depth_tol: float = 0.02
-                         ) -> torch.Tensor:
-    """Weight images of eq. 3: ``base + sum_p exp(-|x - p|^2 / (2 sigma^2))`` over visible keypoints.
-
-    ``x`` runs over the pixel centres of a ``res`` x ``res`` grid in normalised units
-    (``((j + 0.5) / res, (i + 0.5) / res)``), ``p`` over the keypoints visible in the view
-    (:func:`project_keypoints`; occluded or out-of-image ones contribute nothing).
-
-    Returns:
-        (N, 1, res, res) float32; constant ``base`` without keypoints.
-    """
-    N = len(cameras)
-    res = int(res)
-    out = torch.full((N, 1, res, res), float(base), dtype=torch.float32)
-    if keypoints is None or torch.as_tensor(keypoints).numel() == 0:
-        return out
-    if not (sigma > 0):
-        raise ValueError(f"sigma must be > 0, got {sigma}")
-    p, vis = project_keypoints(keypoints, cameras, depths, depth_tol=depth_tol)
-    c = (torch.arange(res, dtype=torch.float32) + 0.5) / res
-    dx2 = (c.view(1, 1, res) - p[..., 0:1]) ** 2  # (N, K, res) over columns
-    dy2 = (c.view(1, 1, res) - p[..., 1:2]) ** 2  # (N, K, res) over rows
-    s2 = 2.0 * float(sigma) ** 2
-    gx = torch.exp(-dx2 / s2) * vis[..., None]
-    gy = torch.exp(-dy2 / s2)
-    out[:, 0] += torch.einsum("nki,nkj->nij", gy, gx)  # separable Gaussian: rows i, columns j
-    return out
+__all__ = ["layer_weight_maps", "SemanticLoss"]
 
 
 def layer_weight_maps(weight: torch.Tensor, sizes: Sequence[tuple[int, int]]) -> list[torch.Tensor]:
@@ -193,76 +60,6 @@ def layer_weight_maps(weight: torch.Tensor, sizes: Sequence[tuple[int, int]]) ->
     return out
 
 
-# --------------------------------------------------------------------------------------------------
-# Paired augmentations
-# --------------------------------------------------------------------------------------------------
-def sample_aug_params(n: int, generator: torch.Generator, *, distortion: float = PERSPECTIVE_DISTORTION,
-                      crop_scale: float = CROP_SCALE) -> torch.Tensor:
-    """(n, 10) augmentation parameters in normalised image units.
-
-    Columns 0..7: the perspective's inward corner displacements (TL, TR, BR, BL; x then y), each
-    uniform in [0, distortion / 2] of the side (torchvision: up to ``distortion * side / 2``).
-    Columns 8..9: the crop's top-left corner, uniform in [0, 1 - sqrt(crop_scale)] (a square crop
-    of area ``crop_scale``, ratio 1).
-    """
-    u = torch.rand(int(n), 10, generator=generator, dtype=torch.float64)
-    side = math.sqrt(crop_scale)
-    scale = torch.tensor([0.5 * distortion] * 8 + [1.0 - side] * 2, dtype=torch.float64)
-    return (u * scale).float()
-
-
-_CORNERS = torch.tensor([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]], dtype=torch.float64)
-_INWARD = torch.tensor([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]], dtype=torch.float64)
-
-
-def _homography(src: torch.Tensor, dst: torch.Tensor) -> torch.Tensor:
-    """(M, 3, 3) homographies mapping the 4 points ``src`` (M, 4, 2) onto ``dst`` (M, 4, 2)."""
-    M = src.shape[0]
-    x, y = src[..., 0], src[..., 1]
-    X, Y = dst[..., 0], dst[..., 1]
-    one, zero = torch.ones_like(x), torch.zeros_like(x)
-    rows_x = torch.stack([x, y, one, zero, zero, zero, -x * X, -y * X], dim=-1)
-    rows_y = torch.stack([zero, zero, zero, x, y, one, -x * Y, -y * Y], dim=-1)
-    A = torch.cat([rows_x, rows_y], dim=1)  # (M, 8, 8)
-    b = torch.cat([X, Y], dim=1)  # (M, 8)
-    h = torch.linalg.solve(A, b)
-    return torch.cat([h, torch.ones(M, 1, dtype=h.dtype)], dim=1).view(M, 3, 3)
-
-
-def aug_grid(params: torch.Tensor, out_res: int, *, crop_scale: float = CROP_SCALE) -> torch.Tensor:
-    """Sampling grid (M, out_res, out_res, 2) for ``F.grid_sample(..., align_corners=False)``.
-
-    Output pixel centre ``o`` in [0, 1]^2 -> crop ``c = offset + sqrt(crop_scale) * o`` in the
-    perspective-warped image -> source point ``H(c)``, with ``H`` the homography that maps the
-    displaced corners back to the image corners (the inverse of the forward perspective warp).
-    """
-    params = params.to(torch.float64)
-    M = params.shape[0]
-    end = _CORNERS + params[:, :8].view(M, 4, 2) * _INWARD
-    H = _homography(end, _CORNERS.expand(M, 4, 2))
-    side = math.sqrt(crop_scale)
-    o = (torch.arange(out_res, dtype=torch.float64) + 0.5) / out_res
-    cy, cx = torch.meshgrid(o, o, indexing="ij")
-    c = torch.stack([cx, cy, torch.ones_like(cx)], dim=-1).view(1, -1, 3).expand(M, -1, 3).clone()
-    c[..., :2] = params[:, None, 8:10] + side * c[..., :2]
-    q = c @ H.transpose(1, 2)
-    p = q[..., :2] / q[..., 2:3]
-    return (2.0 * p - 1.0).view(M, out_res, out_res, 2).float()
-
-
-def warp(images: torch.Tensor, grid: torch.Tensor, fill: float = 0.0) -> torch.Tensor:
-    """Bilinear warp of (M, C, H, W) by a grid of :func:`aug_grid`; outside the image -> ``fill``."""
-    grid = grid.to(images.dtype)
-    if fill == 0.0:
-        return F.grid_sample(images, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
-    return F.grid_sample(images - fill, grid, mode="bilinear", padding_mode="zeros", align_corners=False) + fill
-
-
-def _resize(x: torch.Tensor, res: int) -> torch.Tensor:
-    if tuple(x.shape[-2:]) == (res, res):
-        return x
-    return F.interpolate(x, size=(res, res), mode="bilinear", align_corners=False, antialias=True)
-
 
 # --------------------------------------------------------------------------------------------------
 # The loss
@@ -271,15 +68,15 @@ class SemanticLoss:
     """CLIP semantic / localized keypoint loss; implements the project's ``ImageLoss`` protocol.
 
     Args:
-        encoder: a :class:`~pipeline.encoders.ClipEncoder` (frozen).
+        encoder: a :class:`~pipeline.models.clip.ClipEncoder` (frozen).
         targets: (N, 3, H, W) RGB in [0, 1], white background, one per training view.
         layer_weights: weight per activation of the encoder (missing trailing entries are 0).
         fc_weight: lambda_fc.
         fc_distance: ``'cosine'`` (1 - cos) or ``'mse'`` (mean squared difference).
         num_augs: augmentations per view (0 = the resized image only).
-        weight_maps: (N, 1, H', W') keypoint weight maps (:func:`keypoint_weight_maps`) or None
+        weight_maps: (N, 1, H', W') keypoint weight maps (:func:`pipeline.keypoints.maps.keypoint_weight_maps`) or None
             (unweighted, eq. 2).
-        lpips_weight: lambda_lpips; > 0 needs ``lpips_model`` (:func:`build_lpips`).
+        lpips_weight: lambda_lpips; > 0 needs ``lpips_model`` (:func:`pipeline.models.lpips.build_lpips`).
         seed: seed of the augmentation generator.
         cache_targets: opt-in speed-up: every view gets a FIXED pool of ``num_augs`` augmentations
             (drawn from ``(seed, view)``), whose target activations / embeddings are computed once
@@ -310,7 +107,7 @@ class SemanticLoss:
         if len(lw) > n_layers:
             raise ValueError(f"{len(lw)} layer weights for {n_layers} activations of {encoder.name}")
         if fc_distance not in ("cosine", "mse"):
-            raise UserError(f"fc_distance must be 'cosine' or 'mse', got '{fc_distance}'")
+            raise ValueError(f"fc_distance must be 'cosine' or 'mse', got '{fc_distance}'")
         if lpips_weight > 0 and lpips_model is None:
             raise ValueError("lpips_weight > 0 needs an lpips_model (see build_lpips)")
         if weight_maps is not None and (weight_maps.ndim != 4 or weight_maps.shape[0] != targets.shape[0]
@@ -360,7 +157,7 @@ class SemanticLoss:
 
     def _augment(self, img: torch.Tensor, grid: torch.Tensor | None, res: int, fill: float = 0.0) -> torch.Tensor:
         """(B, C, h, w) -> (B * A, C, res, res): resize, repeat per augmentation, warp."""
-        img = _resize(img, res)
+        img = resize(img, res)
         if grid is None:
             return img
         img = img.repeat_interleave(self.num_augs, dim=0)
@@ -471,11 +268,11 @@ class SemanticLoss:
         if self.lpips_model is not None:
             Lr = self.lpips_res
             tgt = self.targets[view_ids].to(self.device)
-            xs, ys = [_resize(curve, Lr)], [_resize(tgt, Lr)]
+            xs, ys = [resize(curve, Lr)], [resize(tgt, Lr)]
             if grid is not None:
                 g2 = aug_grid(params, Lr).to(self.device)
-                xs.append(warp(_resize(curve, R).repeat_interleave(A, 0), g2))
-                ys.append(warp(_resize(tgt, R).repeat_interleave(A, 0), g2))
+                xs.append(warp(resize(curve, R).repeat_interleave(A, 0), g2))
+                ys.append(warp(resize(tgt, R).repeat_interleave(A, 0), g2))
             x = torch.cat(xs) * 2.0 - 1.0
             y = torch.cat(ys) * 2.0 - 1.0
             lp = self.lpips_model(x, y).mean()

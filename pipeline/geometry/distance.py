@@ -1,4 +1,4 @@
-"""Geometric adherence: how far curve points are from the surface.
+"""Distance to the mesh: how far curve points are from the surface (the adherence term).
 
 Until a neural SDF lands, the adherence term uses the *exact* unsigned distance to the triangle mesh
 (open3d's BVH closest-point query, ~1 us per point) with its analytic gradient
@@ -11,7 +11,21 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-__all__ = ["MeshDistance", "unsigned_distance"]
+from ..checks import check_shape
+from .sampling import as_mesh_arrays
+
+__all__ = ["MeshDistance", "unsigned_distance", "raycasting_scene"]
+
+
+def raycasting_scene(vertices, faces):
+    """An open3d ``RaycastingScene`` holding the triangle mesh (BVH for distances and ray casts)."""
+    import open3d as o3d
+
+    v, f = as_mesh_arrays(vertices, faces)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(v, dtype=np.float32)),
+                        o3d.core.Tensor(np.ascontiguousarray(f, dtype=np.uint32)))
+    return scene
 
 
 class MeshDistance:
@@ -25,13 +39,8 @@ class MeshDistance:
     def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
         import open3d as o3d
 
-        v = np.ascontiguousarray(vertices, dtype=np.float32)
-        f = np.ascontiguousarray(faces, dtype=np.uint32)
-        if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
-            raise ValueError("MeshDistance needs (V, 3) vertices and (F, 3) faces with F > 0")
         self._o3d = o3d
-        self._scene = o3d.t.geometry.RaycastingScene()
-        self._scene.add_triangles(o3d.core.Tensor(v), o3d.core.Tensor(f))
+        self._scene = raycasting_scene(vertices, faces)
 
     def closest(self, points: np.ndarray) -> np.ndarray:
         """(P, 3) query points -> (P, 3) closest surface points."""
@@ -70,6 +79,5 @@ class _UnsignedDistance(torch.autograd.Function):
 
 def unsigned_distance(points: torch.Tensor, mesh: MeshDistance) -> torch.Tensor:
     """Unsigned distance from ``points`` (..., 3) to ``mesh`` with its analytic gradient: (...)."""
-    if points.shape[-1] != 3:
-        raise ValueError(f"points must end with 3 coordinates, got {tuple(points.shape)}")
+    check_shape(points, ["*", "3"], "points")
     return _UnsignedDistance.apply(points, mesh)

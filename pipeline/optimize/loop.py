@@ -16,7 +16,6 @@ killed stage resumes where it stopped and ends with exactly the curves of an uni
 
 from __future__ import annotations
 
-import functools
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,17 +24,17 @@ from typing import Callable
 import numpy as np
 import torch
 
-from . import curves as C
-from .cache import atomic_open
-from .cameras import Camera, project
-from .config import StageConfig
-from .losses import ImageLoss, bending_prior, length_prior, ndc_loss
-from .raster import rasterize_polylines
-from .sdf import MeshDistance
+from ..config.schema import StageConfig
+from ..geometry.curves import evaluate, furthest_point_seeds, lengths, random_walk_curves
+from ..geometry.cameras import Camera, project
+from ..geometry.distance import MeshDistance
+from ..losses.base import ImageLoss
+from ..losses.regularizers import bending_prior, length_prior, ndc_loss
+from ..raster import rasterize_polylines
+from .checkpoint import CKPT_VERSION, load_checkpoint, save_checkpoint
+from .schedule import validation_views, view_schedule
 
-__all__ = ["StageInputs", "StageResult", "optimize_stage", "view_schedule"]
-
-CKPT_VERSION = 1
+__all__ = ["StageInputs", "StageResult", "optimize_stage"]
 
 
 @dataclass
@@ -73,30 +72,6 @@ class StageResult:
     resumed_from: int = 0
 
 
-def view_schedule(it: int, n_views: int, per_iter: int, seed: int) -> list[int]:
-    """View indices used at iteration ``it``: a seeded permutation per epoch, consumed in order.
-
-    Stateless (a function of the iteration number), so a resumed run sees the same views.
-    """
-    out = []
-    for k in range(it * per_iter, (it + 1) * per_iter):
-        epoch, pos = divmod(k, n_views)
-        out.append(_epoch_order(n_views, int(seed), epoch)[pos])
-    return out
-
-
-@functools.lru_cache(maxsize=8)
-def _epoch_order(n_views: int, seed: int, epoch: int) -> tuple[int, ...]:
-    """The seeded view permutation of one epoch (computed once, not at every iteration)."""
-    g = torch.Generator().manual_seed(seed * 1_000_003 + epoch)
-    return tuple(torch.randperm(n_views, generator=g).tolist())
-
-
-def _validation_views(n_views: int, k: int) -> list[int]:
-    k = max(1, min(k, n_views))
-    return sorted({int(round(x)) for x in np.linspace(0, n_views - 1, k)})
-
-
 class _Stage:
     def __init__(self, inp: StageInputs, cfg: StageConfig, seed: int) -> None:
         self.inp, self.cfg, self.seed = inp, cfg, int(seed)
@@ -110,7 +85,7 @@ class _Stage:
         self.short = torch.zeros(n, dtype=torch.long)
         self.alive = torch.ones(n, dtype=torch.bool)
         self.t_render = torch.linspace(0.0, 1.0, cfg.samples_per_curve)
-        self.val_views = _validation_views(len(inp.cameras), cfg.n_val_views)
+        self.val_views = validation_views(len(inp.cameras), cfg.n_val_views)
         self.loss_state0 = _loss_state(inp.loss)
         self.best = (self.params.detach().clone(), self.alive.clone())
         self.best_val = float("inf")
@@ -125,7 +100,7 @@ class _Stage:
         cfg = self.cfg
         allc = torch.cat([self.frozen, curves], dim=0)
         mask = torch.cat([torch.ones(len(self.frozen), dtype=torch.bool), alive])
-        pts = C.evaluate(allc, self.t_render)                               # (Ca, S, 3)
+        pts = evaluate(allc, self.t_render)                               # (Ca, S, 3)
         cams = [self.inp.cameras[v] for v in views]
         uv, _ = project(pts, cams)                                          # (B, Ca, S, 2)
         ink = rasterize_polylines(uv, self.res, self.inp.width, curve_mask=mask)
@@ -140,16 +115,16 @@ class _Stage:
         parts["image"] = float(img.detach())
         new_uv = uv[:, len(self.frozen):][:, alive]
         if cfg.w_ndc > 0 and new_uv.numel():
-            nd = ndc_loss(new_uv, self.res)
+            nd = ndc_loss(new_uv, self.res, cfg.ndc_reduction)
             parts["ndc"] = float(nd.detach())
             total = total + cfg.w_ndc * nd
         if cfg.w_adherence > 0 and self.inp.mesh is not None and alive.any():
             t = adherence_t if adherence_t is not None else self.t_render
-            d = self.inp.mesh(C.evaluate(curves[alive], t)).mean()
+            d = self.inp.mesh(evaluate(curves[alive], t)).mean()
             parts["adherence"] = float(d.detach())
             total = total + cfg.w_adherence * d
         if cfg.w_length > 0 and alive.any():
-            lp = length_prior(C.lengths(curves[alive], 32), cfg.min_length)
+            lp = length_prior(lengths(curves[alive], 32), cfg.min_length)
             parts["length"] = float(lp.detach())
             total = total + cfg.w_length * lp
         if cfg.w_smooth > 0 and alive.any():
@@ -172,7 +147,7 @@ class _Stage:
     def prune(self) -> None:
         cfg = self.cfg
         with torch.no_grad():
-            lens = C.lengths(self.params, 32)
+            lens = lengths(self.params, 32)
         short = (lens < cfg.prune_length) & self.alive
         self.short = torch.where(short, self.short + 1, torch.zeros_like(self.short))
         dead = torch.nonzero(self.short > cfg.prune_patience).flatten().tolist()
@@ -185,10 +160,10 @@ class _Stage:
 
     def _respawn(self, c: int) -> None:
         others = torch.cat([self.frozen, self.params.detach()[self.alive & (torch.arange(len(self.params)) != c)]])
-        ex = C.evaluate(others.double(), 32).reshape(-1, 3).numpy() if len(others) else None
-        j = C.furthest_point_seeds(self.inp.surface_points, 1, seed=self.seed + self.respawned, existing=ex)[0]
+        ex = evaluate(others.double(), 32).reshape(-1, 3).numpy() if len(others) else None
+        j = furthest_point_seeds(self.inp.surface_points, 1, seed=self.seed + self.respawned, existing=ex)[0]
         start = torch.as_tensor(self.inp.surface_points[j], dtype=torch.float32)[None]
-        new = C.random_walk_curves(start, self.cfg.init_sigma, self.gen)[0]
+        new = random_walk_curves(start, self.cfg.init_sigma, self.gen)[0]
         with torch.no_grad():
             self.params[c] = new
         st = self.opt.state.get(self.params)
@@ -229,11 +204,6 @@ def _load_loss_state(loss: object, state: dict) -> None:
         fn(state)
 
 
-def _save_ckpt(path: Path, state: dict) -> None:
-    with atomic_open(path, "wb") as f:
-        torch.save(state, f)
-
-
 def optimize_stage(inp: StageInputs, cfg: StageConfig, *, seed: int, checkpoint: str | Path | None = None,
                    signature: str = "", progress: Callable[[int, int, dict], None] | None = None,
                    show_bar: bool = True, desc: str = "stage") -> StageResult:
@@ -258,10 +228,7 @@ def optimize_stage(inp: StageInputs, cfg: StageConfig, *, seed: int, checkpoint:
     ckpt = Path(checkpoint) if checkpoint else None
     resumed_from = 0
     if ckpt is not None and ckpt.is_file():
-        try:
-            saved = torch.load(ckpt, weights_only=False)
-        except Exception:  # a corrupt checkpoint is ignored, not fatal
-            saved = None
+        saved = load_checkpoint(ckpt)
         if saved and saved.get("version") == CKPT_VERSION and saved.get("signature") == signature:
             st.load(saved["state"])
             resumed_from = st.it
@@ -292,7 +259,7 @@ def optimize_stage(inp: StageInputs, cfg: StageConfig, *, seed: int, checkpoint:
                 st.best_val, st.best_iter = val, st.it
                 st.best = (st.params.detach().clone(), st.alive.clone())
         if ckpt is not None and (st.it % cfg.checkpoint_every == 0) and st.it < total_it:
-            _save_ckpt(ckpt, {"version": CKPT_VERSION, "signature": signature, "state": st.state()})
+            save_checkpoint(ckpt, {"version": CKPT_VERSION, "signature": signature, "state": st.state()})
         if bar is not None:
             bar.update(1)
             if st.it % 20 == 0:
@@ -306,7 +273,7 @@ def optimize_stage(inp: StageInputs, cfg: StageConfig, *, seed: int, checkpoint:
         st.best_iter = 0
     best_curves, best_alive = st.best
     # Curves still shorter than the pruning length (dots that had no time to be respawned) are dropped.
-    keep = best_alive & (C.lengths(best_curves, 32) >= cfg.prune_length)
+    keep = best_alive & (lengths(best_curves, 32) >= cfg.prune_length)
     return StageResult(curves=best_curves[keep].clone(), best_iter=st.best_iter, best_val=st.best_val,
                        iterations=total_it, respawned=st.respawned, history=st.history,
                        seconds=time.perf_counter() - t0, resumed_from=resumed_from)

@@ -1,0 +1,329 @@
+"""The typed configuration of a run: one dataclass tree, every field documented where it is defined.
+
+A preset (``configs/*.toml``, loaded by :mod:`pipeline.config.presets`) mirrors this tree. Lengths are in
+the normalised frame (unit sphere), resolutions and widths in pixels. The dataclass defaults are the
+paper's settings where the paper states one; the ``cpu`` preset lists its deviations with their reasons.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Any, Iterator
+
+from ..errors import ConfigError
+from ..models.modes import MODES as ENCODER_MODES
+
+__all__ = ["MeshConfig", "ViewsConfig", "RenderConfig", "StageConfig", "EvalConfig", "RunConfig", "Config",
+           "validate", "ENCODER_MODES", "field_docs", "all_keys"]
+
+
+@dataclass
+class MeshConfig:
+    """CleanMesh: repair with pymeshlab, normalise, a decimated copy for rendering."""
+
+    decimate_above: int = 30000
+    """faces; larger meshes get a decimated copy for rendering (the optimisation uses the full mesh)"""
+    decimate_target: int = 25000
+    """faces of that render copy"""
+    merge_tolerance: float = 1e-6
+    """vertices closer than this (relative to the bounding-box diagonal) are merged"""
+
+
+@dataclass
+class ViewsConfig:
+    """Training views: ``n_elev x n_azim`` cameras on a sphere around the unit-sphere mesh."""
+
+    radius: float = 2.2
+    """camera distance from the origin (authors: 2.2)"""
+    fov_deg: float = 60.0
+    """vertical field of view in degrees (authors: 60)"""
+    n_elev: int = 3
+    """number of elevations between elev_min and elev_max (authors: 3)"""
+    elev_min: float = 0.0
+    """lowest elevation in degrees"""
+    elev_max: float = 30.0
+    """highest elevation in degrees"""
+    n_azim: int = 16
+    """azimuths per elevation, evenly spaced (authors: 50)"""
+    res: int = 224
+    """training image side in pixels (authors: 400)"""
+
+
+@dataclass
+class RenderConfig:
+    """Blender renders: Freestyle line targets, surface renders, depth; Canny edges of the surface renders."""
+
+    hidden_lines: bool = True
+    """Freestyle contours drawn through the surface (the paper's renders)"""
+    line_width_at_512: float = 3.0
+    """stroke width of target lines and curve renders, in pixels at 512^2 (authors: diffvg half-width 1.5)"""
+    crease_angle_deg: float = 134.43
+    """Freestyle crease angle in degrees (Blender's default)"""
+    freestyle_samples: int = 16
+    """Cycles samples per pixel of a Freestyle render"""
+    surface_samples: int = 16
+    """Cycles samples per pixel of a surface render"""
+    canny_sigma: float = 2.0
+    """Gaussian sigma (pixels) of the Canny edges of the surface render (stage-II line targets)"""
+    canny_low: float = 0.08
+    """Canny low hysteresis threshold on the [0, 1] grey image gradient"""
+    canny_high: float = 0.2
+    """Canny high hysteresis threshold"""
+
+
+@dataclass
+class StageConfig:
+    """One optimisation stage (stage I or stage II)."""
+
+    enabled: bool = True
+    """run this stage (the ablation no_stage1 turns stage I off)"""
+    n_curves: int = 20
+    """curves this stage adds (paper: 20 + 20)"""
+    iterations: int = 2000
+    """optimisation steps (paper: 20000)"""
+    lr: float = 1e-3
+    """Adam learning rate on the control points"""
+    views_per_iter: int = 1
+    """training views rendered per step (authors: 1)"""
+    samples_per_curve: int = 24
+    """points per curve for projection and rasterization"""
+    init_sigma: float = 0.04
+    """step of the authors' Gaussian random walk that initialises a curve from its seed point"""
+    init_surface_points: int = 5000
+    """surface samples from which furthest-point seeds are picked"""
+    pyramid_levels: int = 5
+    """line loss: Gaussian pyramid levels of the soft-Dice term"""
+    w_pyramid: float = 1.0
+    """line loss: weight of the pyramid (soft-Dice) term"""
+    w_chamfer: float = 1000.0
+    """line loss: weight of the image-space chamfer terms (squared distances in image-side units)"""
+    chamfer_target_points: int = 1024
+    """line loss: target line pixels kept per view for the target -> curve chamfer"""
+    w_ndc: float = 1.0
+    """weight of the view regulariser of eq. 7 (keeps projections inside the image)"""
+    ndc_reduction: str = "sum"
+    """reduction of the eq. 7 penalty over curve samples: sum (eq. 7, authors' code) or mean"""
+    w_adherence: float = 0.1
+    """weight of the distance to the surface (paper stage I: 0.1 * L_SDF; stage II: 1)"""
+    w_length: float = 0.0
+    """weight of the length prior relu(min_length - length) (not in the paper)"""
+    min_length: float = 0.1
+    """length below which the length prior pushes"""
+    w_smooth: float = 0.0
+    """weight of the bending prior (squared second differences of the control polygon)"""
+    prune_length: float = 0.05
+    """a curve shorter than this for prune_patience steps is dead (authors: 0.05)"""
+    prune_patience: int = 400
+    """steps a curve may stay short before it is dead (authors: 400)"""
+    respawn: bool = False
+    """re-initialise dead curves where coverage is worst (True) or drop them as the authors' code does"""
+    val_every: int = 100
+    """steps between evaluations on the fixed validation views (best-curve selection)"""
+    n_val_views: int = 8
+    """validation views, spread evenly over the training views"""
+    checkpoint_every: int = 100
+    """steps between resumable checkpoints"""
+    clip_model: str = "RN101"
+    """CLIP model of the semantic loss (paper: RN101 in stage I, RN50x16 in stage II)"""
+    layer_weights: list[float] = field(default_factory=lambda: [0.0, 0.0, 1.0, 1.0, 0.0])
+    """weights of the encoder's five activations (paper: layers 3 and 4)"""
+    fc_weight: float = 0.1
+    """lambda_fc of the embedding term (paper: 0.1 in stage I, 75 in stage II)"""
+    fc_distance: str = "cosine"
+    """embedding distance: "cosine" (paper text) or "mse" (authors' code)"""
+    num_augs: int = 4
+    """paired augmentations per view for CLIP (paper: 4)"""
+    lpips_weight: float = 0.0
+    """weight of LPIPS-VGG (paper: 0.1 in stage II)"""
+    use_keypoints: bool = True
+    """localized keypoint weighting (eqs. 3-5) when keypoints are given"""
+    keypoint_sigma: float = 0.1
+    """sigma of the keypoint Gaussians in normalised image units (supplement: 0.1)"""
+    keypoint_base: float = 1.0
+    """base weight of the keypoint weight maps (eq. 3: 1)"""
+    clip_res: int = 0
+    """CLIP input side; 0 = the model's own input size"""
+
+
+@dataclass
+class EvalConfig:
+    """Evaluation (``shared/notes/metrics.md``) and the turntable."""
+
+    n_surface: int = 100_000
+    """surface samples for coverage (metrics.md: 100,000)"""
+    n_per_curve: int = 400
+    """samples per curve for coverage (metrics.md: at least 200)"""
+    res: int = 512
+    """novel-view resolution (metrics.md: 512)"""
+    novel_views: bool = True
+    """render and score the 24 novel views of metrics.md"""
+    turntable_views: int = 36
+    """frames of the turntable GIF"""
+    turntable_res: int = 256
+    """turntable frame side in pixels"""
+    turntable_elev: float = 15.0
+    """turntable camera elevation in degrees"""
+
+
+@dataclass
+class RunConfig:
+    """How a run is carried out."""
+
+    seed: int = 0
+    """seeds every random choice"""
+    threads: int = 0
+    """torch threads; 0 = cores / luigi workers (does not change results)"""
+    encoder: str = "auto"
+    """auto | clip | lines | clip-random (auto: CLIP if its weights are on disk, else the line loss)"""
+    weights_dir: str = ""
+    """folder of pretrained weights; "" = $WIR3D_WEIGHTS or the usual caches"""
+
+
+def _stage2_defaults() -> StageConfig:
+    return StageConfig(clip_model="RN50x16", fc_weight=75.0, lpips_weight=0.1, w_adherence=1.0)
+
+
+@dataclass
+class Config:
+    """A whole run. ``preset`` names the preset it came from (a label: it does not change results)."""
+
+    preset: str = "paper"
+    """the preset this config was resolved from (a label)"""
+    mesh: MeshConfig = field(default_factory=MeshConfig)
+    views: ViewsConfig = field(default_factory=ViewsConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    stage1: StageConfig = field(default_factory=StageConfig)
+    stage2: StageConfig = field(default_factory=_stage2_defaults)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @staticmethod
+    def from_dict(d: dict[str, Any]) -> "Config":
+        cfg = Config()
+        _merge(cfg, d, "")
+        validate(cfg)
+        return cfg
+
+    @staticmethod
+    def from_json(s: str) -> "Config":
+        return Config.from_dict(json.loads(s))
+
+    def to_toml(self) -> str:
+        from .presets import dump_toml
+
+        return dump_toml(self.to_dict())
+
+    def get(self, dotted: str) -> Any:
+        """The value of a dotted key such as ``"stage2.lr"``."""
+        obj: Any = self
+        for part in dotted.split("."):
+            obj = getattr(obj, part)
+        return obj
+
+
+def all_keys(obj: Any = None, prefix: str = "") -> Iterator[str]:
+    """Every leaf key of the schema as a dotted name (``"mesh.decimate_above"``, ``"preset"``, ...)."""
+    obj = Config() if obj is None else obj
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if dataclasses.is_dataclass(v):
+            yield from all_keys(v, f"{prefix}{f.name}.")
+        else:
+            yield f"{prefix}{f.name}"
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """The docstrings written under the fields of a config dataclass (read from its source)."""
+    import ast
+    import inspect
+    import textwrap
+
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    out: dict[str, str] = {}
+    for a, b in zip(body, body[1:]):
+        if isinstance(a, ast.AnnAssign) and isinstance(a.target, ast.Name) and isinstance(b, ast.Expr) \
+                and isinstance(getattr(b, "value", None), ast.Constant) and isinstance(b.value.value, str):
+            out[a.target.id] = b.value.value.strip()
+    return out
+
+
+def _merge(obj: Any, d: dict[str, Any], where: str) -> None:
+    fields = {f.name: f for f in dataclasses.fields(obj)}
+    for key, value in d.items():
+        if key == "inherit":
+            continue
+        name = f"{where}{key}"
+        if key not in fields:
+            raise ConfigError(f"unknown config key '{name}' (known: {', '.join(sorted(fields))})")
+        cur = getattr(obj, key)
+        if dataclasses.is_dataclass(cur):
+            if not isinstance(value, dict):
+                raise ConfigError(f"config key '{name}' must be a table")
+            _merge(cur, value, name + ".")
+            continue
+        setattr(obj, key, _coerce(cur, value, name))
+
+
+def _coerce(cur: Any, value: Any, name: str) -> Any:
+    if isinstance(cur, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"config key '{name}' must be true or false, got {value!r}")
+        return value
+    if isinstance(cur, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"config key '{name}' must be an integer, got {value!r}")
+        return value
+    if isinstance(cur, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"config key '{name}' must be a number, got {value!r}")
+        return float(value)
+    if isinstance(cur, str):
+        if not isinstance(value, str):
+            raise ConfigError(f"config key '{name}' must be a string, got {value!r}")
+        return value
+    if isinstance(cur, list):
+        if not isinstance(value, list):
+            raise ConfigError(f"config key '{name}' must be a list, got {value!r}")
+        return [float(v) for v in value]
+    return value
+
+
+def validate(cfg: Config) -> None:
+    """Raise :class:`ConfigError` for values no run can use."""
+    def need(ok: bool, msg: str) -> None:
+        if not ok:
+            raise ConfigError(f"bad config: {msg}")
+
+    need(cfg.run.encoder in ENCODER_MODES, f"run.encoder must be one of {', '.join(ENCODER_MODES)}, got '{cfg.run.encoder}'")
+    need(cfg.run.threads >= 0, "run.threads must be >= 0")
+    need(cfg.views.radius > 1.0, "views.radius must be > 1 (the mesh fills the unit sphere)")
+    need(0 < cfg.views.fov_deg < 180, "views.fov_deg must be in (0, 180)")
+    need(cfg.views.n_elev >= 1 and cfg.views.n_azim >= 1, "views.n_elev and views.n_azim must be >= 1")
+    need(16 <= cfg.views.res <= 2048, "views.res must be in [16, 2048]")
+    need(16 <= cfg.eval.res <= 2048, "eval.res must be in [16, 2048]")
+    need(cfg.mesh.decimate_target >= 100, "mesh.decimate_target must be >= 100")
+    for name in ("stage1", "stage2"):
+        st: StageConfig = getattr(cfg, name)
+        need(st.n_curves >= 1 or not st.enabled, f"{name}.n_curves must be >= 1")
+        need(st.iterations >= 0, f"{name}.iterations must be >= 0")
+        need(st.lr > 0 and math.isfinite(st.lr), f"{name}.lr must be > 0")
+        need(st.samples_per_curve >= 2, f"{name}.samples_per_curve must be >= 2")
+        need(st.views_per_iter >= 1, f"{name}.views_per_iter must be >= 1")
+        need(st.val_every >= 1 and st.checkpoint_every >= 1, f"{name}.val_every and checkpoint_every must be >= 1")
+        need(st.pyramid_levels >= 1, f"{name}.pyramid_levels must be >= 1")
+        need(len(st.layer_weights) == 5, f"{name}.layer_weights must have 5 entries")
+        need(st.fc_distance in ("cosine", "mse"), f"{name}.fc_distance must be cosine or mse")
+        need(st.ndc_reduction in ("sum", "mean"), f"{name}.ndc_reduction must be sum or mean")
+    need(cfg.stage1.enabled or cfg.stage2.enabled, "at least one of stage1 / stage2 must be enabled")
+
+

@@ -1,0 +1,312 @@
+"""Multi-view stability of lifted line evidence, ``evidence.npz`` and its picture.
+
+An evidence point is a line pixel of one training view lifted to 3D (:mod:`pipeline.evidence.lift`).
+Its **stability** is the share of the views that *see* it in which it lies within ``radius_px`` of a
+line pixel of that view:
+
+* *seen* by view k: it projects inside the image, in front of the camera, and its projected depth
+  ``d <= D_k * (1 + rel_tol)`` with ``D_k`` the view's depth map at the projected pixel. ``rel_tol``
+  (default 0.02, 2 % of the depth: ~0.04 units at the camera distance 2.2, a few pixel footprints)
+  absorbs the lifting error of one pixel and the depth-map sampling. With ``depth_window = 3``
+  (default) ``D_k`` is the *maximum* over the 3x3 pixels around the projection (background = inf
+  counts as "nothing in front"): points on or next to a silhouette or crease of view k, where the
+  depth map jumps within a pixel, are not falsely occluded by the nearer side. ``depth_window = 1``
+  is the plain test at the nearest pixel.
+* *near a line*: the Euclidean distance transform of the view's line mask (``ink > 0.5``, distance
+  from pixel centres to the nearest line-pixel centre), bilinearly interpolated at the projection,
+  is ``<= radius_px`` (default 1.5 px).
+
+The source view counts like any other (a point is always near its own line). Creases, texture
+boundaries and contour generators shared by many views get stabilities near 1; a silhouette that
+slides over the surface with the view only ~1 / (number of views that see it).
+
+Two kinds: ``KIND_GEOMETRY`` (0) from the Freestyle lines, ``KIND_TEXTURE`` (1) from an optional
+second ink stack (Canny edges of the surface renders); texture points are scored against the texture
+stack, and texture pixels within ``texture_exclude_px`` of a Freestyle line of the same view are left
+to the geometry kind. Points are voxel-deduplicated per kind before scoring.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from scipy import ndimage
+
+from .lift import camera_arrays, lift_lines, project_np
+
+__all__ = ["KIND_GEOMETRY", "KIND_TEXTURE", "EVIDENCE_KEYS", "voxel_downsample", "line_masks", "stability",
+           "evidence_from_arrays", "build_evidence", "write_evidence", "read_evidence", "evidence_picture"]
+
+KIND_GEOMETRY = 0
+KIND_TEXTURE = 1
+# Arrays of an evidence dict / evidence.npz (``seen`` = number of views that see the point).
+EVIDENCE_KEYS = ("points", "normals", "kind", "stability", "view", "seen")
+
+
+def _as_stack(ink, name: str) -> np.ndarray:
+    a = np.asarray(ink, dtype=np.float32)
+    if a.ndim == 4:
+        if a.shape[1] != 1:
+            raise ValueError(f"{name} must be (V, 1, R, R) or (V, R, R), got {a.shape}")
+        a = a[:, 0]
+    if a.ndim != 3:
+        raise ValueError(f"{name} must be (V, 1, R, R) or (V, R, R), got {a.shape}")
+    return a
+
+
+def default_voxel(cameras: Sequence) -> float:
+    """Half the footprint of a pixel at the distance of the origin (radius / focal / 2): ~0.0057 at 224^2."""
+    c = cameras[0]
+    return 0.5 * float(c.radius) / float(c.focal_px)
+
+
+def voxel_downsample(points: np.ndarray, normals: np.ndarray, view: np.ndarray, voxel: float
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Merge the points of each ``voxel``-sized grid cell (voxel <= 0: no merging).
+
+    Returns ``(points, normals, view, count)``: cell means of the points, the mean of the members'
+    non-zero normals re-normalised (zero where none, or where they cancel), the view of the cell's
+    first member and the member count; cells in lexicographic order of their grid index.
+    """
+    P = len(points)
+    if P == 0 or voxel <= 0:
+        return points, normals, view, np.ones(P, dtype=np.int32)
+    key = np.floor(points.astype(np.float64) / voxel).astype(np.int64)
+    _, first, inv, cnt = np.unique(key, axis=0, return_index=True, return_inverse=True, return_counts=True)
+    inv = inv.reshape(-1)
+    G = len(first)
+    p = np.zeros((G, 3))
+    np.add.at(p, inv, points.astype(np.float64))
+    p /= cnt[:, None]
+    n = np.zeros((G, 3))
+    np.add.at(n, inv, normals.astype(np.float64))
+    norm = np.linalg.norm(n, axis=1)
+    n_nonzero = np.bincount(inv, weights=(np.abs(normals).sum(1) > 0).astype(np.float64), minlength=G)
+    good = norm > 0.5 * np.maximum(n_nonzero, 1)     # members roughly agree
+    n[good] /= norm[good, None]
+    n[~good] = 0.0
+    return p.astype(np.float32), n.astype(np.float32), view[first].astype(np.int32), cnt.astype(np.int32)
+
+
+def line_masks(ink, threshold: float = 0.5) -> np.ndarray:
+    """(V, R, R) bool line masks ``ink > threshold`` of an ink stack (V, 1, R, R) or (V, R, R)."""
+    return _as_stack(ink, "ink") > threshold
+
+
+def stability(points: np.ndarray, masks: np.ndarray, depth: np.ndarray, cameras: Sequence, *,
+              radius_px: float = 1.5, rel_tol: float = 0.02, depth_window: int = 3
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Stability of world points against line masks (see the module docstring).
+
+    Args:
+        points: (P, 3) world points. masks: (V, R, R) bool line masks. depth: (V, R, R) depth maps.
+        cameras: V cameras. radius_px, rel_tol, depth_window: see the module docstring.
+
+    Returns:
+        ``stability (P,) float32`` (0 where no view sees the point), ``seen (P,) int32`` (number of
+        views that see it), ``near (P,) int32`` (of those, how many have a line within ``radius_px``).
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    masks = np.asarray(masks, dtype=bool)
+    depth = np.asarray(depth, dtype=np.float32)
+    _c2w, w2c, focal, res = camera_arrays(cameras)
+    V = len(cameras)
+    if masks.shape != (V, res, res) or depth.shape != (V, res, res):
+        raise ValueError(f"masks {masks.shape} / depth {depth.shape} do not match {V} cameras at {res}^2")
+    seen = np.zeros(len(points), dtype=np.int32)
+    near = np.zeros(len(points), dtype=np.int32)
+    for k in range(V):
+        uv, d = project_np(points, w2c[k], focal, res)
+        inside = (d > 1e-6) & (uv[:, 0] >= 0) & (uv[:, 0] < res) & (uv[:, 1] >= 0) & (uv[:, 1] < res)
+        idx = np.flatnonzero(inside)
+        if len(idx) == 0:
+            continue
+        u, v, dd = uv[idx, 0], uv[idx, 1], d[idx]
+        D = depth[k]
+        if depth_window > 1:
+            D = ndimage.maximum_filter(D, size=int(depth_window), mode="nearest")
+        ref = D[np.minimum(v.astype(np.int64), res - 1), np.minimum(u.astype(np.int64), res - 1)]
+        ok = dd <= ref * (1.0 + rel_tol)            # inf (background) never occludes
+        idx, u, v = idx[ok], u[ok], v[ok]
+        seen[idx] += 1
+        if not masks[k].any():
+            continue
+        edt = ndimage.distance_transform_edt(~masks[k])
+        # Pixel centres sit at +0.5: array coordinates are (v - 0.5, u - 0.5).
+        dist = ndimage.map_coordinates(edt, [v - 0.5, u - 0.5], order=1, mode="nearest")
+        near[idx[dist <= radius_px]] += 1
+    stab = np.where(seen > 0, near / np.maximum(seen, 1), 0.0).astype(np.float32)
+    return stab, seen, near
+
+
+def evidence_from_arrays(ink, depth, cameras: Sequence, *, canny_ink=None, radius_px: float = 1.5,
+                         rel_tol: float = 0.02, depth_window: int = 3, voxel: float | None = None,
+                         threshold: float = 0.5, fill_radius: int = 1, texture_exclude_px: float = 1.5,
+                         max_rel_jump: float = 0.05) -> dict[str, np.ndarray]:
+    """3D line evidence from in-memory stacks (what :func:`build_evidence` runs on a render folder).
+
+    Args:
+        ink: (V, 1, R, R) visible-only line ink (``freestyle_visible``). Hidden-line drawings do not
+            work: a hidden line has no depth in the depth map.
+        depth: (V, R, R) planar depth, inf = background.
+        cameras: the V cameras of the views.
+        canny_ink: optional (V, 1, R, R) texture-edge ink (e.g. ``pipeline.render.targets.canny_ink``
+            of the surface renders) -> ``KIND_TEXTURE`` points.
+        radius_px, rel_tol, depth_window: stability test (module docstring).
+        voxel: dedup cell size in world units; None = :func:`default_voxel` (half a pixel footprint),
+            0 = keep every lifted pixel.
+        threshold, fill_radius, max_rel_jump: lifting (:func:`pipeline.evidence.lift.lift_lines`).
+        texture_exclude_px: texture pixels within this distance of a Freestyle line pixel of the same
+            view are not lifted as texture (they are geometry lines already).
+
+    Returns:
+        dict with ``points (P, 3) float32``, ``normals (P, 3) float32`` (unit or zero), ``kind (P,) int8``,
+        ``stability (P,) float32`` in [0, 1], ``view (P,) int32`` (source view), ``seen (P,) int32``.
+    """
+    ink = _as_stack(ink, "ink")
+    depth = np.asarray(depth, dtype=np.float32)
+    if voxel is None:
+        voxel = default_voxel(cameras)
+    common = dict(threshold=threshold, fill_radius=fill_radius, max_rel_jump=max_rel_jump)
+    parts = []
+    geo_mask = ink > threshold
+    stacks = [(KIND_GEOMETRY, ink, geo_mask)]
+    if canny_ink is not None:
+        tex = _as_stack(canny_ink, "canny_ink")
+        if tex.shape != ink.shape:
+            raise ValueError(f"canny_ink {tex.shape} and ink {ink.shape} differ")
+        tex_mask = tex > threshold
+        lift_tex = tex.copy()
+        if texture_exclude_px > 0:
+            for k in range(len(tex)):
+                if geo_mask[k].any():
+                    lift_tex[k][ndimage.distance_transform_edt(~geo_mask[k]) <= texture_exclude_px] = 0.0
+        stacks.append((KIND_TEXTURE, lift_tex, tex_mask))
+    for kind, stack, mask in stacks:
+        p, n, v = lift_lines(stack, depth, cameras, **common)
+        p, n, v, _cnt = voxel_downsample(p, n, v, float(voxel))
+        s, seen, _near = stability(p, mask, depth, cameras, radius_px=radius_px, rel_tol=rel_tol,
+                                   depth_window=depth_window)
+        parts.append({"points": p, "normals": n, "kind": np.full(len(p), kind, dtype=np.int8),
+                      "stability": s, "view": v.astype(np.int32), "seen": seen.astype(np.int32)})
+    return {k: np.concatenate([pt[k] for pt in parts]) for k in EVIDENCE_KEYS}
+
+
+def build_evidence(render_dir: str | Path, *, canny_ink=None, lines: str = "auto", **kwargs) -> dict[str, np.ndarray]:
+    """3D line evidence of a render folder (``cameras.json``, ``depth/``, ``freestyle_visible/``).
+
+    Args:
+        render_dir: folder written by :func:`pipeline.render.render_views` with the kinds ``depth``
+            and ``freestyle_visible`` (or ``freestyle`` rendered with ``hidden_lines = false``).
+        canny_ink: optional (V, 1, R, R) texture-edge ink -> texture evidence.
+        lines: ``"auto"`` (:func:`pipeline.evidence.renders.visible_line_kind`), or the line folder name.
+        **kwargs: :func:`evidence_from_arrays` options.
+
+    Returns:
+        the evidence dict (:func:`evidence_from_arrays`).
+    """
+    from .renders import load_cameras, load_depth, load_line_ink, visible_line_kind
+
+    render_dir = Path(render_dir)
+    kind = visible_line_kind(render_dir) if lines == "auto" else lines
+    cams = load_cameras(render_dir)
+    return evidence_from_arrays(load_line_ink(render_dir, kind), load_depth(render_dir), cams,
+                                canny_ink=canny_ink, **kwargs)
+
+
+def write_evidence(path_npz: str | Path, ev: dict) -> Path:
+    """Write an evidence dict to ``evidence.npz`` atomically (keys :data:`EVIDENCE_KEYS`, uncompressed)."""
+    from pipeline.io.atomic import atomic_open
+
+    missing = [k for k in EVIDENCE_KEYS if k not in ev]
+    if missing:
+        raise ValueError(f"evidence lacks {missing}")
+    path = Path(path_npz)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_open(path, "wb") as f:
+        np.savez(f, **{k: np.asarray(ev[k]) for k in EVIDENCE_KEYS})
+    return path
+
+
+def read_evidence(path_npz: str | Path) -> dict[str, np.ndarray]:
+    """Read ``evidence.npz`` back (a dict of arrays, :data:`EVIDENCE_KEYS`)."""
+    with np.load(path_npz) as d:
+        return {k: d[k] for k in d.files}
+
+
+def stability_colors(s: np.ndarray) -> np.ndarray:
+    """(P,) stability in [0, 1] -> (P, 3) uint8: blue (0) -> cyan -> yellow -> red (1)."""
+    stops = np.array([[40, 60, 255], [0, 200, 255], [255, 220, 0], [230, 20, 20]], dtype=np.float64)
+    x = np.clip(np.asarray(s, dtype=np.float64), 0, 1) * (len(stops) - 1)
+    i = np.minimum(x.astype(np.int64), len(stops) - 2)
+    t = (x - i)[:, None]
+    return ((1 - t) * stops[i] + t * stops[i + 1]).round().astype(np.uint8)
+
+
+def evidence_picture(ev: dict, cameras: Sequence, path_png: str | Path, *, depth=None, background=None,
+                     scale: int = 2, kinds: Sequence[int] | None = None, rel_tol: float = 0.02,
+                     per_row: int = 4) -> Path:
+    """A PNG of the evidence points drawn into a few views, coloured by stability (blue low -> red high).
+
+    Args:
+        ev: evidence dict. cameras: the views to draw (one panel each; e.g. 4 of the training views).
+        path_png: output file.
+        depth: optional (len(cameras), R, R) depth maps of those views: only the points each view sees
+            are drawn (else all, far to near).
+        background: optional (len(cameras), 1, R, R) ink drawn faintly in grey under the points.
+        scale: upscaling of each panel; a point is a ``scale`` x ``scale`` square.
+        kinds: which kinds to draw (default all).
+        rel_tol: depth tolerance of the visibility test with ``depth``.
+    """
+    from PIL import Image, ImageDraw
+
+    pts = np.asarray(ev["points"], dtype=np.float64)
+    st = np.asarray(ev["stability"], dtype=np.float64)
+    if kinds is not None:
+        keep = np.isin(np.asarray(ev["kind"]), list(kinds))
+        pts, st = pts[keep], st[keep]
+    _c2w, w2c, focal, res = camera_arrays(cameras)
+    col = stability_colors(st)
+    R = res * scale
+    panels = []
+    for k in range(len(cameras)):
+        img = np.full((R, R, 3), 255, dtype=np.uint8)
+        if background is not None:
+            b = _as_stack(background, "background")[k]
+            g = (255 - 110 * np.clip(b, 0, 1)).astype(np.uint8)
+            img[:] = np.kron(g, np.ones((scale, scale), dtype=np.uint8))[..., None]
+        uv, d = project_np(pts, w2c[k], focal, res)
+        ok = (d > 1e-6) & (uv[:, 0] >= 0) & (uv[:, 0] < res) & (uv[:, 1] >= 0) & (uv[:, 1] < res)
+        if depth is not None:
+            D = ndimage.maximum_filter(np.asarray(depth[k], dtype=np.float32), size=3, mode="nearest")
+            ref = np.full(len(pts), np.inf)
+            ref[ok] = D[np.minimum(uv[ok, 1].astype(int), res - 1), np.minimum(uv[ok, 0].astype(int), res - 1)]
+            ok &= d <= ref * (1 + rel_tol)
+        idx = np.flatnonzero(ok)
+        idx = idx[np.lexsort((st[idx], -d[idx]))]       # far first, then stable on top
+        x = np.minimum((uv[idx, 0] * scale).astype(int), R - 1)
+        y = np.minimum((uv[idx, 1] * scale).astype(int), R - 1)
+        for dy in range(scale):
+            for dx in range(scale):
+                img[np.minimum(y + dy, R - 1), np.minimum(x + dx, R - 1)] = col[idx]
+        panels.append(Image.fromarray(img))
+    gap, bar_h = 4, 14
+    cols = min(per_row, len(panels))
+    rows = (len(panels) + cols - 1) // cols
+    W = cols * R + (cols + 1) * gap
+    sheet = Image.new("RGB", (W, rows * R + (rows + 1) * gap + bar_h + gap), (160, 160, 160))
+    for i, p in enumerate(panels):
+        r, c = divmod(i, cols)
+        sheet.paste(p, (gap + c * (R + gap), gap + r * (R + gap)))
+    # Legend: stability 0 (left) .. 1 (right).
+    bar = stability_colors(np.linspace(0, 1, W - 2 * gap))[None].repeat(bar_h, axis=0)
+    sheet.paste(Image.fromarray(bar), (gap, rows * R + (rows + 1) * gap))
+    draw = ImageDraw.Draw(sheet)
+    draw.text((gap + 2, rows * R + (rows + 1) * gap + 1), "stability 0", fill=(255, 255, 255))
+    draw.text((W - gap - 14, rows * R + (rows + 1) * gap + 1), "1", fill=(0, 0, 0))
+    path = Path(path_png)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    sheet.save(path)
+    return path

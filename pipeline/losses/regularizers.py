@@ -1,0 +1,43 @@
+"""Regularisers of the curves: the view (NDC) term of eq. 7, a length prior, a bending prior."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+__all__ = ["ndc_loss", "length_prior", "bending_prior"]
+
+
+def ndc_loss(uv: torch.Tensor, res: int, reduction: str = "mean") -> torch.Tensor:
+    """View regulariser (paper eq. 7): ReLU(p - 1) + ReLU(-p) for normalised image coordinates.
+
+    Args:
+        uv: (..., 2) pixel coordinates.
+        res: image side.
+
+    Returns:
+        scalar: the per-point penalty (summed over the two coordinates) reduced over points by ``reduction``:
+        ``"sum"`` as in eq. 7 and the authors' code, or ``"mean"``, which keeps the weight independent of
+        the number of samples.
+    """
+    p = uv / float(res)
+    per_point = (F.relu(p - 1.0) + F.relu(-p)).sum(dim=-1)
+    if reduction == "sum":
+        return per_point.sum()
+    if reduction != "mean":
+        raise ValueError(f"reduction must be 'mean' or 'sum', got {reduction!r}")
+    return per_point.mean()
+
+
+def length_prior(curve_lengths: torch.Tensor, min_length: float) -> torch.Tensor:
+    """Mean ``ReLU(min_length - length)`` over curves: keeps curves from collapsing to dots."""
+    return F.relu(min_length - curve_lengths).mean()
+
+
+def bending_prior(curves: torch.Tensor) -> torch.Tensor:
+    """Mean squared second difference of the control polygon, (N, 4, 3) -> scalar (normalised units^2).
+
+    Zero for control points evenly spaced on a line; large for hooks and loops.
+    """
+    d2 = curves[:, :-2] - 2.0 * curves[:, 1:-1] + curves[:, 2:]
+    return d2.pow(2).sum(-1).mean()

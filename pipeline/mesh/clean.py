@@ -1,0 +1,271 @@
+"""The CleanMesh work: load, validate, repair (pymeshlab), normalise, decimate a render copy, write.
+
+``clean_mesh(path)`` is the whole stage (the luigi task ``CleanMesh`` just calls it and
+:func:`write_clean_mesh`).
+
+Loading
+    * OBJ files are read by our own small parser (``pipeline.mesh.obj``). trimesh's OBJ loader silently
+      drops unreferenced vertices, splits vertices by normal index (a flat-shaded OBJ becomes a
+      triangle soup), and crashes or drops faces on bad indices, so neither the "as stored" counts
+      nor the validation could be trusted through it. Polygons are fan-triangulated; ``vt``
+      indices are kept; the ``mtllib``/``usemtl``/``map_Kd`` chain is resolved by hand and the
+      image opened with PIL.
+    * PLY / OFF / STL / GLB / GLTF go through ``trimesh.load(process=False)``; a Scene is baked
+      (transforms applied) and concatenated; textures come from ``material.baseColorTexture``
+      (glTF) or ``material.image``.
+    * Every format is validated on the raw arrays: faces exist, indices in range, coordinates
+      finite, non-zero extent, not every face degenerate. Problems raise :class:`InputError`.
+
+Repair (pymeshlab, counts before/after logged)
+    remove unreferenced vertices -> weld duplicate vertices -> merge vertices closer than
+    ``merge_tolerance`` x bbox diagonal -> remove zero-area faces -> remove duplicate faces (also
+    the opposite-winding copies of double-sided meshes) -> repair non-manifold edges (remove
+    faces) and vertices (split), repeated until clean -> remove unreferenced vertices.
+
+    Textured meshes carry per-vertex UVs (vertices split at UV seams). Welding by position would
+    merge the two sides of a seam and lose UVs, so for them welding is done in numpy on the pair
+    (position, UV) and the tolerance merge is skipped. The original vertex index rides through
+    pymeshlab in the per-vertex quality, so UVs are looked up exactly afterwards, also for vertices
+    that pymeshlab created by splitting non-manifold vertices.
+
+Frame
+    The result is in the normalised frame of :func:`pipeline.geometry.cameras.normalization` (bbox centre,
+    largest vertex norm 1); ``original = normalised * scale + center``.
+
+Decimation
+    Meshes with more than ``decimate_above`` faces get a decimated copy (quadric edge collapse to
+    ``decimate_target`` faces) for rendering only; textured meshes use the texture-aware variant
+    on wedge UVs. The full-resolution cleaned mesh stays the geometric reference.
+
+pymeshlab is imported lazily inside functions: importing it before ``bpy`` breaks ``bpy``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Callable
+
+import numpy as np
+
+from ..errors import InputError, warn
+from ..geometry.cameras import normalization
+from ..io.atomic import atomic_open, atomic_write_text
+from .load import META_KEY, load_mesh
+from .repair import decimate, repair
+from .topology import topology_stats, welded_faces
+
+if TYPE_CHECKING:  # pragma: no cover
+    import PIL.Image
+
+__all__ = ["CleanResult", "clean_mesh", "write_clean_mesh"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class CleanResult:
+    """Output of :func:`clean_mesh` (all geometry in the normalised frame)."""
+
+    vertices: np.ndarray      # (V, 3) float64
+    faces: np.ndarray         # (F, 3) int64
+    uv: np.ndarray | None     # (V, 2) per-vertex UVs (split at seams) or None
+    texture: "PIL.Image.Image | None"
+    center: np.ndarray        # (3,) original bbox centre
+    scale: float              # original = normalised * scale + center
+    meta: dict                # what goes into mesh_meta.json
+    # render copy (decimated when faces > decimate_above, else the same arrays)
+    render_vertices: np.ndarray | None = None
+    render_faces: np.ndarray | None = None
+    render_uv: np.ndarray | None = None
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def textured(self) -> bool:
+        return self.uv is not None and self.texture is not None
+
+    def to_original(self, points: np.ndarray) -> np.ndarray:
+        """Normalised-frame points -> original mesh coordinates."""
+        return np.asarray(points, dtype=np.float64) * self.scale + self.center
+
+
+
+def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 25000,
+               merge_tolerance: float = 1e-6, log: Callable[[str], None] | None = None) -> CleanResult:
+    """Load, validate, repair, normalise and (for rendering) decimate a mesh file.
+
+    Args:
+        path: mesh file (OBJ, PLY, OFF, STL, GLB, GLTF).
+        decimate_above: faces above which a decimated render copy is made.
+        decimate_target: face count of that copy.
+        merge_tolerance: untextured meshes merge vertices closer than this fraction of the bbox
+            diagonal (0 disables; exact duplicates are always welded).
+        log: called with one human-readable line per step.
+
+    Raises:
+        InputError: bad input (see :func:`load_mesh`) or nothing left after cleanup.
+    """
+    t0 = time.perf_counter()
+    path = Path(path).expanduser()
+
+    def say(msg: str) -> None:
+        logger.info("%s: %s", path.name, msg)
+        if log is not None:
+            log(msg)
+
+    mesh = load_mesh(path)
+    info = mesh.metadata[META_KEY]
+    t_load = time.perf_counter() - t0
+    warnings = list(info["warnings"])
+    for w in warnings:
+        warn(w)
+    for n in info["notes"]:
+        say(n)
+    V = np.asarray(mesh.vertices, dtype=np.float64)
+    F = np.asarray(mesh.faces, dtype=np.int64)
+    uv = texture = None
+    if info["textured"]:
+        uv = np.asarray(mesh.visual.uv, dtype=np.float64)
+        texture = mesh.visual.material.image
+    before = dict(info["stats"])
+    say(f"loaded {before['vertices']} vertices, {before['faces']} faces"
+        + (f", texture {texture.size[0]}x{texture.size[1]}" if texture is not None else ""))
+
+    t1 = time.perf_counter()
+    V, F, uv, repairs = repair(V, F, uv, merge_tolerance, say)
+    if len(F) == 0:
+        raise InputError(f"no faces left after cleanup (all degenerate or duplicated) in {path}")
+    t_repair = time.perf_counter() - t1
+
+    center, scale = normalization(V)
+    Vn = (V - center) / scale
+    after = topology_stats(len(Vn), F)
+
+    t2 = time.perf_counter()
+    rV, rF, ruv = Vn, F, uv
+    decimated = False
+    if decimate_above is not None and len(F) > decimate_above:
+        rV, rF, ruv, w = decimate(Vn, F, uv, decimate_target, say)
+        if w:
+            warnings.append(w)
+        decimated = True
+        say(f"render mesh decimated {len(F)} -> {len(rF)} faces")
+    t_dec = time.perf_counter() - t2
+
+    meta: dict[str, Any] = {
+        "source": info["source"],
+        "format": info["format"],
+        "counts_before": before,
+        "counts_after": after,
+        "repairs": repairs,
+        "notes": list(info["notes"]),
+        "normalization": {"center": [float(c) for c in center], "scale": float(scale)},
+        "textured": texture is not None,
+        "texture_size": list(texture.size) if texture is not None else None,
+        "render_mesh": {"vertices": int(len(rV)), "faces": int(len(rF)), "decimated": decimated,
+                        "textured": ruv is not None},
+        "parameters": {"decimate_above": decimate_above, "decimate_target": decimate_target,
+                       "merge_tolerance": merge_tolerance},
+        "warnings": warnings,
+    }
+    if uv is not None:
+        nw, fw = welded_faces(Vn, F)
+        meta["counts_after_welded_by_position"] = topology_stats(nw, fw)
+    total = time.perf_counter() - t0
+    meta["seconds"] = round(total, 3)
+    meta["timings"] = {"load": round(t_load, 3), "repair": round(t_repair, 3),
+                       "decimate": round(t_dec, 3)}
+    say(f"cleaned: {after['vertices']} vertices, {after['faces']} faces, "
+        f"{after['boundary_edges']} boundary edges, {after['non_manifold_edges']} non-manifold edges, "
+        f"{after['components']} components in {total:.2f} s")
+    return CleanResult(vertices=Vn, faces=F, uv=uv, texture=texture, center=np.asarray(center),
+                       scale=float(scale), meta=meta, render_vertices=rV, render_faces=rF,
+                       render_uv=ruv, warnings=warnings)
+
+
+# ----------------------------------------------------------------------------------------------
+# writing
+# ----------------------------------------------------------------------------------------------
+
+def _obj_text(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, mtl: str | None) -> str:
+    import io
+
+    buf = io.StringIO()
+    buf.write("# WIR3D cleaned mesh, normalised frame (y-up, unit sphere)\n")
+    if mtl:
+        buf.write(f"mtllib {mtl}\nusemtl material0\n")
+    np.savetxt(buf, V, fmt="v %.9g %.9g %.9g")
+    if uv is not None:
+        np.savetxt(buf, uv, fmt="vt %.9g %.9g")
+        f1 = F + 1
+        np.savetxt(buf, np.repeat(f1, 2, axis=1), fmt="f %d/%d %d/%d %d/%d")
+    else:
+        np.savetxt(buf, F + 1, fmt="f %d %d %d")
+    return buf.getvalue()
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def write_clean_mesh(result: CleanResult, out_dir: Path) -> dict:
+    """Write the stage outputs into ``out_dir`` (atomic per file).
+
+    Files: ``mesh.npz`` (vertices, faces, uv if any, center, scale), ``mesh.obj`` (+ ``mesh.mtl``
+    and ``texture.png`` when textured), ``render_mesh.npz`` (same keys; decimated copy or the same
+    content) and ``mesh_meta.json``. Returns ``{key: Path}``.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths: dict[str, Path] = {}
+
+    def npz(name: str, V, F, uv) -> Path:
+        arrays = {"vertices": np.asarray(V, np.float64), "faces": np.asarray(F, np.int64),
+                  "center": np.asarray(result.center, np.float64), "scale": np.float64(result.scale)}
+        if uv is not None:
+            arrays["uv"] = np.asarray(uv, np.float64)
+        p = out_dir / name
+        with atomic_open(p, "wb") as fh:
+            np.savez(fh, **arrays)
+        return p
+
+    paths["mesh_npz"] = npz("mesh.npz", result.vertices, result.faces, result.uv)
+    rV = result.render_vertices if result.render_vertices is not None else result.vertices
+    rF = result.render_faces if result.render_faces is not None else result.faces
+    ruv = result.render_uv if result.render_vertices is not None else result.uv
+    paths["render_mesh_npz"] = npz("render_mesh.npz", rV, rF, ruv)
+
+    textured = result.uv is not None and result.texture is not None
+    if textured:
+        tex = out_dir / "texture.png"
+        with atomic_open(tex, "wb") as fh:
+            result.texture.save(fh, format="PNG")
+        mtl = out_dir / "mesh.mtl"
+        atomic_write_text(mtl, "newmtl material0\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nillum 1\nmap_Kd texture.png\n")
+        paths["texture"], paths["mesh_mtl"] = tex, mtl
+    obj = out_dir / "mesh.obj"
+    text = _obj_text(result.vertices, result.faces, result.uv if textured else None,
+                     "mesh.mtl" if textured else None)
+    atomic_write_text(obj, text)
+    paths["mesh_obj"] = obj
+
+    meta = dict(result.meta)
+    meta["files"] = {k: p.name for k, p in paths.items()}
+    meta_path = out_dir / "mesh_meta.json"
+    atomic_write_text(meta_path, json.dumps(_jsonable(meta), indent=2))
+    paths["meta"] = meta_path
+    return paths

@@ -1,0 +1,161 @@
+"""Repair with pymeshlab and decimation of the render copy.
+
+Repair: remove unreferenced vertices -> weld duplicate vertices -> merge vertices closer than
+``merge_tolerance`` x bbox diagonal -> remove zero-area faces -> remove duplicate faces (also the
+opposite-winding copies of double-sided meshes) -> repair non-manifold edges and vertices (split),
+repeated until clean -> remove unreferenced vertices.
+
+Textured meshes carry per-vertex UVs (vertices split at UV seams). Welding by position would merge the
+two sides of a seam and lose UVs, so for them welding is done in numpy on the pair (position, UV) and the
+tolerance merge is skipped. The original vertex index rides through pymeshlab in the per-vertex quality,
+so UVs are looked up exactly afterwards, also for vertices that pymeshlab created by splitting.
+
+Decimation: quadric edge collapse to ``target`` faces, texture-aware on wedge UVs for textured meshes.
+pymeshlab is imported lazily inside functions: importing it before ``bpy`` breaks ``bpy``.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from ..errors import warn
+from .topology import topology_stats
+
+__all__ = ["repair", "decimate"]
+
+
+#: pymeshlab's "Split Vertices" detaches the faces around a non-manifold edge and keeps every
+#: face (the surface, hence distances and renders, stays the same); "Remove Faces" punches holes
+#: (chair: 54 faces, beetle: 45 faces lost).
+_NON_MANIFOLD_EDGE_METHOD = "Split Vertices"
+
+
+def repair(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, merge_tolerance: float,
+            say: Callable[[str], None]) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, list[str]]:
+    import pymeshlab as ml
+
+    repairs: list[str] = []
+
+    def record(msg: str) -> None:
+        repairs.append(msg)
+        say(msg)
+
+    src0 = np.arange(len(V))
+    if uv is not None:
+        # weld only vertices equal in position AND uv; seams stay split
+        key = np.concatenate([V, uv], axis=1)
+        _, first, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
+        inv = inv.reshape(-1)
+        n_merged = len(V) - len(first)
+        if n_merged:
+            record(f"merged {n_merged} duplicate vertices (same position and UV)")
+        used = np.zeros(len(first), bool)
+        used[inv[F]] = True
+        n_seam = int(used.sum() - len(np.unique(V[first][used], axis=0)))
+        if n_seam:
+            record(f"textured: skipped welding by position and the tolerance merge, keeping "
+                   f"{n_seam} UV-seam vertices split")
+        V, F, src0 = V[first], inv[F], first
+
+    ms = ml.MeshSet()
+    ms.add_mesh(ml.Mesh(vertex_matrix=np.ascontiguousarray(V, dtype=np.float64),
+                        face_matrix=np.ascontiguousarray(F, dtype=np.int32),
+                        v_scalar_array=np.arange(len(V), dtype=np.float64)))
+
+    def counts() -> tuple[int, int]:
+        m = ms.current_mesh()
+        return m.vertex_number(), m.face_number()
+
+    def run(filter_name: str, **kw) -> tuple[int, int]:
+        v0, f0 = counts()
+        getattr(ms, filter_name)(**kw)
+        v1, f1 = counts()
+        return v0 - v1, f0 - f1
+
+    dv, _ = run("meshing_remove_unreferenced_vertices")
+    if dv:
+        record(f"removed {dv} unreferenced vertices")
+    if uv is None:
+        dv, df = run("meshing_remove_duplicate_vertices")
+        if dv:
+            record(f"merged {dv} duplicate vertices (same position)"
+                   + (f", dropping {df} faces that became degenerate" if df else ""))
+        if merge_tolerance > 0:
+            # PercentageValue silently does nothing for tiny percentages: pass an absolute value
+            diag = float(ms.current_mesh().bounding_box().diagonal())
+            dv, df = run("meshing_merge_close_vertices",
+                         threshold=ml.PureValue(merge_tolerance * diag))
+            if dv:
+                record(f"merged {dv} vertices closer than {merge_tolerance:g} of the bbox diagonal"
+                       + (f", dropping {df} degenerate faces" if df else ""))
+    _, df = run("meshing_remove_null_faces")
+    if df:
+        record(f"removed {df} zero-area faces")
+    _, df = run("meshing_remove_duplicate_faces")
+    if df:
+        record(f"removed {df} duplicate faces (incl. opposite-winding copies)")
+    for _ in range(3):
+        m = ms.current_mesh()
+        nme = topology_stats(m.vertex_number(), m.face_matrix())["non_manifold_edges"]
+        if nme:
+            v0, f0 = counts()
+            ms.meshing_repair_non_manifold_edges(method=_NON_MANIFOLD_EDGE_METHOD)
+            ms.meshing_remove_unreferenced_vertices()  # the split leaves the old copies behind
+            v1, f1 = counts()
+            record(f"repaired {nme} non-manifold edges by splitting vertices ({v1 - v0} vertices added"
+                   + (f", {f0 - f1} faces removed" if f0 != f1 else "") + ")")
+        dv, _ = run("meshing_repair_non_manifold_vertices", vertdispratio=0.0)
+        if dv < 0:
+            record(f"split non-manifold (pinched) vertices ({-dv} vertices added)")
+        dv, _ = run("meshing_remove_unreferenced_vertices")
+        if dv:
+            record(f"removed {dv} vertices left unreferenced")
+        if nme == 0:
+            break
+    m = ms.current_mesh()
+    V2 = np.array(m.vertex_matrix(), dtype=np.float64)
+    F2 = np.array(m.face_matrix(), dtype=np.int64)
+    src = np.rint(m.vertex_scalar_array()).astype(np.int64)
+    uv2 = None
+    if uv is not None:
+        uv2 = uv[src0[src]]
+    return V2, F2, uv2, repairs
+
+
+def decimate(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, target: int,
+              say: Callable[[str], None]) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, str | None]:
+    """Quadric edge collapse to ``target`` faces; returns (V, F, uv, warning)."""
+    import pymeshlab as ml
+
+    common = dict(targetfacenum=int(target), qualitythr=0.3, preserveboundary=True, boundaryweight=1.0,
+                  preservenormal=True, optimalplacement=True, planarquadric=True)
+    warning = None
+    if uv is not None:
+        try:
+            ms = ml.MeshSet()
+            ms.add_mesh(ml.Mesh(vertex_matrix=V, face_matrix=F.astype(np.int32),
+                                v_tex_coords_matrix=np.ascontiguousarray(uv, dtype=np.float64)))
+            ms.compute_texcoord_transfer_vertex_to_wedge()
+            ms.meshing_decimation_quadric_edge_collapse_with_texture(extratcoordw=1.0, **common)
+            ms.meshing_remove_unreferenced_vertices()
+            m = ms.current_mesh()
+            Vd = np.array(m.vertex_matrix(), dtype=np.float64)
+            Fd = np.array(m.face_matrix(), dtype=np.int64)
+            W = np.array(m.wedge_tex_coord_matrix(), dtype=np.float64).reshape(-1, 3, 2)
+            rows = np.concatenate([Fd.reshape(-1, 1).astype(np.float64), W.reshape(-1, 2)], axis=1)
+            urows, inv = np.unique(rows, axis=0, return_inverse=True)
+            return Vd[urows[:, 0].astype(np.int64)], inv.reshape(-1, 3).astype(np.int64), urows[:, 1:], None
+        except Exception as exc:  # fall back to geometry only
+            warning = f"texture-aware decimation failed ({exc}); render mesh decimated untextured"
+            warn(warning)
+    ms = ml.MeshSet()
+    ms.add_mesh(ml.Mesh(vertex_matrix=V, face_matrix=F.astype(np.int32)))
+    ms.meshing_decimation_quadric_edge_collapse(preservetopology=False, autoclean=True, **common)
+    ms.meshing_remove_unreferenced_vertices()
+    m = ms.current_mesh()
+    return (np.array(m.vertex_matrix(), dtype=np.float64), np.array(m.face_matrix(), dtype=np.int64),
+            None, warning)
+
+

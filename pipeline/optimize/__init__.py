@@ -1,0 +1,1 @@
+"""The optimisation of one stage: the loop (``loop``), the view schedule, checkpoints."""

@@ -1,0 +1,37 @@
+"""CleanMesh: load, validate, repair, normalise, decimate a render copy; writes ``mesh.npz`` & co."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..io.atomic import atomic_write_json
+from .registry import Stage, StageContext
+
+__all__ = ["STAGE", "load_clean_mesh"]
+
+
+def run(ctx: StageContext) -> dict:
+    from ..mesh.clean import clean_mesh, write_clean_mesh
+
+    m = ctx.cfg.mesh
+    res = clean_mesh(ctx.mesh, decimate_above=m.decimate_above, decimate_target=m.decimate_target,
+                     merge_tolerance=m.merge_tolerance, log=ctx.log)
+    paths = write_clean_mesh(res, ctx.out)
+    meta_path = ctx.out / "mesh_meta.json"
+    meta = json.loads(meta_path.read_text())
+    atomic_write_json(meta_path, meta)
+    return {"paths": {k: Path(v).name for k, v in paths.items()}, "seconds": meta.get("seconds")}
+
+
+def load_clean_mesh(clean_dir: Path) -> tuple[np.ndarray, np.ndarray, dict]:
+    """(V, 3) vertices, (F, 3) faces of the full-resolution cleaned mesh, and its meta."""
+    d = np.load(clean_dir / "mesh.npz")
+    meta = json.loads((clean_dir / "mesh_meta.json").read_text())
+    return d["vertices"], d["faces"], meta
+
+
+STAGE = Stage(name="clean", task="CleanMesh", title="clean mesh", inputs=(), claims=("mesh.*",),
+              externals=("mesh",), version=1, run=run)

@@ -1,0 +1,76 @@
+"""The result folder a user opens: ``curves.json``, ``metrics.json``, ``turntable.gif``, ``config.toml``,
+``contact_sheet.png`` (not cached: it is written from the cached stage folders on every run)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ..config.schema import Config
+from ..errors import print_warning
+from ..io.atomic import atomic_write_bytes, atomic_write_json, atomic_write_text
+from .optimize import read_stage_output
+from .registry import STAGE_INFO
+
+__all__ = ["finalize", "stage_warnings"]
+
+
+def _json(path: Path) -> dict:
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def stage_warnings(folders: dict[str, Path]) -> list[str]:
+    """Every warning recorded in the stage folders (in stage order, each once)."""
+    out: list[str] = []
+    for folder in folders.values():
+        for w in _json(folder / STAGE_INFO).get("warnings", []):
+            if w not in out:
+                out.append(w)
+    return out
+
+
+def finalize(cfg: Config, folders: dict[str, Path], out: Path) -> dict:
+    """Write the result folder from the stage ``folders`` (by stage name) into ``out``.
+
+    ``curves.json`` is written last, once every other file exists, so a failed run writes no curves.json.
+    Warnings of cached stages that this process did not print are printed now (one line each).
+    """
+    from ..export import export_result
+
+    meta = _json(folders["clean"] / "mesh_meta.json")
+    norm = meta["normalization"]
+    curves, stages = read_stage_output(folders["stage2"])
+    metrics = _json(folders["eval"] / "metrics.json")
+    s1 = _json(folders["stage1"] / "stage.json")
+    s2 = _json(folders["stage2"] / "stage.json")
+    encs = [s["encoder"] for s in (s1, s2) if s.get("encoder") not in (None, "none")]
+    encoder = encs[0] if encs and all(e == encs[0] for e in encs) else "+".join(encs) or "none"
+    seconds = {name: _json(f / STAGE_INFO).get("seconds") for name, f in folders.items()}
+    warnings = stage_warnings(folders)
+    for w in warnings:
+        print_warning(w)
+    metrics.update({
+        "preset": cfg.preset,
+        "encoder": encoder,
+        "encoder_requested": cfg.run.encoder,
+        "encoder_stage1": s1.get("encoder"), "encoder_stage2": s2.get("encoder"),
+        "encoder_warnings": [w for w in (s1.get("encoder_info", {}).get("warning"),
+                                         s2.get("encoder_info", {}).get("warning")) if w],
+        "warnings": warnings,
+        "seed": cfg.run.seed,
+        "seconds": seconds,
+        "stage1": {k: s1.get(k) for k in ("best_iter", "best_val", "iterations", "respawned", "n_curves_stage")},
+        "stage2": {k: s2.get(k) for k in ("best_iter", "best_val", "iterations", "respawned", "n_curves_stage")},
+        "mesh": {k: meta.get(k) for k in ("source", "textured") if k in meta},
+    })
+    if "clip-random" in encoder:
+        metrics["label"] = "clip-random: randomly initialised CLIP networks (tests/timing only, not a quality result)"
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "config.toml", cfg.to_toml())
+    atomic_write_bytes(out / "turntable.gif", (folders["eval"] / "turntable.gif").read_bytes())
+    sheet = folders["render_train"] / "contact_sheet.png"
+    if sheet.is_file():
+        atomic_write_bytes(out / "contact_sheet.png", sheet.read_bytes())
+    atomic_write_json(out / "metrics.json", metrics)
+    export_result(curves, stages, norm["center"], norm["scale"], out)
+    return metrics

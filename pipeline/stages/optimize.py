@@ -1,0 +1,140 @@
+"""StageI / StageII: optimise curves against the training renders; writes ``curves.json`` and ``stage.json``.
+
+Stage II freezes the stage-I curves (read from its input folder) and adds its own. The image loss is the
+CLIP semantic loss when the run's encoder is ``clip`` / ``clip-random``, else the weight-free line loss
+(stage I: Freestyle targets; stage II: Freestyle united with the Canny edges of the surface renders).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+
+from ..config.schema import Config, StageConfig
+from ..errors import warn
+from ..io.atomic import atomic_write_json
+from .clean import load_clean_mesh
+from .registry import Stage, StageContext
+
+__all__ = ["STAGE1", "STAGE2", "read_stage_output", "image_loss"]
+
+
+def image_loss(stage: int, st: StageConfig, cfg: Config, renders, keypoints: torch.Tensor | None,
+               ) -> tuple[object, dict]:
+    """The stage's image loss and an info dict naming the encoder actually used."""
+    from ..losses.line import LineLoss
+    from ..render.targets import stage2_line_targets
+
+    info: dict = {"requested": cfg.run.encoder}
+    mode = cfg.run.encoder
+    choice = None
+    if mode != "lines":
+        from ..models.encoder import resolve_encoder
+
+        choice = resolve_encoder(mode, st.clip_model, weights_dir=cfg.run.weights_dir or None,
+                                 seed=cfg.run.seed + stage)
+        if choice.warning:
+            warn(choice.warning)
+            info["warning"] = choice.warning
+        mode = choice.mode
+    info["encoder"] = mode
+    if mode == "lines":
+        if stage == 1:
+            if renders.freestyle is None:
+                raise RuntimeError("stage I needs Freestyle renders")
+            targets = renders.freestyle
+        else:
+            r = cfg.render
+            targets = stage2_line_targets(renders, sigma=r.canny_sigma, low=r.canny_low, high=r.canny_high)
+        loss = LineLoss(targets, levels=st.pyramid_levels, w_pyramid=st.w_pyramid, w_chamfer=st.w_chamfer,
+                        n_target_points=st.chamfer_target_points, seed=cfg.run.seed + stage)
+        return loss, info
+    from ..keypoints.maps import keypoint_weight_maps
+    from ..losses.semantic import SemanticLoss
+    from ..models.lpips import build_lpips
+
+    info["clip_model"] = st.clip_model
+    wmaps = None
+    if stage == 1:
+        rgb = (1.0 - renders.freestyle).expand(-1, 3, -1, -1).contiguous()
+    else:
+        rgb = renders.surface
+        if keypoints is not None and st.use_keypoints:
+            info["keypoints"] = int(len(keypoints))
+            wmaps = keypoint_weight_maps(keypoints, renders.cameras, renders.depth, sigma=st.keypoint_sigma,
+                                         base=st.keypoint_base, res=renders.res)
+    lp = None
+    if st.lpips_weight > 0:
+        lp = build_lpips("vgg-random" if mode == "clip-random" else "vgg", weights_dir=cfg.run.weights_dir or None)
+    loss = SemanticLoss(choice.encoder, rgb, layer_weights=tuple(st.layer_weights), fc_weight=st.fc_weight,
+                        fc_distance=st.fc_distance, num_augs=st.num_augs, weight_maps=wmaps,
+                        lpips_weight=st.lpips_weight, lpips_model=lp, seed=cfg.run.seed + stage)
+    return loss, info
+
+
+def optimize(stage: int, ctx: StageContext) -> dict:
+    """Stage I (``stage=1``) or stage II (``stage=2``) into ``ctx.out``."""
+    from ..geometry.curves import init_curves
+    from ..geometry.distance import MeshDistance
+    from ..geometry.sampling import sample_surface
+    from ..optimize.loop import StageInputs, optimize_stage
+    from ..raster import stroke_width_px
+    from ..render.targets import load_render_set
+
+    cfg = ctx.cfg
+    st: StageConfig = cfg.stage1 if stage == 1 else cfg.stage2
+    V, F, meta = load_clean_mesh(ctx.inputs["clean"])
+    renders = load_render_set(ctx.inputs["render_train"])
+    kp = None
+    if ctx.keypoints and stage == 2:
+        from ..keypoints.files import load_keypoints
+
+        norm = meta["normalization"]
+        kp = load_keypoints(ctx.keypoints, norm["center"], norm["scale"])
+    prev = ctx.inputs.get("stage1")
+    frozen = read_stage_output(prev)[0] if prev is not None and (prev / "curves.json").is_file() else None
+    surf = sample_surface(V, F, n=st.init_surface_points, seed=cfg.run.seed + 11 * stage)
+    result = None
+    if not st.enabled or st.n_curves == 0:
+        out_curves = torch.zeros(0, 4, 3)
+        info: dict = {"encoder": "none", "skipped": True}
+    else:
+        loss, info = image_loss(stage, st, cfg, renders, kp)
+        init = init_curves(surf, st.n_curves, sigma=st.init_sigma, seed=cfg.run.seed + 1000 * stage, existing=frozen)
+        mesh = MeshDistance(V, F) if st.w_adherence > 0 else None
+        inp = StageInputs(cameras=renders.cameras, loss=loss, init=init, surface_points=surf, mesh=mesh,
+                          frozen=frozen, width=stroke_width_px(renders.res, cfg.render.line_width_at_512))
+        result = optimize_stage(inp, st, seed=cfg.run.seed + stage, checkpoint=ctx.checkpoint, signature=ctx.key,
+                                progress=ctx.progress, desc=f"stage {'I' * stage}")
+        out_curves = result.curves
+    all_curves = out_curves if frozen is None else torch.cat([frozen, out_curves])
+    stages = [1] * (0 if frozen is None else len(frozen)) + [stage] * len(out_curves)
+    atomic_write_json(ctx.out / "curves.json", {"curves": all_curves.detach().double().tolist(), "stages": stages})
+    summary = {"stage": stage, "encoder": info.get("encoder"), "encoder_info": info,
+               "n_curves_stage": int(len(out_curves)), "n_curves_total": int(len(all_curves))}
+    if result is not None:
+        summary.update({"best_iter": result.best_iter, "best_val": result.best_val,
+                        "iterations": result.iterations, "respawned": result.respawned,
+                        "resumed_from": result.resumed_from, "optimize_seconds": result.seconds,
+                        "history": result.history})
+    atomic_write_json(ctx.out / "stage.json", summary)
+    return {k: v for k, v in summary.items() if k != "history"}
+
+
+def read_stage_output(path: Path) -> tuple[torch.Tensor, list[int]]:
+    """A stage folder's curves (N, 4, 3) (frozen ones first) and the stage number of each."""
+    d = json.loads((Path(path) / "curves.json").read_text())
+    return torch.tensor(d["curves"], dtype=torch.float32).reshape(-1, 4, 3), list(d["stages"])
+
+
+_COMMON = ("run.seed", "run.weights_dir", "render.line_width_at_512")
+
+STAGE1 = Stage(name="stage1", task="StageI", title="stage I", inputs=("clean", "render_train"),
+               claims=("stage1.*",) + _COMMON, externals=("encoder_stage1",), version=4,
+               run=lambda ctx: optimize(1, ctx), checkpointed=True)
+STAGE2 = Stage(name="stage2", task="StageII", title="stage II", inputs=("clean", "render_train", "stage1"),
+               claims=("stage2.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON,
+               externals=("encoder_stage2", "keypoints"), version=4,
+               run=lambda ctx: optimize(2, ctx), checkpointed=True)

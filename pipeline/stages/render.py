@@ -1,0 +1,99 @@
+"""RenderViews: Blender renders of the cleaned mesh's render copy for one set of views.
+
+``render_train`` (Freestyle, surface, depth at the training views), ``render_novel`` (the 24 evaluation
+views of metrics.md: Freestyle and surface), ``render_turntable`` (surface renders for the GIF).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from ..config.schema import Config
+from ..geometry.cameras import Camera, make_camera, novel_views, view_grid
+from ..io.atomic import atomic_write_json
+from .registry import Stage, StageContext
+
+__all__ = ["TRAIN", "NOVEL", "TURNTABLE", "training_cameras", "novel_cameras", "turntable_cameras"]
+
+#: what a Freestyle / surface render depends on (the Canny settings shape stage-II targets only)
+RENDER_CLAIMS = ("render.hidden_lines", "render.line_width_at_512", "render.crease_angle_deg",
+                 "render.freestyle_samples", "render.surface_samples")
+
+
+def training_cameras(cfg: Config) -> list[Camera]:
+    v = cfg.views
+    return view_grid(v.n_elev, v.n_azim, (v.elev_min, v.elev_max), v.radius, v.fov_deg, v.res)
+
+
+def novel_cameras(cfg: Config) -> list[Camera]:
+    return novel_views(cfg.views.radius, cfg.views.fov_deg, cfg.eval.res)
+
+
+def turntable_cameras(cfg: Config) -> list[Camera]:
+    n = cfg.eval.turntable_views
+    return [make_camera(cfg.eval.turntable_elev, 360.0 * i / n, cfg.views.radius, cfg.views.fov_deg,
+                        cfg.eval.turntable_res) for i in range(n)]
+
+
+def render(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, kinds: tuple[str, ...],
+           threads: int = 0, progress=None) -> dict:
+    """Blender renders of the cleaned mesh's render copy for ``cameras``; writes ``render_info.json``."""
+    from ..raster import stroke_width_px
+    from ..render import RenderSettings, render_views
+
+    res = cameras[0].res
+    r = cfg.render
+    settings = RenderSettings(res=res, line_width_px=stroke_width_px(res, r.line_width_at_512),
+                              hidden_lines=r.hidden_lines, crease_angle_deg=r.crease_angle_deg,
+                              freestyle_samples=r.freestyle_samples, surface_samples=r.surface_samples)
+    tex = clean_dir / "texture.png"
+    t0 = time.perf_counter()
+    info = render_views(clean_dir / "render_mesh.npz", cameras, out_dir, settings=settings,
+                        texture=tex if tex.is_file() else None, kinds=kinds, threads=threads, progress=progress)
+    info = dict(info) if isinstance(info, dict) else {}
+    info["seconds"] = time.perf_counter() - t0
+    atomic_write_json(out_dir / "render_info.json", info)
+    return info
+
+
+def _runner(cameras, kinds: tuple[str, ...]):
+    def run(ctx: StageContext) -> dict:
+        cams = cameras(ctx.cfg)
+        bar = _ProgressBar(ctx, len(cams))
+        info = render(ctx.inputs["clean"], cams, ctx.cfg, ctx.out, kinds, threads=ctx.cores, progress=bar)
+        bar.close()
+        return {"views": len(cams), "kinds": list(kinds), "seconds": info.get("seconds")}
+    return run
+
+
+class _ProgressBar:
+    """Render progress: a tqdm bar on a terminal (silent in logs and pipes) plus the luigi progress."""
+
+    def __init__(self, ctx: StageContext, total: int) -> None:
+        from tqdm import tqdm
+
+        self.ctx = ctx
+        self.bar = tqdm(total=total, desc="render", unit="image", leave=False, dynamic_ncols=True, disable=None)
+
+    def __call__(self, done: int, total: int) -> None:
+        self.bar.total = total
+        self.bar.n = done
+        self.bar.refresh()
+        if self.ctx.progress is not None:
+            self.ctx.progress(done, total, {})
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+TRAIN = Stage(name="render_train", task="RenderTrain", title="render training views", inputs=("clean",),
+              claims=RENDER_CLAIMS + ("views.*",), externals=(), version=1,
+              run=_runner(training_cameras, ("freestyle", "surface", "depth")))
+NOVEL = Stage(name="render_novel", task="RenderNovel", title="render novel views", inputs=("clean",),
+              claims=RENDER_CLAIMS + ("views.radius", "views.fov_deg", "eval.res"), externals=(), version=1,
+              run=_runner(novel_cameras, ("freestyle", "surface")))  # surface: LPIPS / CLIP^img
+TURNTABLE = Stage(name="render_turntable", task="RenderTurntable", title="render turntable", inputs=("clean",),
+                  claims=RENDER_CLAIMS + ("views.radius", "views.fov_deg", "eval.turntable_views",
+                                          "eval.turntable_res", "eval.turntable_elev"), externals=(), version=1,
+                  run=_runner(turntable_cameras, ("surface",)))
