@@ -46,9 +46,9 @@ class ViewsConfig:
     """lowest elevation in degrees"""
     elev_max: float = 30.0
     """highest elevation in degrees"""
-    n_azim: int = 16
+    n_azim: int = 50
     """azimuths per elevation, evenly spaced (authors: 50)"""
-    res: int = 224
+    res: int = 400
     """training image side in pixels (authors: 400)"""
 
 
@@ -62,9 +62,9 @@ class RenderConfig:
     """stroke width of target lines and curve renders, in pixels at 512^2 (authors: diffvg half-width 1.5)"""
     crease_angle_deg: float = 134.43
     """Freestyle crease angle in degrees (Blender's default)"""
-    freestyle_samples: int = 16
+    freestyle_samples: int = 30
     """Cycles samples per pixel of a Freestyle render"""
-    surface_samples: int = 16
+    surface_samples: int = 30
     """Cycles samples per pixel of a surface render"""
     canny_sigma: float = 2.0
     """Gaussian sigma (pixels) of the Canny edges of the surface render (stage-II line targets)"""
@@ -82,13 +82,13 @@ class StageConfig:
     """run this stage (the ablation no_stage1 turns stage I off)"""
     n_curves: int = 20
     """curves this stage adds (paper: 20 + 20)"""
-    iterations: int = 2000
+    iterations: int = 20000
     """optimisation steps (paper: 20000)"""
     lr: float = 1e-3
     """Adam learning rate on the control points"""
     views_per_iter: int = 1
     """training views rendered per step (authors: 1)"""
-    samples_per_curve: int = 24
+    samples_per_curve: int = 48
     """points per curve for projection and rasterization"""
     init_sigma: float = 0.04
     """step of the authors' Gaussian random walk that initialises a curve from its seed point"""
@@ -120,11 +120,11 @@ class StageConfig:
     """steps a curve may stay short before it is dead (authors: 400)"""
     respawn: bool = False
     """re-initialise dead curves where coverage is worst (True) or drop them as the authors' code does"""
-    val_every: int = 100
+    val_every: int = 500
     """steps between evaluations on the fixed validation views (best-curve selection)"""
-    n_val_views: int = 8
+    n_val_views: int = 16
     """validation views, spread evenly over the training views"""
-    checkpoint_every: int = 100
+    checkpoint_every: int = 500
     """steps between resumable checkpoints"""
     clip_model: str = "RN101"
     """CLIP model of the semantic loss (paper: RN101 in stage I, RN50x16 in stage II)"""

@@ -17,7 +17,8 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["camera_arrays", "project_np", "unproject", "unproject_pixels", "pixel_normals", "lift_lines"]
+__all__ = ["camera_arrays", "project_np", "unproject", "unproject_pixels", "pixel_normals", "line_depth_map",
+           "lift_lines"]
 
 
 def camera_arrays(cameras: Sequence) -> tuple[np.ndarray, np.ndarray, float, int]:
@@ -67,14 +68,15 @@ def unproject_pixels(rows: np.ndarray, cols: np.ndarray, depth: np.ndarray, c2w:
 
 def pixel_normals(depth_map: np.ndarray, rows: np.ndarray, cols: np.ndarray, c2w: np.ndarray, focal: float,
                   res: int, *, max_rel_jump: float = 0.05) -> np.ndarray:
-    """Surface normals at pixels from the depth map's local gradient (central differences).
+    """Surface normals at pixels from the depth map's local gradient.
 
-    The four 4-neighbours of each pixel are unprojected; ``n = (X[i+1] - X[i-1]) x (X[j+1] - X[j-1])``
-    (normalised, turned towards the camera). A normal is *unreliable* and returned as zeros when the
-    pixel or a neighbour is background / outside the image, or a neighbour's depth differs from the
-    pixel's by more than ``max_rel_jump`` x its depth (a depth discontinuity: silhouettes, occlusion
-    boundaries, and surfaces seen at very grazing angles). At creases the normal is an average of
-    the two faces' (central differences straddle the crease).
+    Per image axis the tangent is the central difference of the unprojected 4-neighbours, or the
+    one-sided difference where only one neighbour is usable (at a silhouette or crease only one side
+    belongs to the pixel's surface); ``n = t_down x t_right`` normalised and turned towards the
+    camera. A neighbour is unusable when it is background / outside the image or its depth differs
+    from the pixel's by more than ``max_rel_jump`` x depth (a depth discontinuity, or a surface
+    seen very obliquely). A normal is *unreliable* and returned as zeros when the pixel itself is
+    background or an axis has no usable neighbour. Near creases the normal mixes the two faces'.
 
     Returns:
         (N, 3) float64 unit normals in the world frame, or zero rows.
@@ -82,34 +84,38 @@ def pixel_normals(depth_map: np.ndarray, rows: np.ndarray, cols: np.ndarray, c2w
     R = depth_map.shape[0]
     rows = np.asarray(rows, dtype=np.int64)
     cols = np.asarray(cols, dtype=np.int64)
-    n = len(rows)
-    out = np.zeros((n, 3))
-    if n == 0:
+    out = np.zeros((len(rows), 3))
+    if len(rows) == 0:
         return out
-    ok = (rows >= 1) & (rows <= R - 2) & (cols >= 1) & (cols <= R - 2)
-    r, c = np.clip(rows, 1, R - 2), np.clip(cols, 1, R - 2)
-    d0 = depth_map[r, c].astype(np.float64)
-    ok &= np.isfinite(d0)
-    nbr = {}
-    for name, (di, dj) in {"up": (-1, 0), "down": (1, 0), "left": (0, -1), "right": (0, 1)}.items():
-        d = depth_map[r + di, c + dj].astype(np.float64)
-        ok &= np.isfinite(d)
+    d0 = depth_map[rows, cols].astype(np.float64)
+    ok = np.isfinite(d0)
+    d0s = np.where(ok, d0, 0.0)
+    X0 = unproject_pixels(rows, cols, d0s, c2w, focal, res)
+
+    def neighbour(di: int, dj: int) -> tuple[np.ndarray, np.ndarray]:
+        r, c = rows + di, cols + dj
+        inside = (r >= 0) & (r < R) & (c >= 0) & (c < R)
+        r, c = np.clip(r, 0, R - 1), np.clip(c, 0, R - 1)
+        d = depth_map[r, c].astype(np.float64)
         with np.errstate(invalid="ignore"):
-            ok &= np.abs(d - d0) <= max_rel_jump * np.where(np.isfinite(d0), d0, 0.0)
-        nbr[name] = (r + di, c + dj, np.where(np.isfinite(d), d, 0.0))
-    if not ok.any():
-        return out
-    X = {k: unproject_pixels(i[ok], j[ok], d[ok], c2w, focal, res) for k, (i, j, d) in nbr.items()}
-    nn = np.cross(X["down"] - X["up"], X["right"] - X["left"])   # (down x right) points at the camera
+            usable = inside & ok & np.isfinite(d) & (np.abs(d - d0s) <= max_rel_jump * d0s)
+        return unproject_pixels(r, c, np.where(usable, d, 0.0), c2w, focal, res), usable
+
+    tangents = []
+    for (a, b) in (((1, 0), (-1, 0)), ((0, 1), (0, -1))):          # down / up, right / left
+        Xp, okp = neighbour(*a)
+        Xm, okm = neighbour(*b)
+        t = np.where((okp & okm)[:, None], 0.5 * (Xp - Xm),
+                     np.where(okp[:, None], Xp - X0, np.where(okm[:, None], X0 - Xm, 0.0)))
+        ok &= okp | okm
+        tangents.append(t)
+    nn = np.cross(tangents[0], tangents[1])                           # down x right points at the camera
     norm = np.linalg.norm(nn, axis=1)
-    good = norm > 1e-12
-    nn[good] /= norm[good, None]
-    nn[~good] = 0.0
-    centre = unproject_pixels(r[ok], c[ok], d0[ok], c2w, focal, res)
-    to_eye = c2w[:3, 3] - centre
-    flip = (nn * to_eye).sum(1) < 0
+    ok &= norm > 1e-12
+    nn[ok] /= norm[ok, None]
+    flip = (nn * (c2w[:3, 3] - X0)).sum(1) < 0
     nn[flip] *= -1.0
-    out[ok] = nn
+    out[ok] = nn[ok]
     return out
 
 
@@ -149,6 +155,16 @@ def _snap_depth(depth_map: np.ndarray, rows: np.ndarray, cols: np.ndarray, radiu
     return d, src_r, src_c, np.isfinite(d)
 
 
+def line_depth_map(mask: np.ndarray, depth_map: np.ndarray, *, fill_radius: int = 1, snap_rel: float = 0.05
+                   ) -> np.ndarray:
+    """(R, R) depth each line pixel of ``mask`` is lifted with (as in :func:`lift_lines`), inf elsewhere."""
+    out = np.full(depth_map.shape, np.inf, dtype=np.float32)
+    rows, cols = np.nonzero(mask)
+    d, _sr, _sc, ok = _snap_depth(depth_map, rows, cols, int(fill_radius), float(snap_rel))
+    out[rows[ok], cols[ok]] = d[ok]
+    return out
+
+
 def lift_lines(ink: np.ndarray, depth: np.ndarray, cameras: Sequence, *, threshold: float = 0.5,
                fill_radius: int = 1, snap_rel: float = 0.05, ray: str = "source", normals: bool = True,
                max_rel_jump: float = 0.05, return_pixels: bool = False):
@@ -174,11 +190,13 @@ def lift_lines(ink: np.ndarray, depth: np.ndarray, cameras: Sequence, *, thresho
         normals: estimate normals (:func:`pixel_normals`, at the pixel the depth came from); False
             gives zeros.
         max_rel_jump: see :func:`pixel_normals`.
-        return_pixels: also return the (P,) rows and cols of each point in its view.
+        return_pixels: also return, per point, the row and col of its line pixel and of the pixel
+            it was lifted with (the same unless the depth was moved, see ``snap_rel``).
 
     Returns:
         ``points (P, 3) float32, normals (P, 3) float32 (unit, or zeros where unreliable), view (P,) int32``
-        (and ``rows, cols`` int32 with ``return_pixels``), views in order, pixels row-major in a view.
+        (and ``rows, cols, src_rows, src_cols`` int32 with ``return_pixels``), views in order,
+        pixels row-major within a view.
     """
     ink = np.asarray(ink, dtype=np.float32)
     if ink.ndim == 4:
@@ -193,7 +211,7 @@ def lift_lines(ink: np.ndarray, depth: np.ndarray, cameras: Sequence, *, thresho
     c2w, _w2c, focal, res = camera_arrays(cameras)
     if ink.shape[1:] != (res, res):
         raise ValueError(f"images are {ink.shape[1:]}, cameras have res {res}")
-    pts, nrm, vid, rr, cc = [], [], [], [], []
+    pts, nrm, vid, rr, cc, srr, scc = [], [], [], [], [], [], []
     for k in range(ink.shape[0]):
         rows, cols = np.nonzero(ink[k] > threshold)
         d, sr, sc, ok = _snap_depth(depth[k], rows, cols, int(fill_radius), float(snap_rel))
@@ -209,8 +227,10 @@ def lift_lines(ink: np.ndarray, depth: np.ndarray, cameras: Sequence, *, thresho
         vid.append(np.full(len(rows), k, dtype=np.int32))
         rr.append(rows.astype(np.int32))
         cc.append(cols.astype(np.int32))
+        srr.append(sr.astype(np.int32))
+        scc.append(sc.astype(np.int32))
     out = (np.concatenate(pts).astype(np.float32).reshape(-1, 3), np.concatenate(nrm).astype(np.float32).reshape(-1, 3),
            np.concatenate(vid))
     if return_pixels:
-        return out + (np.concatenate(rr), np.concatenate(cc))
+        return out + (np.concatenate(rr), np.concatenate(cc), np.concatenate(srr), np.concatenate(scc))
     return out

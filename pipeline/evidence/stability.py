@@ -12,9 +12,17 @@ line pixel of that view:
   counts as "nothing in front"): points on or next to a silhouette or crease of view k, where the
   depth map jumps within a pixel, are not falsely occluded by the nearer side. ``depth_window = 1``
   is the plain test at the nearest pixel.
-* *near a line*: the Euclidean distance transform of the view's line mask (``ink > 0.5``, distance
-  from pixel centres to the nearest line-pixel centre), bilinearly interpolated at the projection,
-  is ``<= radius_px`` (default 1.5 px).
+* *near a line*: a line pixel of the view (``ink > mask_threshold``, default 0.25) has its centre
+  within ``radius_px`` (default 1.5 px) of the projection **and** (``line_rel_tol``, default 0.02;
+  None = the image test alone) that line pixel's own lifted depth is within ``line_rel_tol`` x depth
+  of the point's depth in that view. The depth check is what tells a stable line from a sliding
+  one: near a silhouette the surface is foreshortened quadratically, so on a sphere at 128^2 a
+  point of one view's contour lies within 1.5 px of the silhouette of views 40 degrees away (its
+  image test alone gives the sphere a median stability of 0.5); there it is far from that view's
+  contour in depth. A crease or texture edge is at the same place in 3D from every view. The mask is more generous
+  than the lifted pixels (``ink > 0.5``): Freestyle strokes of ~1.3 px are anti-aliased, and where a
+  stroke runs between pixel centres no pixel reaches 0.5 (a 1 px stroke at 128^2 has 6x more pixels
+  above 0.25 than above 0.5); a 0.5 mask full of gaps would read as "no line here".
 
 The source view counts like any other (a point is always near its own line). Creases, texture
 boundaries and contour generators shared by many views get stabilities near 1; a silhouette that
@@ -96,18 +104,22 @@ def line_masks(ink, threshold: float = 0.5) -> np.ndarray:
 
 
 def stability(points: np.ndarray, masks: np.ndarray, depth: np.ndarray, cameras: Sequence, *,
-              radius_px: float = 1.5, rel_tol: float = 0.02, depth_window: int = 3
+              radius_px: float = 1.5, rel_tol: float = 0.02, depth_window: int = 3,
+              line_rel_tol: float | None = 0.02, fill_radius: int = 1, snap_rel: float = 0.05
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Stability of world points against line masks (see the module docstring).
+    """Stability of world points against the line masks of the views (see the module docstring).
 
     Args:
         points: (P, 3) world points. masks: (V, R, R) bool line masks. depth: (V, R, R) depth maps.
-        cameras: V cameras. radius_px, rel_tol, depth_window: see the module docstring.
+        cameras: V cameras. radius_px, rel_tol, depth_window, line_rel_tol: see the module docstring.
+        fill_radius, snap_rel: how the views' line pixels get their depth (as when lifting them).
 
     Returns:
         ``stability (P,) float32`` (0 where no view sees the point), ``seen (P,) int32`` (number of
         views that see it), ``near (P,) int32`` (of those, how many have a line within ``radius_px``).
     """
+    from .lift import line_depth_map
+
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     masks = np.asarray(masks, dtype=bool)
     depth = np.asarray(depth, dtype=np.float32)
@@ -115,6 +127,11 @@ def stability(points: np.ndarray, masks: np.ndarray, depth: np.ndarray, cameras:
     V = len(cameras)
     if masks.shape != (V, res, res) or depth.shape != (V, res, res):
         raise ValueError(f"masks {masks.shape} / depth {depth.shape} do not match {V} cameras at {res}^2")
+    # Candidate line pixels: every pixel centre within radius_px of a point lies in the
+    # (2h + 1)^2 block around the point's nearest pixel.
+    h = max(0, int(np.ceil(radius_px + 0.5)) - 1)
+    off = np.arange(-h, h + 1)
+    oi, oj = (o.ravel() for o in np.meshgrid(off, off, indexing="ij"))
     seen = np.zeros(len(points), dtype=np.int32)
     near = np.zeros(len(points), dtype=np.int32)
     for k in range(V):
@@ -124,26 +141,38 @@ def stability(points: np.ndarray, masks: np.ndarray, depth: np.ndarray, cameras:
         if len(idx) == 0:
             continue
         u, v, dd = uv[idx, 0], uv[idx, 1], d[idx]
+        col = np.minimum(u.astype(np.int64), res - 1)
+        row = np.minimum(v.astype(np.int64), res - 1)
         D = depth[k]
         if depth_window > 1:
             D = ndimage.maximum_filter(D, size=int(depth_window), mode="nearest")
-        ref = D[np.minimum(v.astype(np.int64), res - 1), np.minimum(u.astype(np.int64), res - 1)]
-        ok = dd <= ref * (1.0 + rel_tol)            # inf (background) never occludes
-        idx, u, v = idx[ok], u[ok], v[ok]
+        ok = dd <= D[row, col] * (1.0 + rel_tol)            # inf (background) never occludes
+        idx, u, v, dd, row, col = idx[ok], u[ok], v[ok], dd[ok], row[ok], col[ok]
         seen[idx] += 1
-        if not masks[k].any():
+        if len(idx) == 0 or not masks[k].any():
             continue
-        edt = ndimage.distance_transform_edt(~masks[k])
-        # Pixel centres sit at +0.5: array coordinates are (v - 0.5, u - 0.5).
-        dist = ndimage.map_coordinates(edt, [v - 0.5, u - 0.5], order=1, mode="nearest")
-        near[idx[dist <= radius_px]] += 1
+        if line_rel_tol is None:
+            line_d = np.where(masks[k], np.float32(0.0), np.float32(np.inf))
+        else:
+            line_d = line_depth_map(masks[k], depth[k], fill_radius=fill_radius, snap_rel=snap_rel)
+        rr = row[:, None] + oi[None]
+        cc = col[:, None] + oj[None]
+        valid = (rr >= 0) & (rr < res) & (cc >= 0) & (cc < res)
+        rr, cc = np.clip(rr, 0, res - 1), np.clip(cc, 0, res - 1)
+        close = valid & masks[k][rr, cc]
+        close &= (cc + 0.5 - u[:, None]) ** 2 + (rr + 0.5 - v[:, None]) ** 2 <= radius_px ** 2
+        if line_rel_tol is not None:
+            close &= np.abs(line_d[rr, cc] - dd[:, None]) <= line_rel_tol * dd[:, None]
+        near[idx[close.any(axis=1)]] += 1
     stab = np.where(seen > 0, near / np.maximum(seen, 1), 0.0).astype(np.float32)
     return stab, seen, near
 
 
 def evidence_from_arrays(ink, depth, cameras: Sequence, *, canny_ink=None, radius_px: float = 1.5,
-                         rel_tol: float = 0.02, depth_window: int = 3, voxel: float | None = None,
-                         threshold: float = 0.5, fill_radius: int = 1, texture_exclude_px: float = 1.5,
+                         rel_tol: float = 0.02, depth_window: int = 3, line_rel_tol: float | None = 0.02,
+                         voxel: float | None = None,
+                         threshold: float = 0.5, mask_threshold: float = 0.25, fill_radius: int = 1,
+                         snap_rel: float = 0.05, texture_exclude_px: float = 1.5,
                          max_rel_jump: float = 0.05) -> dict[str, np.ndarray]:
     """3D line evidence from in-memory stacks (what :func:`build_evidence` runs on a render folder).
 
@@ -154,10 +183,11 @@ def evidence_from_arrays(ink, depth, cameras: Sequence, *, canny_ink=None, radiu
         cameras: the V cameras of the views.
         canny_ink: optional (V, 1, R, R) texture-edge ink (e.g. ``pipeline.render.targets.canny_ink``
             of the surface renders) -> ``KIND_TEXTURE`` points.
-        radius_px, rel_tol, depth_window: stability test (module docstring).
+        radius_px, rel_tol, depth_window, line_rel_tol: stability test (module docstring).
         voxel: dedup cell size in world units; None = :func:`default_voxel` (half a pixel footprint),
             0 = keep every lifted pixel.
-        threshold, fill_radius, max_rel_jump: lifting (:func:`pipeline.evidence.lift.lift_lines`).
+        threshold, fill_radius, snap_rel, max_rel_jump: lifting (:func:`pipeline.evidence.lift.lift_lines`).
+        mask_threshold: ink level of a line pixel in the stability test (module docstring).
         texture_exclude_px: texture pixels within this distance of a Freestyle line pixel of the same
             view are not lifted as texture (they are geometry lines already).
 
@@ -169,15 +199,15 @@ def evidence_from_arrays(ink, depth, cameras: Sequence, *, canny_ink=None, radiu
     depth = np.asarray(depth, dtype=np.float32)
     if voxel is None:
         voxel = default_voxel(cameras)
-    common = dict(threshold=threshold, fill_radius=fill_radius, max_rel_jump=max_rel_jump)
+    common = dict(threshold=threshold, fill_radius=fill_radius, snap_rel=snap_rel, max_rel_jump=max_rel_jump)
     parts = []
-    geo_mask = ink > threshold
+    geo_mask = ink > mask_threshold
     stacks = [(KIND_GEOMETRY, ink, geo_mask)]
     if canny_ink is not None:
         tex = _as_stack(canny_ink, "canny_ink")
         if tex.shape != ink.shape:
             raise ValueError(f"canny_ink {tex.shape} and ink {ink.shape} differ")
-        tex_mask = tex > threshold
+        tex_mask = tex > mask_threshold
         lift_tex = tex.copy()
         if texture_exclude_px > 0:
             for k in range(len(tex)):
@@ -188,7 +218,8 @@ def evidence_from_arrays(ink, depth, cameras: Sequence, *, canny_ink=None, radiu
         p, n, v = lift_lines(stack, depth, cameras, **common)
         p, n, v, _cnt = voxel_downsample(p, n, v, float(voxel))
         s, seen, _near = stability(p, mask, depth, cameras, radius_px=radius_px, rel_tol=rel_tol,
-                                   depth_window=depth_window)
+                                   depth_window=depth_window, line_rel_tol=line_rel_tol,
+                                   fill_radius=fill_radius, snap_rel=snap_rel)
         parts.append({"points": p, "normals": n, "kind": np.full(len(p), kind, dtype=np.int8),
                       "stability": s, "view": v.astype(np.int32), "seen": seen.astype(np.int32)})
     return {k: np.concatenate([pt[k] for pt in parts]) for k in EVIDENCE_KEYS}
@@ -285,7 +316,8 @@ def evidence_picture(ev: dict, cameras: Sequence, path_png: str | Path, *, depth
             ref[ok] = D[np.minimum(uv[ok, 1].astype(int), res - 1), np.minimum(uv[ok, 0].astype(int), res - 1)]
             ok &= d <= ref * (1 + rel_tol)
         idx = np.flatnonzero(ok)
-        idx = idx[np.lexsort((st[idx], -d[idx]))]       # far first, then stable on top
+        # With depth maps: stable points drawn last (on top); without: far to near.
+        idx = idx[np.argsort(st[idx], kind="stable")] if depth is not None else idx[np.argsort(-d[idx], kind="stable")]
         x = np.minimum((uv[idx, 0] * scale).astype(int), R - 1)
         y = np.minimum((uv[idx, 1] * scale).astype(int), R - 1)
         for dy in range(scale):

@@ -37,7 +37,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..errors import ConfigError, WeightsError
-from .weights import CLIP_DEFAULT_CACHE, ENV_WEIGHTS, downloads_allowed, search_dirs, weights_dir as _weights_dir
+from . import weights as weight_files
+from .weights import ENV_WEIGHTS, downloads_allowed, search_dirs, weights_dir as _weights_dir
 
 __all__ = ["ARCHITECTURES", "CLIP_MEAN", "CLIP_STD", "ClipEncoder", "checkpoint_filename", "find_checkpoint",
            "random_state_dict", "load_clip_encoder", "require_clip_weights", "random_clip_encoder"]
@@ -86,7 +87,7 @@ def checkpoint_filename(model_name: str) -> str:
 def find_checkpoint(model_name: str, weights_dir: str | os.PathLike | None = None) -> Path | None:
     """Path of the checkpoint file of ``model_name`` in the search directories, or None."""
     fname = checkpoint_filename(model_name)
-    for d in search_dirs(weights_dir, Path(CLIP_DEFAULT_CACHE).expanduser()):
+    for d in search_dirs(weights_dir, Path(weight_files.CLIP_DEFAULT_CACHE).expanduser()):
         p = d / fname
         if p.is_file():
             return p
@@ -364,7 +365,7 @@ def _check_architecture(model: nn.Module, model_name: str, path: Path) -> None:
 
 def _missing_clip_message(model_name: str, weights_dir) -> str:
     url, fname, target = _clip_url(model_name), checkpoint_filename(model_name), _weights_dir(weights_dir)
-    dirs = " or ".join(str(d) for d in search_dirs(weights_dir, Path(CLIP_DEFAULT_CACHE).expanduser()))
+    dirs = " or ".join(str(d) for d in search_dirs(weights_dir, Path(weight_files.CLIP_DEFAULT_CACHE).expanduser()))
     return (f"CLIP weights for {model_name} not found: no file {fname} in {dirs}; download {url} "
             f"on a machine with network and copy it into {target} (or point config "
             f"run.weights_dir / ${ENV_WEIGHTS} to its folder), or use encoder 'lines' or 'auto'")

@@ -12,9 +12,11 @@ import trimesh
 from PIL import Image
 
 from pipeline.errors import UserError
-from pipeline.mesh import CleanResult, clean_mesh, load_mesh, topology_stats, write_clean_mesh
+from pipeline.mesh.clean import CleanResult, clean_mesh, write_clean_mesh
+from pipeline.mesh.load import load_mesh
+from pipeline.mesh.topology import topology_stats
 
-SHARED = (Path(__file__).resolve().parent.parent / ".." / "shared" / "meshes").resolve()
+SHARED = (Path(__file__).resolve().parents[2] / ".." / "shared" / "meshes").resolve()
 ALL_SHARED = sorted(p.name for p in SHARED.glob("*") if (p / f"{p.name}.obj").is_file())
 
 
@@ -234,7 +236,7 @@ def test_textured_obj_keeps_uv_seams():
     assert r.meta["counts_after"]["faces"] == 5856
 
 
-def test_missing_mtl_and_missing_texture(tmp_path):
+def test_missing_mtl_and_missing_texture(capsys, tmp_path):
     r = clean_mesh(shared("vase"))
     assert not r.meta["textured"] and r.uv is None
     assert any("Vase.mtl" in w and "not found" in w for w in r.meta["warnings"])
@@ -245,11 +247,16 @@ def test_missing_mtl_and_missing_texture(tmp_path):
     text += "f 1/1 3/3 2/2\nf 1/1 2/2 4/3\nf 1/1 4/3 3/2\nf 2/2 3/3 4/1\n"
     write(tmp_path / "t.obj", text)
     write(tmp_path / "m.mtl", "newmtl skin\nKd 1 1 1\nmap_Kd skin.png\n")
-    logs: list[str] = []
-    r = clean_mesh(tmp_path / "t.obj", log=logs.append)
+    from pipeline.errors import collect_warnings
+
+    capsys.readouterr()
+    with collect_warnings() as seen:
+        r = clean_mesh(tmp_path / "t.obj")
     assert not r.meta["textured"]
     assert any("skin.png" in w for w in r.meta["warnings"])
-    assert any("skin.png" in line for line in logs)
+    assert any("skin.png" in w for w in seen.messages)          # recorded for metrics.json ...
+    err = [line for line in capsys.readouterr().err.splitlines() if "skin.png" in line]
+    assert len(err) == 1 and err[0].startswith("wir3d: warning: ")  # ... and printed as one line
     Image.new("RGB", (4, 2), (10, 20, 30)).save(tmp_path / "skin.png")
     r = clean_mesh(tmp_path / "t.obj")
     assert r.meta["textured"] and r.texture.size == (4, 2) and r.meta["warnings"] == []
@@ -327,7 +334,7 @@ def test_decimation_and_written_files(tmp_path):
     assert r.render_uv is not None and r.render_uv.shape == (len(r.render_vertices), 2)
     assert len(r.faces) == 5856  # the reference stays full resolution
     # UVs of the decimated copy agree with the full mesh (compare at face centroids, off seams)
-    from pipeline.metrics import _raycasting_scene
+    from pipeline.geometry.distance import raycasting_scene as _raycasting_scene
     import open3d as o3d
 
     c3 = r.render_vertices[r.render_faces].mean(1)

@@ -2,7 +2,7 @@ import numpy as np
 import torch
 import trimesh
 
-from pipeline.sdf import MeshDistance
+from pipeline.geometry.distance import MeshDistance
 
 
 def _box():

@@ -10,14 +10,17 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from pipeline.cameras import Camera, project
+from pipeline.geometry.cameras import Camera, project
 from pipeline.errors import UserError
-from pipeline import semantic as S
+from pipeline.keypoints.files import load_keypoints
+from pipeline.keypoints.maps import keypoint_weight_maps, project_keypoints
+from pipeline.losses.augment import _CORNERS, _INWARD, aug_grid, sample_aug_params, warp
+from pipeline.losses.semantic import SemanticLoss, layer_weight_maps
 
 
 @pytest.fixture(scope="module")
 def rn101():
-    from pipeline.encoders import random_clip_encoder
+    from pipeline.models.clip import random_clip_encoder
     return random_clip_encoder("RN101", seed=0)
 
 
@@ -73,7 +76,7 @@ def _stroke_target(res: int) -> torch.Tensor:
 def test_load_keypoints_normalises(tmp_path):
     f = tmp_path / "kp.json"
     f.write_text(json.dumps([[1, 2, 3], [4.0, 5.0, 6.0]]))
-    kp = S.load_keypoints(f, center=(1.0, 1.0, 1.0), scale=2.0)
+    kp = load_keypoints(f, center=(1.0, 1.0, 1.0), scale=2.0)
     assert kp.dtype == torch.float32 and kp.shape == (2, 3)
     assert torch.allclose(kp, torch.tensor([[0.0, 0.5, 1.0], [1.5, 2.0, 2.5]]))
 
@@ -92,7 +95,7 @@ def test_load_keypoints_errors(tmp_path, content, needle):
     if content is not None:
         f.write_text(content)
     with pytest.raises(UserError) as e:
-        S.load_keypoints(f, center=(0, 0, 0), scale=1.0)
+        load_keypoints(f, center=(0, 0, 0), scale=1.0)
     msg = str(e.value)
     assert needle in msg and "\n" not in msg and str(f) in msg
 
@@ -104,7 +107,7 @@ def test_weight_map_peak_at_projected_keypoint():
     cams = [Camera(10.0, 30.0, res=96), Camera(0.0, 200.0, res=96)]
     kp = torch.tensor([[0.2, 0.3, -0.1]])
     res = 64  # map resolution differs from the camera's on purpose
-    m = S.keypoint_weight_maps(kp, cams, None, sigma=0.05, base=1.0, res=res)
+    m = keypoint_weight_maps(kp, cams, None, sigma=0.05, base=1.0, res=res)
     assert m.shape == (2, 1, res, res)
     uv, _ = project(kp, cams)
     for v in range(2):
@@ -117,7 +120,7 @@ def test_weight_map_peak_at_projected_keypoint():
 
 def test_weight_map_sigma_in_normalised_units():
     cam = [Camera(0.0, 0.0, res=64)]
-    m = S.keypoint_weight_maps(torch.zeros(1, 3), cam, None, sigma=0.1, base=0.0, res=200)
+    m = keypoint_weight_maps(torch.zeros(1, 3), cam, None, sigma=0.1, base=0.0, res=200)
     row = m[0, 0, 100]                                   # through the centre (0.5, 0.5 + 0.0025)
     x = (torch.arange(200) + 0.5) / 200
     expect = torch.exp(-((x - 0.5) ** 2 + 0.0025 ** 2) / (2 * 0.1 ** 2))
@@ -129,20 +132,20 @@ def test_occluded_keypoint_contributes_nothing():
     kp = torch.zeros(1, 3)                               # the origin: depth 2.2 in both views
     depths = torch.full((2, 48, 48), float("inf"))
     depths[1] = 1.5                                      # a surface in front of it in view 1
-    m = S.keypoint_weight_maps(kp, cams, depths, sigma=0.1, base=1.0, res=32)
+    m = keypoint_weight_maps(kp, cams, depths, sigma=0.1, base=1.0, res=32)
     assert float(m[0].max()) > 1.9
     assert torch.equal(m[1], torch.ones(1, 32, 32))
     # on the surface (within the tolerance) it is visible; clearly behind it is not
-    _, vis = S.project_keypoints(kp, cams[:1], torch.full((1, 8, 8), 2.19), depth_tol=0.02)
+    _, vis = project_keypoints(kp, cams[:1], torch.full((1, 8, 8), 2.19), depth_tol=0.02)
     assert bool(vis[0, 0])
-    _, vis = S.project_keypoints(kp, cams[:1], torch.full((1, 8, 8), 2.1), depth_tol=0.02)
+    _, vis = project_keypoints(kp, cams[:1], torch.full((1, 8, 8), 2.1), depth_tol=0.02)
     assert not bool(vis[0, 0])
 
 
 def test_no_keypoints_is_constant_base():
     cams = [Camera(0.0, 0.0, res=32)]
     for kp in (None, torch.zeros(0, 3)):
-        m = S.keypoint_weight_maps(kp, cams, None, base=0.7, res=16)
+        m = keypoint_weight_maps(kp, cams, None, base=0.7, res=16)
         assert torch.equal(m, torch.full((1, 1, 16, 16), 0.7))
 
 
@@ -150,8 +153,8 @@ def test_layer_maps_have_layer_sizes(rn101):
     x = torch.zeros(1, 3, 224, 224)
     with torch.no_grad():
         acts, _ = rn101(rn101.normalize(x))
-    m = S.keypoint_weight_maps(torch.zeros(1, 3), [Camera(0.0, 0.0, res=224)], None, res=224)
-    maps = S.layer_weight_maps(m, [a.shape[-2:] for a in acts])
+    m = keypoint_weight_maps(torch.zeros(1, 3), [Camera(0.0, 0.0, res=224)], None, res=224)
+    maps = layer_weight_maps(m, [a.shape[-2:] for a in acts])
     for a, w in zip(acts, maps):
         assert w.shape == (1, 1, *a.shape[-2:])
     # the peak stays at the centre at every scale
@@ -166,7 +169,7 @@ def test_layer_maps_have_layer_sizes(rn101):
 # --------------------------------------------------------------------------------------------------
 def test_same_warp_reaches_curve_target_and_weight_map():
     P = _pattern(64)
-    loss = S.SemanticLoss(FakeEncoder(32), P.expand(1, 3, 64, 64).clone(), layer_weights=(0, 1, 1),
+    loss = SemanticLoss(FakeEncoder(32), P.expand(1, 3, 64, 64).clone(), layer_weights=(0, 1, 1),
                           num_augs=4, weight_maps=P.clone(), seed=3)
     ink = (1.0 - P).requires_grad_(True)
     out = loss.augment(ink, torch.tensor([0]))
@@ -184,7 +187,7 @@ def test_same_warp_reaches_curve_target_and_weight_map():
 
 
 def test_weight_map_fill_keeps_constant_base():
-    loss = S.SemanticLoss(FakeEncoder(32), torch.ones(1, 3, 40, 40), layer_weights=(0, 1, 1), num_augs=3,
+    loss = SemanticLoss(FakeEncoder(32), torch.ones(1, 3, 40, 40), layer_weights=(0, 1, 1), num_augs=3,
                           weight_maps=torch.full((1, 1, 40, 40), 1.0))
     w = loss.augment(torch.zeros(1, 1, 40, 40), [0])["weight"]
     assert torch.allclose(w, torch.ones_like(w), atol=1e-6)
@@ -194,7 +197,7 @@ def test_crop_is_exactly_80_percent_area_and_square():
     params = torch.zeros(1, 10)
     params[0, 8:] = torch.tensor([0.03, 0.07])
     R = 50
-    g = S.aug_grid(params, R)
+    g = aug_grid(params, R)
     side = math.sqrt(0.8)
     # pixel centres span side * (R - 1) / R of the image in normalised [0, 1] units
     span = (g[0, :, :, 0].amax() - g[0, :, :, 0].amin()) / 2
@@ -212,8 +215,8 @@ def test_perspective_matches_torchvision_inside_the_image():
     y, x = torch.meshgrid(c, c, indexing="ij")
     img = (0.5 + 0.5 * torch.sin(6 * x) * torch.cos(4 * y)).expand(1, 3, W, W).contiguous()
     d = torch.tensor([[0.1, 0.05, 0.2, 0.1, 0.15, 0.2, 0.05, 0.12]])
-    mine = S.warp(img, S.aug_grid(torch.cat([d, torch.zeros(1, 2)], 1), W, crop_scale=1.0))
-    end = (S._CORNERS + d.view(4, 2).double() * S._INWARD) * W
+    mine = warp(img, aug_grid(torch.cat([d, torch.zeros(1, 2)], 1), W, crop_scale=1.0))
+    end = (_CORNERS + d.view(4, 2).double() * _INWARD) * W
     ref = TF.perspective(img, [[0, 0], [W, 0], [W, W], [0, W]], end.tolist(),
                          interpolation=TF.InterpolationMode.BILINEAR, fill=0)
     inside = (mine[0, 0] > 0.02) & (ref[0, 0] > 0.02)
@@ -223,7 +226,7 @@ def test_perspective_matches_torchvision_inside_the_image():
 
 
 def test_augmentation_parameter_ranges():
-    p = S.sample_aug_params(2000, torch.Generator().manual_seed(0))
+    p = sample_aug_params(2000, torch.Generator().manual_seed(0))
     assert p.shape == (2000, 10)
     assert float(p[:, :8].min()) >= 0 and float(p[:, :8].max()) <= 0.25
     assert float(p[:, :8].max()) > 0.24
@@ -235,7 +238,7 @@ def test_augmentation_parameter_ranges():
 # --------------------------------------------------------------------------------------------------
 def test_generator_state_gives_exact_resume():
     tgt = _stroke_target(48)
-    loss = S.SemanticLoss(FakeEncoder(32), tgt, layer_weights=(0, 1, 1), num_augs=4, seed=5)
+    loss = SemanticLoss(FakeEncoder(32), tgt, layer_weights=(0, 1, 1), num_augs=4, seed=5)
     ink = torch.rand(1, 1, 48, 48, generator=torch.Generator().manual_seed(1))
     state = loss.state_dict()
     a, _ = loss(ink, torch.tensor([0]))
@@ -250,8 +253,8 @@ def test_weight_multiplies_difference_before_squaring_and_fc_by_mean():
     tgt = _stroke_target(48)
     ink = torch.rand(1, 1, 48, 48, generator=torch.Generator().manual_seed(2))
     kw = dict(layer_weights=(0, 1, 1), num_augs=3, fc_weight=2.0, fc_distance="mse", seed=9)
-    _, plain = S.SemanticLoss(FakeEncoder(32), tgt, **kw)(ink, [0])
-    _, weighted = S.SemanticLoss(FakeEncoder(32), tgt, weight_maps=torch.full((1, 1, 48, 48), 3.0), **kw)(ink, [0])
+    _, plain = SemanticLoss(FakeEncoder(32), tgt, **kw)(ink, [0])
+    _, weighted = SemanticLoss(FakeEncoder(32), tgt, weight_maps=torch.full((1, 1, 48, 48), 3.0), **kw)(ink, [0])
     assert weighted["sem_conv"] == pytest.approx(9.0 * plain["sem_conv"], rel=1e-4)
     assert weighted["sem_fc"] == pytest.approx(3.0 * plain["sem_fc"], rel=1e-4)
 
@@ -261,21 +264,21 @@ def test_fc_distances(dist):
     tgt = _stroke_target(32)
     ink = torch.rand(1, 1, 32, 32, generator=torch.Generator().manual_seed(4))
     enc = FakeEncoder(32)
-    loss = S.SemanticLoss(enc, tgt, layer_weights=(0, 0, 0), num_augs=0, fc_weight=1.0, fc_distance=dist)
+    loss = SemanticLoss(enc, tgt, layer_weights=(0, 0, 0), num_augs=0, fc_weight=1.0, fc_distance=dist)
     total, info = loss(ink, [0])
     ex = F.avg_pool2d(enc.normalize((1 - ink).expand(1, 3, 32, 32)), 8).flatten(1)
     ey = F.avg_pool2d(enc.normalize(tgt), 8).flatten(1)
     want = 1 - F.cosine_similarity(ex, ey).mean() if dist == "cosine" else (ex - ey).pow(2).mean()
     assert info["sem_fc"] == pytest.approx(float(want), rel=1e-5)
     assert float(total) == pytest.approx(float(want), rel=1e-5)
-    with pytest.raises(UserError):
-        S.SemanticLoss(enc, tgt, layer_weights=(0, 0, 0), fc_distance="l1")
+    with pytest.raises(ValueError, match="fc_distance"):
+        SemanticLoss(enc, tgt, layer_weights=(0, 0, 0), fc_distance="l1")
 
 
 def test_cached_targets_match_fresh_ones():
     tgt = torch.cat([_stroke_target(48), 1 - _stroke_target(48)])
     ink = torch.rand(2, 1, 48, 48, generator=torch.Generator().manual_seed(3))
-    loss = S.SemanticLoss(FakeEncoder(32), tgt, layer_weights=(0, 1, 1), num_augs=2, cache_targets=True)
+    loss = SemanticLoss(FakeEncoder(32), tgt, layer_weights=(0, 1, 1), num_augs=2, cache_targets=True)
     a, ia = loss(ink, [1, 0])                            # computes and caches both views
     assert len(loss._cache) == 2
     b, ib = loss(ink, [1, 0])                            # served from the cache
@@ -292,7 +295,7 @@ def test_cached_targets_match_fresh_ones():
 
 
 def test_lpips_term_paired_inputs_in_range():
-    from pipeline.encoders import build_lpips
+    from pipeline.models.lpips import build_lpips
     lp = build_lpips("vgg-random")
     seen = []
 
@@ -302,7 +305,7 @@ def test_lpips_term_paired_inputs_in_range():
             return lp(a, b)
 
     tgt = _stroke_target(64)
-    loss = S.SemanticLoss(FakeEncoder(32), tgt, layer_weights=(0, 1, 1), num_augs=2, lpips_weight=0.5,
+    loss = SemanticLoss(FakeEncoder(32), tgt, layer_weights=(0, 1, 1), num_augs=2, lpips_weight=0.5,
                           lpips_model=Spy(), lpips_res=64, seed=1)
     same = (1 - tgt[:, :1]).clone()
     _, info = loss(same, [0])
@@ -325,7 +328,7 @@ def test_lpips_term_paired_inputs_in_range():
 def test_loss_decreases_with_clip_random(rn101):
     torch.manual_seed(0)
     tgt = _stroke_target(224)
-    loss = S.SemanticLoss(rn101, tgt, num_augs=2, fc_weight=0.1, seed=0)
+    loss = SemanticLoss(rn101, tgt, num_augs=2, fc_weight=0.1, seed=0)
     logit = torch.full((1, 1, 224, 224), -3.0, requires_grad=True)
     opt = torch.optim.Adam([logit], lr=0.2)
     probe = loss.state_dict()

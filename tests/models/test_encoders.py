@@ -7,16 +7,23 @@ import os
 import pytest
 import torch
 
-from pipeline import encoders as E
+from pathlib import Path
+
+from pipeline.models import encoder as encoder_module
+from pipeline.models import weights as weights_module
+from pipeline.models.clip import ClipEncoder, _random_clip, checkpoint_filename, find_checkpoint, random_clip_encoder, random_state_dict, require_clip_weights
+from pipeline.models.encoder import resolve_encoder
+from pipeline.models.lpips import build_lpips
+from pipeline.models.weights import ENV_OFFLINE, ENV_WEIGHTS, weights_dir
 from pipeline.errors import UserError
 
 
 @pytest.fixture(autouse=True)
 def hermetic_weights(tmp_path, monkeypatch):
     """No network, no $WIR3D_WEIGHTS, and empty default caches, whatever the machine has."""
-    monkeypatch.setenv(E.ENV_OFFLINE, "1")
-    monkeypatch.delenv(E.ENV_WEIGHTS, raising=False)
-    monkeypatch.setattr(E, "_CLIP_DEFAULT_CACHE", str(tmp_path / "clip-cache"))
+    monkeypatch.setenv(ENV_OFFLINE, "1")
+    monkeypatch.delenv(ENV_WEIGHTS, raising=False)
+    monkeypatch.setattr(weights_module, "CLIP_DEFAULT_CACHE", str(tmp_path / "clip-cache"))
     monkeypatch.setattr(torch.hub, "get_dir", lambda: str(tmp_path / "hub"))
 
 
@@ -24,15 +31,15 @@ def hermetic_weights(tmp_path, monkeypatch):
 def ckpt_dir(tmp_path_factory):
     """A random RN101 checkpoint in the OpenAI format, saved under its official file name."""
     d = tmp_path_factory.mktemp("weights")
-    torch.save(E.random_state_dict("RN101", seed=1), d / E.checkpoint_filename("RN101"))
+    torch.save(random_state_dict("RN101", seed=1), d / checkpoint_filename("RN101"))
     return d
 
 
 @pytest.fixture(scope="module")
 def rn101(ckpt_dir):
     with pytest.MonkeyPatch.context() as mp:
-        mp.setenv(E.ENV_OFFLINE, "1")
-        choice = E.resolve_encoder("clip", "RN101", weights_dir=str(ckpt_dir))
+        mp.setenv(ENV_OFFLINE, "1")
+        choice = resolve_encoder("clip", "RN101", weights_dir=str(ckpt_dir))
     return choice
 
 
@@ -41,10 +48,10 @@ def _shapes(acts):
 
 
 def test_checkpoint_file_names():
-    assert E.checkpoint_filename("RN101") == "RN101.pt"
-    assert E.checkpoint_filename("RN50x16") == "RN50x16.pt"
-    assert E.checkpoint_filename("ViT-B/32") == "ViT-B-32.pt"
-    assert E.checkpoint_filename("ViT-L/14") == "ViT-L-14.pt"
+    assert checkpoint_filename("RN101") == "RN101.pt"
+    assert checkpoint_filename("RN50x16") == "RN50x16.pt"
+    assert checkpoint_filename("ViT-B/32") == "ViT-B-32.pt"
+    assert checkpoint_filename("ViT-L/14") == "ViT-L-14.pt"
 
 
 def test_rn101_loaded_by_name_from_weights_dir(rn101):
@@ -74,7 +81,7 @@ def test_encoder_is_frozen_and_stays_in_eval(rn101):
 
 
 def test_rn50x16_layer_shapes_random():
-    choice = E.resolve_encoder("clip-random", "RN50x16", seed=0)
+    choice = resolve_encoder("clip-random", "RN50x16", seed=0)
     enc = choice.encoder
     assert choice.mode == "clip-random" and "random" in choice.warning and "random" in enc.label
     assert enc.input_res == 384 and enc.is_random
@@ -88,9 +95,9 @@ def test_rn50x16_layer_shapes_random():
 
 def test_batchnorm_folding_keeps_the_function():
     import copy
-    model = E._random_clip("RN50", 3)
-    plain = E.ClipEncoder(copy.deepcopy(model.visual), "RN50", random_init=True, fuse_bn=False)
-    fused = E.ClipEncoder(model.visual, "RN50", random_init=True)
+    model = _random_clip("RN50", 3)
+    plain = ClipEncoder(copy.deepcopy(model.visual), "RN50", random_init=True, fuse_bn=False)
+    fused = ClipEncoder(model.visual, "RN50", random_init=True)
     assert fused.fused_bn and not any(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())
     x = plain.normalize(torch.rand(1, 3, 224, 224))
     with torch.no_grad():
@@ -101,7 +108,7 @@ def test_batchnorm_folding_keeps_the_function():
 
 
 def test_vit_tokens_are_spatial_grids():
-    enc = E.random_clip_encoder("ViT-B/32", seed=0)
+    enc = random_clip_encoder("ViT-B/32", seed=0)
     x = enc.normalize(torch.rand(2, 3, 224, 224))
     captured = {}
     h = enc.visual.transformer.resblocks[2].register_forward_hook(lambda m, i, o: captured.setdefault("o", o))
@@ -118,55 +125,55 @@ def test_vit_tokens_are_spatial_grids():
 
 
 def test_other_input_size_resamples_positional_embedding():
-    enc = E.random_clip_encoder("RN50", res=160)
+    enc = random_clip_encoder("RN50", res=160)
     with torch.no_grad():
         acts, emb = enc(enc.normalize(torch.rand(1, 3, 160, 160)))
     assert _shapes(acts)[2:4] == [(512, 20, 20), (1024, 10, 10)] and emb.shape == (1, 1024)
     assert "@160px" in enc.label
     with pytest.raises(UserError):
-        E.random_clip_encoder("RN50", res=150)
+        random_clip_encoder("RN50", res=150)
 
 
 def test_clip_without_weights_raises_one_line(tmp_path):
     with pytest.raises(UserError) as e:
-        E.resolve_encoder("clip", "RN50x16", weights_dir=str(tmp_path / "empty"))
+        resolve_encoder("clip", "RN50x16", weights_dir=str(tmp_path / "empty"))
     msg = str(e.value)
     assert "\n" not in msg
     assert "RN50x16.pt" in msg and "https://" in msg and "WIR3D_WEIGHTS" in msg
     with pytest.raises(UserError) as e2:                  # the cheap up-front check says the same
-        E.require_clip_weights("RN50x16", weights_dir=str(tmp_path / "empty"))
+        require_clip_weights("RN50x16", weights_dir=str(tmp_path / "empty"))
     assert str(e2.value) == msg
 
 
 def test_auto_without_weights_falls_back_to_lines(tmp_path):
-    choice = E.resolve_encoder("auto", "RN101", weights_dir=str(tmp_path / "empty"))
+    choice = resolve_encoder("auto", "RN101", weights_dir=str(tmp_path / "empty"))
     assert choice.encoder is None and choice.mode == "lines"
     assert choice.warning and "RN101.pt" in choice.warning and "\n" not in choice.warning
 
 
 def test_auto_with_weights_uses_clip(ckpt_dir, monkeypatch):
     calls = []
-    monkeypatch.setattr(E, "load_clip_encoder", lambda name, **kw: calls.append((name, kw)) or "ENC")
-    choice = E.resolve_encoder("auto", "RN101", weights_dir=str(ckpt_dir))
+    monkeypatch.setattr(encoder_module, "load_clip_encoder", lambda name, **kw: calls.append((name, kw)) or "ENC")
+    choice = resolve_encoder("auto", "RN101", weights_dir=str(ckpt_dir))
     assert choice.mode == "clip" and choice.encoder == "ENC" and choice.warning is None
     assert calls[0][0] == "RN101" and calls[0][1]["weights_dir"] == str(ckpt_dir)
 
 
 def test_env_var_points_to_weights(ckpt_dir, monkeypatch):
-    monkeypatch.setenv(E.ENV_WEIGHTS, str(ckpt_dir))
-    assert E.weights_dir() == ckpt_dir
-    assert E.find_checkpoint("RN101") == ckpt_dir / "RN101.pt"
-    assert E.require_clip_weights("RN101") == ckpt_dir / "RN101.pt"
-    assert E.weights_dir("/some/where") == E.Path("/some/where")   # explicit beats the env
+    monkeypatch.setenv(ENV_WEIGHTS, str(ckpt_dir))
+    assert weights_dir() == ckpt_dir
+    assert find_checkpoint("RN101") == ckpt_dir / "RN101.pt"
+    assert require_clip_weights("RN101") == ckpt_dir / "RN101.pt"
+    assert weights_dir("/some/where") == Path("/some/where")   # explicit beats the env
 
 
 def test_lines_mode_and_bad_names():
-    c = E.resolve_encoder("lines", "RN101")
+    c = resolve_encoder("lines", "RN101")
     assert c.encoder is None and c.mode == "lines" and c.warning is None
     with pytest.raises(UserError):
-        E.resolve_encoder("clipp", "RN101")
+        resolve_encoder("clipp", "RN101")
     with pytest.raises(UserError):
-        E.resolve_encoder("clip-random", "RN42")
+        resolve_encoder("clip-random", "RN42")
 
 
 def test_wrong_or_broken_checkpoint_is_a_user_error(ckpt_dir, tmp_path):
@@ -174,19 +181,19 @@ def test_wrong_or_broken_checkpoint_is_a_user_error(ckpt_dir, tmp_path):
     d.mkdir()
     os.symlink(ckpt_dir / "RN101.pt", d / "RN50.pt")      # an RN101 file under RN50's name
     with pytest.raises(UserError) as e:
-        E.resolve_encoder("clip", "RN50", weights_dir=str(d))
+        resolve_encoder("clip", "RN50", weights_dir=str(d))
     assert "RN50" in str(e.value) and "\n" not in str(e.value)
     (d / "RN50x4.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(UserError) as e:
-        E.resolve_encoder("clip", "RN50x4", weights_dir=str(d))
+        resolve_encoder("clip", "RN50x4", weights_dir=str(d))
     assert "RN50x4.pt" in str(e.value) and "\n" not in str(e.value)
 
 
 def test_lpips_offline_errors_and_random_backbone(tmp_path):
     with pytest.raises(UserError) as e:
-        E.build_lpips("vgg")
+        build_lpips("vgg")
     assert "vgg16-397923af.pth" in str(e.value) and "\n" not in str(e.value)
-    m = E.build_lpips("vgg-random")
+    m = build_lpips("vgg-random")
     assert m.is_random and "random" in m.label and not m.training
     assert all(not p.requires_grad for p in m.parameters())
 
@@ -196,7 +203,7 @@ def test_lpips_loads_backbone_file(tmp_path):
     ref = tvm.alexnet(weights=None)
     sd = {k: v.half() for k, v in ref.state_dict().items()}   # fp16 keeps the test file small
     torch.save(sd, tmp_path / "alexnet-owt-7be5be79.pth")
-    m = E.build_lpips("alex", weights_dir=str(tmp_path))
+    m = build_lpips("alex", weights_dir=str(tmp_path))
     assert not m.is_random
     assert torch.equal(m.net.slice1[0].weight, sd["features.0.weight"].float())
     assert torch.equal(getattr(m.net.slice5, "10").bias, sd["features.10.bias"].float())

@@ -1,6 +1,7 @@
 import torch
 
-from pipeline.losses import LineLoss, gaussian_pyramid, length_prior, ndc_loss
+from pipeline.losses.line import LineLoss, gaussian_pyramid
+from pipeline.losses.regularizers import length_prior, ndc_loss
 from pipeline.raster import rasterize_polylines
 
 
@@ -69,7 +70,7 @@ def test_length_prior():
 def test_blur_equals_binomial_convolution():
     import torch.nn.functional as F
 
-    from pipeline.losses import _blur
+    from pipeline.losses.line import _blur
 
     x = torch.rand(2, 1, 20, 17, dtype=torch.float64)
     k = torch.tensor([1.0, 4, 6, 4, 1], dtype=torch.float64) / 16
@@ -86,7 +87,7 @@ def test_line_loss_gradcheck_pyramid():
 
 
 def test_bending_prior_zero_on_even_line_positive_on_hook():
-    from pipeline.losses import bending_prior
+    from pipeline.losses.regularizers import bending_prior
 
     line = torch.tensor([[[0.0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]]])
     hook = torch.tensor([[[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]]])

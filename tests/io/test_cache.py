@@ -1,7 +1,10 @@
 
 import pytest
 
-from pipeline.cache import atomic_dir, cache_root, hash_json, mesh_content_hash
+from pipeline.io.atomic import atomic_dir
+from pipeline.io.cache import cache_root
+from pipeline.io.hashing import hash_json
+from pipeline.mesh.load import mesh_content_hash
 from pipeline.errors import UserError
 
 

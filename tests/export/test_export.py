@@ -5,9 +5,11 @@ import pytest
 import torch
 from PIL import Image
 
-from pipeline.cameras import make_camera
+from pipeline.geometry.cameras import make_camera
 from pipeline.errors import UserError
-from pipeline.export import curves_document, read_curves_json, render_curves, write_curves_json, write_turntable_gif
+from pipeline.export.curves_json import curves_document, read_curves_json, write_curves_json
+from pipeline.export.turntable import write_turntable_gif
+from pipeline.render.curves import render_curves
 
 
 def test_curves_json_roundtrip_and_original_frame(tmp_path):

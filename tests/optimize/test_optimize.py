@@ -1,20 +1,21 @@
 import numpy as np
 import torch
 
-from pipeline import curves as C
-from pipeline.cameras import make_camera, project
+from pipeline.geometry.curves import evaluate, lengths, random_walk_curves
+from pipeline.geometry.cameras import make_camera, project
 from pipeline.config import StageConfig
-from pipeline.losses import LineLoss
-from pipeline.optimize import StageInputs, optimize_stage, view_schedule
+from pipeline.losses.line import LineLoss
+from pipeline.optimize.loop import StageInputs, optimize_stage
+from pipeline.optimize.schedule import view_schedule
 from pipeline.raster import rasterize_polylines
 
 
 def _setup(n_views=4, res=64, seed=0):
     cams = [make_camera(15.0, 90.0 * i, res=res) for i in range(n_views)]
     g = torch.Generator().manual_seed(seed)
-    truth = C.random_walk_curves(torch.randn(3, 3, generator=g) * 0.3, 0.15, g)
+    truth = random_walk_curves(torch.randn(3, 3, generator=g) * 0.3, 0.15, g)
     with torch.no_grad():
-        uv, _ = project(C.evaluate(truth, 24), cams)
+        uv, _ = project(evaluate(truth, 24), cams)
         targets = rasterize_polylines(uv, res, 1.5)
     init = truth + 0.05 * torch.randn(truth.shape, generator=g)
     pts = np.random.default_rng(0).normal(size=(500, 3)) * 0.3
@@ -71,11 +72,11 @@ def test_collapsed_curve_is_respawned_or_pruned():
     init = init.clone()
     init[1] = init[1, :1].expand(4, 3)      # a dot: length 0
     loss = LineLoss(targets, levels=4)
-    cfg = _cfg(iterations=30, prune_patience=10, lr=1e-6)
+    cfg = _cfg(iterations=30, prune_patience=10, lr=1e-6, respawn=True)
     res = optimize_stage(StageInputs(cams, loss, init, pts, width=1.5), cfg, seed=0, show_bar=False)
     assert res.respawned >= 1
     assert len(res.curves) == 3
-    assert float(C.lengths(res.curves).min()) > 0.05
+    assert float(lengths(res.curves).min()) > 0.05
     cfg = _cfg(iterations=30, prune_patience=10, lr=1e-6, respawn=False)
     res = optimize_stage(StageInputs(cams, loss, init, pts, width=1.5), cfg, seed=0, show_bar=False)
     assert len(res.curves) == 2 and res.respawned == 0

@@ -16,7 +16,7 @@ import torch
 from PIL import Image
 from scipy import ndimage
 
-from pipeline.cameras import apply_normalization, make_camera, normalization, project
+from pipeline.geometry.cameras import apply_normalization, make_camera, normalization, project
 from pipeline.render import RenderSettings, render_views
 
 RES = 160

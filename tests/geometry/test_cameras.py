@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.cameras import (Camera, apply_normalization, look_at_cam_to_world, make_camera, normalization,
+from pipeline.geometry.cameras import (Camera, apply_normalization, look_at_cam_to_world, make_camera, normalization,
                               novel_views, project, project_points, view_grid)
 
 VIEWS = [(0.0, 0.0), (20.0, 45.0), (-35.0, 200.0), (60.0, 300.0), (89.0, 10.0)]
