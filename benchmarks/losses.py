@@ -42,9 +42,12 @@ import torch
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from pipeline import encoders as E  # noqa: E402
-from pipeline import semantic as S  # noqa: E402
-from pipeline.cameras import Camera  # noqa: E402
+from pipeline.models.clip import ClipEncoder, _random_clip  # noqa: E402
+from pipeline.models.encoder import resolve_encoder  # noqa: E402
+from pipeline.models.lpips import build_lpips  # noqa: E402
+from pipeline.keypoints.maps import keypoint_weight_maps  # noqa: E402
+from pipeline.losses.semantic import SemanticLoss  # noqa: E402
+from pipeline.geometry.cameras import Camera  # noqa: E402
 
 REFERENCE = {  # the numbers, measured on this machine type
     "stage1": "RN101 at 224^2: 0.8-0.95 s/iter",
@@ -170,49 +173,49 @@ def main(argv=None) -> int:
 
     kw = dict(layer_weights=(0, 0, 1, 1, 0), fc_weight=0.1, fc_distance="cosine", num_augs=4, seed=0)
     if want("stage1-unfused"):
-        model = E._random_clip("RN101", 0)
-        enc = E.ClipEncoder(model.visual, "RN101", random_init=True, fuse_bn=False)
+        model = _random_clip("RN101", 0)
+        enc = ClipEncoder(model.visual, "RN101", random_init=True, fuse_bn=False)
         record("stage1-unfused", "stage1 without BatchNorm folding", _time_loss(
-            S.SemanticLoss(enc, _target(224), **kw), 224, args.repeats, args.wait_quiet))
+            SemanticLoss(enc, _target(224), **kw), 224, args.repeats, args.wait_quiet))
         del enc, model
     if any(want(n) for n in ("stage1", "stage1-cached", "stage1-chlast")):
-        enc = E.resolve_encoder("clip-random", "RN101", seed=0).encoder
+        enc = resolve_encoder("clip-random", "RN101", seed=0).encoder
         if want("stage1"):
-            record("stage1", "RN101 224^2, 4 augs, eq. 2", _time_loss(S.SemanticLoss(enc, _target(224), **kw), 224,
+            record("stage1", "RN101 224^2, 4 augs, eq. 2", _time_loss(SemanticLoss(enc, _target(224), **kw), 224,
                                                                          args.repeats, args.wait_quiet))
         if want("stage1-cached"):
             record("stage1-cached", "stage1 + cache_targets", _time_loss(
-                S.SemanticLoss(enc, _target(224), cache_targets=True, **kw), 224, args.repeats, args.wait_quiet))
+                SemanticLoss(enc, _target(224), cache_targets=True, **kw), 224, args.repeats, args.wait_quiet))
         if want("stage1-chlast"):
             enc.use_channels_last(True)
-            record("stage1-chlast", "stage1 + channels-last", _time_loss(S.SemanticLoss(enc, _target(224), **kw),
+            record("stage1-chlast", "stage1 + channels-last", _time_loss(SemanticLoss(enc, _target(224), **kw),
                                                                          224, args.repeats, args.wait_quiet))
             enc.use_channels_last(False)
         del enc
 
     lp = None
     if any(want(n) for n in ("stage2", "stage2-cached", "lpips5")):
-        lp = E.build_lpips("vgg-random")
+        lp = build_lpips("vgg-random")
     if want("lpips5"):
         record("lpips5", "LPIPS-VGG, 5 pairs at 224^2, fwd+bwd", _time_lpips(lp, args.repeats, args.wait_quiet))
 
     if any(want(n) for n in ("stage2", "stage2-clip", "stage2-cached")):
-        enc = E.resolve_encoder("clip-random", "RN50x16", seed=0).encoder
+        enc = resolve_encoder("clip-random", "RN50x16", seed=0).encoder
         R = enc.input_res
         cam = [Camera(20.0, 40.0, res=R)]
         kp = torch.tensor([[0.3, 0.2, 0.1], [-0.4, 0.1, 0.3], [0.0, -0.5, 0.0]])
-        wmaps = S.keypoint_weight_maps(kp, cam, None, sigma=0.1, base=1.0, res=R)
+        wmaps = keypoint_weight_maps(kp, cam, None, sigma=0.1, base=1.0, res=R)
         kw = dict(layer_weights=(0, 0, 1, 1, 0), fc_weight=75.0, fc_distance="cosine", num_augs=4,
                   weight_maps=wmaps, seed=0)
         if want("stage2"):
             record("stage2", "RN50x16 384^2, 4 augs, eq. 5 + LPIPS-VGG (1 + 4 pairs at 224^2)", _time_loss(
-                S.SemanticLoss(enc, _target(R), lpips_weight=0.1, lpips_model=lp, **kw), R, args.repeats, args.wait_quiet))
+                SemanticLoss(enc, _target(R), lpips_weight=0.1, lpips_model=lp, **kw), R, args.repeats, args.wait_quiet))
         if want("stage2-clip"):
             record("stage2-clip", "RN50x16 384^2, 4 augs, eq. 5 (no LPIPS)", _time_loss(
-                S.SemanticLoss(enc, _target(R), **kw), R, args.repeats, args.wait_quiet))
+                SemanticLoss(enc, _target(R), **kw), R, args.repeats, args.wait_quiet))
         if want("stage2-cached"):
             record("stage2-cached", "stage2 + cache_targets", _time_loss(
-                S.SemanticLoss(enc, _target(R), lpips_weight=0.1, lpips_model=lp, cache_targets=True, **kw),
+                SemanticLoss(enc, _target(R), lpips_weight=0.1, lpips_model=lp, cache_targets=True, **kw),
                 R, args.repeats, args.wait_quiet))
 
     cpu = platform.processor()

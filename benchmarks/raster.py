@@ -30,7 +30,7 @@ if __package__ in (None, ""):  # run as a script: make the repository root impor
 
 import torch
 
-from pipeline.cameras import Camera, project
+from pipeline.geometry.cameras import Camera, project
 from pipeline.raster import (rasterize_polylines, rasterize_polylines_dense, recommended_samples,
                              stroke_width_px)
 

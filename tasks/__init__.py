@@ -239,15 +239,14 @@ class Abstract(luigi.Task):
         cfg, p = r
         return keys_for(cfg, json.loads(p["externals"]))[FINAL]
 
-    #: the stage folders the result folder is written from
-    RESULT_STAGES = ("clean", "render_train", "stage1", "stage2", "eval")
-
     def requires(self):
+        """Every stage the final one needs (the result folder reads several; metrics.json gathers the
+        warnings and wall times of all)."""
         r = self.resolved
         if isinstance(r, UserError):
             return InvalidInput(message=str(r), kind=r.kind)
-        _, p = r
-        return {name: TASKS[name](**p) for name in self.RESULT_STAGES}
+        cfg, p = r
+        return {name: TASKS[name](**p) for name in keys_for(cfg, json.loads(p["externals"]))}
 
     def output(self):
         d = self.out_dir()

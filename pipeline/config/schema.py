@@ -16,7 +16,7 @@ from typing import Any, Iterator
 from ..errors import ConfigError
 from ..models.modes import MODES as ENCODER_MODES
 
-__all__ = ["MeshConfig", "ViewsConfig", "RenderConfig", "StageConfig", "EvalConfig", "RunConfig", "Config",
+__all__ = ["MeshConfig", "ViewsConfig", "RenderConfig", "EvidenceConfig", "StageConfig", "EvalConfig", "RunConfig", "Config",
            "validate", "ENCODER_MODES", "field_docs", "all_keys"]
 
 
@@ -75,6 +75,19 @@ class RenderConfig:
 
 
 @dataclass
+class EvidenceConfig:
+    """3D line evidence (not in the paper): visible line pixels of the training views lifted to 3D with the
+    depth maps, each point scored by how many of the views that see it draw a line through it."""
+
+    radius_px: float = 1.5
+    """a point is on a line of a view when a line pixel lies within this many pixels"""
+    texture: bool = True
+    """also lift the Canny edges of the surface renders (texture evidence, kind 1) with the render.canny_* settings"""
+    picture_views: int = 4
+    """training views drawn in evidence.png"""
+
+
+@dataclass
 class StageConfig:
     """One optimisation stage (stage I or stage II)."""
 
@@ -114,6 +127,18 @@ class StageConfig:
     """length below which the length prior pushes"""
     w_smooth: float = 0.0
     """weight of the bending prior (squared second differences of the control polygon)"""
+    w_fold: float = 0.0
+    """weight of the fold prior against hooks and loops (control legs turning > 90 deg, long polygons)"""
+    fold_max_ratio: float = 1.8
+    """fold prior: control polygon length allowed per unit of chord length"""
+    init: str = "furthest"
+    """initial curves: "furthest" (furthest-point seeds + random walk, the paper) or "evidence" (Béziers
+    fitted to chains of stable 3D line evidence, furthest-point seeds where evidence is missing)"""
+    w_evidence: float = 0.0
+    """weight of the 3D attraction between curve samples and stable line evidence (both directions,
+    weighted by stability; 0 = off)"""
+    evidence_min_stability: float = 0.3
+    """evidence points below this stability are ignored by the evidence start and the attraction"""
     prune_length: float = 0.05
     """a curve shorter than this for prune_patience steps is dead (authors: 0.05)"""
     prune_patience: int = 400
@@ -195,6 +220,7 @@ class Config:
     mesh: MeshConfig = field(default_factory=MeshConfig)
     views: ViewsConfig = field(default_factory=ViewsConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
+    evidence: EvidenceConfig = field(default_factory=EvidenceConfig)
     stage1: StageConfig = field(default_factory=StageConfig)
     stage2: StageConfig = field(default_factory=_stage2_defaults)
     eval: EvalConfig = field(default_factory=EvalConfig)
@@ -324,6 +350,8 @@ def validate(cfg: Config) -> None:
         need(len(st.layer_weights) == 5, f"{name}.layer_weights must have 5 entries")
         need(st.fc_distance in ("cosine", "mse"), f"{name}.fc_distance must be cosine or mse")
         need(st.ndc_reduction in ("sum", "mean"), f"{name}.ndc_reduction must be sum or mean")
+        need(st.init in ("furthest", "evidence"), f"{name}.init must be furthest or evidence")
+        need(st.fold_max_ratio >= 1.0, f"{name}.fold_max_ratio must be >= 1")
     need(cfg.stage1.enabled or cfg.stage2.enabled, "at least one of stage1 / stage2 must be enabled")
 
 

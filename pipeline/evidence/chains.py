@@ -25,7 +25,6 @@ more than ``max_points`` points).
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 from scipy import sparse
@@ -53,12 +52,15 @@ def _chord_params(x: np.ndarray) -> np.ndarray:
     return cum / cum[-1] if cum[-1] > 0 else np.linspace(0.0, 1.0, len(x))
 
 
-def fit_bezier(points: np.ndarray, *, iters: int = 4, return_info: bool = False):
+def fit_bezier(points: np.ndarray, *, iters: int = 50, tol: float = 1e-6, return_info: bool = False):
     """Least-squares cubic Bézier through ordered points, ends pinned to the first and last point.
 
-    Parameters start at the normalised chord length; each of ``iters`` corrections moves every inner
-    parameter by one Newton step towards the closest point of the current curve (clamped to [0, 1])
-    and refits P1, P2 (Schneider's scheme).
+    Parameters start at the normalised chord length; each of up to ``iters`` corrections moves every
+    inner parameter by one Newton step towards the closest point of the current curve (clamped to
+    [0, 1]) and refits P1, P2 (Schneider's scheme), stopping early once no parameter moves by more
+    than ``tol``. The alternation converges linearly: on exact samples of a curve at non-uniform
+    parameters the control points are off by 0.18 with chord length alone, 0.07 after 8 corrections,
+    0.004 after 32 (cheap: a 2-unknown least-squares solve each).
 
     Args:
         points: (M, 3) ordered points, M >= 2 (M < 4: the control points are spread on the chord).
@@ -75,13 +77,13 @@ def fit_bezier(points: np.ndarray, *, iters: int = 4, return_info: bool = False)
     if len(x) < 4:
         ctrl = np.stack([p0, p0 + (p3 - p0) / 3.0, p0 + 2.0 * (p3 - p0) / 3.0, p3])
     else:
-        ctrl = None
+        ctrl, converged = None, False
         for it in range(iters + 1):
             B = _bernstein(t)
             rhs = x - np.outer(B[:, 0], p0) - np.outer(B[:, 3], p3)
             sol, *_ = np.linalg.lstsq(B[:, 1:3], rhs, rcond=None)
             ctrl = np.stack([p0, sol[0], sol[1], p3])
-            if it == iters:
+            if it == iters or converged:
                 break
             # Newton step on f(t) = (B(t) - x) . B'(t) for the inner points.
             d1 = 3.0 * np.diff(ctrl, axis=0)                 # (3, 3) control points of B'
@@ -95,6 +97,7 @@ def fit_bezier(points: np.ndarray, *, iters: int = 4, return_info: bool = False)
             step = np.where(np.abs(den) > 1e-12, num / np.where(np.abs(den) > 1e-12, den, 1.0), 0.0)
             t_new = np.clip(t - step, 0.0, 1.0)
             t_new[0], t_new[-1] = 0.0, 1.0
+            converged = float(np.abs(t_new - t).max()) < tol     # refit once more, then stop
             t = t_new
     if not return_info:
         return ctrl
@@ -241,7 +244,7 @@ def trace_chains(points: np.ndarray, weights: np.ndarray, *, min_weight: float =
     return chains
 
 
-def split_fit(x: np.ndarray, *, fit_tol: float, min_points: int, iters: int = 4) -> list[tuple[np.ndarray, int, int]]:
+def split_fit(x: np.ndarray, *, fit_tol: float, min_points: int, iters: int = 10) -> list[tuple[np.ndarray, int, int]]:
     """Fit a Bézier to an ordered chain; split at the worst point (recursively) while the fit misses
     a point by more than ``fit_tol``. Returns ``[(ctrl (4, 3), start, stop), ...]`` along the chain."""
     ctrl, info = fit_bezier(x, iters=iters, return_info=True)
@@ -301,13 +304,14 @@ def evidence_curves(ev: dict, n_curves: int, *, seed: int = 0, kinds=None, min_w
         info["chains"] = len(chains)
         for ch in chains:
             x = pts[sel[ch]]
-            for ctrl, a, b in split_fit(x, fit_tol=fit_tol, min_points=min_points):
+            # Quick fits (10 corrections) decide the splits; the curves taken are refitted fully below.
+            for ctrl, a, b in split_fit(x, fit_tol=fit_tol, min_points=min_points, iters=10):
                 samples = bezier_points(ctrl, 32)
                 length = float(np.linalg.norm(np.diff(samples, axis=0), axis=1).sum())
                 if length < min_length:
                     continue
                 members = sel[ch[a:b]]
-                cands.append((length * float(w[members].mean()), ctrl, samples, members))
+                cands.append((length * float(w[members].mean()), ctrl, samples, members, x[a:b]))
     info["candidates"] = len(cands)
     order = sorted(range(len(cands)), key=lambda i: (-cands[i][0], i))
     taken: list[int] = []
@@ -322,7 +326,8 @@ def evidence_curves(ev: dict, n_curves: int, *, seed: int = 0, kinds=None, min_w
                 continue
         taken.append(i)
         taken_samples = np.concatenate([taken_samples, samples])
-    curves = torch.from_numpy(np.stack([cands[i][1] for i in taken]).astype(np.float32)) if taken \
+    ctrls = [fit_bezier(cands[i][4]) for i in taken]
+    curves = torch.from_numpy(np.stack(ctrls).astype(np.float32)) if taken \
         else torch.zeros((0, 4, 3), dtype=torch.float32)
     if not return_info:
         return curves

@@ -17,8 +17,8 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["camera_arrays", "project_np", "unproject", "unproject_pixels", "pixel_normals", "line_depth_map",
-           "lift_lines"]
+__all__ = ["camera_arrays", "project_np", "unproject", "unproject_pixels", "pixel_normals", "snap_depth",
+           "line_depth_map", "lift_lines"]
 
 
 def camera_arrays(cameras: Sequence) -> tuple[np.ndarray, np.ndarray, float, int]:
@@ -119,7 +119,7 @@ def pixel_normals(depth_map: np.ndarray, rows: np.ndarray, cols: np.ndarray, c2w
     return out
 
 
-def _snap_depth(depth_map: np.ndarray, rows: np.ndarray, cols: np.ndarray, radius: int, snap_rel: float
+def snap_depth(depth_map: np.ndarray, rows: np.ndarray, cols: np.ndarray, radius: int, snap_rel: float
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The depth (and the pixel it comes from) each line pixel is lifted with.
 
@@ -160,7 +160,7 @@ def line_depth_map(mask: np.ndarray, depth_map: np.ndarray, *, fill_radius: int 
     """(R, R) depth each line pixel of ``mask`` is lifted with (as in :func:`lift_lines`), inf elsewhere."""
     out = np.full(depth_map.shape, np.inf, dtype=np.float32)
     rows, cols = np.nonzero(mask)
-    d, _sr, _sc, ok = _snap_depth(depth_map, rows, cols, int(fill_radius), float(snap_rel))
+    d, _sr, _sc, ok = snap_depth(depth_map, rows, cols, int(fill_radius), float(snap_rel))
     out[rows[ok], cols[ok]] = d[ok]
     return out
 
@@ -214,7 +214,7 @@ def lift_lines(ink: np.ndarray, depth: np.ndarray, cameras: Sequence, *, thresho
     pts, nrm, vid, rr, cc, srr, scc = [], [], [], [], [], [], []
     for k in range(ink.shape[0]):
         rows, cols = np.nonzero(ink[k] > threshold)
-        d, sr, sc, ok = _snap_depth(depth[k], rows, cols, int(fill_radius), float(snap_rel))
+        d, sr, sc, ok = snap_depth(depth[k], rows, cols, int(fill_radius), float(snap_rel))
         rows, cols, d, sr, sc = rows[ok], cols[ok], d[ok], sr[ok], sc[ok]
         if ray == "source":
             pts.append(unproject_pixels(sr, sc, d, c2w[k], focal, res))

@@ -86,5 +86,6 @@ def load_depth(folder: str | Path) -> np.ndarray:
 def load_surface(folder: str | Path) -> np.ndarray:
     """Surface renders (V, 3, R, R) float32 RGB in [0, 1]."""
     folder = Path(folder)
-    rgb = np.stack([np.asarray(Image.open(p).convert("RGB"), dtype=np.float32) for p in _names(folder, "surface", "png")])
+    paths = _names(folder, "surface", "png")
+    rgb = np.stack([np.asarray(Image.open(p).convert("RGB"), dtype=np.float32) for p in paths])
     return (rgb / 255.0).transpose(0, 3, 1, 2).copy()

@@ -11,22 +11,35 @@ line pixel of that view:
   (default) ``D_k`` is the *maximum* over the 3x3 pixels around the projection (background = inf
   counts as "nothing in front"): points on or next to a silhouette or crease of view k, where the
   depth map jumps within a pixel, are not falsely occluded by the nearer side. ``depth_window = 1``
-  is the plain test at the nearest pixel.
+  is the plain test at the nearest pixel. With ``max_incidence_deg`` (default 75; None = off) the
+  surface under the projection must also face the view: the normal of view k's depth map there
+  (:func:`pipeline.evidence.lift.pixel_normals`; the nearest surface pixel of the 3x3 window when
+  the projection falls on background) makes at most that angle with the ray, and a view where it is
+  unknown does not count. A grazing view says nothing either way: a pixel there spans a long stretch
+  of surface, so 1.5 px in the image is no evidence of the same 3D line, and a real line seen
+  obliquely misses its own strokes by more than the depth tolerance. The source view of a
+  silhouette point is itself grazing, so a contour generator that slides with the view scores ~0,
+  and a crease, texture edge or thin rim (ears, horns) seen from the views that face it ~1.
 * *near a line*: a line pixel of the view (``ink > mask_threshold``, default 0.25) has its centre
   within ``radius_px`` (default 1.5 px) of the projection **and** (``line_rel_tol``, default 0.02;
-  None = the image test alone) that line pixel's own lifted depth is within ``line_rel_tol`` x depth
-  of the point's depth in that view. The depth check is what tells a stable line from a sliding
-  one: near a silhouette the surface is foreshortened quadratically, so on a sphere at 128^2 a
-  point of one view's contour lies within 1.5 px of the silhouette of views 40 degrees away (its
-  image test alone gives the sphere a median stability of 0.5); there it is far from that view's
-  contour in depth. A crease or texture edge is at the same place in 3D from every view. The mask is more generous
-  than the lifted pixels (``ink > 0.5``): Freestyle strokes of ~1.3 px are anti-aliased, and where a
-  stroke runs between pixel centres no pixel reaches 0.5 (a 1 px stroke at 128^2 has 6x more pixels
-  above 0.25 than above 0.5); a 0.5 mask full of gaps would read as "no line here".
+  None = the image test alone) that line pixel's own lifted depth agrees with the point's depth in
+  that view within ``line_rel_tol`` x depth plus ``2 radius_px`` pixel footprints x tan(incidence)
+  (what a surface at that incidence climbs across the search window, with a margin for its
+  curvature). The depth check separates lines that only meet in the image: a body point just
+  behind a leg's outline, or a point near a silhouette, where the surface is foreshortened
+  quadratically. The mask is more generous than the lifted pixels (``ink > 0.5``): Freestyle
+  strokes of ~1.3 px are anti-aliased, and where a stroke runs between pixel centres no pixel
+  reaches 0.5 (a 1 px stroke at 128^2 has 6x more pixels above 0.25 than above 0.5); a 0.5 mask
+  full of gaps would read as "no line here".
 
-The source view counts like any other (a point is always near its own line). Creases, texture
-boundaries and contour generators shared by many views get stabilities near 1; a silhouette that
-slides over the surface with the view only ~1 / (number of views that see it).
+Measured (16 views at 128^2, Freestyle visible lines): the points within 0.02 of a unit cube's edges
+have median stability 1.0, a sphere's silhouette points 0.0; with the image test alone (no incidence
+and no depth check) 1.0 and 0.5, which is why both checks exist. On spot's 48 views at 224^2 the
+ears, horns, hooves, the tail crease and the snout rim come out red, the back and belly outlines blue.
+
+The source view counts like any other when it faces the point (a point is always near its own
+line). ``seen`` (stored with the evidence) is the number of views the share is taken over: a
+stability from 2 views is weaker evidence than one from 30.
 
 Two kinds: ``KIND_GEOMETRY`` (0) from the Freestyle lines, ``KIND_TEXTURE`` (1) from an optional
 second ink stack (Canny edges of the surface renders); texture points are scored against the texture
@@ -44,8 +57,9 @@ from scipy import ndimage
 
 from .lift import camera_arrays, lift_lines, project_np
 
-__all__ = ["KIND_GEOMETRY", "KIND_TEXTURE", "EVIDENCE_KEYS", "voxel_downsample", "line_masks", "stability",
-           "evidence_from_arrays", "build_evidence", "write_evidence", "read_evidence", "evidence_picture"]
+__all__ = ["KIND_GEOMETRY", "KIND_TEXTURE", "EVIDENCE_KEYS", "default_voxel", "voxel_downsample", "line_masks",
+           "stability", "evidence_from_arrays", "build_evidence", "write_evidence", "read_evidence",
+           "stability_colors", "evidence_picture"]
 
 KIND_GEOMETRY = 0
 KIND_TEXTURE = 1
@@ -105,28 +119,32 @@ def line_masks(ink, threshold: float = 0.5) -> np.ndarray:
 
 def stability(points: np.ndarray, masks: np.ndarray, depth: np.ndarray, cameras: Sequence, *,
               radius_px: float = 1.5, rel_tol: float = 0.02, depth_window: int = 3,
-              line_rel_tol: float | None = 0.02, fill_radius: int = 1, snap_rel: float = 0.05
+              line_rel_tol: float | None = 0.02, max_incidence_deg: float | None = 75.0,
+              fill_radius: int = 1, snap_rel: float = 0.05, max_rel_jump: float = 0.05
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Stability of world points against the line masks of the views (see the module docstring).
 
     Args:
         points: (P, 3) world points. masks: (V, R, R) bool line masks. depth: (V, R, R) depth maps.
-        cameras: V cameras. radius_px, rel_tol, depth_window, line_rel_tol: see the module docstring.
+        cameras: V cameras. radius_px, rel_tol, depth_window, line_rel_tol, max_incidence_deg: see
+            the module docstring.
         fill_radius, snap_rel: how the views' line pixels get their depth (as when lifting them).
+        max_rel_jump: depth-map normals (:func:`pipeline.evidence.lift.pixel_normals`).
 
     Returns:
         ``stability (P,) float32`` (0 where no view sees the point), ``seen (P,) int32`` (number of
         views that see it), ``near (P,) int32`` (of those, how many have a line within ``radius_px``).
     """
-    from .lift import line_depth_map
+    from .lift import line_depth_map, pixel_normals, snap_depth
 
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     masks = np.asarray(masks, dtype=bool)
     depth = np.asarray(depth, dtype=np.float32)
-    _c2w, w2c, focal, res = camera_arrays(cameras)
+    c2w, w2c, focal, res = camera_arrays(cameras)
     V = len(cameras)
     if masks.shape != (V, res, res) or depth.shape != (V, res, res):
         raise ValueError(f"masks {masks.shape} / depth {depth.shape} do not match {V} cameras at {res}^2")
+    cos_max = None if max_incidence_deg is None else float(np.cos(np.radians(max_incidence_deg)))
     # Candidate line pixels: every pixel centre within radius_px of a point lies in the
     # (2h + 1)^2 block around the point's nearest pixel.
     h = max(0, int(np.ceil(radius_px + 0.5)) - 1)
@@ -148,6 +166,17 @@ def stability(points: np.ndarray, masks: np.ndarray, depth: np.ndarray, cameras:
             D = ndimage.maximum_filter(D, size=int(depth_window), mode="nearest")
         ok = dd <= D[row, col] * (1.0 + rel_tol)            # inf (background) never occludes
         idx, u, v, dd, row, col = idx[ok], u[ok], v[ok], dd[ok], row[ok], col[ok]
+        slope = np.zeros(len(idx))                           # tan(incidence) of the surface there
+        if cos_max is not None and len(idx):
+            # The surface under the projection (the nearest surface pixel of the 3x3 window where the
+            # projection falls on background) must face the view: grazing views say nothing.
+            _d, sr, sc, has = snap_depth(depth[k], row, col, 1, 0.0)
+            nrm = pixel_normals(depth[k], sr, sc, c2w[k], focal, res, max_rel_jump=max_rel_jump)
+            ray = c2w[k, :3, 3] - points[idx]
+            cos = np.abs((nrm * ray).sum(1)) / np.maximum(np.linalg.norm(ray, axis=1), 1e-12)
+            ok = has & (cos >= cos_max)
+            slope = np.sqrt(np.maximum(1.0 - cos ** 2, 0.0)) / np.maximum(cos, 1e-6)
+            idx, u, v, dd, row, col, slope = idx[ok], u[ok], v[ok], dd[ok], row[ok], col[ok], slope[ok]
         seen[idx] += 1
         if len(idx) == 0 or not masks[k].any():
             continue
@@ -162,7 +191,10 @@ def stability(points: np.ndarray, masks: np.ndarray, depth: np.ndarray, cameras:
         close = valid & masks[k][rr, cc]
         close &= (cc + 0.5 - u[:, None]) ** 2 + (rr + 0.5 - v[:, None]) ** 2 <= radius_px ** 2
         if line_rel_tol is not None:
-            close &= np.abs(line_d[rr, cc] - dd[:, None]) <= line_rel_tol * dd[:, None]
+            # Depth agreement: line_rel_tol x depth, plus what a surface at this incidence climbs
+            # over the search radius (radius_px pixel footprints x tan(incidence)).
+            tol = line_rel_tol * dd + 2.0 * radius_px * (dd / focal) * slope
+            close &= np.abs(line_d[rr, cc] - dd[:, None]) <= tol[:, None]
         near[idx[close.any(axis=1)]] += 1
     stab = np.where(seen > 0, near / np.maximum(seen, 1), 0.0).astype(np.float32)
     return stab, seen, near
@@ -170,7 +202,7 @@ def stability(points: np.ndarray, masks: np.ndarray, depth: np.ndarray, cameras:
 
 def evidence_from_arrays(ink, depth, cameras: Sequence, *, canny_ink=None, radius_px: float = 1.5,
                          rel_tol: float = 0.02, depth_window: int = 3, line_rel_tol: float | None = 0.02,
-                         voxel: float | None = None,
+                         max_incidence_deg: float | None = 75.0, voxel: float | None = None,
                          threshold: float = 0.5, mask_threshold: float = 0.25, fill_radius: int = 1,
                          snap_rel: float = 0.05, texture_exclude_px: float = 1.5,
                          max_rel_jump: float = 0.05) -> dict[str, np.ndarray]:
@@ -183,7 +215,7 @@ def evidence_from_arrays(ink, depth, cameras: Sequence, *, canny_ink=None, radiu
         cameras: the V cameras of the views.
         canny_ink: optional (V, 1, R, R) texture-edge ink (e.g. ``pipeline.render.targets.canny_ink``
             of the surface renders) -> ``KIND_TEXTURE`` points.
-        radius_px, rel_tol, depth_window, line_rel_tol: stability test (module docstring).
+        radius_px, rel_tol, depth_window, line_rel_tol, max_incidence_deg: stability test (module docstring).
         voxel: dedup cell size in world units; None = :func:`default_voxel` (half a pixel footprint),
             0 = keep every lifted pixel.
         threshold, fill_radius, snap_rel, max_rel_jump: lifting (:func:`pipeline.evidence.lift.lift_lines`).
@@ -219,7 +251,8 @@ def evidence_from_arrays(ink, depth, cameras: Sequence, *, canny_ink=None, radiu
         p, n, v, _cnt = voxel_downsample(p, n, v, float(voxel))
         s, seen, _near = stability(p, mask, depth, cameras, radius_px=radius_px, rel_tol=rel_tol,
                                    depth_window=depth_window, line_rel_tol=line_rel_tol,
-                                   fill_radius=fill_radius, snap_rel=snap_rel)
+                                   max_incidence_deg=max_incidence_deg, fill_radius=fill_radius,
+                                   snap_rel=snap_rel, max_rel_jump=max_rel_jump)
         parts.append({"points": p, "normals": n, "kind": np.full(len(p), kind, dtype=np.int8),
                       "stability": s, "view": v.astype(np.int32), "seen": seen.astype(np.int32)})
     return {k: np.concatenate([pt[k] for pt in parts]) for k in EVIDENCE_KEYS}

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-__all__ = ["ndc_loss", "length_prior", "bending_prior"]
+__all__ = ["ndc_loss", "length_prior", "bending_prior", "fold_prior"]
 
 
 def ndc_loss(uv: torch.Tensor, res: int, reduction: str = "mean") -> torch.Tensor:
@@ -41,3 +41,20 @@ def bending_prior(curves: torch.Tensor) -> torch.Tensor:
     """
     d2 = curves[:, :-2] - 2.0 * curves[:, 1:-1] + curves[:, 2:]
     return d2.pow(2).sum(-1).mean()
+
+
+def fold_prior(curves: torch.Tensor, max_ratio: float = 1.8, eps: float = 1e-8) -> torch.Tensor:
+    """Prior against hooks and loops on the control polygon, (N, 4, 3) -> scalar.
+
+    Two terms, averaged over curves: ``relu(-cos)`` of the angle between consecutive control legs (a leg may
+    turn by at most 90 degrees for free) and ``relu(polygon length - max_ratio * chord)`` (the control
+    polygon may be at most ``max_ratio`` times as long as the chord P0-P3, normalised units). A cubic whose
+    polygon satisfies both cannot fold back on itself; a straight or gently bent stroke costs nothing.
+    """
+    legs = curves[:, 1:] - curves[:, :-1]                               # (N, 3, 3)
+    n = legs.norm(dim=-1)                                               # (N, 3)
+    cos = (legs[:, :-1] * legs[:, 1:]).sum(-1) / (n[:, :-1] * n[:, 1:] + eps)
+    turn = F.relu(-cos).sum(-1)
+    chord = (curves[:, 3] - curves[:, 0]).norm(dim=-1)
+    stretch = F.relu(n.sum(-1) - float(max_ratio) * chord)
+    return (turn + stretch).mean()

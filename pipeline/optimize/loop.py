@@ -29,7 +29,7 @@ from ..geometry.curves import evaluate, furthest_point_seeds, lengths, random_wa
 from ..geometry.cameras import Camera, project
 from ..geometry.distance import MeshDistance
 from ..losses.base import ImageLoss
-from ..losses.regularizers import bending_prior, length_prior, ndc_loss
+from ..losses.regularizers import bending_prior, fold_prior, length_prior, ndc_loss
 from ..raster import rasterize_polylines
 from .checkpoint import CKPT_VERSION, load_checkpoint, save_checkpoint
 from .schedule import validation_views, view_schedule
@@ -49,6 +49,8 @@ class StageInputs:
         mesh: exact distance to the mesh for the adherence term (None disables it).
         frozen: (M, 4, 3) curves drawn but not optimised (stage II: the stage-I curves).
         width: stroke width in pixels at resolution R.
+        evidence: 3D line-evidence attraction ``evidence(samples (n, S, 3), frozen samples | None) -> scalar``
+            (see :class:`pipeline.losses.evidence.EvidenceAttraction`) or None.
     """
 
     cameras: list[Camera]
@@ -58,6 +60,7 @@ class StageInputs:
     mesh: MeshDistance | None = None
     frozen: torch.Tensor | None = None
     width: float = 1.3
+    evidence: Callable | None = None
 
 
 @dataclass
@@ -131,6 +134,15 @@ class _Stage:
             bp = bending_prior(curves[alive])
             parts["bending"] = float(bp.detach())
             total = total + cfg.w_smooth * bp
+        if cfg.w_fold > 0 and alive.any():
+            fp = fold_prior(curves[alive], cfg.fold_max_ratio)
+            parts["fold"] = float(fp.detach())
+            total = total + cfg.w_fold * fp
+        if cfg.w_evidence > 0 and self.inp.evidence is not None and alive.any():
+            t = adherence_t if adherence_t is not None else self.t_render
+            ev = self.inp.evidence(evaluate(curves[alive], t), evaluate(self.frozen, t) if len(self.frozen) else None)
+            parts["evidence"] = float(ev.detach())
+            total = total + cfg.w_evidence * ev
         parts["total"] = float(total.detach())
         return total, parts
 

@@ -26,6 +26,7 @@ class RenderSet:
     Attributes:
         cameras: V cameras (all at the same resolution R).
         freestyle: (V, 1, R, R) ink in [0, 1] (1 = line) or None.
+        freestyle_visible: (V, 1, R, R) ink of the visible lines only (hidden lines off) or None.
         surface: (V, 3, R, R) RGB in [0, 1] or None.
         depth: (V, R, R) planar depth (inf = background) or None.
     """
@@ -34,6 +35,7 @@ class RenderSet:
     freestyle: torch.Tensor | None
     surface: torch.Tensor | None
     depth: torch.Tensor | None
+    freestyle_visible: torch.Tensor | None = None
 
     @property
     def res(self) -> int:
@@ -51,16 +53,19 @@ def load_render_set(folder: str | Path) -> RenderSet:
     cams = [Camera.from_dict(c) for c in meta["cameras"]]
     n = len(cams)
     names = [f"{i:04d}" for i in range(n)]
-    fs = sf = dp = None
+    fs = sf = dp = fv = None
     if (folder / "freestyle").is_dir():
         gray = _stack_png([folder / "freestyle" / f"{s}.png" for s in names], "L")
         fs = torch.from_numpy(1.0 - gray)[:, None]
+    if (folder / "freestyle_visible").is_dir():
+        gray = _stack_png([folder / "freestyle_visible" / f"{s}.png" for s in names], "L")
+        fv = torch.from_numpy(1.0 - gray)[:, None]
     if (folder / "surface").is_dir():
         rgb = _stack_png([folder / "surface" / f"{s}.png" for s in names], "RGB")
         sf = torch.from_numpy(rgb).permute(0, 3, 1, 2).contiguous()
     if (folder / "depth").is_dir():
         dp = torch.from_numpy(np.stack([np.load(folder / "depth" / f"{s}.npy") for s in names]).astype(np.float32))
-    return RenderSet(cams, fs, sf, dp)
+    return RenderSet(cams, fs, sf, dp, fv)
 
 
 def canny_ink(rgb: torch.Tensor, *, sigma: float = 1.5, low: float = 0.05, high: float = 0.15) -> torch.Tensor:

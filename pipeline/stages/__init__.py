@@ -3,7 +3,7 @@ is derived from (see :mod:`pipeline.stages.registry`). Adding a stage: one modul
 
 from __future__ import annotations
 
-from . import clean, evaluate, optimize, render
+from . import clean, evaluate, evidence, optimize, render
 from .registry import Stage, StageContext, stage_keys
 
 __all__ = ["STAGES", "Stage", "StageContext", "keys_for", "FINAL"]
@@ -13,6 +13,7 @@ STAGES: dict[str, Stage] = {s.name: s for s in (
     render.TRAIN,
     render.NOVEL,
     render.TURNTABLE,
+    evidence.STAGE,
     optimize.STAGE1,
     optimize.STAGE2,
     evaluate.STAGE,

@@ -18,6 +18,34 @@ def _inputs(cfg: Config) -> tuple[str, ...]:
     return ("clean", "stage2", "render_turntable") + (("render_novel",) if cfg.eval.novel_views else ())
 
 
+def line_metrics(cfg: Config, V, F, curves, novel, ink) -> dict:
+    """Line precision / recall / F (hidden-line, visible and detail targets) and the tangle statistics of
+    metrics.md on the novel views; ``ink`` (V, 1, R, R) is the curve render of those views."""
+    from ..evaluate.lines import line_scores, render_visible_curves, tangle_stats
+    from ..geometry.cameras import project
+    from ..geometry.curves import evaluate
+    from ..geometry.distance import raycasting_scene
+    from ..raster import recommended_samples
+    from ..render.targets import canny_ink
+
+    out: dict = {}
+    curve_inks = list(ink[:, 0].numpy())
+    out.update(line_scores(curve_inks, list(novel.freestyle[:, 0].numpy())))
+    if novel.freestyle_visible is not None:
+        pts = evaluate(curves.float(), recommended_samples(novel.res))
+        vis = render_visible_curves(pts, novel.cameras, raycasting_scene(V, F), cfg.render.line_width_at_512)
+        out.update(line_scores(list(vis[:, 0].numpy()), list(novel.freestyle_visible[:, 0].numpy()),
+                               suffix="_visible"))
+    if novel.surface is not None:
+        r = cfg.render
+        edges = canny_ink(novel.surface, sigma=r.canny_sigma, low=r.canny_low, high=r.canny_high)
+        detail = np.maximum(novel.freestyle[:, 0].numpy(), edges[:, 0].numpy())
+        out.update(line_scores(curve_inks, list(detail), suffix="_detail"))
+    uv, _ = project(evaluate(curves.double(), 64), novel.cameras)
+    out.update(tangle_stats(uv.numpy()))
+    return out
+
+
 def run(ctx: StageContext) -> dict:
     from ..evaluate.chamfer import mean_line_chamfer
     from ..evaluate.geometry import coverage, precision
@@ -50,6 +78,7 @@ def run(ctx: StageContext) -> dict:
         m["line_chamfer"] = float(mean_line_chamfer(list(ink[:, 0].numpy()), list(novel.freestyle[:, 0].numpy())))
         m["line_chamfer_views"] = len(novel.cameras)
         m["line_chamfer_res"] = novel.res
+        m.update(line_metrics(cfg, V, F, curves, novel, ink))
         if novel.surface is not None:  # perceptual metrics are defined at 224^2
             ink224 = render_curves(curves, [c.with_res(224) for c in novel.cameras], width_at_512=width)
             m.update(perceptual_metrics(ink224, resize224(novel.surface), weights_dir=cfg.run.weights_dir or None))
@@ -61,5 +90,6 @@ def run(ctx: StageContext) -> dict:
 
 
 STAGE = Stage(name="eval", task="Evaluate", title="evaluate", inputs=_inputs,
-              claims=("eval.*", "render.line_width_at_512", "render.hidden_lines", "run.weights_dir"),
+              claims=("eval.*", "render.line_width_at_512", "render.hidden_lines", "run.weights_dir",
+                      "render.canny_sigma", "render.canny_low", "render.canny_high"),
               externals=(), version=3, run=run)

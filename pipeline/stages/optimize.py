@@ -76,7 +76,6 @@ def image_loss(stage: int, st: StageConfig, cfg: Config, renders, keypoints: tor
 
 def optimize(stage: int, ctx: StageContext) -> dict:
     """Stage I (``stage=1``) or stage II (``stage=2``) into ``ctx.out``."""
-    from ..geometry.curves import init_curves
     from ..geometry.distance import MeshDistance
     from ..geometry.sampling import sample_surface
     from ..optimize.loop import StageInputs, optimize_stage
@@ -102,10 +101,23 @@ def optimize(stage: int, ctx: StageContext) -> dict:
         info: dict = {"encoder": "none", "skipped": True}
     else:
         loss, info = image_loss(stage, st, cfg, renders, kp)
-        init = init_curves(surf, st.n_curves, sigma=st.init_sigma, seed=cfg.run.seed + 1000 * stage, existing=frozen)
+        ev = None
+        if "evidence" in ctx.inputs:
+            from ..evidence.stability import read_evidence
+
+            ev = read_evidence(ctx.inputs["evidence"] / "evidence.npz")
+        init, info["init"] = initial_curves(stage, st, cfg, surf, frozen, ev)
         mesh = MeshDistance(V, F) if st.w_adherence > 0 else None
+        attraction = None
+        if ev is not None and st.w_evidence > 0:
+            from ..losses.evidence import EvidenceAttraction
+
+            keep = _evidence_kinds(stage, ev)
+            attraction = EvidenceAttraction(ev["points"][keep], ev["stability"][keep],
+                                            min_stability=st.evidence_min_stability, seed=cfg.run.seed + stage)
         inp = StageInputs(cameras=renders.cameras, loss=loss, init=init, surface_points=surf, mesh=mesh,
-                          frozen=frozen, width=stroke_width_px(renders.res, cfg.render.line_width_at_512))
+                          frozen=frozen, width=stroke_width_px(renders.res, cfg.render.line_width_at_512),
+                          evidence=attraction)
         result = optimize_stage(inp, st, seed=cfg.run.seed + stage, checkpoint=ctx.checkpoint, signature=ctx.key,
                                 progress=ctx.progress, desc=f"stage {'I' * stage}")
         out_curves = result.curves
@@ -123,6 +135,58 @@ def optimize(stage: int, ctx: StageContext) -> dict:
     return {k: v for k, v in summary.items() if k != "history"}
 
 
+def _evidence_kinds(stage: int, ev: dict):
+    """Stage I draws geometry evidence (kind 0); stage II any kind (texture edges and what is left)."""
+    import numpy as np
+
+    kind = np.asarray(ev["kind"])
+    return kind == 0 if stage == 1 else np.ones(len(kind), dtype=bool)
+
+
+def initial_curves(stage: int, st: StageConfig, cfg: Config, surf, frozen: torch.Tensor | None,
+                   ev: dict | None) -> tuple[torch.Tensor, dict]:
+    """The stage's initial curves (n, 4, 3) and a note of where they came from.
+
+    ``init = "furthest"``: furthest-point seeds plus the random walk (the paper). ``init = "evidence"``:
+    Béziers fitted to chains of stable evidence not yet drawn by the frozen curves, best first; the rest of
+    the budget from furthest-point seeds away from every curve placed so far.
+    """
+    import numpy as np
+
+    from ..geometry.curves import evaluate, init_curves
+
+    seed = cfg.run.seed + 1000 * stage
+    if st.init != "evidence" or ev is None:
+        return init_curves(surf, st.n_curves, sigma=st.init_sigma, seed=seed, existing=frozen), {"furthest": st.n_curves}
+    from scipy.spatial import cKDTree
+
+    from ..evidence.chains import evidence_curves
+
+    keep = _evidence_kinds(stage, ev)
+    if frozen is not None and len(frozen):  # evidence that stage I already draws is not drawn again
+        d, _ = cKDTree(evaluate(frozen.double(), 64).reshape(-1, 3).numpy()).query(ev["points"])
+        keep &= d > 0.02
+    sub = {k: np.asarray(v)[keep] for k, v in ev.items() if np.ndim(v) >= 1 and len(v) == len(keep)}
+    curves = evidence_curves(sub, st.n_curves, seed=seed, min_weight=st.evidence_min_stability)
+    n_ev = int(len(curves))
+    placed = curves if frozen is None else torch.cat([frozen, curves])
+    rest = st.n_curves - n_ev
+    if rest > 0:
+        fill = init_curves(surf, rest, sigma=st.init_sigma, seed=seed, existing=placed if len(placed) else None)
+        curves = torch.cat([curves, fill])
+    return curves.float(), {"evidence": n_ev, "furthest": rest}
+
+
+def _inputs(stage: int):
+    base = ("clean", "render_train") + (("stage1",) if stage == 2 else ())
+
+    def inputs(cfg: Config) -> tuple[str, ...]:
+        st = cfg.stage1 if stage == 1 else cfg.stage2
+        uses = st.enabled and (st.init == "evidence" or st.w_evidence > 0)
+        return base + (("evidence",) if uses else ())
+    return inputs
+
+
 def read_stage_output(path: Path) -> tuple[torch.Tensor, list[int]]:
     """A stage folder's curves (N, 4, 3) (frozen ones first) and the stage number of each."""
     d = json.loads((Path(path) / "curves.json").read_text())
@@ -131,10 +195,10 @@ def read_stage_output(path: Path) -> tuple[torch.Tensor, list[int]]:
 
 _COMMON = ("run.seed", "run.weights_dir", "render.line_width_at_512")
 
-STAGE1 = Stage(name="stage1", task="StageI", title="stage I", inputs=("clean", "render_train"),
+STAGE1 = Stage(name="stage1", task="StageI", title="stage I", inputs=_inputs(1),
                claims=("stage1.*",) + _COMMON, externals=("encoder_stage1",), version=4,
                run=lambda ctx: optimize(1, ctx), checkpointed=True)
-STAGE2 = Stage(name="stage2", task="StageII", title="stage II", inputs=("clean", "render_train", "stage1"),
+STAGE2 = Stage(name="stage2", task="StageII", title="stage II", inputs=_inputs(2),
                claims=("stage2.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON,
                externals=("encoder_stage2", "keypoints"), version=4,
                run=lambda ctx: optimize(2, ctx), checkpointed=True)

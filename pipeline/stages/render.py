@@ -88,11 +88,13 @@ class _ProgressBar:
 
 
 TRAIN = Stage(name="render_train", task="RenderTrain", title="render training views", inputs=("clean",),
-              claims=RENDER_CLAIMS + ("views.*",), externals=(), version=1,
-              run=_runner(training_cameras, ("freestyle", "surface", "depth")))
+              claims=RENDER_CLAIMS + ("views.*",), externals=(), version=2,
+              # freestyle_visible: the visible lines only, lifted to 3D by the line-evidence stage
+              run=_runner(training_cameras, ("freestyle", "surface", "depth", "freestyle_visible")))
 NOVEL = Stage(name="render_novel", task="RenderNovel", title="render novel views", inputs=("clean",),
-              claims=RENDER_CLAIMS + ("views.radius", "views.fov_deg", "eval.res"), externals=(), version=1,
-              run=_runner(novel_cameras, ("freestyle", "surface")))  # surface: LPIPS / CLIP^img
+              claims=RENDER_CLAIMS + ("views.radius", "views.fov_deg", "eval.res"), externals=(), version=2,
+              # surface: LPIPS / CLIP^img and the detail targets; freestyle_visible: the visible-line metrics
+              run=_runner(novel_cameras, ("freestyle", "surface", "freestyle_visible")))
 TURNTABLE = Stage(name="render_turntable", task="RenderTurntable", title="render turntable", inputs=("clean",),
                   claims=RENDER_CLAIMS + ("views.radius", "views.fov_deg", "eval.turntable_views",
                                           "eval.turntable_res", "eval.turntable_elev"), externals=(), version=1,

@@ -109,7 +109,6 @@ def test_normals_of_a_plane():
     c2w, _, f, res = camera_arrays([cam])
     rows, cols = np.nonzero(np.isfinite(depth))
     got = pixel_normals(depth, rows, cols, c2w[0], f, res)
-    inner = (rows > 0) & (rows < RES - 1) & (cols > 0) & (cols < RES - 1)
     facing = n if n @ c2w[0, :3, 3] > 0 else -n      # the side the camera is on
     ok = np.abs(got).sum(1) > 0
     assert ok.all()                                    # borders use one-sided differences

@@ -10,21 +10,72 @@ import numpy as np
 import pytest
 import trimesh
 from PIL import Image
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
+from conftest import TEXTURED, mesh_names
+from conftest import shared_mesh as shared
 from pipeline.errors import UserError
 from pipeline.mesh.clean import CleanResult, clean_mesh, write_clean_mesh
 from pipeline.mesh.load import load_mesh
 from pipeline.mesh.topology import topology_stats
 
-SHARED = (Path(__file__).resolve().parents[2] / ".." / "shared" / "meshes").resolve()
-ALL_SHARED = sorted(p.name for p in SHARED.glob("*") if (p / f"{p.name}.obj").is_file())
+ALL_SHARED = mesh_names()
 
 
-def shared(name: str) -> Path:
-    p = SHARED / name / f"{name}.obj"
-    if not p.is_file():
-        pytest.skip(f"shared mesh {p} not available")
-    return p
+# --- an independent reading of an OBJ file (numpy / scipy, no pymeshlab, none of pipeline.mesh) ------
+
+def raw_obj(path: Path) -> dict:
+    """Counts of an OBJ as stored: 'v' and 'vt' lines, polygons fan-triangulated, groups, mtllib names."""
+    v, tris, n_vt, groups, libs = [], [], 0, set(), []
+    for line in Path(path).read_text(errors="replace").splitlines():
+        p = line.split()
+        if not p:
+            continue
+        if p[0] == "v":
+            v.append([float(x) for x in p[1:4]])
+        elif p[0] == "vt":
+            n_vt += 1
+        elif p[0] == "g":
+            groups.add(" ".join(p[1:]))
+        elif p[0] == "mtllib":
+            libs += p[1:]
+        elif p[0] == "f":
+            idx = [int(c.split("/")[0]) for c in p[1:]]
+            idx = [i - 1 if i > 0 else len(v) + i for i in idx]
+            tris += [[idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1)]
+    return {"V": np.asarray(v), "F": np.asarray(tris, dtype=np.int64), "vt": n_vt, "groups": groups,
+            "mtllibs": libs}
+
+
+def expected_cleanup(path: Path, tol: float = 1e-6) -> dict:
+    """What the cleanup must find, derived from the raw file: unreferenced vertices, exact duplicate
+    positions, vertices closer than ``tol`` x bbox diagonal (union-find over close pairs), faces left
+    once those are welded and degenerate / duplicate (either winding) faces dropped, and the
+    non-manifold edges (more than two faces) of what is left."""
+    raw = raw_obj(path)
+    V, F = raw["V"], raw["F"]
+    used = np.unique(F)
+    _, exact = np.unique(V, axis=0, return_inverse=True)
+    exact = exact.reshape(-1)
+    diag = float(np.linalg.norm(V[used].max(0) - V[used].min(0)))
+    pairs = cKDTree(V[used]).query_pairs(tol * diag, output_type="ndarray").reshape(-1, 2)
+    n = len(V)   # graph: vertex i -- position node n + exact[i], and close pairs among vertices
+    rows = np.r_[np.arange(n), used[pairs[:, 0]]]
+    cols = np.r_[n + exact, used[pairs[:, 1]]]
+    _, label = connected_components(coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(2 * n, 2 * n)),
+                                    directed=False)
+    W = label[:n][F]
+    keep = (W[:, 0] != W[:, 1]) & (W[:, 1] != W[:, 2]) & (W[:, 0] != W[:, 2])
+    tri = np.unique(np.sort(W[keep], axis=1), axis=0)
+    e = np.sort(tri[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    _, per_edge = np.unique(e, axis=0, return_counts=True)
+    return {"faces_in": len(F), "unreferenced": n - len(used),
+            "duplicates": len(used) - len(np.unique(exact[used])),
+            "close": len(np.unique(exact[used])) - len(np.unique(label[used])),
+            "degenerate": int((~keep).sum()), "duplicate_faces": int(keep.sum()) - len(tri),
+            "faces": len(tri), "non_manifold_edges": int((per_edge > 2).sum())}
 
 
 def write(p: Path, text: str) -> Path:
@@ -73,7 +124,7 @@ def test_empty_file(tmp_path, ext):
 def test_garbage_bytes(tmp_path, ext):
     p = tmp_path / f"garbage{ext}"
     p.write_bytes(np.random.default_rng(0).integers(0, 256, 4000, dtype=np.uint8).tobytes())
-    assert_user_error(p)
+    assert_user_error(p, "not a text obj file" if ext == ".obj" else "could not read")
 
 
 def test_garbage_text_obj(tmp_path):
@@ -97,9 +148,12 @@ def test_non_finite_coordinates(tmp_path, bad):
     assert_user_error(write(tmp_path / "nan.off", off), "non-finite")
 
 
-@pytest.mark.parametrize("face", ["f 1 2 5", "f 1 2 0", "f 1 2 -5", "f 1 2 99/1"])
-def test_out_of_range_obj_index_is_rejected(tmp_path, face):
-    assert_user_error(write(tmp_path / "oor.obj", TETRA + face + "\n"))
+@pytest.mark.parametrize("face,needle", [("f 1 2 5", "references a vertex outside 1..4"),
+                                        ("f 1 2 0", "malformed face on line 9"),
+                                        ("f 1 2 -5", "references a vertex outside 1..4"),
+                                        ("f 1 2 99/1", "references a vertex outside 1..4")])
+def test_out_of_range_obj_index_is_rejected(tmp_path, face, needle):
+    assert_user_error(write(tmp_path / "oor.obj", TETRA + face + "\n"), needle)
 
 
 def test_out_of_range_vt_index_is_rejected(tmp_path):
@@ -152,9 +206,13 @@ def test_negative_indices_and_vertex_formats(tmp_path):
 
 
 def test_multi_group_obj_is_one_mesh():
-    m = load_mesh(shared("chair"))
+    p = shared("chair")
+    raw = raw_obj(p)
+    assert len(raw["groups"]) >= 2                     # the file really has several groups
+    m = load_mesh(p)
     assert isinstance(m, trimesh.Trimesh)
-    assert len(m.vertices) == 388 and len(m.faces) == 1546
+    assert len(m.vertices) == len(raw["V"]) and len(m.faces) == len(raw["F"])   # nothing merged or split
+    np.testing.assert_array_equal(m.faces, raw["F"])
 
 
 def test_glb_scene_is_concatenated(tmp_path):
@@ -219,29 +277,31 @@ def test_stl_soup_is_welded(tmp_path):
 def test_textured_obj_keeps_uv_seams():
     p = shared("spot")
     raw = trimesh.load(p, process=False)  # independent reference: trimesh's own OBJ reader
+    size = raw.visual.material.image.size
     r = clean_mesh(p)
-    assert r.textured and r.texture.size == (1024, 1024)
-    assert r.meta["textured"] and r.meta["texture_size"] == [1024, 1024]
+    assert r.textured and r.texture.size == size
+    assert r.meta["textured"] and r.meta["texture_size"] == list(size)
     # every cleaned (position, uv) pair exists in the file
-    from scipy.spatial import cKDTree
-
     ref = np.c_[raw.vertices, raw.visual.uv]
     got = np.c_[r.to_original(r.vertices), r.uv]
     assert cKDTree(ref).query(got)[0].max() < 1e-9
-    assert len(np.unique(np.round(r.uv, 6), axis=0)) >= 3225 - 5
+    n_uv = len(np.unique(np.round(raw.visual.uv, 6), axis=0))
+    assert len(np.unique(np.round(r.uv, 6), axis=0)) >= n_uv - 5
     # the seams were not welded (more vertices than positions) but geometry is closed once welded
     welded = r.meta["counts_after_welded_by_position"]
     assert welded["boundary_edges"] == 0 and welded["non_manifold_edges"] == 0
     assert r.meta["counts_after"]["vertices"] > welded["vertices"]
-    assert r.meta["counts_after"]["faces"] == 5856
+    assert r.meta["counts_after"]["faces"] == len(raw.faces)
 
 
 def test_missing_mtl_and_missing_texture(capsys, tmp_path):
-    r = clean_mesh(shared("vase"))
-    assert not r.meta["textured"] and r.uv is None
-    assert any("Vase.mtl" in w and "not found" in w for w in r.meta["warnings"])
-    r = clean_mesh(shared("beetle"))
-    assert any("VWBugMesh002.mtl" in w for w in r.meta["warnings"])
+    for name in ("vase", "beetle"):
+        p = shared(name)
+        (lib,) = raw_obj(p)["mtllibs"]                    # the one MTL the file names ...
+        assert not (p.parent / lib).exists()              # ... is not there
+        r = clean_mesh(p)
+        assert not r.meta["textured"] and r.uv is None
+        assert any(lib in w and "not found" in w for w in r.meta["warnings"]), r.meta["warnings"]
 
     text = "mtllib m.mtl\nusemtl skin\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nvt 0 0\nvt 1 0\nvt 0 1\n"
     text += "f 1/1 3/3 2/2\nf 1/1 2/2 4/3\nf 1/1 4/3 3/2\nf 2/2 3/3 4/1\n"
@@ -327,12 +387,15 @@ def test_normalisation_roundtrip():
 
 
 def test_decimation_and_written_files(tmp_path):
+    raw = trimesh.load(shared("spot"), process=False)
+    n_faces, size = len(raw.faces), raw.visual.material.image.size
+    assert n_faces > 3000
     r = clean_mesh(shared("spot"), decimate_above=3000, decimate_target=1500)
     assert r.meta["render_mesh"]["decimated"]
     nf = r.meta["render_mesh"]["faces"]
     assert 1400 <= nf <= 1500 and len(r.render_faces) == nf
     assert r.render_uv is not None and r.render_uv.shape == (len(r.render_vertices), 2)
-    assert len(r.faces) == 5856  # the reference stays full resolution
+    assert len(r.faces) == n_faces  # the reference stays full resolution
     # UVs of the decimated copy agree with the full mesh (compare at face centroids, off seams)
     from pipeline.geometry.distance import raycasting_scene as _raycasting_scene
     import open3d as o3d
@@ -361,9 +424,9 @@ def test_decimation_and_written_files(tmp_path):
         assert key in meta, key
     assert meta["render_mesh"]["faces"] == nf
     back = trimesh.load(out["mesh_obj"], process=False)
-    assert len(back.faces) == 5856
+    assert len(back.faces) == n_faces
     assert isinstance(back.visual, trimesh.visual.TextureVisuals)
-    assert back.visual.material.image.size == (1024, 1024)
+    assert back.visual.material.image.size == size
     np.testing.assert_allclose(back.vertices, r.vertices, atol=1e-7)
     np.testing.assert_allclose(back.visual.uv, r.uv, atol=1e-7)
 
@@ -380,38 +443,47 @@ def test_untextured_outputs_without_decimation(tmp_path):
 
 
 def test_untextured_decimation_geometry():
+    assert len(raw_obj(shared("armadillo"))["F"]) > 20000
     r = clean_mesh(shared("armadillo"), decimate_above=20000, decimate_target=8000)
     assert 7800 <= len(r.render_faces) <= 8000 and r.render_uv is None
     assert np.abs(r.render_vertices).max() <= 1.01
 
 
-# --- the shared benchmark set --------------------------------------------------------------------
+# --- the shared benchmark set (or its procedural stand-ins) -------------------------------------------
 
-EXPECT = {  # name: (faces after, repairs that must appear)
-    "chair": (766, ["duplicate faces", "non-manifold edges"]),
-    "bunny": (69451, ["removed 1113 unreferenced vertices"]),
-    "teapot": (6320, ["duplicate vertices"]),
-    "camel": (3576, ["merged 243 duplicate vertices"]),
-    "beetle": (2053, ["47 non-manifold edges"]),
-}
+#: what each mesh is known for (README of the shared set); the counts are derived from the file
+MUST_REPAIR = {"chair": ("duplicate_faces", "non_manifold_edges"), "bunny": ("unreferenced",),
+               "teapot": ("duplicates",), "camel": ("duplicates",), "beetle": ("non_manifold_edges",)}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ALL_SHARED)
 def test_every_shared_mesh_cleans(name):
+    path = shared(name)
+    exp = expected_cleanup(path)
     t = time.perf_counter()
-    r = clean_mesh(shared(name), decimate_above=10 ** 9)  # decimation is tested separately
+    r = clean_mesh(path, decimate_above=10 ** 9)  # decimation is tested separately
+    assert time.perf_counter() - t < 20
     assert isinstance(r, CleanResult)
     a = r.meta["counts_after"]
     assert a["faces"] > 0 and a["non_manifold_edges"] == 0 and a["unreferenced_vertices"] == 0
     assert np.isfinite(r.vertices).all()
     assert np.linalg.norm(r.vertices, axis=1).max() == pytest.approx(1.0)
-    assert r.meta["textured"] == (name in ("spot", "blub"))
-    if name in EXPECT:
-        nf, reps = EXPECT[name]
-        assert a["faces"] == nf
-        for frag in reps:
-            assert any(frag in s for s in r.meta["repairs"]), (frag, r.meta["repairs"])
-    assert time.perf_counter() - t < 20
+    textured = name in TEXTURED
+    assert r.meta["textured"] == textured
+    assert r.meta["counts_before"]["faces"] == exp["faces_in"]
+    assert a["faces"] == exp["faces"], exp            # every face kept but degenerate / duplicate ones
+    for key in MUST_REPAIR.get(name, ()):
+        assert exp[key] > 0, (name, key, exp)          # the file has what the mesh is known for
+    reps = " | ".join(r.meta["repairs"])
+    said = {"unreferenced": f"removed {exp['unreferenced']} unreferenced vertices",
+            "duplicate_faces": f"removed {exp['duplicate_faces']} duplicate faces",
+            "non_manifold_edges": f"repaired {exp['non_manifold_edges']} non-manifold edges"}
+    if not textured:  # textured meshes weld on (position, UV), not on position alone
+        said["duplicates"] = f"merged {exp['duplicates']} duplicate vertices"
+        said["close"] = f"merged {exp['close']} vertices closer than"
+    for key, text in said.items():
+        assert (text in reps) == (exp[key] > 0), (key, text, reps)
 
 
 def test_pymeshlab_is_not_imported_with_the_module():

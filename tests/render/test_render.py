@@ -1,7 +1,8 @@
 """Blender renders (pipeline/render) checked pixel by pixel against the torch camera convention.
 
-Two worker runs on spot (5.8k faces, 3 views each) cover everything: textured, all kinds, hidden
-lines on; and grey, visible lines only. The reference is a z-buffer of the mesh triangles projected
+Two worker runs on spot (5.8k faces, 3 views each; in a clone without the shared meshes its procedural
+stand-in, a textured toy of 8k faces) cover everything: textured, all kinds, hidden lines on; and grey,
+visible lines only. Both are slow tests (a Blender process each). The reference is a z-buffer of the mesh triangles projected
 with :func:`pipeline.cameras.project`, sampled at pixel centres.
 """
 
@@ -69,13 +70,12 @@ def ink(png: Path) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def spot(tmp_path_factory):
-    trimesh = pytest.importorskip("trimesh")
-    from conftest import SHARED_MESHES
+    import trimesh
 
-    obj = SHARED_MESHES / "spot" / "spot.obj"
-    tex = SHARED_MESHES / "spot" / "spot_texture.png"
-    if not obj.is_file():
-        pytest.skip(f"{obj} not available")
+    from conftest import shared_mesh
+
+    obj = shared_mesh("spot")
+    (tex,) = obj.parent.glob("*.png")
     m = trimesh.load(obj, process=False)
     center, scale = normalization(m.vertices)
     v = apply_normalization(m.vertices, center, scale)
@@ -83,7 +83,7 @@ def spot(tmp_path_factory):
     npz = tmp_path_factory.mktemp("mesh") / "spot.npz"
     np.savez(npz, vertices=v, faces=f, uv=np.asarray(m.visual.uv, dtype=np.float64))
     cams = [make_camera(e, a, res=RES) for e, a in VIEWS]
-    return {"npz": npz, "tex": tex, "v": v, "f": f, "cams": cams,
+    return {"npz": npz, "tex": tex, "v": v, "f": f, "cams": cams, "welded": len(np.unique(v, axis=0)),
             "ref": [zbuffer(v, f, c) for c in cams]}
 
 
@@ -106,6 +106,7 @@ def grey_visible(spot, tmp_path_factory):
     return {"out": out, "result": result}
 
 
+@pytest.mark.slow
 def test_output_layout_and_result(spot, textured):
     out, r = textured["out"], textured["result"]
     n = len(VIEWS)
@@ -120,13 +121,14 @@ def test_output_layout_and_result(spot, textured):
     assert meta["settings"]["res"] == RES and meta["settings"]["hidden_lines"] is True
     assert [(c["elev"], c["azim"], c["res"]) for c in meta["cameras"]] == [(e, a, RES) for e, a in VIEWS]
     assert r["views"] == n and r["images"] == 3 * n and set(r["seconds"]) == {"freestyle", "surface", "depth"}
-    # trimesh split spot's vertices at UV seams (3225); the worker welds them back (2930).
-    assert len(spot["v"]) > 2930 and r["vertices"] == 2930 and r["faces"] == 5856
+    # trimesh split spot's vertices at UV seams (3225); the worker welds them back (2930 positions).
+    assert len(spot["v"]) > spot["welded"] and r["vertices"] == spot["welded"] and r["faces"] == len(spot["f"])
     assert textured["calls"] == [(i, 3 * n) for i in range(1, 3 * n + 1)]
     sheet = Image.open(out / "contact_sheet.png")
     assert sheet.height >= RES and sheet.width >= 2 * n * RES
 
 
+@pytest.mark.slow
 def test_blender_silhouette_matches_torch_projection(spot, textured):
     for i, ref in enumerate(spot["ref"]):
         z = np.load(textured["out"] / "depth" / f"{i:04d}.npy")
@@ -137,6 +139,7 @@ def test_blender_silhouette_matches_torch_projection(spot, textured):
         assert iou >= 0.98, (i, iou)
 
 
+@pytest.mark.slow
 def test_blender_depth_matches_torch_depth(spot, textured):
     for i, ref in enumerate(spot["ref"]):
         z = np.load(textured["out"] / "depth" / f"{i:04d}.npy").astype(np.float64)
@@ -148,6 +151,7 @@ def test_blender_depth_matches_torch_depth(spot, textured):
         assert 2.2 - 1.0 - 1e-3 < z[both].min() and z[both].max() < 2.2 + 1.0 + 1e-3
 
 
+@pytest.mark.slow
 def test_freestyle_is_black_lines_on_pure_white(spot, textured):
     for i, ref in enumerate(spot["ref"]):
         png = textured["out"] / "freestyle" / f"{i:04d}.png"
@@ -167,6 +171,7 @@ def test_freestyle_is_black_lines_on_pure_white(spot, textured):
         assert inked[boundary].mean() > 0.9, (i, inked[boundary].mean())
 
 
+@pytest.mark.slow
 def test_hidden_lines_add_ink(textured, grey_visible):
     for i in range(len(VIEWS)):
         hidden = ink(textured["out"] / "freestyle" / f"{i:04d}.png")
@@ -176,6 +181,7 @@ def test_hidden_lines_add_ink(textured, grey_visible):
         assert (visible > 0.5)[hidden < 0.05].mean() < 0.02
 
 
+@pytest.mark.slow
 def test_surface_renders(spot, textured, grey_visible):
     for i, ref in enumerate(spot["ref"]):
         tex = np.asarray(Image.open(textured["out"] / "surface" / f"{i:04d}.png"), dtype=np.float64)
@@ -213,6 +219,7 @@ def test_bad_inputs(tmp_path, spot):
         render_views(tmp_path / "missing.npz", cams, tmp_path / "o3", settings=RenderSettings(res=32))
 
 
+@pytest.mark.slow
 def test_worker_failure_raises_with_log_tail(tmp_path, spot):
     bad = tmp_path / "bad.npz"
     np.savez(bad, vertices=spot["v"][:10], faces=spot["f"][:20])   # indices out of range
@@ -222,6 +229,7 @@ def test_worker_failure_raises_with_log_tail(tmp_path, spot):
     assert (tmp_path / "out" / "render.log").is_file()
 
 
+@pytest.mark.slow
 def test_timeout_kills_the_worker(tmp_path, spot):
     with pytest.raises(RuntimeError, match="timed out"):
         render_views(spot["npz"], spot["cams"], tmp_path / "out", settings=RenderSettings(res=RES), timeout_s=0.3)

@@ -36,13 +36,13 @@ def _bad_inputs(tmp: Path) -> dict[str, tuple[Path, str]]:
     return {
         "missing": (tmp / "nope.obj", "not found"),
         "directory": (d, "not a file"),
-        "garbage": (_write(tmp / "garbage.obj", os.urandom(3000)), ""),
-        "empty": (_write(tmp / "empty.obj", ""), ""),
-        "no_faces": (_write(tmp / "points.obj", tri), "face"),
-        "nan": (_write(tmp / "nan.obj", "v 0 0 0\nv nan 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 3 4\n"), ""),
-        "bad_index": (_write(tmp / "index.obj", tri + "f 1 2 9\n"), ""),
-        "zero_extent": (_write(tmp / "flat.obj", "v 1 1 1\nv 1 1 1\nv 1 1 1\nf 1 2 3\n"), ""),
-        "unsupported": (_write(tmp / "mesh.xyz", tri), ""),
+        "garbage": (_write(tmp / "garbage.obj", os.urandom(3000)), "not a text OBJ file"),
+        "empty": (_write(tmp / "empty.obj", ""), "is empty"),
+        "no_faces": (_write(tmp / "points.obj", tri), "no faces"),
+        "nan": (_write(tmp / "nan.obj", "v 0 0 0\nv nan 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 3 4\n"), "non-finite"),
+        "bad_index": (_write(tmp / "index.obj", tri + "f 1 2 9\n"), "references a vertex outside 1..3"),
+        "zero_extent": (_write(tmp / "flat.obj", "v 1 1 1\nv 1 1 1\nv 1 1 1\nf 1 2 3\n"), "zero extent"),
+        "unsupported": (_write(tmp / "mesh.xyz", tri), "unsupported mesh format '.xyz'"),
     }
 
 
@@ -59,6 +59,8 @@ def test_bad_mesh_gives_one_line_and_nonzero_exit(tmp_path, case):
     assert lines[0].startswith("wir3d: error:")
     assert needle in lines[0]
     assert not (out / "curves.json").exists()
+    cache = tmp_path / "cache"  # a rejected input leaves no folder (empty or not) in the cache
+    assert not cache.exists() or not any(cache.iterdir()), list(cache.rglob("*"))
 
 
 @pytest.mark.parametrize("args,needle", [
@@ -79,16 +81,25 @@ def _read_curves(p: Path) -> np.ndarray:
     return np.asarray([c["points"] for c in d["curves"]])
 
 
+def _cache_folders(cache: Path) -> dict[str, int]:
+    """Stage folder name -> mtime of its stage_info.json."""
+    return {p.parent.name: p.stat().st_mtime_ns for p in cache.glob("*/*/stage_info.json")}
+
+
 @pytest.mark.slow
 def test_smoke_end_to_end(tmp_path, spot_path):
     out = tmp_path / "out"
+    cache = tmp_path / "cache"
     t0 = time.time()
-    r = run_cli(["--mesh", str(spot_path), "--preset", "smoke", "--out", str(out)], tmp_path / "cache", timeout=300)
+    r = run_cli(["--mesh", str(spot_path), "--preset", "smoke", "--out", str(out)], cache, timeout=300)
     wall = time.time() - t0
     assert r.returncode == 0, r.stderr[-3000:]
     assert wall < 90, f"smoke took {wall:.0f} s"
     for f in ("curves.json", "metrics.json", "turntable.gif", "config.toml"):
         assert (out / f).is_file(), f
+    done = [l for l in r.stdout.splitlines() if l.startswith("wir3d: done:")]
+    assert len(done) == 1 and str(out) in done[0] and " curves, coverage " in done[0], r.stdout
+    assert "wir3d: render training views" in r.stdout  # renders say they are running
     doc = json.loads((out / "curves.json").read_text())
     assert doc["format"] == "wir3d-curves" and doc["version"] == 1 and doc["frame"] == "normalized"
     assert set(doc["normalization"]) == {"center", "scale"} and doc["normalization"]["scale"] > 0
@@ -96,18 +107,33 @@ def test_smoke_end_to_end(tmp_path, spot_path):
     pts = _read_curves(out / "curves.json")
     assert pts.shape[1:] == (4, 3) and np.isfinite(pts).all() and np.abs(pts).max() < 2.0
     m = json.loads((out / "metrics.json").read_text())
-    for k in ("coverage", "coverage_rms", "n_curves", "preset", "encoder", "seconds", "precision", "line_chamfer"):
-        assert k in m, k
     assert m["preset"] == "smoke" and m["encoder"] == "lines" and m["n_curves"] == len(pts)
     assert abs(m["coverage_rms"] - m["coverage"] ** 0.5) < 1e-12 and 0 < m["coverage"] < 0.2
+    assert m["line_chamfer_views"] == 24 and np.isfinite(m["line_chamfer"]) and m["line_chamfer"] > 0
+    assert isinstance(m["warnings"], list)
+    assert set(m["seconds"]) >= {"clean", "render_train", "stage1", "stage2", "eval"}
     from PIL import Image
 
     gif = Image.open(out / "turntable.gif")
     assert gif.n_frames == 12
-    # Rerun: everything cached, nothing recomputed, same result.
-    r2 = run_cli(["--mesh", str(spot_path), "--preset", "smoke", "--out", str(out)], tmp_path / "cache", timeout=120)
-    assert r2.returncode == 0
-    assert np.array_equal(_read_curves(out / "curves.json"), pts)
+    # Every stage folder records what its key was made from.
+    info = json.loads(next(cache.glob("*/render_train-*/stage_info.json")).read_text())
+    assert info["params"]["render.hidden_lines"] is True and "views.res" in info["params"]
+    assert set(info["inputs"]) == {"clean"}
+    # Rerun into a new --out on the same cache: nothing recomputed, same curves.
+    before = _cache_folders(cache)
+    r2 = run_cli(["--mesh", str(spot_path), "--preset", "smoke", "--out", str(tmp_path / "out2")], cache, timeout=120)
+    assert r2.returncode == 0, r2.stderr[-3000:]
+    assert _cache_folders(cache) == before, "a cached rerun must not create or rewrite stage folders"
+    assert np.array_equal(_read_curves(tmp_path / "out2" / "curves.json"), pts)
+    # A stage-II knob: only new stage-II and eval folders.
+    r3 = run_cli(["--mesh", str(spot_path), "--preset", "smoke", "--set", "stage2.lr=0.002",
+                  "--out", str(tmp_path / "out3")], cache, timeout=120)
+    assert r3.returncode == 0, r3.stderr[-3000:]
+    after = _cache_folders(cache)
+    new = {n.split("-")[0] for n in set(after) - set(before)}
+    assert new == {"stage2", "eval"}, new
+    assert all(after[n] == t for n, t in before.items()), "an upstream folder was rewritten"
 
 
 def _files_mtimes(folder: Path) -> dict[str, float]:
@@ -157,3 +183,49 @@ def test_bad_keypoint_file_gives_one_line(tmp_path, spot_path):
     lines = [l for l in r.stderr.splitlines() if l.strip()]
     assert len(lines) == 1 and "keypoint file" in lines[0], r.stderr
     assert not (tmp_path / "o" / "curves.json").exists()
+
+
+def test_out_naming_a_file_is_one_line(tmp_path, spot_path):
+    f = _write(tmp_path / "result.txt", "not a folder")
+    r = run_cli(["--mesh", str(spot_path), "--preset", "smoke", "--out", str(f)], tmp_path / "cache", timeout=120)
+    assert r.returncode != 0
+    lines = [l for l in r.stderr.splitlines() if l.strip()]
+    assert len(lines) == 1 and lines[0].startswith("wir3d: error:") and "names an existing file" in lines[0], r.stderr
+    assert "Traceback" not in r.stderr + r.stdout
+    assert f.read_text() == "not a folder"
+
+
+@pytest.mark.slow
+def test_missing_mtl_is_one_warning_line_and_in_metrics(tmp_path):
+    obj = _write(tmp_path / "tet.obj", "mtllib gone.mtl\nusemtl skin\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\n"
+                 "f 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n")
+    out = tmp_path / "out"
+    r = run_cli(["--mesh", str(obj), "--preset", "smoke", "--out", str(out),
+                 "--set", "stage1.iterations=10 stage2.iterations=10 eval.turntable_views=2"], tmp_path / "cache")
+    assert r.returncode == 0, r.stderr[-3000:]
+    warn = [l for l in r.stderr.splitlines() if "gone.mtl" in l]
+    assert len(warn) == 1 and warn[0].startswith("wir3d: warning: "), r.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert any("gone.mtl" in w for w in m["warnings"]), m["warnings"]
+
+
+@pytest.mark.slow
+def test_kill_during_renders_leaves_no_temporaries_after_rerun(tmp_path, spot_path):
+    args = ["--mesh", str(spot_path), "--preset", "smoke", "--set", "stage1.iterations=10 stage2.iterations=10"]
+    cache = tmp_path / "cache"
+    env = dict(os.environ, WIR3D_CACHE=str(cache))
+    proc = subprocess.Popen(LUIGI + args + ["--out", str(tmp_path / "a")], cwd=REPO, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 120
+    tmp = []
+    while time.time() < deadline and proc.poll() is None and not tmp:
+        tmp = [p for p in cache.glob("*/.render_train-*.tmp-*") if (p / "cameras.json").exists() or p.is_dir()]
+        time.sleep(0.1)
+    assert tmp, "never saw a render in progress"
+    time.sleep(0.5)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert list(cache.glob("*/.render_train-*.tmp-*")), "the kill should have left a temporary folder"
+    r = run_cli(args + ["--out", str(tmp_path / "a")], cache)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert not list(cache.glob("*/.*.tmp-*")), list(cache.glob("*/.*.tmp-*"))
