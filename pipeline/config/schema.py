@@ -115,6 +115,8 @@ class StageConfig:
     """line loss: weight of the image-space chamfer terms (squared distances in image-side units)"""
     chamfer_target_points: int = 1024
     """line loss: target line pixels kept per view for the target -> curve chamfer"""
+    chamfer_radius: float = 0.0
+    """line loss: target pixels further than this (pixels) from every curve pull no more; 0 = no clamp"""
     w_ndc: float = 1.0
     """weight of the view regulariser of eq. 7 (keeps projections inside the image)"""
     ndc_reduction: str = "sum"
@@ -132,13 +134,19 @@ class StageConfig:
     fold_max_ratio: float = 1.8
     """fold prior: control polygon length allowed per unit of chord length"""
     init: str = "furthest"
-    """initial curves: "furthest" (furthest-point seeds + random walk, the paper) or "evidence" (Béziers
-    fitted to chains of stable 3D line evidence, furthest-point seeds where evidence is missing)"""
+    """initial curves: "furthest" (furthest-point seeds + random walk, the paper), "evidence" (Béziers
+    fitted to chains of stable 3D line evidence, furthest-point seeds where evidence is missing) or
+    "contours" (the naive-contours baseline: all lifted contour points linked into segments, not optimised)"""
     w_evidence: float = 0.0
     """weight of the 3D attraction between curve samples and stable line evidence (both directions,
     weighted by stability; 0 = off)"""
     evidence_min_stability: float = 0.3
     """evidence points below this stability are ignored by the evidence start and the attraction"""
+    outline_curves: int = 0
+    """with init "evidence": how many of the stage's curves start on outlines (the visible contours of a few
+    key training views lifted to 3D), which stable evidence misses because a silhouette slides with the view"""
+    outline_views: int = 4
+    """key views (evenly spaced azimuths at the middle elevation) whose lifted contours seed outline curves"""
     prune_length: float = 0.05
     """a curve shorter than this for prune_patience steps is dead (authors: 0.05)"""
     prune_patience: int = 400
@@ -350,8 +358,10 @@ def validate(cfg: Config) -> None:
         need(len(st.layer_weights) == 5, f"{name}.layer_weights must have 5 entries")
         need(st.fc_distance in ("cosine", "mse"), f"{name}.fc_distance must be cosine or mse")
         need(st.ndc_reduction in ("sum", "mean"), f"{name}.ndc_reduction must be sum or mean")
-        need(st.init in ("furthest", "evidence"), f"{name}.init must be furthest or evidence")
+        need(st.init in ("furthest", "evidence", "contours"), f"{name}.init must be furthest, evidence or contours")
         need(st.fold_max_ratio >= 1.0, f"{name}.fold_max_ratio must be >= 1")
+        need(0 <= st.outline_curves <= st.n_curves, f"{name}.outline_curves must be in [0, n_curves]")
+        need(st.outline_views >= 1, f"{name}.outline_views must be >= 1")
     need(cfg.stage1.enabled or cfg.stage2.enabled, "at least one of stage1 / stage2 must be enabled")
 
 

@@ -29,21 +29,25 @@ from __future__ import annotations
 import numpy as np
 from scipy import sparse
 from scipy.sparse import csgraph
+import torch
 from scipy.spatial import cKDTree
+
+from ..geometry.curves import bernstein, evaluate
 
 __all__ = ["bezier_points", "fit_bezier", "thin_points", "trace_chains", "split_fit", "evidence_curves"]
 
 
 def _bernstein(t: np.ndarray) -> np.ndarray:
-    s = 1.0 - t
-    return np.stack([s ** 3, 3 * s * s * t, 3 * s * t * t, t ** 3], axis=-1)
+    """(S,) -> (S, 4) cubic Bernstein basis (the project's one: :func:`pipeline.geometry.curves.bernstein`)."""
+    return bernstein(torch.from_numpy(np.asarray(t, dtype=np.float64))).numpy()
 
 
 def bezier_points(ctrl: np.ndarray, t: np.ndarray | int) -> np.ndarray:
-    """Points of one cubic Bézier (4, 3) at parameters ``t`` (S,) or ``linspace(0, 1, t)``: (S, 3)."""
-    if isinstance(t, (int, np.integer)):
-        t = np.linspace(0.0, 1.0, int(t))
-    return _bernstein(np.asarray(t, dtype=np.float64)) @ np.asarray(ctrl, dtype=np.float64)
+    """Points of one cubic Bézier (4, 3) at parameters ``t`` (S,) or ``linspace(0, 1, t)``: (S, 3), through
+    :func:`pipeline.geometry.curves.evaluate`."""
+    c = torch.from_numpy(np.asarray(ctrl, dtype=np.float64).reshape(1, 4, 3))
+    tt = int(t) if isinstance(t, (int, np.integer)) else torch.from_numpy(np.asarray(t, dtype=np.float64))
+    return evaluate(c, tt)[0].numpy()
 
 
 def _chord_params(x: np.ndarray) -> np.ndarray:
@@ -284,8 +288,6 @@ def evidence_curves(ev: dict, n_curves: int, *, seed: int = 0, kinds=None, min_w
         float32 tensor (k, 4, 3), ``k <= n_curves`` curves, best first; ``k < n_curves`` (possibly 0)
         when the evidence does not support more: the caller fills the remaining budget.
     """
-    import torch
-
     pts = np.asarray(ev["points"], dtype=np.float64)
     w = np.asarray(ev["stability"], dtype=np.float64)
     sel = np.arange(len(pts))

@@ -59,10 +59,13 @@ def finalize(cfg: Config, folders: dict[str, Path], out: Path) -> dict:
         "warnings": warnings,
         "seed": cfg.run.seed,
         "seconds": seconds,
-        "stage1": {k: s1.get(k) for k in ("best_iter", "best_val", "iterations", "respawned", "n_curves_stage")},
-        "stage2": {k: s2.get(k) for k in ("best_iter", "best_val", "iterations", "respawned", "n_curves_stage")},
+        "stage1": {k: s1.get(k) for k in ("best_iter", "best_val", "iterations", "respawned", "n_curves_stage", "init")},
+        "stage2": {k: s2.get(k) for k in ("best_iter", "best_val", "iterations", "respawned", "n_curves_stage", "init")},
         "mesh": {k: meta.get(k) for k in ("source", "textured") if k in meta},
     })
+    points = (s1.get("init") or {}).get("contours_points")
+    if points is not None:
+        metrics["naive_points"] = points
     if "clip-random" in encoder:
         metrics["label"] = "clip-random: randomly initialised CLIP networks (tests/timing only, not a quality result)"
     out.mkdir(parents=True, exist_ok=True)

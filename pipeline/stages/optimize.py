@@ -49,7 +49,8 @@ def image_loss(stage: int, st: StageConfig, cfg: Config, renders, keypoints: tor
             r = cfg.render
             targets = stage2_line_targets(renders, sigma=r.canny_sigma, low=r.canny_low, high=r.canny_high)
         loss = LineLoss(targets, levels=st.pyramid_levels, w_pyramid=st.w_pyramid, w_chamfer=st.w_chamfer,
-                        n_target_points=st.chamfer_target_points, seed=cfg.run.seed + stage)
+                        n_target_points=st.chamfer_target_points, chamfer_radius=st.chamfer_radius,
+                        seed=cfg.run.seed + stage)
         return loss, info
     from ..keypoints.maps import keypoint_weight_maps
     from ..losses.semantic import SemanticLoss
@@ -99,6 +100,12 @@ def optimize(stage: int, ctx: StageContext) -> dict:
     if not st.enabled or st.n_curves == 0:
         out_curves = torch.zeros(0, 4, 3)
         info: dict = {"encoder": "none", "skipped": True}
+    elif st.init == "contours":  # the naive-contours baseline: lifted contours, no optimisation
+        from ..evidence.naive import contour_segments
+        from ..evidence.stability import read_evidence
+
+        out_curves, n_points = contour_segments(read_evidence(ctx.inputs["evidence"] / "evidence.npz"))
+        info = {"encoder": "none", "init": {"contours_points": n_points, "segments": int(len(out_curves))}}
     else:
         loss, info = image_loss(stage, st, cfg, renders, kp)
         ev = None
@@ -106,7 +113,7 @@ def optimize(stage: int, ctx: StageContext) -> dict:
             from ..evidence.stability import read_evidence
 
             ev = read_evidence(ctx.inputs["evidence"] / "evidence.npz")
-        init, info["init"] = initial_curves(stage, st, cfg, surf, frozen, ev)
+        init, info["init"] = initial_curves(stage, st, cfg, surf, frozen, ev, renders)
         mesh = MeshDistance(V, F) if st.w_adherence > 0 else None
         attraction = None
         if ev is not None and st.w_evidence > 0:
@@ -124,7 +131,7 @@ def optimize(stage: int, ctx: StageContext) -> dict:
     all_curves = out_curves if frozen is None else torch.cat([frozen, out_curves])
     stages = [1] * (0 if frozen is None else len(frozen)) + [stage] * len(out_curves)
     atomic_write_json(ctx.out / "curves.json", {"curves": all_curves.detach().double().tolist(), "stages": stages})
-    summary = {"stage": stage, "encoder": info.get("encoder"), "encoder_info": info,
+    summary = {"stage": stage, "encoder": info.get("encoder"), "encoder_info": info, "init": info.get("init"),
                "n_curves_stage": int(len(out_curves)), "n_curves_total": int(len(all_curves))}
     if result is not None:
         summary.update({"best_iter": result.best_iter, "best_val": result.best_val,
@@ -143,8 +150,51 @@ def _evidence_kinds(stage: int, ev: dict):
     return kind == 0 if stage == 1 else np.ones(len(kind), dtype=bool)
 
 
+def outline_curves(renders, n: int, n_views: int, seed: int, existing: torch.Tensor | None) -> torch.Tensor:
+    """Up to ``n`` curves fitted to the lifted visible contours of ``n_views`` key training views (evenly
+    spaced azimuths, the elevation closest to the middle one), longest first, none drawn twice."""
+    import numpy as np
+
+    from ..evidence.chains import evidence_curves
+    from ..evidence.lift import lift_lines
+
+    if n <= 0 or renders.freestyle_visible is None or renders.depth is None:
+        return torch.zeros(0, 4, 3)
+    cams = renders.cameras
+    elevs = np.array([c.elev for c in cams])
+    mid = elevs[np.argmin(np.abs(elevs - np.median(elevs)))]
+    ring = [i for i, c in enumerate(cams) if c.elev == mid]
+    azims = np.array([cams[i].azim % 360.0 for i in ring])
+    picks = []
+    for a in np.arange(n_views) * 360.0 / n_views:
+        d = np.abs((azims - a + 180.0) % 360.0 - 180.0)
+        picks.append(ring[int(np.argmin(d))])
+    picks = sorted(set(picks))
+    per_view = []
+    for v in picks:
+        pts, _, _ = lift_lines(renders.freestyle_visible[v : v + 1].numpy(), renders.depth[v : v + 1].numpy(),
+                               [cams[v]], normals=False)
+        ev = {"points": pts, "stability": np.ones(len(pts)), "kind": np.zeros(len(pts), dtype=np.int8)}
+        per_view.append(evidence_curves(ev, n, seed=seed + v, min_weight=0.0))
+    cands = torch.cat(per_view) if per_view else torch.zeros(0, 4, 3)
+    from ..geometry.curves import evaluate, lengths
+
+    order = torch.argsort(lengths(cands.double(), 32), descending=True)
+    taken: list[torch.Tensor] = []
+    drawn = evaluate(existing.double(), 32).reshape(-1, 3) if existing is not None and len(existing) else None
+    for i in order.tolist():
+        if len(taken) >= n:
+            break
+        s = evaluate(cands[i : i + 1].double(), 32)[0]
+        if drawn is not None and (torch.cdist(s, drawn).min(dim=1).values < 0.03).double().mean() > 0.5:
+            continue
+        taken.append(cands[i])
+        drawn = s if drawn is None else torch.cat([drawn, s])
+    return torch.stack(taken).float() if taken else torch.zeros(0, 4, 3)
+
+
 def initial_curves(stage: int, st: StageConfig, cfg: Config, surf, frozen: torch.Tensor | None,
-                   ev: dict | None) -> tuple[torch.Tensor, dict]:
+                   ev: dict | None, renders=None) -> tuple[torch.Tensor, dict]:
     """The stage's initial curves (n, 4, 3) and a note of where they came from.
 
     ``init = "furthest"``: furthest-point seeds plus the random walk (the paper). ``init = "evidence"``:
@@ -166,15 +216,21 @@ def initial_curves(stage: int, st: StageConfig, cfg: Config, surf, frozen: torch
     if frozen is not None and len(frozen):  # evidence that stage I already draws is not drawn again
         d, _ = cKDTree(evaluate(frozen.double(), 64).reshape(-1, 3).numpy()).query(ev["points"])
         keep &= d > 0.02
+    outline = outline_curves(renders, st.outline_curves, st.outline_views, seed, frozen) if renders is not None \
+        else torch.zeros(0, 4, 3)
+    if len(outline):  # stable evidence the outlines already draw is not drawn again
+        d, _ = cKDTree(evaluate(outline.double(), 64).reshape(-1, 3).numpy()).query(ev["points"])
+        keep &= d > 0.02
     sub = {k: np.asarray(v)[keep] for k, v in ev.items() if np.ndim(v) >= 1 and len(v) == len(keep)}
-    curves = evidence_curves(sub, st.n_curves, seed=seed, min_weight=st.evidence_min_stability)
+    curves = evidence_curves(sub, st.n_curves - len(outline), seed=seed, min_weight=st.evidence_min_stability)
     n_ev = int(len(curves))
+    curves = torch.cat([outline, curves])
     placed = curves if frozen is None else torch.cat([frozen, curves])
-    rest = st.n_curves - n_ev
+    rest = st.n_curves - n_ev - len(outline)
     if rest > 0:
         fill = init_curves(surf, rest, sigma=st.init_sigma, seed=seed, existing=placed if len(placed) else None)
         curves = torch.cat([curves, fill])
-    return curves.float(), {"evidence": n_ev, "furthest": rest}
+    return curves.float(), {"outline": int(len(outline)), "evidence": n_ev, "furthest": rest}
 
 
 def _inputs(stage: int):
@@ -182,7 +238,7 @@ def _inputs(stage: int):
 
     def inputs(cfg: Config) -> tuple[str, ...]:
         st = cfg.stage1 if stage == 1 else cfg.stage2
-        uses = st.enabled and (st.init == "evidence" or st.w_evidence > 0)
+        uses = st.enabled and (st.init in ("evidence", "contours") or st.w_evidence > 0)
         return base + (("evidence",) if uses else ())
     return inputs
 

@@ -1,0 +1,122 @@
+"""Quality table: every metric of metrics.md per mesh for several methods, run side by side, plus the gallery.
+
+    python -m benchmarks.quality --meshes spot cow --variants today new naive [--out results/quality]
+
+Each (mesh, variant) is one ``luigi --module tasks Abstract`` run (cached stages are reused); the table goes to
+``benchmarks/results/quality-cpu.md`` (and ``.json``) with the exact commands, and
+``docs/gallery/<mesh>.png`` shows six turntable views of the ``new`` result's curves beside the surface render.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = (REPO / ".." / "shared" / "meshes").resolve()
+
+#: variant -> (preset, overrides); "today" is the method before the line-evidence work, by config
+VARIANTS: dict[str, tuple[str, str]] = {
+    "today": ("cpu", "stage1.init=furthest stage2.init=furthest stage1.w_fold=0 stage2.w_fold=0 "
+                     "stage1.w_evidence=0 stage2.w_evidence=0 stage1.w_length=1 stage2.w_length=1 "
+                     "stage1.chamfer_radius=0 stage2.chamfer_radius=0"),
+    "new": ("cpu", ""),
+    "naive": ("naive_contours", ""),
+    "one_stage": ("no_stage1", "stage2.w_adherence=0"),
+}
+
+COLUMNS = ["line_precision", "line_recall", "line_f", "line_precision_2px", "line_recall_2px",
+           "line_precision_visible", "line_recall_visible", "line_f_visible", "line_precision_detail",
+           "line_recall_detail", "loop_rate", "turning", "crossings", "coverage", "precision", "line_chamfer",
+           "n_curves", "naive_points"]
+
+
+def mesh_path(name: str) -> Path:
+    p = Path(name)
+    return p if p.suffix else SHARED / name / f"{name}.obj"
+
+
+def command(mesh: Path, variant: str, out: Path) -> list[str]:
+    preset, over = VARIANTS[variant]
+    cmd = [".venv/bin/luigi", "--module", "tasks", "Abstract", "--mesh", str(mesh), "--preset", preset,
+           "--out", str(out)]
+    return cmd + (["--set", over] if over else [])
+
+
+def gallery(result: Path, png: Path, n: int = 6) -> None:
+    """Six turntable frames (curves beside the surface render) of ``result`` in a 2-column grid."""
+    from PIL import Image
+
+    gif = Image.open(result / "turntable.gif")
+    idx = [round(i * gif.n_frames / n) for i in range(n)]
+    frames = []
+    for i in idx:
+        gif.seek(i)
+        frames.append(gif.convert("RGB").copy())
+    w, h = frames[0].size
+    sheet = Image.new("RGB", (2 * w, (n + 1) // 2 * h), "white")
+    for k, f in enumerate(frames):
+        sheet.paste(f, ((k % 2) * w, (k // 2) * h))
+    png.parent.mkdir(parents=True, exist_ok=True)
+    sheet.save(png)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--meshes", nargs="+", default=["spot", "cow", "nefertiti", "fandisk", "bunny", "armadillo",
+                                                    "chair", "teapot"])
+    ap.add_argument("--variants", nargs="+", default=["today", "new", "naive", "one_stage"], choices=list(VARIANTS))
+    ap.add_argument("--out", default="results/quality")
+    ap.add_argument("--table", default="benchmarks/results/quality-cpu")
+    ap.add_argument("--no-gallery", action="store_true")
+    a = ap.parse_args(argv)
+    rows, cmds = [], []
+    for name in a.meshes:
+        mesh = mesh_path(name)
+        for v in a.variants:
+            out = Path(a.out) / f"{Path(name).stem}-{v}"
+            cmd = command(mesh, v, out)
+            cmds.append(shlex.join(cmd))
+            t0 = time.perf_counter()
+            r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
+            wall = time.perf_counter() - t0
+            row = {"mesh": Path(name).stem, "variant": v, "wall_s": round(wall, 1), "ok": r.returncode == 0}
+            if r.returncode == 0:
+                m = json.loads((REPO / out / "metrics.json").read_text())
+                row.update({k: m.get(k) for k in COLUMNS})
+                row["stage_seconds"] = m.get("seconds")
+                if v == "new" and not a.no_gallery:
+                    gallery(REPO / out, REPO / "docs" / "gallery" / f"{Path(name).stem}.png")
+            else:
+                row["error"] = (r.stderr.strip().splitlines() or ["?"])[-1]
+            rows.append(row)
+            print(" ".join(f"{k}={row.get(k)}" for k in ["mesh", "variant", "wall_s", "line_precision",
+                                                          "line_recall", "loop_rate", "turning"]), flush=True)
+    table = Path(REPO / a.table)
+    table.parent.mkdir(parents=True, exist_ok=True)
+    table.with_suffix(".json").write_text(json.dumps({"rows": rows, "commands": cmds}, indent=1))
+    lines = ["# Quality on novel views (preset cpu, weight-free line loss)", "",
+             "Definitions: `../shared/notes/metrics.md`. Made by `python -m benchmarks.quality "
+             + " ".join(["--meshes", *a.meshes, "--variants", *a.variants]) + "`; each row is the command listed below.",
+             "", "| mesh | variant | wall s | " + " | ".join(c.replace("line_", "") for c in COLUMNS) + " |",
+             "|---|---|---|" + "---|" * len(COLUMNS)]
+    for row in rows:
+        vals = []
+        for c in COLUMNS:
+            v = row.get(c)
+            vals.append("" if v is None else (f"{v:.4f}" if isinstance(v, float) else str(v)))
+        lines.append(f"| {row['mesh']} | {row['variant']} | {row['wall_s']} | " + " | ".join(vals) + " |")
+    lines += ["", "Variants: " + "; ".join(f"`{k}` = preset `{p}`" + (f" with `--set \"{o}\"`" if o else "")
+                                          for k, (p, o) in VARIANTS.items() if k in a.variants), "",
+              "Commands:", "", *[f"    {c}" for c in cmds], ""]
+    table.with_suffix(".md").write_text("\n".join(lines))
+    return 0 if all(r["ok"] for r in rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
