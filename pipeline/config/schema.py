@@ -115,6 +115,9 @@ class StageConfig:
     """line loss: weight of the image-space chamfer terms (squared distances in image-side units)"""
     chamfer_target_points: int = 1024
     """line loss: target line pixels kept per view for the target -> curve chamfer"""
+    canny_targets: bool = False
+    """line loss: the targets also hold the Canny edges of the surface renders (texture, shading); the
+    default for stage II, whose curves draw the texture"""
     chamfer_radius: float = 0.0
     """line loss: target pixels further than this (pixels) from every curve pull no more; 0 = no clamp"""
     w_ndc: float = 1.0
@@ -216,7 +219,7 @@ class RunConfig:
 
 
 def _stage2_defaults() -> StageConfig:
-    return StageConfig(clip_model="RN50x16", fc_weight=75.0, lpips_weight=0.1, w_adherence=1.0)
+    return StageConfig(clip_model="RN50x16", fc_weight=75.0, lpips_weight=0.1, w_adherence=1.0, canny_targets=True)
 
 
 @dataclass

@@ -41,13 +41,13 @@ def image_loss(stage: int, st: StageConfig, cfg: Config, renders, keypoints: tor
         mode = choice.mode
     info["encoder"] = mode
     if mode == "lines":
-        if stage == 1:
-            if renders.freestyle is None:
-                raise RuntimeError("stage I needs Freestyle renders")
-            targets = renders.freestyle
-        else:
+        if st.canny_targets:
             r = cfg.render
             targets = stage2_line_targets(renders, sigma=r.canny_sigma, low=r.canny_low, high=r.canny_high)
+        else:
+            if renders.freestyle is None:
+                raise RuntimeError("the line loss needs Freestyle renders")
+            targets = renders.freestyle
         loss = LineLoss(targets, levels=st.pyramid_levels, w_pyramid=st.w_pyramid, w_chamfer=st.w_chamfer,
                         n_target_points=st.chamfer_target_points, chamfer_radius=st.chamfer_radius,
                         seed=cfg.run.seed + stage)
@@ -252,7 +252,7 @@ def read_stage_output(path: Path) -> tuple[torch.Tensor, list[int]]:
 _COMMON = ("run.seed", "run.weights_dir", "render.line_width_at_512")
 
 STAGE1 = Stage(name="stage1", task="StageI", title="stage I", inputs=_inputs(1),
-               claims=("stage1.*",) + _COMMON, externals=("encoder_stage1",), version=4,
+               claims=("stage1.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON, externals=("encoder_stage1",), version=4,
                run=lambda ctx: optimize(1, ctx), checkpointed=True)
 STAGE2 = Stage(name="stage2", task="StageII", title="stage II", inputs=_inputs(2),
                claims=("stage2.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON,
