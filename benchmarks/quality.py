@@ -23,11 +23,12 @@ SHARED = (REPO / ".." / "shared" / "meshes").resolve()
 #: variant -> (preset, overrides); "today" is the method before the line-evidence work, by config
 VARIANTS: dict[str, tuple[str, str]] = {
     "today": ("cpu", "stage1.init=furthest stage2.init=furthest stage1.w_fold=0 stage2.w_fold=0 "
-                     "stage1.w_evidence=0 stage2.w_evidence=0 stage1.w_length=1 stage2.w_length=1 "
-                     "stage1.chamfer_radius=0 stage2.chamfer_radius=0"),
+                     "stage1.w_chamfer=1000 stage2.chamfer_radius=0 stage2.canny_targets=true "
+                     "stage1.w_length=1 stage2.w_length=1 stage1.min_length=0.2 stage2.min_length=0.2"),
     "new": ("cpu", ""),
     "naive": ("naive_contours", ""),
     "one_stage": ("no_stage1", "stage2.w_adherence=0"),
+    "3doodle": ("3doodle", ""),
 }
 
 COLUMNS = ["line_precision", "line_recall", "line_f", "line_precision_2px", "line_recall_2px",
@@ -70,13 +71,22 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--meshes", nargs="+", default=["spot", "cow", "nefertiti", "fandisk", "bunny", "armadillo",
                                                     "chair", "teapot"])
-    ap.add_argument("--variants", nargs="+", default=["today", "new", "naive", "one_stage"], choices=list(VARIANTS))
+    ap.add_argument("--variants", nargs="+", default=["today", "new", "naive", "3doodle"], choices=list(VARIANTS))
     ap.add_argument("--out", default="results/quality")
     ap.add_argument("--table", default="benchmarks/results/quality-cpu")
     ap.add_argument("--no-gallery", action="store_true")
+    ap.add_argument("--merge", nargs="+", help="write the table from these JSON files of earlier runs instead")
     a = ap.parse_args(argv)
     rows, cmds = [], []
-    for name in a.meshes:
+    if a.merge:
+        for f in a.merge:
+            d = json.loads(Path(f).read_text())
+            rows += d["rows"]
+            cmds += d["commands"]
+        a.meshes = sorted({r["mesh"] for r in rows}, key=[r["mesh"] for r in rows].index)
+        a.variants = sorted({r["variant"] for r in rows}, key=[r["variant"] for r in rows].index)
+        a.meshes_done = True
+    for name in [] if a.merge else a.meshes:
         mesh = mesh_path(name)
         for v in a.variants:
             out = Path(a.out) / f"{Path(name).stem}-{v}"

@@ -115,6 +115,9 @@ class StageConfig:
     """line loss: weight of the image-space chamfer terms (squared distances in image-side units)"""
     chamfer_target_points: int = 1024
     """line loss: target line pixels kept per view for the target -> curve chamfer"""
+    freestyle_targets: bool = True
+    """stage I's targets are the Freestyle line drawings (the paper); false: the surface renders (CLIP: the
+    RGB render; line loss: its Canny edges), as 3Doodle and the supplement's "Freestyle off" ablation do"""
     canny_targets: bool = False
     """line loss: the targets also hold the Canny edges of the surface renders (texture, shading); the
     default for stage II, whose curves draw the texture"""
@@ -146,7 +149,7 @@ class StageConfig:
     evidence_min_stability: float = 0.3
     """evidence points below this stability are ignored by the evidence start and the attraction"""
     outline_curves: int = 0
-    """with init "evidence": how many of the stage's curves start on outlines (the visible contours of a few
+    """with init "evidence": how many (at most n_curves) of the stage's curves start on outlines (the visible contours of a few
     key training views lifted to 3D), which stable evidence misses because a silhouette slides with the view"""
     outline_views: int = 4
     """key views (evenly spaced azimuths at the middle elevation) whose lifted contours seed outline curves"""
@@ -154,6 +157,9 @@ class StageConfig:
     """a curve shorter than this for prune_patience steps is dead (authors: 0.05)"""
     prune_patience: int = 400
     """steps a curve may stay short before it is dead (authors: 400)"""
+    dedup_dist: float = 0.0
+    """a curve with more than half its samples within this distance of another curve draws the same line
+    twice and is treated as dead (respawned or dropped), checked at every validation; 0 = off"""
     respawn: bool = False
     """re-initialise dead curves where coverage is worst (True) or drop them as the authors' code does"""
     val_every: int = 500
@@ -363,7 +369,7 @@ def validate(cfg: Config) -> None:
         need(st.ndc_reduction in ("sum", "mean"), f"{name}.ndc_reduction must be sum or mean")
         need(st.init in ("furthest", "evidence", "contours"), f"{name}.init must be furthest, evidence or contours")
         need(st.fold_max_ratio >= 1.0, f"{name}.fold_max_ratio must be >= 1")
-        need(0 <= st.outline_curves <= st.n_curves, f"{name}.outline_curves must be in [0, n_curves]")
+        need(st.outline_curves >= 0, f"{name}.outline_curves must be >= 0")
         need(st.outline_views >= 1, f"{name}.outline_views must be >= 1")
     need(cfg.stage1.enabled or cfg.stage2.enabled, "at least one of stage1 / stage2 must be enabled")
 

@@ -1,35 +1,22 @@
 """The paper's naive-contours baseline (its Fig. 2): every view's visible contours lifted to 3D and aggregated,
-no optimisation. The aggregated points are linked to their nearest neighbours into short straight segments so
-the same renderer and metrics apply (a straight segment is a cubic Bézier with P1, P2 at thirds)."""
+no optimisation against the images. The aggregated points (all geometry evidence, whatever its stability) are
+chained and each chain is split until a cubic Bézier passes within ``fit_tol`` of all its points, so the same
+renderer and metrics apply; the point count is reported alongside."""
 
 from __future__ import annotations
 
 import numpy as np
 import torch
 
+from .chains import evidence_curves
 from .stability import KIND_GEOMETRY
 
-__all__ = ["contour_segments"]
+__all__ = ["contour_curves"]
 
 
-def contour_segments(ev: dict, *, max_len: float = 0.02, neighbours: int = 2) -> tuple[torch.Tensor, int]:
-    """Straight segments linking every geometry evidence point to its ``neighbours`` nearest points within
-    ``max_len`` (normalised units), each pair once.
-
-    Returns:
-        (N, 4, 3) float32 segments and the number of aggregated points.
-    """
-    from scipy.spatial import cKDTree
-
-    pts = np.asarray(ev["points"], dtype=np.float64)[np.asarray(ev["kind"]) == KIND_GEOMETRY]
-    if len(pts) < 2:
-        return torch.zeros(0, 4, 3), int(len(pts))
-    d, j = cKDTree(pts).query(pts, k=neighbours + 1)
-    i = np.repeat(np.arange(len(pts)), neighbours)
-    d, j = d[:, 1:].reshape(-1), j[:, 1:].reshape(-1)
-    ok = np.isfinite(d) & (d <= max_len)
-    a, b = np.minimum(i[ok], j[ok]), np.maximum(i[ok], j[ok])
-    pairs = np.unique(np.stack([a, b], 1), axis=0)
-    p0, p3 = pts[pairs[:, 0]], pts[pairs[:, 1]]
-    seg = np.stack([p0, p0 + (p3 - p0) / 3.0, p0 + 2.0 * (p3 - p0) / 3.0, p3], axis=1)
-    return torch.from_numpy(seg.astype(np.float32)), int(len(pts))
+def contour_curves(ev: dict, *, fit_tol: float = 0.01) -> tuple[torch.Tensor, int]:
+    """(N, 4, 3) float32 curves through every chain of the aggregated contour points, and the point count."""
+    n = int((np.asarray(ev["kind"]) == KIND_GEOMETRY).sum())
+    curves = evidence_curves(ev, 1_000_000, kinds=[KIND_GEOMETRY], min_weight=0.0, nms_overlap=1.01,
+                             min_length=0.0, fit_tol=fit_tol)
+    return curves, n

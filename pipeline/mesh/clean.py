@@ -153,7 +153,8 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
         if w:
             warnings.append(w)
         decimated = True
-        say(f"render mesh decimated {len(F)} -> {len(rF)} faces")
+        warn(f"{path.name} has {len(F)} faces: Blender renders use a decimated copy of {len(rF)} faces "
+             f"(mesh.decimate_above = {decimate_above}); the optimisation and metrics use the full mesh")
     t_dec = time.perf_counter() - t2
 
     meta: dict[str, Any] = {

@@ -51,6 +51,8 @@ class StageInputs:
         width: stroke width in pixels at resolution R.
         evidence: 3D line-evidence attraction ``evidence(samples (n, S, 3), frozen samples | None) -> scalar``
             (see :class:`pipeline.losses.evidence.EvidenceAttraction`) or None.
+        respawn_points: (Q, 3) points where dead curves may restart (default ``surface_points``; e.g. the
+            stable line evidence, so a respawned curve starts on a line still undrawn).
     """
 
     cameras: list[Camera]
@@ -61,6 +63,7 @@ class StageInputs:
     frozen: torch.Tensor | None = None
     width: float = 1.3
     evidence: Callable | None = None
+    respawn_points: np.ndarray | None = None
 
 
 @dataclass
@@ -163,6 +166,8 @@ class _Stage:
         short = (lens < cfg.prune_length) & self.alive
         self.short = torch.where(short, self.short + 1, torch.zeros_like(self.short))
         dead = torch.nonzero(self.short > cfg.prune_patience).flatten().tolist()
+        if cfg.dedup_dist > 0 and (self.it + 1) % cfg.val_every == 0:
+            dead = sorted(set(dead) | set(self.duplicates()))
         for c in dead:
             self.short[c] = 0
             if not cfg.respawn:
@@ -170,11 +175,27 @@ class _Stage:
                 continue
             self._respawn(c)
 
+    def duplicates(self) -> list[int]:
+        """Live curves that draw a line another curve already draws: more than half of their samples lie
+        within ``dedup_dist`` of a frozen curve or of a live curve with a lower index."""
+        with torch.no_grad():
+            own = evaluate(self.params.detach(), 32)                      # (n, 32, 3)
+            ref = evaluate(self.frozen, 32) if len(self.frozen) else own[:0]
+            out = []
+            for c in torch.nonzero(self.alive).flatten().tolist():
+                earlier = own[:c][self.alive[:c]]
+                others = torch.cat([ref, earlier]).reshape(-1, 3)
+                if len(others) and (torch.cdist(own[c], others).min(dim=1).values < self.cfg.dedup_dist
+                                    ).double().mean() > 0.5:
+                    out.append(c)
+        return out
+
     def _respawn(self, c: int) -> None:
         others = torch.cat([self.frozen, self.params.detach()[self.alive & (torch.arange(len(self.params)) != c)]])
         ex = evaluate(others.double(), 32).reshape(-1, 3).numpy() if len(others) else None
-        j = furthest_point_seeds(self.inp.surface_points, 1, seed=self.seed + self.respawned, existing=ex)[0]
-        start = torch.as_tensor(self.inp.surface_points[j], dtype=torch.float32)[None]
+        pool = self.inp.respawn_points if self.inp.respawn_points is not None else self.inp.surface_points
+        j = furthest_point_seeds(pool, 1, seed=self.seed + self.respawned, existing=ex)[0]
+        start = torch.as_tensor(pool[j], dtype=torch.float32)[None]
         new = random_walk_curves(start, self.cfg.init_sigma, self.gen)[0]
         with torch.no_grad():
             self.params[c] = new

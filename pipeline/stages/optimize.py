@@ -25,7 +25,7 @@ def image_loss(stage: int, st: StageConfig, cfg: Config, renders, keypoints: tor
                ) -> tuple[object, dict]:
     """The stage's image loss and an info dict naming the encoder actually used."""
     from ..losses.line import LineLoss
-    from ..render.targets import stage2_line_targets
+    from ..render.targets import canny_ink, stage2_line_targets
 
     info: dict = {"requested": cfg.run.encoder}
     mode = cfg.run.encoder
@@ -41,8 +41,10 @@ def image_loss(stage: int, st: StageConfig, cfg: Config, renders, keypoints: tor
         mode = choice.mode
     info["encoder"] = mode
     if mode == "lines":
-        if st.canny_targets:
-            r = cfg.render
+        r = cfg.render
+        if not st.freestyle_targets:  # the surface renders only: their Canny edges
+            targets = canny_ink(renders.surface, sigma=r.canny_sigma, low=r.canny_low, high=r.canny_high)
+        elif st.canny_targets:
             targets = stage2_line_targets(renders, sigma=r.canny_sigma, low=r.canny_low, high=r.canny_high)
         else:
             if renders.freestyle is None:
@@ -58,8 +60,10 @@ def image_loss(stage: int, st: StageConfig, cfg: Config, renders, keypoints: tor
 
     info["clip_model"] = st.clip_model
     wmaps = None
-    if stage == 1:
+    if stage == 1 and st.freestyle_targets:
         rgb = (1.0 - renders.freestyle).expand(-1, 3, -1, -1).contiguous()
+    elif stage == 1:
+        rgb = renders.surface
     else:
         rgb = renders.surface
         if keypoints is not None and st.use_keypoints:
@@ -101,11 +105,11 @@ def optimize(stage: int, ctx: StageContext) -> dict:
         out_curves = torch.zeros(0, 4, 3)
         info: dict = {"encoder": "none", "skipped": True}
     elif st.init == "contours":  # the naive-contours baseline: lifted contours, no optimisation
-        from ..evidence.naive import contour_segments
+        from ..evidence.naive import contour_curves
         from ..evidence.stability import read_evidence
 
-        out_curves, n_points = contour_segments(read_evidence(ctx.inputs["evidence"] / "evidence.npz"))
-        info = {"encoder": "none", "init": {"contours_points": n_points, "segments": int(len(out_curves))}}
+        out_curves, n_points = contour_curves(read_evidence(ctx.inputs["evidence"] / "evidence.npz"))
+        info = {"encoder": "none", "init": {"contours_points": n_points, "curves": int(len(out_curves))}}
     else:
         loss, info = image_loss(stage, st, cfg, renders, kp)
         ev = None
@@ -124,7 +128,7 @@ def optimize(stage: int, ctx: StageContext) -> dict:
                                             min_stability=st.evidence_min_stability, seed=cfg.run.seed + stage)
         inp = StageInputs(cameras=renders.cameras, loss=loss, init=init, surface_points=surf, mesh=mesh,
                           frozen=frozen, width=stroke_width_px(renders.res, cfg.render.line_width_at_512),
-                          evidence=attraction)
+                          evidence=attraction, respawn_points=_respawn_pool(stage, st, ev))
         result = optimize_stage(inp, st, seed=cfg.run.seed + stage, checkpoint=ctx.checkpoint, signature=ctx.key,
                                 progress=ctx.progress, desc=f"stage {'I' * stage}")
         out_curves = result.curves
@@ -140,6 +144,16 @@ def optimize(stage: int, ctx: StageContext) -> dict:
                         "history": result.history})
     atomic_write_json(ctx.out / "stage.json", summary)
     return {k: v for k, v in summary.items() if k != "history"}
+
+
+def _respawn_pool(stage: int, st: StageConfig, ev: dict | None):
+    """Stable evidence points (where a respawned curve should restart) or None for the surface samples."""
+    if ev is None or st.init != "evidence":
+        return None
+    import numpy as np
+
+    keep = _evidence_kinds(stage, ev) & (np.asarray(ev["stability"]) >= st.evidence_min_stability)
+    return np.asarray(ev["points"])[keep] if keep.sum() >= 16 else None
 
 
 def _evidence_kinds(stage: int, ev: dict):
@@ -216,7 +230,8 @@ def initial_curves(stage: int, st: StageConfig, cfg: Config, surf, frozen: torch
     if frozen is not None and len(frozen):  # evidence that stage I already draws is not drawn again
         d, _ = cKDTree(evaluate(frozen.double(), 64).reshape(-1, 3).numpy()).query(ev["points"])
         keep &= d > 0.02
-    outline = outline_curves(renders, st.outline_curves, st.outline_views, seed, frozen) if renders is not None \
+    n_outline = min(st.outline_curves, st.n_curves)
+    outline = outline_curves(renders, n_outline, st.outline_views, seed, frozen) if renders is not None \
         else torch.zeros(0, 4, 3)
     if len(outline):  # stable evidence the outlines already draw is not drawn again
         d, _ = cKDTree(evaluate(outline.double(), 64).reshape(-1, 3).numpy()).query(ev["points"])

@@ -51,8 +51,9 @@ def test_a_claim_matching_nothing_is_an_error():
 
 def test_final_stage_needs_every_stage():
     cfg = load_config("cpu")
-    assert set(keys_for(cfg, EXT)) == set(STAGES) - {"evidence"}  # cpu draws no evidence
-    assert set(keys_for(load_config("cpu", {"stage1.init": "evidence"}), EXT)) == set(STAGES)
+    assert set(keys_for(cfg, EXT)) == set(STAGES)
+    furthest = load_config("cpu", {"stage1.init": "furthest", "stage2.init": "furthest"})
+    assert set(keys_for(furthest, EXT)) == set(STAGES) - {"evidence"}  # only the stages a run needs
     assert FINAL in STAGES
 
 
@@ -74,7 +75,7 @@ def test_canny_keys_rerun_only_the_stages_that_use_canny_targets():
     expected = set(users)
     for u in users:
         expected |= _downstream(u, cfg)
-    present = set(keys_for(cfg, EXT))  # the cpu preset needs no evidence stage
+    present = set(keys_for(cfg, EXT))
     assert _changed({"render.canny_low": 0.05}) == expected & present
 
 
