@@ -8,17 +8,31 @@ OUT     ?=
 MESHES  ?= $(sort $(wildcard ../shared/meshes/*/*.obj))
 BATCH_OUT ?= results/batch-$(PRESET)
 PYTEST_ARGS ?=
+DEMO_DIR := results/demo-mesh
 
-.PHONY: setup test test-fast abstract batch bench clean-cache
+.DEFAULT_GOAL := help
+.PHONY: help setup demo test test-fast abstract batch compare report bench gpu-check clean-cache
+
+## help: list the targets (the default goal)
+help:
+	@sed -n 's/^## \([^:]*\): */\1\t/p' $(firstword $(MAKEFILE_LIST)) | awk -F'\t' '{ printf "  %-12s %s\n", $$1, $$2 }'
 
 ## setup: system package for open3d + virtualenv with the pinned dependencies (pyproject.toml)
 setup:
 	@if ! ldconfig -p 2>/dev/null | grep -q libusb-1.0.so.0; then \
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
 	  $$SUDO apt-get update -qq && $$SUDO apt-get install -y -qq libusb-1.0-0; fi
+	@if ! command -v chromium >/dev/null 2>&1; then \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && $$SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; fi
 	@[ -x $(BIN)/python ] || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q -e '.[dev]'
 	$(BIN)/python -c "import bpy, torch, open3d, pymeshlab, trimesh, luigi, fpsample, skimage, clip, lpips; print('setup ok: torch', torch.__version__, '| bpy', bpy.app.version_string)"
+
+## demo: no mesh needed: build a procedural textured toy (results/demo-mesh/) and abstract it into results/demo/ [PRESET=cpu]
+demo:
+	$(BIN)/python -m pipeline.mesh.procedural demo $(DEMO_DIR)
+	$(BIN)/luigi --module tasks Abstract --mesh $(DEMO_DIR)/demo.obj --preset $(PRESET) --out results/demo
 
 ## test: the whole suite, slow end-to-end tests included (what CI runs)
 test:
@@ -32,20 +46,31 @@ test-fast:
 abstract:
 	$(BIN)/luigi --module tasks Abstract --mesh $(MESH) --preset $(PRESET) $(if $(OUT),--out $(OUT),)
 
-## batch: every mesh in MESHES (default: the shared benchmark set); failures are listed, the rest go on
+## batch: every mesh under DATASET (any format; default ../shared/meshes) via the Batch task: make batch DATASET=dir PRESET=cpu WORKERS=2 [OUT=dir] [SET="k=v ..."] [SCHEDULER=host:port]
 batch:
-	@mkdir -p $(BATCH_OUT); failed=""; \
-	for m in $(MESHES); do \
-	  n=$$(basename $$m .obj); echo "== $$n"; \
-	  $(BIN)/luigi --module tasks Abstract --mesh $$m --preset $(PRESET) --out $(BATCH_OUT)/$$n || failed="$$failed $$n"; \
-	done; \
-	$(BIN)/python -m benchmarks.summarize $(BATCH_OUT); \
-	if [ -n "$$failed" ]; then echo "failed:$$failed"; exit 1; fi
+	@cfg=$$(mktemp --suffix=.cfg) && trap 'rm -f "$$cfg"' EXIT && \
+	printf '[core]\nworkers = %s\nlocal_scheduler = %s\n%b' '$(or $(WORKERS),1)' '$(if $(SCHEDULER),false,true)' \
+	  '$(if $(SCHEDULER),[retcode]\nalready_running = 0\nnot_run = 0\n,)' > "$$cfg" && \
+	LUIGI_CONFIG_PATH="$$cfg" $(BIN)/luigi --module tasks Batch --dataset $(or $(DATASET),../shared/meshes) \
+	  --preset $(PRESET) --workers $(or $(WORKERS),1) $(if $(OUT),--out $(OUT),) $(if $(SET),--set "$(SET)",) \
+	  $(if $(SCHEDULER),--scheduler-host $(word 1,$(subst :, ,$(SCHEDULER))) --scheduler-port $(word 2,$(subst :, ,$(SCHEDULER))),)
+
+## compare: two batch folders side by side: make compare A=results/batch-x-cpu B=results/batch-x-3doodle [OUT=file.md|dir]
+compare:
+	@[ -n "$(A)" ] && [ -n "$(B)" ] || { echo "usage: make compare A=DIR B=DIR [OUT=file.md|dir]" >&2; exit 2; }
+	$(BIN)/python -m pipeline.report compare $(A) $(B) $(if $(OUT),--out $(OUT),)
+
+## report: report.html of a result folder, or every report + index.html of a batch folder: make report DIR=results/spot
+report:
+	@[ -n "$(DIR)" ] || { echo "usage: make report DIR=<result or batch folder>" >&2; exit 2; }
+	$(BIN)/python -m pipeline.report report $(DIR)
 
 ## bench: speed benchmarks (tables on stdout, JSON in benchmarks/results/)
 bench:
 	$(BIN)/python -m benchmarks.raster
 	$(BIN)/python -m benchmarks.losses
+	$(BIN)/python -m benchmarks.deform
 
+## clean-cache: remove the stage cache (cache/)
 clean-cache:
 	rm -rf cache

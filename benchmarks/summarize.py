@@ -1,29 +1,30 @@
-"""Table of the metrics of a batch folder: ``python -m benchmarks.summarize results/batch-cpu``.
+"""Summary table of a folder of result folders: ``python -m benchmarks.summarize FOLDER``.
 
-Prints one row per mesh and writes ``<folder>/summary.json``.
+A folder written by the ``Batch`` task already holds ``summary.md`` (with each mesh's status, rejected and
+failed ones included); it is printed as it is. Any other folder whose sub-folders are results (``Abstract
+--out FOLDER/<name>``) gets ``summary.csv``, ``summary.md`` and ``summary.json`` written by the same code
+(:mod:`pipeline.report.summary`): a sub-folder with ``curves.json`` and ``metrics.json`` is ``ok``, any other
+is ``failed``. The report pages follow with ``make report DIR=FOLDER``.
 """
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
-COLS = ("coverage", "coverage_rms", "precision", "line_chamfer", "n_curves", "encoder")
+if __package__ in (None, ""):  # run as a script: make the repository root importable
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from pipeline.report.summary import read_summary, result_row, write_summary
 
 
 def summarize(folder: Path) -> list[dict]:
+    """Rows of the result sub-folders of ``folder`` (written into its summary files)."""
     rows = []
-    for d in sorted(p for p in folder.iterdir() if p.is_dir()):
-        f = d / "metrics.json"
-        if not f.is_file():
-            rows.append({"mesh": d.name, "status": "failed"})
-            continue
-        m = json.loads(f.read_text())
-        secs = m.get("seconds", {})
-        row = {"mesh": d.name, "status": "ok", **{k: m.get(k) for k in COLS}}
-        row["seconds"] = sum(v for v in secs.values() if isinstance(v, (int, float)))
-        rows.append(row)
+    for d in sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        ok = (d / "metrics.json").is_file() and (d / "curves.json").is_file()
+        rows.append(result_row(d.name, "", d, "ok" if ok else "failed", "" if ok else "no complete result"))
+    write_summary(folder, rows, {"dataset": folder.name, "preset": "", "command": f"python -m benchmarks.summarize {folder}"})
     return rows
 
 
@@ -35,16 +36,14 @@ def main(argv: list[str]) -> int:
     if not folder.is_dir():
         print(f"no such folder: {folder}", file=sys.stderr)
         return 2
-    rows = summarize(folder)
-    head = ("mesh", "status") + COLS + ("seconds",)
-    print(" | ".join(f"{h:>12}" for h in head))
-    for r in rows:
-        cells = []
-        for h in head:
-            v = r.get(h)
-            cells.append(f"{v:>12.5f}" if isinstance(v, float) else f"{str(v if v is not None else '-'):>12}")
-        print(" | ".join(cells))
-    (folder / "summary.json").write_text(json.dumps(rows, indent=2) + "\n")
+    try:
+        meta, _ = read_summary(folder)
+        batch = meta.get("command", "").startswith("luigi")
+    except Exception:
+        batch = False
+    if not batch:
+        summarize(folder)
+    print((folder / "summary.md").read_text())
     return 0
 
 

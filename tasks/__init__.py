@@ -37,8 +37,12 @@ _T0 = time.perf_counter()
 
 
 def _cores_per_worker() -> int:
-    workers = max(1, luigi.configuration.get_config().getint("core", "workers", 1))
-    return max(1, (os.cpu_count() or 1) // workers)
+    """Cores per luigi worker: the cores divided by ``--workers`` (command line or ``[core] workers``)."""
+    try:
+        workers = int(luigi.interface.core().workers)
+    except Exception:  # outside a luigi run (library use, tests)
+        workers = luigi.configuration.get_config().getint("core", "workers", 1)
+    return max(1, (os.cpu_count() or 1) // max(1, workers))
 
 
 def _threads(cfg: Config) -> int:
@@ -271,6 +275,9 @@ class Abstract(luigi.Task):
         folders = {name: Path(t.path) for name, t in self.input().items()}
         m = finalize(cfg, folders, out)
         atomic_write_json(out / ".wir3d-run.json", {"key": self.run_key(), "mesh": p["mesh"]})
+        from pipeline.report.result_page import write_report
+
+        write_report(out, folders=folders, keypoints=p["keypoints"] or None)
         say(summary_line(out, m, time.perf_counter() - _T0))
 
 
@@ -285,6 +292,11 @@ def summary_line(out: Path, m: dict, seconds: float) -> str:
     return f"done: {out}: " + ", ".join(parts)
 
 
-__all__ = ["StageTask", "TASKS", "InvalidInput", "Abstract", "resolve_run", "check_out_dir", *TASKS]
 __all__ = ["StageTask", "TASKS", "InvalidInput", "Abstract", "resolve_run", "check_out_dir",
            *(cls.__name__ for cls in TASKS.values())]
+
+# Tasks built on Abstract's results: batch runs and comparisons, the applications.
+from .batch import Batch, Compare  # noqa: E402,F401
+__all__ += ["Batch", "Compare"]
+from .apps import Refine, Deform  # noqa: E402,F401
+__all__ += ["Refine", "Deform"]

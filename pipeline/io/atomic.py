@@ -71,6 +71,11 @@ def atomic_dir(final: str | Path) -> Iterator[Path]:
 
     On failure the temporary folder is removed, and so is ``final``'s parent folder if this call
     created it and it is still empty (a rejected input leaves no empty folder in the cache).
+
+    Several processes may build the same folder at once (two workers on one mesh, on one machine or on a
+    shared file system): the first rename wins and the others discard their copy, so a finished folder
+    is never deleted or replaced while another process reads it (a cached folder's content is fixed by
+    its name, its cache key). An empty ``final`` (no file in it) is replaced.
     """
     final = Path(final)
     created_parent = not final.parent.exists()
@@ -78,9 +83,12 @@ def atomic_dir(final: str | Path) -> Iterator[Path]:
     tmp = Path(tempfile.mkdtemp(prefix=_tmp_prefix(final.name), dir=final.parent))
     try:
         yield tmp
-        if final.exists():
-            shutil.rmtree(final)
-        os.replace(tmp, final)
+        try:
+            os.rename(tmp, final)  # atomic; replaces an empty folder, fails on a non-empty one
+        except OSError:
+            if not (final.is_dir() and any(final.iterdir())):
+                raise
+            shutil.rmtree(tmp, ignore_errors=True)  # another process finished the same folder first
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         if created_parent:

@@ -75,5 +75,5 @@ def finalize(cfg: Config, folders: dict[str, Path], out: Path) -> dict:
     if sheet.is_file():
         atomic_write_bytes(out / "contact_sheet.png", sheet.read_bytes())
     atomic_write_json(out / "metrics.json", metrics)
-    export_result(curves, stages, norm["center"], norm["scale"], out)
+    export_result(curves, stages, norm["center"], norm["scale"], out, cfg=cfg, folders=folders)
     return metrics

@@ -1,0 +1,127 @@
+"""The export formats read back by other tools: OBJ / PLY polylines (trimesh), SVG (XML), MP4 (imageio)."""
+
+from __future__ import annotations
+
+import json
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+import torch
+
+from pipeline.config.schema import Config
+from pipeline.export import EXPORTERS, ExportContext, export_result
+from pipeline.export.curves_json import STAGE_REFINE, curves_document, read_curves_json, write_curves_json
+from pipeline.export.polylines import SAMPLES, sample_polylines, write_obj, write_ply
+from pipeline.export.svg import write_svgs
+from pipeline.export.turntable import write_turntable_gif
+from pipeline.export.video import write_turntable_mp4
+from pipeline.geometry.cameras import novel_views, project
+from pipeline.raster import stroke_width_px
+
+CENTER, SCALE = [1.0, -2.0, 0.5], 3.0
+
+
+def _curves(n: int = 3, seed: int = 0) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    return 0.5 * torch.randn(n, 4, 3, generator=g, dtype=torch.float64).float()
+
+
+def test_obj_polylines_read_back(tmp_path):
+    """trimesh 5 reads an OBJ's vertices but not its ``l`` elements (a PointCloud), so those are parsed here."""
+    import trimesh
+
+    c = _curves()
+    path = write_obj(c, [1, 2, 2], CENTER, SCALE, tmp_path)
+    expected = sample_polylines(c, CENTER, SCALE)
+    cloud = trimesh.load(path, process=False)
+    assert np.allclose(cloud.vertices, expected.reshape(-1, 3), atol=1e-6)
+    lines = [[int(i) - 1 for i in ln.split()[1:]] for ln in path.read_text().splitlines() if ln.startswith("l ")]
+    assert lines == [list(range(i * SAMPLES, (i + 1) * SAMPLES)) for i in range(3)]
+    # the ends of each polyline are P0 and P3 in original coordinates
+    assert np.allclose(expected[:, 0], c[:, 0].double().numpy() * SCALE + CENTER, atol=1e-6)
+    assert np.allclose(expected[:, -1], c[:, 3].double().numpy() * SCALE + CENTER, atol=1e-6)
+
+
+def test_ply_edges_read_back_with_trimesh(tmp_path):
+    import trimesh
+
+    c = _curves(4, seed=1)
+    path = write_ply(c, [1, 1, 2, STAGE_REFINE], CENTER, SCALE, tmp_path)
+    p = trimesh.load(path, process=False)
+    assert isinstance(p, trimesh.path.Path3D)
+    expected = sample_polylines(c, CENTER, SCALE).reshape(-1, 3)
+    assert np.allclose(p.vertices, expected, atol=1e-6)
+    edges = np.concatenate([e.nodes for e in p.entities])
+    assert len(edges) == 4 * (SAMPLES - 1)
+    assert set(map(tuple, edges.tolist())) == {(i * SAMPLES + j, i * SAMPLES + j + 1)
+                                               for i in range(4) for j in range(SAMPLES - 1)}
+
+
+def test_svg_one_path_per_curve_per_novel_view(tmp_path):
+    cfg = Config()
+    cfg.eval.res = 256
+    c = _curves(3, seed=2) * 0.6
+    folder = write_svgs(c, [1, 2, STAGE_REFINE], CENTER, SCALE, tmp_path, ExportContext(cfg=cfg))
+    files = sorted(folder.glob("*.svg"))
+    cams = novel_views(cfg.views.radius, cfg.views.fov_deg, 256)
+    assert len(files) == len(cams) == 24
+    ns = {"s": "http://www.w3.org/2000/svg"}
+    root = ET.parse(files[0]).getroot()
+    assert root.tag == "{http://www.w3.org/2000/svg}svg" and root.get("viewBox") == "0 0 256 256"
+    group = root.find("s:g", ns)
+    assert float(group.get("stroke-width")) == pytest.approx(stroke_width_px(256, cfg.render.line_width_at_512), rel=1e-3)
+    paths = group.findall("s:path", ns)
+    assert [p.get("data-stage") for p in paths] == ["1", "2", "refine"]
+    assert [p.get("class") for p in paths] == ["stage-1", "stage-2", "stage-refine"]
+    # the first point of each path is P0 seen by the view's camera (pixels, row 0 at the top)
+    uv, _ = project(c[:, 0].double(), [cams[0]])
+    for p, q in zip(paths, uv[0].numpy()):
+        x, y = map(float, p.get("d").split()[1].split(","))
+        assert abs(x - q[0]) < 1e-2 and abs(y - q[1]) < 1e-2
+
+
+def test_turntable_mp4_has_the_gif_frames(tmp_path):
+    import imageio.v2 as imageio
+
+    ink = torch.zeros(7, 1, 40, 40)
+    ink[:, :, 10:30, 18:22] = 1.0
+    for i in range(7):  # frames must differ: the GIF writer merges identical consecutive frames
+        ink[i, :, 2:6, 2 + 4 * i:5 + 4 * i] = 1.0
+    write_turntable_gif(tmp_path / "turntable.gif", ink, torch.ones(7, 3, 40, 40))
+    path = write_turntable_mp4(_curves(), [1, 1, 2], CENTER, SCALE, tmp_path)
+    reader = imageio.get_reader(str(path), format="FFMPEG")
+    try:
+        assert reader.count_frames() == 7
+        frame = reader.get_data(0)
+    finally:
+        reader.close()
+    assert frame.shape[0] % 16 == 0 and frame.shape[1] % 16 == 0 and frame.shape[1] >= 80
+    assert frame[12:28, 19:21].mean() < 100 and frame[:, 50:].mean() > 200  # the stroke, the white target
+
+
+def test_curves_json_refine_stage_and_extra_fields(tmp_path):
+    a, b = _curves(2), _curves(1, seed=3)
+    doc = curves_document([(1, a), (STAGE_REFINE, b)], CENTER, SCALE, extra={"keypoints": {"points": [[0, 0, 0]]}},
+                          curve_extra=[{}, {}, {"keypoint": 0}])
+    write_curves_json(tmp_path / "curves.json", doc)
+    raw = json.loads((tmp_path / "curves.json").read_text())
+    assert [c["stage"] for c in raw["curves"]] == [1, 1, "refine"]
+    assert raw["curves"][2]["keypoint"] == 0 and raw["keypoints"] == {"points": [[0, 0, 0]]}
+    curves, stages, _ = read_curves_json(tmp_path / "curves.json")
+    assert stages.tolist() == [1, 1, STAGE_REFINE] and torch.allclose(curves, torch.cat([a, b]), atol=1e-6)
+    with pytest.raises(ValueError, match="replace a standard field"):
+        curves_document([(1, a)], CENTER, SCALE, extra={"curves": []})
+
+
+def test_export_result_writes_curves_json_last(tmp_path, monkeypatch):
+    order: list[str] = []
+    for name in list(EXPORTERS):
+        def record(*args, _name=name, **kw):
+            order.append(_name)
+            return None
+        monkeypatch.setitem(EXPORTERS, name, record)
+    export_result(_curves(), [1, 1, 2], CENTER, SCALE, tmp_path, context=ExportContext())
+    assert order[-1] == "curves.json" and sorted(order) == sorted(EXPORTERS)
+    with pytest.raises(ValueError, match="unknown export format"):
+        export_result(_curves(), [1, 1, 2], CENTER, SCALE, tmp_path, ["curves.xyz"], context=ExportContext())
