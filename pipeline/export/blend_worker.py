@@ -29,6 +29,8 @@ import sys
 import numpy as np
 from mathutils import Matrix, Vector
 
+from pipeline.render.blender_worker import build_world  # bpy is imported: the worker module is safe here
+
 
 def _linear(c: float) -> float:
     return c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4
@@ -163,24 +165,6 @@ def _camera(spec: dict, root, sc):
     return cam
 
 
-def _world(sc) -> None:
-    """Camera rays see white paper; light bounces see a dim uniform ambient."""
-    world = bpy.data.worlds.new("World")
-    sc.world = world
-    nt = world.node_tree
-    for node in list(nt.nodes):
-        nt.nodes.remove(node)
-    path = nt.nodes.new("ShaderNodeLightPath")
-    white, ambient = nt.nodes.new("ShaderNodeBackground"), nt.nodes.new("ShaderNodeBackground")
-    white.inputs["Color"].default_value = ambient.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
-    white.inputs["Strength"].default_value, ambient.inputs["Strength"].default_value = 1.0, 0.35
-    mix, out = nt.nodes.new("ShaderNodeMixShader"), nt.nodes.new("ShaderNodeOutputWorld")
-    nt.links.new(path.outputs["Is Camera Ray"], mix.inputs["Fac"])
-    nt.links.new(ambient.outputs["Background"], mix.inputs[1])
-    nt.links.new(white.outputs["Background"], mix.inputs[2])
-    nt.links.new(mix.outputs["Shader"], out.inputs["Surface"])
-
-
 def _render_settings(sc, res: int, samples: int) -> None:
     r = sc.render
     r.engine = "CYCLES"
@@ -208,7 +192,7 @@ def write(job: dict) -> dict:
     if job.get("mesh"):
         _mesh_object(job["mesh"], root)
     _camera(job["camera"], root, sc)
-    _world(sc)
+    build_world(sc, ambient=0.35)  # camera rays see white paper, bounces a uniform ambient
     _render_settings(sc, job["camera"]["res"], 32)
     bpy.ops.wm.save_as_mainfile(filepath=job["out"], check_existing=False, compress=True)
     out = {"curves": len(job["curves"]), "blender": bpy.app.version_string}

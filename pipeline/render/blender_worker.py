@@ -117,8 +117,8 @@ def build_mesh_object(mesh_npz: str, texture: str | None, grey: float):
     return ob, len(me.vertices), len(me.polygons)
 
 
-def build_world(sc):
-    """Camera rays see pure white; every other ray sees a dim ambient (AMBIENT)."""
+def build_world(sc, ambient: float = AMBIENT):
+    """Camera rays see pure white; every other ray sees a dim uniform ``ambient`` (also used by the .blend export)."""
     world = bpy.data.worlds.new("World")
     sc.world = world
     nt = world.node_tree
@@ -130,7 +130,7 @@ def build_world(sc):
     white.inputs["Strength"].default_value = 1.0
     amb = nt.nodes.new("ShaderNodeBackground")
     amb.inputs["Color"].default_value = (1.0, 1.0, 1.0, 1.0)
-    amb.inputs["Strength"].default_value = AMBIENT
+    amb.inputs["Strength"].default_value = ambient
     mix = nt.nodes.new("ShaderNodeMixShader")
     out = nt.nodes.new("ShaderNodeOutputWorld")
     nt.links.new(path.outputs["Is Camera Ray"], mix.inputs["Fac"])
