@@ -21,6 +21,8 @@ __all__ = ["atomic_dir", "atomic_open", "atomic_write_bytes", "atomic_write_text
            "remove_stale_temporaries"]
 
 _HOST = socket.gethostname().replace("-", "_") or "host"
+_UMASK = os.umask(0)
+os.umask(_UMASK)
 
 
 def _tmp_prefix(name: str) -> str:
@@ -110,6 +112,7 @@ def atomic_open(path: str | Path, mode: str = "wb") -> Iterator[IO[Any]]:
             yield f
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; a result file gets the usual permissions
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

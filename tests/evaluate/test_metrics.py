@@ -226,3 +226,32 @@ def test_clip_image_score_is_one_for_identical_images():
     img = torch.rand(2, 3, 224, 224)
     assert abs(clip_image_score(img, img, enc) - 1.0) < 1e-5
     assert clip_image_score(img, 1 - img, enc) < 1.0
+
+
+def test_lpips_score_is_lpips_on_the_views():
+    """lpips_score against ``lpips.LPIPS`` itself (its own [0, 1] -> [-1, 1] scaling, normalize=True), on the
+    same weights: per-view distances averaged, images resized to 224 first."""
+    import lpips
+    import torch.nn.functional as F
+
+    from pipeline.evaluate.perceptual import lpips_score
+    from pipeline.models.lpips import build_lpips
+
+    model = build_lpips("alex-random")
+    direct = lpips.LPIPS(net="alex", pnet_rand=True, verbose=False).eval()
+    direct.load_state_dict(model.state_dict())
+    g = torch.Generator().manual_seed(0)
+    a = torch.rand(3, 3, 224, 224, generator=g)
+    b = (a + 0.4 * torch.rand(3, 3, 224, 224, generator=g) - 0.2).clamp(0, 1)
+    with torch.no_grad():
+        per_view = direct(a, b, normalize=True).flatten()
+    assert per_view.shape == (3,) and (per_view > 0).all() and per_view.std() > 0
+    assert lpips_score(a, b, model) == pytest.approx(float(per_view.mean()), rel=1e-5)
+    assert lpips_score(a, a, model) == pytest.approx(0.0, abs=1e-7)
+    assert lpips_score(a, b, model) < lpips_score(a, 1 - a, model)
+    # other sizes are resized to 224 (antialiased bilinear) before the network sees them
+    small_a, small_b = a[:, :, ::2, ::2], b[:, :, ::2, ::2]
+    up = lambda x: F.interpolate(x, size=(224, 224), mode="bilinear", antialias=True, align_corners=False)  # noqa: E731
+    with torch.no_grad():
+        ref = float(direct(up(small_a), up(small_b), normalize=True).mean())
+    assert lpips_score(small_a, small_b, model) == pytest.approx(ref, rel=1e-5)

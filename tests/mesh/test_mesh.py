@@ -386,28 +386,46 @@ def test_normalisation_roundtrip():
     assert r.meta["normalization"]["scale"] == pytest.approx(r.scale)
 
 
+def _parts(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Connected part of each face, through shared positions (UV seams do not split a part)."""
+    _, inv = np.unique(V, axis=0, return_inverse=True)
+    W = inv.reshape(-1)[F]
+    n = int(W.max()) + 1
+    g = coo_matrix((np.ones(2 * len(W)), (np.r_[W[:, 0], W[:, 1]], np.r_[W[:, 1], W[:, 2]])), shape=(n, n))
+    return connected_components(g, directed=False)[1][W[:, 0]]
+
+
 def test_decimation_and_written_files(tmp_path):
     raw = trimesh.load(shared("spot"), process=False)
     n_faces, size = len(raw.faces), raw.visual.material.image.size
-    assert n_faces > 3000
-    r = clean_mesh(shared("spot"), decimate_above=3000, decimate_target=1500)
+    target = n_faces // 4                                # spot: 5856 -> 1464
+    r = clean_mesh(shared("spot"), decimate_above=2 * target, decimate_target=target)
     assert r.meta["render_mesh"]["decimated"]
     nf = r.meta["render_mesh"]["faces"]
-    assert 1400 <= nf <= 1500 and len(r.render_faces) == nf
+    assert 0.93 * target <= nf <= target and len(r.render_faces) == nf
     assert r.render_uv is not None and r.render_uv.shape == (len(r.render_vertices), 2)
     assert len(r.faces) == n_faces  # the reference stays full resolution
-    # UVs of the decimated copy agree with the full mesh (compare at face centroids, off seams)
+    # UVs of the decimated copy agree with the full mesh (compare at face centroids, off seams), each
+    # decimated part against the full part it came from (parts that interpenetrate, like the legs of the
+    # procedural stand-in, would otherwise lend their UVs near the intersection)
     from pipeline.geometry.distance import raycasting_scene as _raycasting_scene
     import open3d as o3d
 
+    def closest(faces, points):
+        ans = _raycasting_scene(r.vertices, faces).compute_closest_points(o3d.core.Tensor(points.astype(np.float32)))
+        return ans["primitive_ids"].numpy(), ans["primitive_uvs"].numpy()
+
     c3 = r.render_vertices[r.render_faces].mean(1)
     cuv = r.render_uv[r.render_faces].mean(1)
-    ans = _raycasting_scene(r.vertices, r.faces).compute_closest_points(
-        o3d.core.Tensor(c3.astype(np.float32)))
-    tri = r.faces[ans["primitive_ids"].numpy()]
-    bc = ans["primitive_uvs"].numpy()
-    w = np.c_[1 - bc.sum(1), bc]
-    err = np.linalg.norm((r.uv[tri] * w[:, :, None]).sum(1) - cuv, axis=1)
+    full_part, dec_part = _parts(r.vertices, r.faces), _parts(r.render_vertices, r.render_faces)
+    landed = full_part[closest(r.faces, c3)[0]]
+    source = {k: np.bincount(landed[dec_part == k]).argmax() for k in np.unique(dec_part)}
+    err = np.full(len(c3), np.inf)
+    for k, src in source.items():
+        sel, faces = dec_part == k, r.faces[full_part == src]
+        ids, bc = closest(faces, c3[sel])
+        w = np.c_[1 - bc.sum(1), bc]
+        err[sel] = np.linalg.norm((r.uv[faces[ids]] * w[:, :, None]).sum(1) - cuv[sel], axis=1)
     assert np.quantile(err, 0.99) < 0.02
     out = write_clean_mesh(r, tmp_path / "out")
     for key in ("mesh_npz", "mesh_obj", "mesh_mtl", "texture", "render_mesh_npz", "meta"):

@@ -54,6 +54,61 @@ def test_checkpoint_file_names():
     assert checkpoint_filename("ViT-L/14") == "ViT-L-14.pt"
 
 
+@pytest.fixture(scope="module")
+def torchscript_rn50(tmp_path_factory):
+    """A random RN50 saved the way OpenAI ships CLIP: a TorchScript archive (``torch.jit.trace`` of the whole
+    CLIP, conv / linear / attention weights in fp16) under the official file name; with a batch of
+    images and their embedding computed directly with those weights."""
+    import copy
+    import warnings
+
+    from pipeline.models.clip import _import_clip
+
+    clip = _import_clip()
+    model = _random_clip("RN50", 7)
+    clip.model.convert_weights(model)                  # fp16, as OpenAI's files
+    res = model.visual.input_resolution
+    d = tmp_path_factory.mktemp("jit-weights")
+    with warnings.catch_warnings(), torch.no_grad():
+        warnings.simplefilter("ignore")
+        traced = torch.jit.trace(model, (torch.zeros(1, 3, res, res), torch.zeros(1, 77, dtype=torch.long)),
+                                 check_trace=False)
+        traced.save(str(d / checkpoint_filename("RN50")))
+        del traced
+        visual = copy.deepcopy(model.visual).float().eval()
+        x = (torch.rand(2, 3, res, res, generator=torch.Generator().manual_seed(0)) - 0.45) / 0.27
+        emb = visual(x)                                # the direct computation with the file's weights
+    return {"dir": d, "x": x, "emb": emb}
+
+
+def test_torchscript_checkpoint_is_loaded_with_its_own_weights(torchscript_rn50):
+    import warnings
+
+    d, x, same = torchscript_rn50["dir"], torchscript_rn50["x"], torchscript_rn50["emb"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        archive = torch.jit.load(str(d / "RN50.pt"))   # really a TorchScript archive, not a state dict
+    assert isinstance(archive, torch.jit.ScriptModule)
+    sd = archive.state_dict()
+    assert sd["visual.conv1.weight"].dtype == torch.float16
+    del archive
+
+    choice = resolve_encoder("clip", "RN50", weights_dir=str(d))
+    enc = choice.encoder
+    assert choice.mode == "clip" and choice.warning is None and not enc.is_random and enc.label == "RN50"
+    # the network holds the file's weights (the attention pool is not touched by BN folding) ...
+    for key in ("attnpool.c_proj.weight", "attnpool.q_proj.bias", "attnpool.positional_embedding"):
+        assert torch.equal(enc.visual.get_parameter(key), sd[f"visual.{key}"].float()), key
+    # ... and computes with them: the embedding is the direct one, not that of other weights
+    with torch.no_grad():
+        _, emb = enc(x)
+        other = random_clip_encoder("RN50", seed=8)(x)[1]   # same architecture, other weights
+    scale = float(same.abs().max())
+    assert float((emb - same).abs().max()) <= 1e-3 * scale  # BN folding changes the rounding only
+    assert float((emb - other).abs().max()) > 0.1 * scale
+    assert float(torch.nn.functional.cosine_similarity(emb, other).max()) < 0.99
+
+
 def test_rn101_loaded_by_name_from_weights_dir(rn101):
     assert rn101.mode == "clip" and rn101.warning is None
     enc = rn101.encoder

@@ -1,8 +1,8 @@
 import numpy as np
 import torch
 
-from pipeline.geometry.curves import evaluate, lengths, random_walk_curves
 from pipeline.geometry.cameras import make_camera, project
+from pipeline.geometry.curves import evaluate, lengths, random_walk_curves
 from pipeline.config import StageConfig
 from pipeline.losses.line import LineLoss
 from pipeline.optimize.loop import StageInputs, optimize_stage
@@ -82,11 +82,69 @@ def test_collapsed_curve_is_respawned_or_pruned():
     assert len(res.curves) == 2 and res.respawned == 0
 
 
-def test_frozen_curves_are_not_changed_and_are_drawn():
+def _mean_step(a: torch.Tensor, b: torch.Tensor) -> float:
+    """Mean distance between corresponding samples of two curve sets."""
+    return float((evaluate(a, 24) - evaluate(b, 24)).norm(dim=-1).mean())
+
+
+def test_frozen_curves_are_drawn_and_never_move():
     cams, targets, truth, init, pts = _setup()
-    loss = LineLoss(targets, levels=4)
-    frozen = truth[:2].clone()
-    res = optimize_stage(StageInputs(cams, loss, init[2:], pts, frozen=frozen, width=1.5), _cfg(iterations=40),
-                         seed=0, show_bar=False)
-    assert torch.equal(frozen, truth[:2])
-    assert res.curves.shape == (1, 4, 3)
+    frozen = truth[:2].clone().requires_grad_(True)    # even a leaf that asks for gradients
+    kept = frozen.detach().clone()
+
+    def run(frozen_curves, iterations):
+        inp = StageInputs(cams, LineLoss(targets, levels=4), init[2:], pts, frozen=frozen_curves, width=1.5)
+        return optimize_stage(inp, _cfg(iterations=iterations), seed=0, show_bar=False)
+
+    # Drawn: two frozen curves on two of the three target lines take most of the loss away ...
+    assert run(frozen, 0).best_val < 0.2 * run(None, 0).best_val
+    # ... so the one new curve goes to the line they leave uncovered; alone, it stays torn between all three.
+    with_frozen, alone = run(frozen, 120), run(None, 120)
+    assert with_frozen.curves.shape == alone.curves.shape == (1, 4, 3)
+    assert _mean_step(with_frozen.curves, truth[2:]) < 0.3 * _mean_step(init[2:], truth[2:])
+    assert _mean_step(alone.curves, truth[2:]) > 0.8 * _mean_step(init[2:], truth[2:])
+    # Never moved: not updated in place, no gradient, not returned among the stage's curves.
+    assert torch.equal(frozen.detach(), kept) and frozen.grad is None
+    assert not any(torch.allclose(c, f) for c in with_frozen.curves for f in kept)
+
+
+def test_adherence_term_pulls_curves_onto_the_surface():
+    """One view cannot tell depth: curves slid along the camera rays off a sphere draw exactly the target
+    lines, so the image loss leaves them where they are; the adherence term (exact distance to the
+    triangle mesh) brings them back onto the surface, still drawing the lines."""
+    import trimesh
+
+    from pipeline.geometry.distance import MeshDistance
+
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.6)
+    mesh = MeshDistance(np.asarray(sphere.vertices), np.asarray(sphere.faces))
+    cams = [make_camera(15.0, 30.0, res=64)]
+    eye = torch.as_tensor(cams[0].eye, dtype=torch.float32)
+    g = torch.Generator().manual_seed(0)
+    facing = torch.nn.functional.normalize(eye, dim=0) + 0.5 * torch.randn(3, 3, generator=g)
+    seeds = torch.nn.functional.normalize(facing, dim=1) * 0.6                      # on the visible side
+    truth = torch.nn.functional.normalize(random_walk_curves(seeds, 0.15, g), dim=-1) * 0.6
+    with torch.no_grad():
+        uv_truth, _ = project(evaluate(truth, 24), cams)
+        targets = rasterize_polylines(uv_truth, 64, 1.5)
+    init = eye + 0.8 * (truth - eye)                    # 20% of the way to the camera: same image
+    with torch.no_grad():
+        assert float((project(evaluate(init, 24), cams)[0] - uv_truth).abs().max()) < 1e-3
+
+    def off_surface(curves):
+        return float(mesh.distance(evaluate(curves.double(), 32).reshape(-1, 3).numpy()).mean())
+
+    def run(w):
+        inp = StageInputs(cams, LineLoss(targets, levels=4), init, np.asarray(sphere.vertices), mesh=mesh,
+                          width=1.5)
+        return optimize_stage(inp, _cfg(iterations=120, w_adherence=w, n_val_views=1), seed=0, show_bar=False)
+
+    d0 = off_surface(init)
+    assert d0 > 0.2
+    on, off = run(1.0), run(0.0)
+    assert off_surface(off.curves) > 0.9 * d0 and "adherence" not in off.history[-1]
+    assert off_surface(on.curves) < 0.05 * d0
+    assert on.history[-1]["adherence"] < 0.05 * on.history[0]["adherence"]     # the term itself fell
+    with torch.no_grad():                                # ... and the curves still draw the target lines
+        uv_on, _ = project(evaluate(on.curves, 24), cams)
+    assert float((uv_on - uv_truth).norm(dim=-1).mean()) < 1.5
