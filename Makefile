@@ -71,6 +71,11 @@ bench:
 	$(BIN)/python -m benchmarks.losses
 	$(BIN)/python -m benchmarks.deform
 
+## gpu-check: on a CUDA machine: the CUDA tests (tests/cuda) and the GPU benchmark (benchmarks/results/gpu.json), under 8 minutes
+gpu-check:
+	$(BIN)/python -m pytest -q tests/cuda $(PYTEST_ARGS)
+	$(BIN)/python -m benchmarks.gpu
+
 ## clean-cache: remove the stage cache (cache/)
 clean-cache:
 	rm -rf cache

@@ -190,7 +190,7 @@ def resolve_run(mesh: str, preset: str, overrides: dict, keypoints: str) -> tupl
         from pipeline.io.hashing import files_hash
         from pipeline.keypoints.files import load_keypoints
 
-        load_keypoints(keypoints, [0.0, 0.0, 0.0], 1.0)  # validates the file now
+        load_keypoints(keypoints, [0.0, 0.0, 0.0], 1.0, mesh=str(mesh_path))  # validates the file now
         kp_path = str(Path(keypoints).expanduser().resolve())
         kp_hash = files_hash([kp_path])
     if cfg.run.encoder == "clip":  # fail before any work, naming the missing file
@@ -199,10 +199,15 @@ def resolve_run(mesh: str, preset: str, overrides: dict, keypoints: str) -> tupl
         for st in (cfg.stage1, cfg.stage2):
             if st.enabled:
                 require_clip_weights(st.clip_model, weights_dir=cfg.run.weights_dir or None)
+    from pipeline.models.device import planned_device
+    from pipeline.stages.keypoints import planned_features
+
     wd = cfg.run.weights_dir or None
     externals = {"mesh": mh, "keypoints": kp_hash,
                  "encoder_stage1": planned_mode(cfg.run.encoder, cfg.stage1.clip_model, weights_dir=wd),
-                 "encoder_stage2": planned_mode(cfg.run.encoder, cfg.stage2.clip_model, weights_dir=wd)}
+                 "encoder_stage2": planned_mode(cfg.run.encoder, cfg.stage2.clip_model, weights_dir=wd),
+                 "device": planned_device(cfg.run.device),  # a `cuda` run without CUDA fails here, up front
+                 "encoder_keypoints": planned_features(cfg)}
     return cfg, externals, str(mesh_path), kp_path
 
 

@@ -15,9 +15,10 @@ from typing import Any, Iterator
 
 from ..errors import ConfigError
 from ..models.modes import MODES as ENCODER_MODES
+from .sections import KeypointsConfig, SdfConfig, validate_sections
 
 __all__ = ["MeshConfig", "ViewsConfig", "RenderConfig", "EvidenceConfig", "StageConfig", "EvalConfig", "RunConfig", "Config",
-           "validate", "ENCODER_MODES", "field_docs", "all_keys"]
+           "SdfConfig", "KeypointsConfig", "validate", "ENCODER_MODES", "field_docs", "all_keys"]
 
 
 @dataclass
@@ -72,6 +73,9 @@ class RenderConfig:
     """Canny low hysteresis threshold on the [0, 1] grey image gradient"""
     canny_high: float = 0.2
     """Canny high hysteresis threshold"""
+    device: str = "auto"
+    """auto | cpu | cuda: Cycles on the GPU (OptiX, else CUDA) when Blender finds one (auto, cuda: a warning
+    and the CPU without one) or always on the CPU"""
 
 
 @dataclass
@@ -141,8 +145,12 @@ class StageConfig:
     """fold prior: control polygon length allowed per unit of chord length"""
     init: str = "furthest"
     """initial curves: "furthest" (furthest-point seeds + random walk, the paper), "evidence" (Béziers
-    fitted to chains of stable 3D line evidence, furthest-point seeds where evidence is missing) or
-    "contours" (the naive-contours baseline: all lifted contour points linked into segments, not optimised)"""
+    fitted to chains of stable 3D line evidence, furthest-point seeds where evidence is missing),
+    "contours" (the naive-contours baseline: all lifted contour points linked into segments, not optimised)
+    or "keypoints" (stage II, the authors' code: curves_per_keypoint curves starting at each keypoint with
+    the random walk; n_curves is then not used)"""
+    curves_per_keypoint: int = 3
+    """with init "keypoints": curves started at each keypoint (authors' code: 3)"""
     w_evidence: float = 0.0
     """weight of the 3D attraction between curve samples and stable line evidence (both directions,
     weighted by stability; 0 = off)"""
@@ -222,6 +230,12 @@ class RunConfig:
     """auto | clip | lines | clip-random (auto: CLIP if its weights are on disk, else the line loss)"""
     weights_dir: str = ""
     """folder of pretrained weights; "" = $WIR3D_WEIGHTS or the usual caches"""
+    device: str = "auto"
+    """auto | cpu | cuda: where curves, projection, rasterizer, losses, CLIP, LPIPS and the SDF run (auto:
+    CUDA when available); recorded in metrics.json"""
+    amp: bool = True
+    """half precision for the CLIP encoders on CUDA (the authors keep CLIP fp16 on the GPU); no effect on
+    the CPU"""
 
 
 def _stage2_defaults() -> StageConfig:
@@ -242,6 +256,8 @@ class Config:
     stage2: StageConfig = field(default_factory=_stage2_defaults)
     eval: EvalConfig = field(default_factory=EvalConfig)
     run: RunConfig = field(default_factory=RunConfig)
+    sdf: SdfConfig = field(default_factory=SdfConfig)
+    keypoints: KeypointsConfig = field(default_factory=KeypointsConfig)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -367,10 +383,11 @@ def validate(cfg: Config) -> None:
         need(len(st.layer_weights) == 5, f"{name}.layer_weights must have 5 entries")
         need(st.fc_distance in ("cosine", "mse"), f"{name}.fc_distance must be cosine or mse")
         need(st.ndc_reduction in ("sum", "mean"), f"{name}.ndc_reduction must be sum or mean")
-        need(st.init in ("furthest", "evidence", "contours"), f"{name}.init must be furthest, evidence or contours")
+        need(st.init in ("furthest", "evidence", "contours", "keypoints"),
+             f"{name}.init must be furthest, evidence, contours or keypoints")
+        need(st.curves_per_keypoint >= 1, f"{name}.curves_per_keypoint must be >= 1")
         need(st.fold_max_ratio >= 1.0, f"{name}.fold_max_ratio must be >= 1")
         need(st.outline_curves >= 0, f"{name}.outline_curves must be >= 0")
         need(st.outline_views >= 1, f"{name}.outline_views must be >= 1")
     need(cfg.stage1.enabled or cfg.stage2.enabled, "at least one of stage1 / stage2 must be enabled")
-
-
+    validate_sections(cfg, need)

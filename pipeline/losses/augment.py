@@ -49,7 +49,7 @@ def _homography(src: torch.Tensor, dst: torch.Tensor) -> torch.Tensor:
     A = torch.cat([rows_x, rows_y], dim=1)  # (M, 8, 8)
     b = torch.cat([X, Y], dim=1)  # (M, 8)
     h = torch.linalg.solve(A, b)
-    return torch.cat([h, torch.ones(M, 1, dtype=h.dtype)], dim=1).view(M, 3, 3)
+    return torch.cat([h, torch.ones(M, 1, dtype=h.dtype, device=h.device)], dim=1).view(M, 3, 3)
 
 
 def aug_grid(params: torch.Tensor, out_res: int, *, crop_scale: float = CROP_SCALE) -> torch.Tensor:
@@ -60,11 +60,13 @@ def aug_grid(params: torch.Tensor, out_res: int, *, crop_scale: float = CROP_SCA
     displaced corners back to the image corners (the inverse of the forward perspective warp).
     """
     params = params.to(torch.float64)
+    dev = params.device  # computed where the parameters are (the loss's device)
     M = params.shape[0]
-    end = _CORNERS + params[:, :8].view(M, 4, 2) * _INWARD
-    H = _homography(end, _CORNERS.expand(M, 4, 2))
+    corners = _CORNERS.to(dev)
+    end = corners + params[:, :8].view(M, 4, 2) * _INWARD.to(dev)
+    H = _homography(end, corners.expand(M, 4, 2))
     side = math.sqrt(crop_scale)
-    o = (torch.arange(out_res, dtype=torch.float64) + 0.5) / out_res
+    o = (torch.arange(out_res, dtype=torch.float64, device=dev) + 0.5) / out_res
     cy, cx = torch.meshgrid(o, o, indexing="ij")
     c = torch.stack([cx, cy, torch.ones_like(cx)], dim=-1).view(1, -1, 3).expand(M, -1, 3).clone()
     c[..., :2] = params[:, None, 8:10] + side * c[..., :2]

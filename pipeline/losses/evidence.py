@@ -53,13 +53,15 @@ class EvidenceAttraction:
         if self.tree is None or x.numel() == 0:
             return samples.sum() * 0.0
         _, idx = self.tree.query(x.detach().cpu().numpy())
-        w = self.weights[idx]
-        c2e = (w * (x - self.points[idx]).pow(2).sum(-1)).sum() / w.sum().clamp_min(1e-8)
-        q, qw = self.sub_points, self.sub_weights
+        dev = x.device
+        idx = torch.as_tensor(idx, dtype=torch.long)
+        w = self.weights[idx].to(dev)
+        c2e = (w * (x - self.points[idx].to(dev)).pow(2).sum(-1)).sum() / w.sum().clamp_min(1e-8)
+        q, qw = self.sub_points.to(dev), self.sub_weights.to(dev)
         with torch.no_grad():
             d_new = torch.cdist(q, x.detach())
             nn_idx = d_new.argmin(dim=1)
-            need = torch.ones(len(q), dtype=torch.bool)
+            need = torch.ones(len(q), dtype=torch.bool, device=dev)
             if frozen is not None and frozen.numel():
                 d_frozen = torch.cdist(q, frozen.reshape(-1, 3).detach()).min(dim=1).values
                 need = d_new.min(dim=1).values < d_frozen   # already drawn by a frozen curve: no pull

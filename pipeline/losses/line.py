@@ -100,6 +100,15 @@ class LineLoss:
         self.tcount = torch.tensor(cnt)
         self.dt2 = torch.from_numpy(np.stack(dts).astype(np.float32))[:, None]   # squared, image-side units
 
+    def to(self, device: torch.device | str) -> "LineLoss":
+        """Move the targets (pyramid, sampled line pixels, distance transforms) to ``device``; returns self."""
+        dev = torch.device(device)
+        self.targets = self.targets.to(dev)
+        self.pyr = [p.to(dev) for p in self.pyr]
+        self.energy = [e.to(dev) for e in self.energy]
+        self.tpts, self.dt2 = self.tpts.to(dev), self.dt2.to(dev)
+        return self
+
     def state_dict(self) -> dict:
         return {}
 
@@ -117,9 +126,10 @@ class LineLoss:
             pyr = gaussian_pyramid(ink, self.levels)
             pl = ink.new_zeros(())
             for lvl, p in enumerate(pyr):
-                t = self.pyr[lvl][view_ids]
+                vid = view_ids.to(p.device)
+                t = self.pyr[lvl][vid]
                 inter = (p * t).sum(dim=(1, 2, 3))
-                denom = p.pow(2).sum(dim=(1, 2, 3)) + self.energy[lvl][view_ids]
+                denom = p.pow(2).sum(dim=(1, 2, 3)) + self.energy[lvl][vid]
                 pl = pl + (1.0 - 2.0 * inter / denom.clamp_min(1e-8)).mean()
             pl = pl / len(pyr)
             parts["pyramid"] = float(pl.detach())

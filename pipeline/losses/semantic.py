@@ -115,13 +115,13 @@ class SemanticLoss:
             raise ValueError(f"weight_maps must be (N={targets.shape[0]}, 1, H, W), got {tuple(weight_maps.shape)}")
         self.encoder = encoder
         self.device = encoder.device
-        self.targets = targets.float()
+        self.targets = targets.float().to(self.device)  # on the encoder's device once, not per step
         self.n_views = int(targets.shape[0])
         self.layers = [(i, w) for i, w in enumerate(lw) if w != 0.0]
         self.fc_weight = float(fc_weight)
         self.fc_distance = fc_distance
         self.num_augs = int(num_augs)
-        self.weight_maps = None if weight_maps is None else weight_maps.float()
+        self.weight_maps = None if weight_maps is None else weight_maps.float().to(self.device)
         if weight_base is None:
             weight_base = 1.0 if weight_maps is None else float(weight_maps.amin())
         self.map_fill = float(weight_base)  # weight of the area a warp brings in from outside
@@ -180,7 +180,7 @@ class SemanticLoss:
         missing = list(dict.fromkeys(v for v in vids if v not in self._cache))
         if missing:
             mv = torch.tensor(missing, dtype=torch.long)
-            sub = None if grid is None else aug_grid(self._params(mv), R).to(self.device)
+            sub = None if grid is None else aug_grid(self._params(mv).to(self.device), R)
             with torch.no_grad():
                 tgt = self._augment(self.targets[mv].to(self.device), sub, R)
                 acts, emb = self._encode(tgt)
@@ -218,7 +218,7 @@ class SemanticLoss:
         """The augmented curve renders and weight maps, and the shared warp (consumes the generator)."""
         R = self.encoder.input_res
         params = self._params(view_ids) if self.num_augs > 0 else None
-        grid = None if params is None else aug_grid(params, R).to(self.device)
+        grid = None if params is None else aug_grid(params.to(self.device), R)
         curve = (1.0 - ink.to(self.device)).expand(-1, 3, -1, -1)
         cur = self._augment(curve, grid, R)
         wmap = None
@@ -270,7 +270,7 @@ class SemanticLoss:
             tgt = self.targets[view_ids].to(self.device)
             xs, ys = [resize(curve, Lr)], [resize(tgt, Lr)]
             if grid is not None:
-                g2 = aug_grid(params, Lr).to(self.device)
+                g2 = aug_grid(params.to(self.device), Lr)
                 xs.append(warp(resize(curve, R).repeat_interleave(A, 0), g2))
                 ys.append(warp(resize(tgt, R).repeat_interleave(A, 0), g2))
             x = torch.cat(xs) * 2.0 - 1.0

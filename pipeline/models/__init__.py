@@ -1,1 +1,2 @@
-"""Networks and their weights: weight discovery, CLIP encoders, encoder modes, LPIPS (later: the neural SDF)."""
+"""Networks and their weights: weight discovery, CLIP encoders, encoder modes, LPIPS, the neural SDF (``sdf``),
+and the run's device (``device``)."""

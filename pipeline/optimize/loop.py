@@ -9,9 +9,12 @@ authors drop them; we reuse their budget: a dead curve is re-initialised at the 
 from all live curves (where coverage is worst), with fresh Adam moments.
 
 The result is the best curve set by the loss on a fixed set of validation views evaluated every
-``val_every`` iterations (not the noisy single-iteration loss). Every ``checkpoint_every`` iterations
-the whole state (curves, Adam, RNG states, pruning counters, best-so-far) is written atomically, so a
-killed stage resumes where it stopped and ends with exactly the curves of an uninterrupted run.
+``val_every`` iterations (not the noisy single-iteration loss). Everything runs on ``StageInputs.device``
+(curves, projection, rasterizer, the loss, which the caller put there); the random numbers come from CPU
+generators, so a CUDA run draws the same views, samples and respawns as a CPU run. Every
+``checkpoint_every`` iterations the whole state (curves, Adam, RNG states, pruning counters, best-so-far)
+is written atomically (on the CPU), so a killed stage resumes where it stopped and ends with exactly the
+curves of an uninterrupted run.
 """
 
 from __future__ import annotations
@@ -53,6 +56,7 @@ class StageInputs:
             (see :class:`pipeline.losses.evidence.EvidenceAttraction`) or None.
         respawn_points: (Q, 3) points where dead curves may restart (default ``surface_points``; e.g. the
             stable line evidence, so a respawned curve starts on a line still undrawn).
+        device: where the optimisation runs (the loss must be there too); results come back on the CPU.
     """
 
     cameras: list[Camera]
@@ -64,6 +68,7 @@ class StageInputs:
     width: float = 1.3
     evidence: Callable | None = None
     respawn_points: np.ndarray | None = None
+    device: torch.device | str = "cpu"
 
 
 @dataclass
@@ -82,15 +87,16 @@ class _Stage:
     def __init__(self, inp: StageInputs, cfg: StageConfig, seed: int) -> None:
         self.inp, self.cfg, self.seed = inp, cfg, int(seed)
         self.res = inp.cameras[0].res
-        self.frozen = (inp.frozen.detach().float() if inp.frozen is not None and len(inp.frozen)
-                       else torch.zeros(0, 4, 3))
-        self.params = torch.nn.Parameter(inp.init.detach().float().clone())
+        self.dev = dev = torch.device(inp.device)
+        self.frozen = (inp.frozen.detach().float().to(dev) if inp.frozen is not None and len(inp.frozen)
+                       else torch.zeros(0, 4, 3, device=dev))
+        self.params = torch.nn.Parameter(inp.init.detach().float().clone().to(dev))
         self.opt = torch.optim.Adam([self.params], lr=cfg.lr)
         self.gen = torch.Generator().manual_seed(self.seed + 104729)
         n = len(self.params)
-        self.short = torch.zeros(n, dtype=torch.long)
-        self.alive = torch.ones(n, dtype=torch.bool)
-        self.t_render = torch.linspace(0.0, 1.0, cfg.samples_per_curve)
+        self.short = torch.zeros(n, dtype=torch.long, device=dev)
+        self.alive = torch.ones(n, dtype=torch.bool, device=dev)
+        self.t_render = torch.linspace(0.0, 1.0, cfg.samples_per_curve, device=dev)
         self.val_views = validation_views(len(inp.cameras), cfg.n_val_views)
         self.loss_state0 = _loss_state(inp.loss)
         self.best = (self.params.detach().clone(), self.alive.clone())
@@ -105,7 +111,7 @@ class _Stage:
                   adherence_t: torch.Tensor | None) -> tuple[torch.Tensor, dict[str, float]]:
         cfg = self.cfg
         allc = torch.cat([self.frozen, curves], dim=0)
-        mask = torch.cat([torch.ones(len(self.frozen), dtype=torch.bool), alive])
+        mask = torch.cat([torch.ones(len(self.frozen), dtype=torch.bool, device=self.dev), alive])
         pts = evaluate(allc, self.t_render)                               # (Ca, S, 3)
         cams = [self.inp.cameras[v] for v in views]
         uv, _ = project(pts, cams)                                          # (B, Ca, S, 2)
@@ -191,14 +197,15 @@ class _Stage:
         return out
 
     def _respawn(self, c: int) -> None:
-        others = torch.cat([self.frozen, self.params.detach()[self.alive & (torch.arange(len(self.params)) != c)]])
-        ex = evaluate(others.double(), 32).reshape(-1, 3).numpy() if len(others) else None
+        keep = self.alive & (torch.arange(len(self.params), device=self.dev) != c)
+        others = torch.cat([self.frozen, self.params.detach()[keep]])
+        ex = evaluate(others.double(), 32).reshape(-1, 3).cpu().numpy() if len(others) else None
         pool = self.inp.respawn_points if self.inp.respawn_points is not None else self.inp.surface_points
         j = furthest_point_seeds(pool, 1, seed=self.seed + self.respawned, existing=ex)[0]
         start = torch.as_tensor(pool[j], dtype=torch.float32)[None]
         new = random_walk_curves(start, self.cfg.init_sigma, self.gen)[0]
         with torch.no_grad():
-            self.params[c] = new
+            self.params[c] = new.to(self.dev)
         st = self.opt.state.get(self.params)
         if st:
             st["exp_avg"][c] = 0.0
@@ -207,9 +214,10 @@ class _Stage:
 
     # -- checkpoints ---------------------------------------------------------------------------
     def state(self) -> dict:
-        return {"version": CKPT_VERSION, "it": self.it, "params": self.params.detach().clone(),
-                "opt": self.opt.state_dict(), "gen": self.gen.get_state(), "short": self.short.clone(),
-                "alive": self.alive.clone(), "best": self.best, "best_val": self.best_val,
+        """The resumable state, every tensor on the CPU (a checkpoint loads on any device)."""
+        return {"version": CKPT_VERSION, "it": self.it, "params": self.params.detach().cpu().clone(),
+                "opt": _cpu(self.opt.state_dict()), "gen": self.gen.get_state(), "short": self.short.cpu(),
+                "alive": self.alive.cpu(), "best": _cpu(self.best), "best_val": self.best_val,
                 "best_iter": self.best_iter, "respawned": self.respawned, "history": self.history,
                 "loss_state": _loss_state(self.inp.loss), "torch_rng": torch.get_rng_state()}
 
@@ -217,13 +225,25 @@ class _Stage:
         self.it = int(s["it"])
         with torch.no_grad():
             self.params.copy_(s["params"])
-        self.opt.load_state_dict(s["opt"])
+        self.opt.load_state_dict(s["opt"])  # Adam moves its moments to the parameter's device
         self.gen.set_state(s["gen"])
-        self.short, self.alive = s["short"].clone(), s["alive"].clone()
-        self.best, self.best_val, self.best_iter = s["best"], float(s["best_val"]), int(s["best_iter"])
+        self.short, self.alive = s["short"].to(self.dev), s["alive"].to(self.dev)
+        self.best = tuple(t.to(self.dev) for t in s["best"])
+        self.best_val, self.best_iter = float(s["best_val"]), int(s["best_iter"])
         self.respawned, self.history = int(s["respawned"]), list(s["history"])
         _load_loss_state(self.inp.loss, s["loss_state"])
         torch.set_rng_state(s["torch_rng"])
+
+
+def _cpu(obj):
+    """``obj`` with every tensor inside (dicts, lists, tuples) copied to the CPU."""
+    if isinstance(obj, torch.Tensor):
+        return obj.detach().cpu().clone()
+    if isinstance(obj, dict):
+        return {k: _cpu(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(_cpu(v) for v in obj)
+    return obj
 
 
 def _loss_state(loss: object) -> dict:
@@ -277,7 +297,7 @@ def optimize_stage(inp: StageInputs, cfg: StageConfig, *, seed: int, checkpoint:
     n_views = len(inp.cameras)
     while st.it < total_it:
         views = view_schedule(st.it, n_views, cfg.views_per_iter, seed)
-        t_adh = torch.rand(20, generator=st.gen)
+        t_adh = torch.rand(20, generator=st.gen).to(st.dev)
         st.opt.zero_grad(set_to_none=True)
         total, parts = st.objective(st.params, st.alive, views, t_adh)
         total.backward()
@@ -307,6 +327,6 @@ def optimize_stage(inp: StageInputs, cfg: StageConfig, *, seed: int, checkpoint:
     best_curves, best_alive = st.best
     # Curves still shorter than the pruning length (dots that had no time to be respawned) are dropped.
     keep = best_alive & (lengths(best_curves, 32) >= cfg.prune_length)
-    return StageResult(curves=best_curves[keep].clone(), best_iter=st.best_iter, best_val=st.best_val,
+    return StageResult(curves=best_curves[keep].cpu().clone(), best_iter=st.best_iter, best_val=st.best_val,
                        iterations=total_it, respawned=st.respawned, history=st.history,
                        seconds=time.perf_counter() - t0, resumed_from=resumed_from)

@@ -2,8 +2,9 @@
 
 The parent process never imports ``bpy``: :func:`render_views` writes a job file and starts one
 worker subprocess (:mod:`pipeline.render.blender_worker`) that renders every view of the job in one
-Blender scene (Cycles on the CPU), moving the camera between views. This module stays light to
-import (no torch, no bpy) because ``python -m pipeline.render.blender_worker`` imports it too.
+Blender scene (Cycles on the CPU, or on the GPU: ``RenderSettings.device``), moving the camera between
+views. This module stays light to import (no torch, no bpy) because ``python -m
+pipeline.render.blender_worker`` imports it too.
 
 Output folder layout (``out_dir``)::
 
@@ -68,6 +69,8 @@ class RenderSettings:
         surface_samples: Cycles samples of a surface view.
         edge_types: Freestyle edge types, any of :data:`EDGE_TYPES`.
         grey: base colour of an untextured surface.
+        device: ``cpu``, ``cuda`` or ``auto``: Cycles on the GPU (OptiX, else CUDA) where Blender finds one
+            (``auto`` only tries on a machine with an NVIDIA device node); the result names the backend.
     """
 
     res: int = 224
@@ -78,6 +81,7 @@ class RenderSettings:
     surface_samples: int = 16
     edge_types: tuple[str, ...] = ("silhouette", "border", "crease", "contour")
     grey: float = 0.7
+    device: str = "cpu"
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -103,6 +107,8 @@ def _check_inputs(mesh_npz: Path, cameras: list, settings: RenderSettings, textu
         raise ValueError(f"edge_types must be a non-empty subset of {EDGE_TYPES}, got {settings.edge_types}")
     if int(settings.freestyle_samples) < 1 or int(settings.surface_samples) < 1:
         raise ValueError("freestyle_samples and surface_samples must be >= 1")
+    if settings.device not in ("cpu", "cuda", "auto"):
+        raise ValueError(f"device must be cpu, cuda or auto, got {settings.device!r}")
     if not settings.line_width_px > 0:
         raise ValueError(f"line_width_px must be > 0, got {settings.line_width_px}")
     with np.load(mesh_npz) as data:
@@ -160,6 +166,8 @@ def render_views(mesh_npz: str | Path, cameras: list[Camera], out_dir: str | Pat
     _check_inputs(mesh_npz, cameras, settings, texture, kinds)
     out_dir.mkdir(parents=True, exist_ok=True)
     cams = [c.with_res(settings.res) for c in cameras]
+    if settings.device == "auto" and not any(Path("/dev").glob("nvidia[0-9]*")):
+        settings = dataclasses.replace(settings, device="cpu")  # no GPU here: no probe, the CPU render as ever
 
     job = {
         "mesh_npz": str(mesh_npz),
@@ -184,6 +192,10 @@ def render_views(mesh_npz: str | Path, cameras: list[Camera], out_dir: str | Pat
         raise RuntimeError(f"Blender worker timed out after {timeout_s} s; end of {log_path}:\n{_tail(log_path)}")
     if rc != 0 or result is None:
         raise RuntimeError(f"Blender worker failed (exit code {rc}); end of {log_path}:\n{_tail(log_path)}")
+    if settings.device == "cuda" and result.get("cycles_device", "CPU") == "CPU":
+        from ..errors import warn
+
+        warn("render.device = cuda but Blender found no GPU (OptiX or CUDA): rendered on the CPU")
 
     (out_dir / "cameras.json").write_text(json.dumps({
         "cameras": [c.to_dict() for c in cams],

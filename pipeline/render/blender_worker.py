@@ -242,6 +242,24 @@ def setup_render(sc, res: int, threads: int) -> None:
     c.use_light_tree = False          # one sun: the tree only costs time
 
 
+def setup_device(sc, device: str) -> str:
+    """Cycles on the GPU (OptiX, else CUDA) unless ``device`` is "cpu" or Blender finds no GPU; returns the
+    compute backend used ("CPU", "OPTIX" or "CUDA")."""
+    prefs = bpy.context.preferences.addons["cycles"].preferences if device != "cpu" else None
+    for backend in ("OPTIX", "CUDA") if prefs is not None else ():
+        try:
+            prefs.compute_device_type = backend
+            (getattr(prefs, "refresh_devices", None) or prefs.get_devices)()
+        except (TypeError, AttributeError, RuntimeError):
+            continue
+        if any(d.type == backend for d in prefs.devices):
+            for d in prefs.devices:
+                d.use = d.type == backend
+            sc.cycles.device = "GPU"
+            return backend
+    return "CPU"
+
+
 def build_depth_compositor(sc, tmp_dir: str):
     sc.view_layers[0].use_pass_z = True
     ng = bpy.data.node_groups.new("Comp", "CompositorNodeTree")
@@ -362,6 +380,7 @@ def render_job(job: dict) -> dict:
     build_world(sc)
     cam, _sun = build_camera_and_light(sc)
     setup_render(sc, res, int(job.get("threads", 0)))
+    cycles_device = setup_device(sc, str(s.get("device", "cpu")))
     if "freestyle" in kinds or "freestyle_visible" in kinds:
         setup_freestyle_lines(sc, s)
     tmp_depth = os.path.join(out_dir, "_depth_exr")
@@ -371,7 +390,7 @@ def render_job(job: dict) -> dict:
         os.makedirs(tmp_depth)
         comp, fo = build_depth_compositor(sc, tmp_depth)
     t_setup = time.time() - t_start
-    log(f"scene ready: {nv} vertices, {nf} faces, {len(cams)} views, kinds {kinds}, setup {t_setup:.2f}s")
+    log(f"scene ready: {nv} vertices, {nf} faces, {len(cams)} views, kinds {kinds}, {cycles_device}, setup {t_setup:.2f}s")
 
     total, done = len(cams) * len(kinds), 0
     seconds: dict[str, float] = {}
@@ -405,7 +424,7 @@ def render_job(job: dict) -> dict:
         seconds[kind] = time.time() - t_kind
         cpu_seconds[kind] = time.process_time() - c_kind
     shutil.rmtree(tmp_depth, ignore_errors=True)
-    return {"blender": bpy.app.version_string, "vertices": nv, "faces": nf, "views": len(cams),
+    return {"blender": bpy.app.version_string, "cycles_device": cycles_device, "vertices": nv, "faces": nf, "views": len(cams),
             "setup_s": t_setup, "seconds": seconds, "cpu_seconds": cpu_seconds, "per_view_s": per_view,
             "total_s": time.time() - t_start}
 

@@ -3,7 +3,7 @@ is derived from (see :mod:`pipeline.stages.registry`). Adding a stage: one modul
 
 from __future__ import annotations
 
-from . import clean, evaluate, evidence, optimize, render
+from . import clean, evaluate, evidence, keypoints, optimize, render, sdf
 from .registry import Stage, StageContext, stage_keys
 
 __all__ = ["STAGES", "Stage", "StageContext", "keys_for", "FINAL"]
@@ -14,6 +14,8 @@ STAGES: dict[str, Stage] = {s.name: s for s in (
     render.NOVEL,
     render.TURNTABLE,
     evidence.STAGE,
+    sdf.STAGE,
+    keypoints.STAGE,
     optimize.STAGE1,
     optimize.STAGE2,
     evaluate.STAGE,

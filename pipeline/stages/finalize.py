@@ -63,6 +63,12 @@ def finalize(cfg: Config, folders: dict[str, Path], out: Path) -> dict:
         "stage2": {k: s2.get(k) for k in ("best_iter", "best_val", "iterations", "respawned", "n_curves_stage", "init")},
         "mesh": {k: meta.get(k) for k in ("source", "textured") if k in meta},
     })
+    last = s2 if not s2.get("encoder_info", {}).get("skipped") else s1
+    for k in ("device", "sdf_backend", "sdf_kind", "sdf_fit_error"):
+        metrics[k] = last.get(k, s1.get(k))
+    kp = last.get("keypoints") or {}
+    metrics["keypoint_feature_kind"] = kp.get("feature_kind")
+    metrics["keypoint_source"] = kp.get("source")
     points = (s1.get("init") or {}).get("contours_points")
     if points is not None:
         metrics["naive_points"] = points
@@ -71,6 +77,10 @@ def finalize(cfg: Config, folders: dict[str, Path], out: Path) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "config.toml", cfg.to_toml())
     atomic_write_bytes(out / "turntable.gif", (folders["eval"] / "turntable.gif").read_bytes())
+    for name in ("keypoints.json", "keypoints.png"):  # the keypoints stage II used (file or detected)
+        src = folders["stage2"] / name
+        if src.is_file():
+            atomic_write_bytes(out / name, src.read_bytes())
     sheet = folders["render_train"] / "contact_sheet.png"
     if sheet.is_file():
         atomic_write_bytes(out / "contact_sheet.png", sheet.read_bytes())

@@ -3,6 +3,9 @@
 Stage II freezes the stage-I curves (read from its input folder) and adds its own. The image loss is the
 CLIP semantic loss when the run's encoder is ``clip`` / ``clip-random``, else the weight-free line loss
 (stage I: Freestyle targets; stage II: Freestyle united with the Canny edges of the surface renders).
+Stage II's keypoints are the user's ``--keypoints`` file, else the DetectKeypoints output; the localized
+loss uses them whenever there are any, ``init = "keypoints"`` starts curves at them. Everything runs on
+``run.device``; the adherence distance is ``sdf.backend`` (:func:`pipeline.stages.sdf.adherence_distance`).
 """
 
 from __future__ import annotations
@@ -22,8 +25,8 @@ __all__ = ["STAGE1", "STAGE2", "read_stage_output", "image_loss"]
 
 
 def image_loss(stage: int, st: StageConfig, cfg: Config, renders, keypoints: torch.Tensor | None,
-               ) -> tuple[object, dict]:
-    """The stage's image loss and an info dict naming the encoder actually used."""
+               device: torch.device | str = "cpu") -> tuple[object, dict]:
+    """The stage's image loss (on ``device``) and an info dict naming the encoder actually used."""
     from ..losses.line import LineLoss
     from ..render.targets import canny_ink, stage2_line_targets
 
@@ -31,10 +34,11 @@ def image_loss(stage: int, st: StageConfig, cfg: Config, renders, keypoints: tor
     mode = cfg.run.encoder
     choice = None
     if mode != "lines":
+        from ..models.device import use_amp
         from ..models.encoder import resolve_encoder
 
         choice = resolve_encoder(mode, st.clip_model, weights_dir=cfg.run.weights_dir or None,
-                                 seed=cfg.run.seed + stage)
+                                 seed=cfg.run.seed + stage, device=device, half=use_amp(cfg.run.amp, device))
         if choice.warning:
             warn(choice.warning)
             info["warning"] = choice.warning
@@ -53,7 +57,7 @@ def image_loss(stage: int, st: StageConfig, cfg: Config, renders, keypoints: tor
         loss = LineLoss(targets, levels=st.pyramid_levels, w_pyramid=st.w_pyramid, w_chamfer=st.w_chamfer,
                         n_target_points=st.chamfer_target_points, chamfer_radius=st.chamfer_radius,
                         seed=cfg.run.seed + stage)
-        return loss, info
+        return loss.to(device), info
     from ..keypoints.maps import keypoint_weight_maps
     from ..losses.semantic import SemanticLoss
     from ..models.lpips import build_lpips
@@ -81,8 +85,8 @@ def image_loss(stage: int, st: StageConfig, cfg: Config, renders, keypoints: tor
 
 def optimize(stage: int, ctx: StageContext) -> dict:
     """Stage I (``stage=1``) or stage II (``stage=2``) into ``ctx.out``."""
-    from ..geometry.distance import MeshDistance
     from ..geometry.sampling import sample_surface
+    from ..models.device import device_label, resolve_device
     from ..optimize.loop import StageInputs, optimize_stage
     from ..raster import stroke_width_px
     from ..render.targets import load_render_set
@@ -91,34 +95,40 @@ def optimize(stage: int, ctx: StageContext) -> dict:
     st: StageConfig = cfg.stage1 if stage == 1 else cfg.stage2
     V, F, meta = load_clean_mesh(ctx.inputs["clean"])
     renders = load_render_set(ctx.inputs["render_train"])
-    kp = None
-    if ctx.keypoints and stage == 2:
-        from ..keypoints.files import load_keypoints
-
-        norm = meta["normalization"]
-        kp = load_keypoints(ctx.keypoints, norm["center"], norm["scale"])
+    device = resolve_device(cfg.run.device)
+    kp, kp_info = stage_keypoints(ctx, meta) if stage == 2 else (None, {"source": "none"})
     prev = ctx.inputs.get("stage1")
     frozen = read_stage_output(prev)[0] if prev is not None and (prev / "curves.json").is_file() else None
     surf = sample_surface(V, F, n=st.init_surface_points, seed=cfg.run.seed + 11 * stage)
     result = None
     if not st.enabled or st.n_curves == 0:
         out_curves = torch.zeros(0, 4, 3)
-        info: dict = {"encoder": "none", "skipped": True}
+        info: dict = {"encoder": "none", "skipped": True, "adherence": {}}
     elif st.init == "contours":  # the naive-contours baseline: lifted contours, no optimisation
         from ..evidence.naive import contour_curves
         from ..evidence.stability import read_evidence
 
         out_curves, n_points = contour_curves(read_evidence(ctx.inputs["evidence"] / "evidence.npz"))
-        info = {"encoder": "none", "init": {"contours_points": n_points, "curves": int(len(out_curves))}}
+        info = {"encoder": "none", "init": {"contours_points": n_points, "curves": int(len(out_curves))},
+                "adherence": {}}
     else:
-        loss, info = image_loss(stage, st, cfg, renders, kp)
+        from .sdf import adherence_distance
+
+        loss, info = image_loss(stage, st, cfg, renders, kp, device)
         ev = None
         if "evidence" in ctx.inputs:
             from ..evidence.stability import read_evidence
 
             ev = read_evidence(ctx.inputs["evidence"] / "evidence.npz")
-        init, info["init"] = initial_curves(stage, st, cfg, surf, frozen, ev, renders)
-        mesh = MeshDistance(V, F) if st.w_adherence > 0 else None
+        if st.init == "keypoints" and kp is not None and len(kp):
+            init, info["init"] = keypoint_curves(kp, st.curves_per_keypoint, st.init_sigma, cfg.run.seed + 1000 * stage)
+        else:
+            if st.init == "keypoints":
+                warn("stage II init 'keypoints' without keypoints: furthest-point seeds instead")
+            init, info["init"] = initial_curves(stage, st, cfg, surf, frozen, ev, renders)
+        mesh, info["adherence"] = None, {}
+        if st.w_adherence > 0:
+            mesh, info["adherence"] = adherence_distance(cfg.sdf.backend, V, F, ctx.inputs.get("sdf"), device)
         attraction = None
         if ev is not None and st.w_evidence > 0:
             from ..losses.evidence import EvidenceAttraction
@@ -128,7 +138,7 @@ def optimize(stage: int, ctx: StageContext) -> dict:
                                             min_stability=st.evidence_min_stability, seed=cfg.run.seed + stage)
         inp = StageInputs(cameras=renders.cameras, loss=loss, init=init, surface_points=surf, mesh=mesh,
                           frozen=frozen, width=stroke_width_px(renders.res, cfg.render.line_width_at_512),
-                          evidence=attraction, respawn_points=_respawn_pool(stage, st, ev))
+                          evidence=attraction, respawn_points=_respawn_pool(stage, st, ev), device=device)
         result = optimize_stage(inp, st, seed=cfg.run.seed + stage, checkpoint=ctx.checkpoint, signature=ctx.key,
                                 progress=ctx.progress, desc=f"stage {'I' * stage}")
         out_curves = result.curves
@@ -136,7 +146,9 @@ def optimize(stage: int, ctx: StageContext) -> dict:
     stages = [1] * (0 if frozen is None else len(frozen)) + [stage] * len(out_curves)
     atomic_write_json(ctx.out / "curves.json", {"curves": all_curves.detach().double().tolist(), "stages": stages})
     summary = {"stage": stage, "encoder": info.get("encoder"), "encoder_info": info, "init": info.get("init"),
-               "n_curves_stage": int(len(out_curves)), "n_curves_total": int(len(all_curves))}
+               "n_curves_stage": int(len(out_curves)), "n_curves_total": int(len(all_curves)),
+               "device": device_label(device), **info.get("adherence", {}),
+               "keypoints": {k: kp_info.get(k) for k in ("source", "count", "feature_kind")}}
     if result is not None:
         summary.update({"best_iter": result.best_iter, "best_val": result.best_val,
                         "iterations": result.iterations, "respawned": result.respawned,
@@ -144,6 +156,55 @@ def optimize(stage: int, ctx: StageContext) -> dict:
                         "history": result.history})
     atomic_write_json(ctx.out / "stage.json", summary)
     return {k: v for k, v in summary.items() if k != "history"}
+
+
+def stage_keypoints(ctx: StageContext, meta: dict) -> tuple[torch.Tensor | None, dict]:
+    """Stage II's keypoints (K, 3) (normalised frame) or None, and their record. The ``--keypoints`` file
+    wins over the DetectKeypoints output; ``keypoints.json`` (+ ``keypoints.png``) of the keypoints used
+    are written into the stage folder (the result folder copies them)."""
+    import shutil
+
+    from .keypoints import KEYPOINTS_FILE, OVERLAY_FILE, read_keypoints
+
+    norm = meta["normalization"]
+    det = ctx.inputs.get("keypoints")
+    if ctx.keypoints:
+        from ..keypoints.files import load_keypoints
+
+        kp = load_keypoints(ctx.keypoints, norm["center"], norm["scale"], mesh=ctx.mesh or None)
+        pts = kp.double().numpy()
+        doc = {"source": "file", "file": str(ctx.keypoints), "feature_kind": "file", "count": int(len(kp)),
+               "normalized": pts.tolist(),
+               "points": (pts * float(norm["scale"]) + torch.tensor(norm["center"]).double().numpy()).tolist()}
+        atomic_write_json(ctx.out / KEYPOINTS_FILE, doc)
+        if len(kp):
+            from ..keypoints.detect import overlay_picture
+            from ..render.targets import load_render_set
+            from .keypoints import ring_views
+
+            r = load_render_set(ctx.inputs["render_train"])
+            if r.surface is not None:
+                overlay_picture(r.surface, r.cameras, r.depth, kp, ctx.out / OVERLAY_FILE,
+                                views=ring_views(r.cameras, ctx.cfg.keypoints.overlay_views),
+                                depth_tol=ctx.cfg.keypoints.depth_tol)
+        return kp, doc
+    doc = read_keypoints(det)
+    if not doc:
+        return None, {"source": "none"}
+    for name in (KEYPOINTS_FILE, OVERLAY_FILE):
+        if (Path(det) / name).is_file():
+            shutil.copyfile(Path(det) / name, ctx.out / name)
+    return torch.tensor(doc["normalized"], dtype=torch.float32).reshape(-1, 3), doc
+
+
+def keypoint_curves(keypoints: torch.Tensor, per_keypoint: int, sigma: float, seed: int) -> tuple[torch.Tensor, dict]:
+    """The authors' keypoint start: ``per_keypoint`` curves per keypoint, P0 at the keypoint, then the
+    Gaussian random walk of step ``sigma``; (K * per_keypoint, 4, 3) and a note."""
+    from ..geometry.curves import random_walk_curves
+
+    starts = keypoints.float().repeat_interleave(int(per_keypoint), dim=0)
+    gen = torch.Generator().manual_seed(int(seed) + 7919)
+    return random_walk_curves(starts, sigma, gen), {"keypoints": int(len(keypoints)), "per_keypoint": int(per_keypoint)}
 
 
 def _respawn_pool(stage: int, st: StageConfig, ev: dict | None):
@@ -254,7 +315,9 @@ def _inputs(stage: int):
     def inputs(cfg: Config) -> tuple[str, ...]:
         st = cfg.stage1 if stage == 1 else cfg.stage2
         uses = st.enabled and (st.init in ("evidence", "contours") or st.w_evidence > 0)
-        return base + (("evidence",) if uses else ())
+        sdf = st.enabled and st.w_adherence > 0 and st.init != "contours"
+        kps = stage == 2 and st.enabled and cfg.keypoints.detect and (st.use_keypoints or st.init == "keypoints")
+        return base + (("evidence",) if uses else ()) + (("sdf",) if sdf else ()) + (("keypoints",) if kps else ())
     return inputs
 
 
@@ -264,12 +327,12 @@ def read_stage_output(path: Path) -> tuple[torch.Tensor, list[int]]:
     return torch.tensor(d["curves"], dtype=torch.float32).reshape(-1, 4, 3), list(d["stages"])
 
 
-_COMMON = ("run.seed", "run.weights_dir", "render.line_width_at_512")
+_COMMON = ("run.seed", "run.weights_dir", "render.line_width_at_512", "run.amp", "sdf.backend")
 
 STAGE1 = Stage(name="stage1", task="StageI", title="stage I", inputs=_inputs(1),
-               claims=("stage1.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON, externals=("encoder_stage1",), version=4,
+               claims=("stage1.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON, externals=("encoder_stage1", "device"), version=4,
                run=lambda ctx: optimize(1, ctx), checkpointed=True)
 STAGE2 = Stage(name="stage2", task="StageII", title="stage II", inputs=_inputs(2),
                claims=("stage2.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON,
-               externals=("encoder_stage2", "keypoints"), version=4,
+               externals=("encoder_stage2", "keypoints", "device"), version=4,
                run=lambda ctx: optimize(2, ctx), checkpointed=True)

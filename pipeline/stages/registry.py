@@ -35,10 +35,12 @@ NOT_RESULT_KEYS: dict[str, str] = {
     "run.threads": "torch threads change speed, not results",
     "run.encoder": "keyed as the encoder actually used (externals encoder_stage1 / encoder_stage2), "
                    "so 'auto' after weights were added recomputes",
+    "run.device": "keyed as the device actually used (external device), so 'auto' on a GPU machine recomputes",
+    "render.device": "Cycles renders the same image on the GPU and the CPU (same samples and seed); speed only",
 }
 
 #: values from outside the config a stage may depend on
-EXTERNALS = ("mesh", "keypoints", "encoder_stage1", "encoder_stage2")
+EXTERNALS = ("mesh", "keypoints", "encoder_stage1", "encoder_stage2", "device", "encoder_keypoints")
 
 STAGE_INFO = "stage_info.json"
 

@@ -46,7 +46,8 @@ def render(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, k
     r = cfg.render
     settings = RenderSettings(res=res, line_width_px=stroke_width_px(res, r.line_width_at_512),
                               hidden_lines=r.hidden_lines, crease_angle_deg=r.crease_angle_deg,
-                              freestyle_samples=r.freestyle_samples, surface_samples=r.surface_samples)
+                              freestyle_samples=r.freestyle_samples, surface_samples=r.surface_samples,
+                              device=r.device)
     tex = clean_dir / "texture.png"
     t0 = time.perf_counter()
     info = render_views(clean_dir / "render_mesh.npz", cameras, out_dir, settings=settings,
