@@ -67,6 +67,28 @@ def gallery(result: Path, png: Path, n: int = 6) -> None:
     sheet.save(png)
 
 
+def write_table(a, rows: list[dict], cmds: list[str]) -> None:
+    """The JSON and Markdown tables of the rows so far (rewritten after every run)."""
+    table = Path(REPO / a.table)
+    table.parent.mkdir(parents=True, exist_ok=True)
+    table.with_suffix(".json").write_text(json.dumps({"rows": rows, "commands": cmds}, indent=1))
+    lines = ["# Quality on novel views (preset cpu, weight-free line loss)", "",
+             "Definitions: `../shared/notes/metrics.md`. Made by `python -m benchmarks.quality "
+             + " ".join(["--meshes", *a.meshes, "--variants", *a.variants]) + "`; each row is the command listed below.",
+             "", "| mesh | variant | stages s | " + " | ".join(c.replace("line_", "") for c in COLUMNS) + " |",
+             "|---|---|---|" + "---|" * len(COLUMNS)]
+    for row in rows:
+        vals = []
+        for c in COLUMNS:
+            v = row.get(c)
+            vals.append("" if v is None else (f"{v:.4f}" if isinstance(v, float) else str(v)))
+        lines.append(f"| {row['mesh']} | {row['variant']} | {row.get('stages_s', '')} | " + " | ".join(vals) + " |")
+    lines += ["", "Variants: " + "; ".join(f"`{k}` = preset `{p}`" + (f" with `--set \"{o}\"`" if o else "")
+                                          for k, (p, o) in VARIANTS.items() if k in a.variants), "",
+              "Commands:", "", *[f"    {c}" for c in cmds], ""]
+    table.with_suffix(".md").write_text("\n".join(lines))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--meshes", nargs="+", default=["spot", "cow", "nefertiti", "fandisk", "bunny", "armadillo",
@@ -100,31 +122,16 @@ def main(argv: list[str] | None = None) -> int:
                 m = json.loads((REPO / out / "metrics.json").read_text())
                 row.update({k: m.get(k) for k in COLUMNS})
                 row["stage_seconds"] = m.get("seconds")
+                row["stages_s"] = round(sum(v for v in (m.get("seconds") or {}).values() if v), 1)
                 if v == "new" and not a.no_gallery:
                     gallery(REPO / out, REPO / "docs" / "gallery" / f"{Path(name).stem}.png")
             else:
                 row["error"] = (r.stderr.strip().splitlines() or ["?"])[-1]
             rows.append(row)
+            write_table(a, rows, cmds)
             print(" ".join(f"{k}={row.get(k)}" for k in ["mesh", "variant", "wall_s", "line_precision",
                                                           "line_recall", "loop_rate", "turning"]), flush=True)
-    table = Path(REPO / a.table)
-    table.parent.mkdir(parents=True, exist_ok=True)
-    table.with_suffix(".json").write_text(json.dumps({"rows": rows, "commands": cmds}, indent=1))
-    lines = ["# Quality on novel views (preset cpu, weight-free line loss)", "",
-             "Definitions: `../shared/notes/metrics.md`. Made by `python -m benchmarks.quality "
-             + " ".join(["--meshes", *a.meshes, "--variants", *a.variants]) + "`; each row is the command listed below.",
-             "", "| mesh | variant | wall s | " + " | ".join(c.replace("line_", "") for c in COLUMNS) + " |",
-             "|---|---|---|" + "---|" * len(COLUMNS)]
-    for row in rows:
-        vals = []
-        for c in COLUMNS:
-            v = row.get(c)
-            vals.append("" if v is None else (f"{v:.4f}" if isinstance(v, float) else str(v)))
-        lines.append(f"| {row['mesh']} | {row['variant']} | {row['wall_s']} | " + " | ".join(vals) + " |")
-    lines += ["", "Variants: " + "; ".join(f"`{k}` = preset `{p}`" + (f" with `--set \"{o}\"`" if o else "")
-                                          for k, (p, o) in VARIANTS.items() if k in a.variants), "",
-              "Commands:", "", *[f"    {c}" for c in cmds], ""]
-    table.with_suffix(".md").write_text("\n".join(lines))
+    write_table(a, rows, cmds)
     return 0 if all(r["ok"] for r in rows) else 1
 
 

@@ -78,7 +78,7 @@ def test_abstract_writes_every_export(smoke):
     page = (out / "viewer.html").read_text()
     assert '"skin":{"k":' in page and 'id="three-src"' in page and 'const t="170"' in page
     assert (out / "curves.json").stat().st_mtime_ns >= max(p.stat().st_mtime_ns for p in out.iterdir()
-                                                            if p.is_file() and p.name != ".wir3d-run.json")
+                                                            if p.is_file() and p.name not in (".wir3d-run.json", "report.html"))
 
 
 def _face_keypoints(out: Path, cache: Path) -> list[list[float]]:

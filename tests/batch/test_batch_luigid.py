@@ -180,7 +180,7 @@ def test_a_failing_mesh_does_not_stop_the_others_and_a_rerun_redoes_only_it(cent
     after = _stage_infos(c["cache"])
     assert all(after[k] == v for k, v in mid.items()), "a finished stage was redone"
     assert {k.split("/")[1].rsplit("-", 1)[0] for k in set(after) - set(mid)} == set(keys) - {
-        "clean", "render_novel", "render_turntable"}  # made before the failure, kept
+        "clean", "render_novel", "render_turntable", "sdf"}  # independent of render_train: made before the failure, kept
     rows = _summary(c["out"])
     assert rows["capsule"]["status"] == "ok" and (c["out"] / "capsule" / "report.html").is_file()
     assert "5 meshes: 4 ok, 1 rejected" in (c["out"] / "summary.md").read_text()
