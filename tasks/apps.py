@@ -20,6 +20,7 @@ binds its work method to the instance under that name once luigi has set the par
 
 from __future__ import annotations
 
+import abc
 import json
 import time
 from dataclasses import asdict
@@ -53,12 +54,14 @@ class _ResultTask(luigi.Task):
         self.run_dir = str(self.__dict__.pop("run"))
         self.run = self.work  # luigi's worker calls task.run()
 
-    def work(self) -> None:  # pragma: no cover - overridden
-        raise NotImplementedError
+    @abc.abstractmethod
+    def work(self) -> None:
+        """Do the task's work (luigi calls it as ``run``, which the ``--run`` parameter hides)."""
 
     @property
-    def resolved(self):  # pragma: no cover - overridden
-        raise NotImplementedError
+    @abc.abstractmethod
+    def resolved(self):
+        """The checked inputs, or the UserError that stops the task."""
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.run_dir})"
