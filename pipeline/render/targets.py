@@ -16,7 +16,8 @@ from PIL import Image
 
 from ..geometry.cameras import Camera
 
-__all__ = ["RenderSet", "load_render_set", "canny_ink", "stage2_line_targets"]
+__all__ = ["RenderSet", "load_render_set", "load_cameras", "load_line_ink", "load_depth", "load_surface", "canny_ink",
+           "stage2_line_targets"]
 
 
 @dataclass
@@ -42,29 +43,56 @@ class RenderSet:
         return self.cameras[0].res
 
 
-def _stack_png(paths: list[Path], mode: str) -> np.ndarray:
-    return np.stack([np.asarray(Image.open(p).convert(mode), dtype=np.float32) / 255.0 for p in paths])
+def _meta(folder: Path) -> dict:
+    p = folder / "cameras.json"
+    if not p.is_file():
+        raise FileNotFoundError(f"{p} not found (not a render folder?)")
+    return json.loads(p.read_text())
+
+
+def _names(folder: Path, sub: str, ext: str) -> list[Path]:
+    n = len(_meta(folder)["cameras"])
+    paths = [folder / sub / f"{i:04d}.{ext}" for i in range(n)]
+    missing = [p.name for p in paths if not p.is_file()]
+    if missing:
+        raise FileNotFoundError(f"{folder / sub}: {len(missing)} of {n} views missing (first {missing[0]})")
+    return paths
+
+
+def load_cameras(folder: str | Path) -> list[Camera]:
+    """The cameras of a render folder, in view order."""
+    return [Camera.from_dict(c) for c in _meta(Path(folder))["cameras"]]
+
+
+def load_line_ink(folder: str | Path, kind: str = "freestyle") -> np.ndarray:
+    """Line images of one kind (``freestyle`` or ``freestyle_visible``) as ink (V, 1, R, R) float32
+    (ink = 1 - gray / 255: 1 = black line, 0 = white paper)."""
+    paths = _names(Path(folder), kind, "png")
+    gray = np.stack([np.asarray(Image.open(p).convert("L"), dtype=np.float32) for p in paths])
+    return (1.0 - gray / 255.0)[:, None].astype(np.float32)
+
+
+def load_depth(folder: str | Path) -> np.ndarray:
+    """Depth maps (V, R, R) float32, planar depth along the view axis, ``inf`` = background."""
+    return np.stack([np.load(p) for p in _names(Path(folder), "depth", "npy")]).astype(np.float32)
+
+
+def load_surface(folder: str | Path) -> np.ndarray:
+    """Surface renders (V, 3, R, R) float32 RGB in [0, 1]."""
+    paths = _names(Path(folder), "surface", "png")
+    rgb = np.stack([np.asarray(Image.open(p).convert("RGB"), dtype=np.float32) for p in paths])
+    return (rgb / 255.0).transpose(0, 3, 1, 2).copy()
 
 
 def load_render_set(folder: str | Path) -> RenderSet:
-    """Load a render folder written by :func:`pipeline.render.render_views`."""
+    """Load a render folder written by :func:`pipeline.render.render_views` (every kind it holds)."""
     folder = Path(folder)
-    meta = json.loads((folder / "cameras.json").read_text())
-    cams = [Camera.from_dict(c) for c in meta["cameras"]]
-    n = len(cams)
-    names = [f"{i:04d}" for i in range(n)]
-    fs = sf = dp = fv = None
-    if (folder / "freestyle").is_dir():
-        gray = _stack_png([folder / "freestyle" / f"{s}.png" for s in names], "L")
-        fs = torch.from_numpy(1.0 - gray)[:, None]
-    if (folder / "freestyle_visible").is_dir():
-        gray = _stack_png([folder / "freestyle_visible" / f"{s}.png" for s in names], "L")
-        fv = torch.from_numpy(1.0 - gray)[:, None]
-    if (folder / "surface").is_dir():
-        rgb = _stack_png([folder / "surface" / f"{s}.png" for s in names], "RGB")
-        sf = torch.from_numpy(rgb).permute(0, 3, 1, 2).contiguous()
-    if (folder / "depth").is_dir():
-        dp = torch.from_numpy(np.stack([np.load(folder / "depth" / f"{s}.npy") for s in names]).astype(np.float32))
+    cams = load_cameras(folder)
+    fs = torch.from_numpy(load_line_ink(folder, "freestyle")) if (folder / "freestyle").is_dir() else None
+    fv = torch.from_numpy(load_line_ink(folder, "freestyle_visible")) \
+        if (folder / "freestyle_visible").is_dir() else None
+    sf = torch.from_numpy(load_surface(folder)) if (folder / "surface").is_dir() else None
+    dp = torch.from_numpy(load_depth(folder)) if (folder / "depth").is_dir() else None
     return RenderSet(cams, fs, sf, dp, fv)
 
 
