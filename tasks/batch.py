@@ -55,7 +55,8 @@ _STATE = ".batch"  # per-mesh stage records and the lock, inside the batch folde
 
 
 def dataset_meshes(dataset: Path) -> list[Path]:
-    """Every supported mesh file under ``dataset`` (recursively; hidden files and folders skipped), sorted.
+    """Every supported mesh file under ``dataset`` (recursively, following links to folders, each real folder
+    once; hidden files and folders skipped), sorted.
 
     Raises:
         InputError: ``dataset`` is not a folder, or holds no mesh file.
@@ -65,8 +66,17 @@ def dataset_meshes(dataset: Path) -> list[Path]:
     root = Path(dataset).expanduser()
     if not root.is_dir():
         raise InputError(f"--dataset {dataset} is not a folder")
-    files = sorted(p for p in root.rglob("*") if p.suffix.lower() in SUPPORTED_EXTENSIONS and p.is_file()
-                   and not any(part.startswith(".") for part in p.relative_to(root).parts))
+    files, seen = [], set()
+    for here, dirs, names in os.walk(root, followlinks=True):
+        real = os.path.realpath(here)
+        if real in seen:  # a link cycle, or the same folder linked twice
+            dirs[:] = []
+            continue
+        seen.add(real)
+        dirs[:] = sorted(d for d in dirs if not d.startswith("."))
+        files += [Path(here) / n for n in names if not n.startswith(".")
+                  and Path(n).suffix.lower() in SUPPORTED_EXTENSIONS and (Path(here) / n).is_file()]
+    files.sort()
     if not files:
         raise InputError(f"--dataset {dataset} holds no mesh file ({', '.join(SUPPORTED_EXTENSIONS)})")
     return files

@@ -161,10 +161,24 @@ class StageConfig:
     key training views lifted to 3D), which stable evidence misses because a silhouette slides with the view"""
     outline_views: int = 4
     """key views (evenly spaced azimuths at the middle elevation) whose lifted contours seed outline curves"""
+    init_select: str = "score"
+    """with init "evidence": which candidate curves start: "score" (longest / most stable first) or "coverage"
+    (greedy: each next curve the one that most reduces the surface's squared distance to the curves placed)"""
+    cover_cap: float = 0.25
+    """coverage distance cap (normalised units): with init_select "coverage", surface points further than this
+    from a candidate count as uncovered by it; the coverage term (w_coverage) stops pulling beyond it"""
     prune_length: float = 0.05
     """a curve shorter than this for prune_patience steps is dead (authors: 0.05)"""
     prune_patience: int = 400
     """steps a curve may stay short before it is dead (authors: 400)"""
+    w_coverage: float = 0.0
+    """weight of the 3D coverage term: mean squared distance (capped at cover_cap) from coverage_points
+    surface samples to the nearest curve sample, frozen curves included (0 = off; not in the paper)"""
+    coverage_target: float = 0.0
+    """the coverage term pulls only while it exceeds this value (a hinge, squared normalised units): strokes
+    spread until the surface is covered this well, then lines alone decide (0 = always pull)"""
+    coverage_points: int = 2000
+    """surface samples (a fixed subset of init_surface_points) the coverage term scores"""
     dedup_dist: float = 0.0
     """a curve with more than half its samples within this distance of another curve draws the same line
     twice and is treated as dead (respawned or dropped), checked at every validation; 0 = off"""
@@ -389,5 +403,10 @@ def validate(cfg: Config) -> None:
         need(st.fold_max_ratio >= 1.0, f"{name}.fold_max_ratio must be >= 1")
         need(st.outline_curves >= 0, f"{name}.outline_curves must be >= 0")
         need(st.outline_views >= 1, f"{name}.outline_views must be >= 1")
+        need(st.init_select in ("score", "coverage"), f"{name}.init_select must be 'score' or 'coverage', got {st.init_select!r}")
+        need(st.cover_cap > 0, f"{name}.cover_cap must be > 0")
+        need(st.w_coverage >= 0, f"{name}.w_coverage must be >= 0")
+        need(st.coverage_points >= 1, f"{name}.coverage_points must be >= 1")
+        need(st.coverage_target >= 0, f"{name}.coverage_target must be >= 0")
     need(cfg.stage1.enabled or cfg.stage2.enabled, "at least one of stage1 / stage2 must be enabled")
     validate_sections(cfg, need)

@@ -8,5 +8,7 @@ Library code only (the stage registry / luigi task call it); nothing is imported
   :func:`pipeline.geometry.cameras.project`), depth-gradient normals;
 * :mod:`pipeline.evidence.stability` multi-view stability, ``build_evidence``, ``evidence.npz``, picture;
 * :mod:`pipeline.evidence.chains`    chains through stable evidence, least-squares cubic Bézier fits,
-  ``evidence_curves`` (the stage initialisation).
+  ``evidence_curves`` (the stage initialisation);
+* :mod:`pipeline.evidence.select`    greedy coverage selection among candidate line curves;
+* :mod:`pipeline.evidence.naive`     the naive-contours baseline (lifted contours, no optimisation).
 """

@@ -12,9 +12,10 @@ Pipeline of :func:`evidence_curves`:
 3. :func:`fit_bezier` on every chain (least squares over chord-length parameters, ends pinned,
    a few Newton parameter corrections); a chain the curve misses by more than ``fit_tol`` is split at
    its worst point and refitted (recursively), so long or wiggly chains give several curves;
-4. the candidate curves are ranked by ``length x mean stability`` and taken greedily, skipping one
-   whose samples lie mostly (``> nms_overlap``) within ``nms_dist`` of curves already taken (the
-   same line traced twice), up to the budget.
+4. the candidate curves are ranked by ``length x mean stability`` (``select="score"``) or by greedy
+   coverage of the surface (``select="coverage"``, :mod:`pipeline.evidence.select`) and taken in that
+   order, skipping one whose samples lie mostly (``> nms_overlap``) within ``nms_dist`` of curves
+   already taken (the same line traced twice), up to the budget.
 
 Fallback: when the evidence does not support ``n_curves`` curves (few stable points, short chains),
 :func:`evidence_curves` returns fewer (possibly zero) curves; the caller fills the rest of the budget,
@@ -268,7 +269,9 @@ def evidence_curves(ev: dict, n_curves: int, *, seed: int = 0, kinds=None, min_w
                     voxel: float = 0.015, knn: int = 8, max_edge: float | None = None,
                     max_turn_deg: float = 60.0, turn_len: float = 0.05, min_points: int = 6,
                     fit_tol: float = 0.02, min_length: float = 0.05, nms_dist: float = 0.02,
-                    nms_overlap: float = 0.5, max_points: int = 60000, return_info: bool = False):
+                    nms_overlap: float = 0.5, max_points: int = 60000, select: str = "score",
+                    surface: np.ndarray | None = None, placed: np.ndarray | None = None, cover_cap: float = 0.25,
+                    return_info: bool = False):
     """Initial curves of a stage from its 3D line evidence (see the module docstring).
 
     Args:
@@ -282,6 +285,11 @@ def evidence_curves(ev: dict, n_curves: int, *, seed: int = 0, kinds=None, min_w
         min_length: shortest curve kept (arc length, world units).
         nms_dist, nms_overlap: a curve with more than ``nms_overlap`` of its 32 samples within
             ``nms_dist`` of the curves taken before it is skipped.
+        select: ``"score"`` (step 4: length x mean stability first) or ``"coverage"``
+            (:func:`pipeline.evidence.select.select_coverage` over ``surface``, weighted by mean stability).
+        surface: (P, 3) surface samples, needed by ``select="coverage"``.
+        placed: (M, 3) samples of curves already placed (coverage selection counts them as drawn).
+        cover_cap: the coverage selection's ``cap``.
         return_info: also return a dict (candidate count, scores, point indices of each curve).
 
     Returns:
@@ -315,7 +323,17 @@ def evidence_curves(ev: dict, n_curves: int, *, seed: int = 0, kinds=None, min_w
                 members = sel[ch[a:b]]
                 cands.append((length * float(w[members].mean()), ctrl, samples, members, x[a:b]))
     info["candidates"] = len(cands)
-    order = sorted(range(len(cands)), key=lambda i: (-cands[i][0], i))
+    if select not in ("score", "coverage"):
+        raise ValueError(f"select must be 'score' or 'coverage', got {select!r}")
+    if select == "coverage" and surface is None:
+        raise ValueError("select='coverage' needs surface samples")
+    if select == "coverage" and cands:
+        from .select import select_coverage
+
+        order = select_coverage(np.stack([c[2] for c in cands]), np.array([float(w[c[3]].mean()) for c in cands]),
+                                surface, n_curves, placed=placed, cap=cover_cap, min_gain=1e-7)
+    else:
+        order = sorted(range(len(cands)), key=lambda i: (-cands[i][0], i))
     taken: list[int] = []
     taken_samples = np.zeros((0, 3))
     for i in order:

@@ -1,11 +1,12 @@
-"""Regularisers of the curves: the view (NDC) term of eq. 7, a length prior, a bending prior."""
+"""Regularisers of the curves: the view (NDC) term of eq. 7, a length prior, a bending prior, a fold prior and a
+3D coverage term."""
 
 from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
 
-__all__ = ["ndc_loss", "length_prior", "bending_prior", "fold_prior"]
+__all__ = ["ndc_loss", "length_prior", "bending_prior", "fold_prior", "coverage_term"]
 
 
 def ndc_loss(uv: torch.Tensor, res: int, reduction: str = "mean") -> torch.Tensor:
@@ -58,3 +59,22 @@ def fold_prior(curves: torch.Tensor, max_ratio: float = 1.8, eps: float = 1e-8) 
     chord = (curves[:, 3] - curves[:, 0]).norm(dim=-1)
     stretch = F.relu(n.sum(-1) - float(max_ratio) * chord)
     return (turn + stretch).mean()
+
+
+def coverage_term(surface: torch.Tensor, samples: torch.Tensor, cap: float = 0.25) -> torch.Tensor:
+    """Mean over surface points of the squared distance to the nearest curve sample, capped at ``cap``^2.
+
+    The differentiable form of the coverage metric (shared/notes/metrics.md, one-directional chamfer from
+    the surface to the curves): its gradient pulls, for every surface point, the one nearest curve sample
+    towards it, so curves spread over undrawn parts instead of piling onto one line.
+
+    Args:
+        surface: (P, 3) surface samples (normalised frame, no gradient needed).
+        samples: (N, 3) curve samples (live curves with gradient, frozen ones without).
+        cap: distance beyond which a point pulls no more (units of the normalised frame).
+
+    Returns:
+        scalar, squared normalised units.
+    """
+    d2 = torch.cdist(surface.to(samples.dtype), samples).amin(dim=1).pow(2)
+    return d2.clamp(max=float(cap) ** 2).mean()

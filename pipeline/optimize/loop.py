@@ -2,7 +2,8 @@
 
 Per iteration: pick the next training view(s) (each view once per epoch, seeded permutation), sample the
 3D curves, project the samples with the camera, rasterize them, and descend the image loss plus the
-view (NDC) regulariser, the surface-adherence term and an optional length prior, with Adam.
+view (NDC) regulariser, the surface-adherence term and the optional priors (length, bending, fold, 3D
+evidence attraction, 3D coverage of a fixed subset of the surface samples), with Adam.
 
 Curves whose length stays below ``prune_length`` for ``prune_patience`` iterations are *dead*. The
 authors drop them; we reuse their budget: a dead curve is re-initialised at the surface point furthest
@@ -32,7 +33,7 @@ from ..geometry.curves import evaluate, furthest_point_seeds, lengths, random_wa
 from ..geometry.cameras import Camera, project
 from ..geometry.distance import MeshDistance
 from ..losses.base import ImageLoss
-from ..losses.regularizers import bending_prior, fold_prior, length_prior, ndc_loss
+from ..losses.regularizers import bending_prior, coverage_term, fold_prior, length_prior, ndc_loss
 from ..raster import rasterize_polylines
 from .checkpoint import CKPT_VERSION, load_checkpoint, save_checkpoint
 from .schedule import validation_views, view_schedule
@@ -97,6 +98,8 @@ class _Stage:
         self.short = torch.zeros(n, dtype=torch.long, device=dev)
         self.alive = torch.ones(n, dtype=torch.bool, device=dev)
         self.t_render = torch.linspace(0.0, 1.0, cfg.samples_per_curve, device=dev)
+        sp = torch.as_tensor(np.asarray(inp.surface_points), dtype=torch.float32)
+        self.cover_points = sp[:: max(1, len(sp) // max(1, cfg.coverage_points))].to(dev)  # fixed subset
         self.val_views = validation_views(len(inp.cameras), cfg.n_val_views)
         self.loss_state0 = _loss_state(inp.loss)
         self.best = (self.params.detach().clone(), self.alive.clone())
@@ -152,6 +155,10 @@ class _Stage:
             ev = self.inp.evidence(evaluate(curves[alive], t), evaluate(self.frozen, t) if len(self.frozen) else None)
             parts["evidence"] = float(ev.detach())
             total = total + cfg.w_evidence * ev
+        if cfg.w_coverage > 0 and alive.any():
+            cv = coverage_term(self.cover_points, pts[mask].reshape(-1, 3), cfg.cover_cap)
+            parts["coverage"] = float(cv.detach())
+            total = total + cfg.w_coverage * torch.relu(cv - cfg.coverage_target)
         parts["total"] = float(total.detach())
         return total, parts
 

@@ -225,9 +225,11 @@ def _evidence_kinds(stage: int, ev: dict):
     return kind == 0 if stage == 1 else np.ones(len(kind), dtype=bool)
 
 
-def outline_curves(renders, n: int, n_views: int, seed: int, existing: torch.Tensor | None) -> torch.Tensor:
+def outline_curves(renders, n: int, n_views: int, seed: int, existing: torch.Tensor | None, *,
+                   surface=None, cover_cap: float = 0.25) -> torch.Tensor:
     """Up to ``n`` curves fitted to the lifted visible contours of ``n_views`` key training views (evenly
-    spaced azimuths, the elevation closest to the middle one), longest first, none drawn twice."""
+    spaced azimuths, the elevation closest to the middle one), none drawn twice: longest first, or, given
+    ``surface`` samples (P, 3), in the order of greedy coverage (:func:`pipeline.evidence.select.select_coverage`)."""
     import numpy as np
 
     from ..evidence.chains import evidence_curves
@@ -254,10 +256,16 @@ def outline_curves(renders, n: int, n_views: int, seed: int, existing: torch.Ten
     cands = torch.cat(per_view) if per_view else torch.zeros(0, 4, 3)
     from ..geometry.curves import evaluate, lengths
 
-    order = torch.argsort(lengths(cands.double(), 32), descending=True)
-    taken: list[torch.Tensor] = []
     drawn = evaluate(existing.double(), 32).reshape(-1, 3) if existing is not None and len(existing) else None
-    for i in order.tolist():
+    if surface is not None and len(cands):
+        from ..evidence.select import select_coverage
+
+        order = select_coverage(evaluate(cands.double(), 32).numpy(), np.ones(len(cands)), surface, n,
+                                placed=None if drawn is None else drawn.numpy(), cap=cover_cap, min_gain=1e-7)
+    else:
+        order = torch.argsort(lengths(cands.double(), 32), descending=True).tolist()
+    taken: list[torch.Tensor] = []
+    for i in order:
         if len(taken) >= n:
             break
         s = evaluate(cands[i : i + 1].double(), 32)[0]
@@ -291,14 +299,19 @@ def initial_curves(stage: int, st: StageConfig, cfg: Config, surf, frozen: torch
     if frozen is not None and len(frozen):  # evidence that stage I already draws is not drawn again
         d, _ = cKDTree(evaluate(frozen.double(), 64).reshape(-1, 3).numpy()).query(ev["points"])
         keep &= d > 0.02
+    cover = st.init_select == "coverage"
+    surf_np = np.asarray(surf, dtype=np.float64)[:: max(1, len(surf) // 4000)] if cover else None
     n_outline = min(st.outline_curves, st.n_curves)
-    outline = outline_curves(renders, n_outline, st.outline_views, seed, frozen) if renders is not None \
-        else torch.zeros(0, 4, 3)
+    outline = outline_curves(renders, n_outline, st.outline_views, seed, frozen, surface=surf_np,
+                             cover_cap=st.cover_cap) if renders is not None else torch.zeros(0, 4, 3)
     if len(outline):  # stable evidence the outlines already draw is not drawn again
         d, _ = cKDTree(evaluate(outline.double(), 64).reshape(-1, 3).numpy()).query(ev["points"])
         keep &= d > 0.02
     sub = {k: np.asarray(v)[keep] for k, v in ev.items() if np.ndim(v) >= 1 and len(v) == len(keep)}
-    curves = evidence_curves(sub, st.n_curves - len(outline), seed=seed, min_weight=st.evidence_min_stability)
+    drawn = [c for c in (frozen, outline) if c is not None and len(c)]
+    placed = evaluate(torch.cat(drawn).double(), 32).reshape(-1, 3).numpy() if drawn and cover else None
+    curves = evidence_curves(sub, st.n_curves - len(outline), seed=seed, min_weight=st.evidence_min_stability,
+                             select=st.init_select, surface=surf_np, placed=placed, cover_cap=st.cover_cap)
     n_ev = int(len(curves))
     curves = torch.cat([outline, curves])
     placed = curves if frozen is None else torch.cat([frozen, curves])

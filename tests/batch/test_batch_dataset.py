@@ -103,3 +103,17 @@ def test_default_out_and_cli_workers(tmp_path):
     assert str(b.out_dir()) == "results/batch-My_Meshes-3doodle"
     _follow_cli_workers()  # --workers from the command line reaches the cores / workers rule
     assert luigi.configuration.get_config().getint("core", "workers") == luigi.interface.core().workers
+
+
+def test_dataset_follows_linked_folders_once(tmp_path):
+    """A dataset of links to mesh folders (as one builds from a shared mesh store) is read; a link cycle and a
+    folder linked twice are each walked once."""
+    store = _dataset(tmp_path / "store")
+    root = tmp_path / "linked"
+    root.mkdir()
+    (root / "a").symlink_to(store / "sub", target_is_directory=True)
+    (root / "b").symlink_to(store / "sub", target_is_directory=True)   # the same folder again
+    (store / "sub" / "loop").symlink_to(store / "sub", target_is_directory=True)  # a cycle
+    (root / "own.obj").write_text(TET)
+    rel = [str(f.relative_to(root)) for f in dataset_meshes(root)]
+    assert rel == ["a/empty.ply", "a/tet.OBJ", "own.obj"]

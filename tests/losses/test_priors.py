@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from pipeline.losses.evidence import EvidenceAttraction
@@ -91,3 +92,23 @@ def test_clamped_chamfer_leaves_far_targets_without_pull():
     # descent moves the curve down (+v, gradient < 0) towards the line; the clamp removes the target -> curve
     # part of that pull and leaves only the curve -> target term
     assert float(grads[0.0][..., 1].sum()) < float(grads[8.0][..., 1].sum()) < 0
+
+
+def test_coverage_term_matches_brute_force_and_has_exact_gradients():
+    import numpy as np
+
+    from pipeline.losses.regularizers import coverage_term
+
+    g = torch.Generator().manual_seed(0)
+    surf = torch.rand(50, 3, generator=g, dtype=torch.float64)
+    samples = torch.rand(20, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    cap = 0.3
+    val = float(coverage_term(surf, samples, cap))
+    s, c = surf.numpy(), samples.detach().numpy()
+    d2 = np.array([min(((p - q) ** 2).sum() for q in c) for p in s])
+    assert val == pytest.approx(float(np.minimum(d2, cap ** 2).mean()), rel=1e-10)
+    assert torch.autograd.gradcheck(lambda x: coverage_term(surf, x, cap), (samples,))
+    # a curve sample that is nobody's nearest, or beyond the cap for all, gets no pull
+    far = torch.cat([samples.detach(), torch.tensor([[9.0, 9.0, 9.0]], dtype=torch.float64)]).requires_grad_(True)
+    coverage_term(surf, far, cap).backward()
+    assert float(far.grad[-1].abs().sum()) == 0.0

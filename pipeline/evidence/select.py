@@ -1,0 +1,75 @@
+"""Choosing a stage's starting curves among candidate line curves: best score first, or greedy coverage.
+
+Candidates are curves that already lie on lines (chains of stable evidence, lifted contours). Taking the
+longest or most stable first piles them onto the few places with most evidence (a cow's head, a teapot's
+rim) and leaves flanks and bodies undrawn, which the coverage metric (``shared/notes/metrics.md``) punishes.
+:func:`select_coverage` instead takes, one at a time, the candidate that most reduces the surface's squared
+distance to the curves placed so far (a facility-location greedy), times its line weight:
+
+    gain(c) = w_c * sum_p max(0, D(p) - min(d_c(p)^2, cap^2)),   D(p) = min(cap^2, d(p, placed)^2)
+
+over surface samples p, so a candidate that redraws a placed line gains nothing and a long line on an
+undrawn part gains most. ``cap`` bounds the gain of a single far-away point (a curve never "covers" what
+is further than ``cap`` from it).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+__all__ = ["select_coverage"]
+
+
+def select_coverage(samples: np.ndarray, weights: np.ndarray, surface: np.ndarray, n: int, *,
+                    placed: np.ndarray | None = None, cap: float = 0.25, min_gain: float = 0.0) -> list[int]:
+    """Indices of up to ``n`` candidates in the order a greedy coverage selection takes them.
+
+    Args:
+        samples: (N, S, 3) points along each candidate curve (normalised frame).
+        weights: (N,) line weight of each candidate (e.g. mean stability; 1 for outlines), >= 0.
+        surface: (P, 3) surface samples whose coverage is scored.
+        n: budget.
+        placed: (M, 3) samples of curves already placed (frozen, or taken by another family), or None.
+        cap: distance (world units) beyond which a surface point counts as uncovered anyway.
+        min_gain: stop when the best remaining gain per surface point falls below this (squared units).
+
+    Returns:
+        candidate indices, best first; fewer than ``n`` when candidates run out or gains fall below ``min_gain``.
+    """
+    samples = np.asarray(samples, dtype=np.float64)
+    if samples.ndim != 3 or samples.shape[-1] != 3:
+        raise ValueError(f"samples must be (N, S, 3), got {samples.shape}")
+    w = np.asarray(weights, dtype=np.float64).reshape(-1)
+    if len(w) != len(samples):
+        raise ValueError(f"weights must be ({len(samples)},), got {w.shape}")
+    if n <= 0 or len(samples) == 0:
+        return []
+    surf = torch.as_tensor(np.asarray(surface, dtype=np.float64)).reshape(-1, 3)
+    cap2 = float(cap) ** 2
+    cur = torch.full((len(surf),), cap2, dtype=torch.float64)
+    if placed is not None and len(placed):
+        cur = torch.minimum(cur, _min_sq_dist(surf, torch.as_tensor(np.asarray(placed, dtype=np.float64))))
+    cand = torch.as_tensor(samples)
+    d2 = torch.stack([_min_sq_dist(surf, c) for c in cand]).clamp(max=cap2)  # (N, P)
+    wt = torch.as_tensor(w)
+    taken: list[int] = []
+    free = torch.ones(len(cand), dtype=torch.bool)
+    for _ in range(min(int(n), len(cand))):
+        gain = (cur.unsqueeze(0) - d2).clamp(min=0.0).mean(dim=1) * wt
+        gain[~free] = -1.0
+        best = int(torch.argmax(gain))
+        if gain[best] <= min_gain:
+            break
+        taken.append(best)
+        free[best] = False
+        cur = torch.minimum(cur, d2[best])
+    return taken
+
+
+def _min_sq_dist(points: torch.Tensor, curve: torch.Tensor) -> torch.Tensor:
+    """(P,) squared distance from each of ``points`` (P, 3) to its nearest point of ``curve`` (S, 3)."""
+    out = torch.empty(len(points), dtype=torch.float64)
+    for a in range(0, len(points), 8192):
+        out[a : a + 8192] = torch.cdist(points[a : a + 8192], curve.reshape(-1, 3)).amin(dim=1) ** 2
+    return out
