@@ -24,7 +24,8 @@ SHARED = (REPO / ".." / "shared" / "meshes").resolve()
 VARIANTS: dict[str, tuple[str, str]] = {
     "today": ("cpu", "stage1.init=furthest stage2.init=furthest stage1.w_fold=0 stage2.w_fold=0 "
                      "stage1.w_chamfer=1000 stage2.chamfer_radius=0 stage2.canny_targets=true "
-                     "stage1.w_length=1 stage2.w_length=1 stage1.min_length=0.2 stage2.min_length=0.2"),
+                     "stage1.w_length=1 stage2.w_length=1 stage1.min_length=0.2 stage2.min_length=0.2 "
+                     "stage1.w_coverage=0 stage2.w_coverage=0"),
     "new": ("cpu", ""),
     "naive": ("naive_contours", ""),
     "one_stage": ("no_stage1", "stage2.w_adherence=0"),
