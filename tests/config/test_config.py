@@ -75,6 +75,8 @@ PRESET_MEANING = {
     "cpu-clip": lambda c: c.run.encoder == "clip" and c.stage1.views_per_iter == 1 and c.stage1.iterations < 2000,
     "3doodle": lambda c: not c.stage1.enabled and c.stage2.n_curves == 40 and not c.stage2.freestyle_targets
     and c.stage2.init == "furthest" and c.stage2.w_adherence == 0 and not c.stage2.use_keypoints,
+    "cover": lambda c: c.stage1.w_coverage > 0 and c.stage2.w_coverage > 0 and c.stage2.coverage_target > 0
+    and c.stage1.init == "evidence",
     "freestyle_off": lambda c: not c.stage1.freestyle_targets and c.stage1.enabled,
     "naive_contours": lambda c: c.stage1.init == "contours" and c.stage1.iterations == 0 and not c.stage2.enabled,
     "no_stage1": lambda c: not c.stage1.enabled and c.stage2.n_curves == 40,

@@ -148,3 +148,26 @@ def test_adherence_term_pulls_curves_onto_the_surface():
     with torch.no_grad():                                # ... and the curves still draw the target lines
         uv_on, _ = project(evaluate(on.curves, 24), cams)
     assert float((uv_on - uv_truth).norm(dim=-1).mean()) < 1.5
+
+
+def test_coverage_term_spreads_curves_until_its_target():
+    """Three curves piled on one end of a long bar of surface samples: with the coverage term they spread along
+    the bar (coverage falls several-fold); with a target above the starting coverage nothing moves."""
+    cams, targets, truth, _, _ = _setup()
+    rng = np.random.default_rng(0)
+    bar = np.c_[rng.uniform(-0.8, 0.8, 3000), rng.normal(0, 0.02, 3000), rng.normal(0, 0.02, 3000)]
+    t = torch.linspace(0, 1, 4)[:, None]
+    init = torch.stack([torch.tensor([-0.8, 0.02 * i, 0.0]) + t * torch.tensor([0.2, 0.0, 0.0]) for i in range(3)])
+
+    def cov(curves):
+        s = evaluate(curves.double(), 64).reshape(-1, 3).numpy()
+        return float((((bar[:, None] - s[None]) ** 2).sum(-1).min(1)).mean())
+
+    def run(**kw):
+        inp = StageInputs(cams, LineLoss(targets, levels=4, w_pyramid=0.0, w_chamfer=0.0), init, bar, width=1.5)
+        return optimize_stage(inp, _cfg(iterations=150, lr=1e-2, w_ndc=0.0, **kw), seed=0, show_bar=False).curves
+
+    c0 = cov(init)
+    assert cov(run(w_coverage=100.0, cover_cap=2.0)) < 0.25 * c0
+    held = run(w_coverage=100.0, cover_cap=2.0, coverage_target=2.0 * c0)
+    assert torch.allclose(held, init, atol=1e-6)
