@@ -161,6 +161,10 @@ class StageConfig:
     key training views lifted to 3D), which stable evidence misses because a silhouette slides with the view"""
     outline_views: int = 4
     """key views (evenly spaced azimuths at the middle elevation) whose lifted contours seed outline curves"""
+    outline_support: float = 0.0
+    """outline candidates are weighted by their line support across all training views (share of their
+    samples within 2 px of each view's Freestyle lines, averaged) to this power: silhouettes of one view only,
+    interior strokes from every other side, lose to outlines many views draw (0 = all weigh the same)"""
     init_select: str = "score"
     """with init "evidence": which candidate curves start: "score" (longest / most stable first) or "coverage"
     (greedy: each next curve the one that most reduces the surface's squared distance to the curves placed)"""
@@ -405,6 +409,7 @@ def validate(cfg: Config) -> None:
         need(st.outline_views >= 1, f"{name}.outline_views must be >= 1")
         need(st.init_select in ("score", "coverage"), f"{name}.init_select must be 'score' or 'coverage', got {st.init_select!r}")
         need(st.cover_cap > 0, f"{name}.cover_cap must be > 0")
+        need(st.outline_support >= 0, f"{name}.outline_support must be >= 0")
         need(st.w_coverage >= 0, f"{name}.w_coverage must be >= 0")
         need(st.coverage_points >= 1, f"{name}.coverage_points must be >= 1")
         need(st.coverage_target >= 0, f"{name}.coverage_target must be >= 0")

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-__all__ = ["select_coverage"]
+__all__ = ["select_coverage", "line_support"]
 
 
 def select_coverage(samples: np.ndarray, weights: np.ndarray, surface: np.ndarray, n: int, *,
@@ -73,3 +73,39 @@ def _min_sq_dist(points: torch.Tensor, curve: torch.Tensor) -> torch.Tensor:
     for a in range(0, len(points), 8192):
         out[a : a + 8192] = torch.cdist(points[a : a + 8192], curve.reshape(-1, 3)).amin(dim=1) ** 2
     return out
+
+
+def line_support(samples: np.ndarray, cameras: list, ink: np.ndarray, radius_px: float = 2.0) -> np.ndarray:
+    """How consistently each candidate lies on the shape's lines across views: (N,) in [0, 1].
+
+    For every view, the share of a candidate's samples that project within ``radius_px`` of a line pixel of
+    that view's line image; averaged over the views. A crease or a spine drawn from every side scores near 1;
+    a silhouette of one view, which is an interior stroke from the others, scores low.
+
+    Args:
+        samples: (N, S, 3) points along each candidate (normalised frame).
+        cameras: V cameras of the line images (one resolution R).
+        ink: (V, R, R) line ink in [0, 1] (1 = line), e.g. the training views' Freestyle renders.
+        radius_px: tolerance in pixels of those images.
+    """
+    from scipy.ndimage import distance_transform_edt
+
+    from ..geometry.cameras import project
+
+    samples = np.asarray(samples, dtype=np.float64)
+    ink = np.asarray(ink)
+    if ink.ndim != 3 or len(ink) != len(cameras):
+        raise ValueError(f"ink must be (V={len(cameras)}, R, R), got {ink.shape}")
+    if len(samples) == 0:
+        return np.zeros(0)
+    res = ink.shape[-1]
+    uv, _ = project(torch.as_tensor(samples, dtype=torch.float64), cameras)       # (V, N, S, 2)
+    uv = uv.numpy()
+    hits = np.zeros(samples.shape[:2])
+    for v in range(len(cameras)):
+        near = distance_transform_edt(ink[v] <= 0.5) <= radius_px                  # (R, R)
+        u = np.clip(np.floor(uv[v, ..., 0]).astype(int), 0, res - 1)
+        w = np.clip(np.floor(uv[v, ..., 1]).astype(int), 0, res - 1)
+        inside = (uv[v, ..., 0] >= 0) & (uv[v, ..., 0] < res) & (uv[v, ..., 1] >= 0) & (uv[v, ..., 1] < res)
+        hits += near[w, u] & inside
+    return hits.mean(axis=1) / len(cameras)

@@ -226,10 +226,12 @@ def _evidence_kinds(stage: int, ev: dict):
 
 
 def outline_curves(renders, n: int, n_views: int, seed: int, existing: torch.Tensor | None, *,
-                   surface=None, cover_cap: float = 0.25) -> torch.Tensor:
+                   surface=None, cover_cap: float = 0.25, support_power: float = 0.0) -> torch.Tensor:
     """Up to ``n`` curves fitted to the lifted visible contours of ``n_views`` key training views (evenly
     spaced azimuths, the elevation closest to the middle one), none drawn twice: longest first, or, given
-    ``surface`` samples (P, 3), in the order of greedy coverage (:func:`pipeline.evidence.select.select_coverage`)."""
+    ``surface`` samples (P, 3), in the order of greedy coverage (:func:`pipeline.evidence.select.select_coverage`).
+    With ``support_power`` p > 0 each candidate's weight is its line support across all training views
+    (:func:`pipeline.evidence.select.line_support`) to the power p: outlines that many views draw come first."""
     import numpy as np
 
     from ..evidence.chains import evidence_curves
@@ -257,13 +259,20 @@ def outline_curves(renders, n: int, n_views: int, seed: int, existing: torch.Ten
     from ..geometry.curves import evaluate, lengths
 
     drawn = evaluate(existing.double(), 32).reshape(-1, 3) if existing is not None and len(existing) else None
+    weight = np.ones(len(cands))
+    if support_power > 0 and len(cands) and renders.freestyle is not None:
+        from ..evidence.select import line_support
+
+        weight = line_support(evaluate(cands.double(), 32).numpy(), cams, renders.freestyle[:, 0].numpy()) \
+            ** float(support_power)
     if surface is not None and len(cands):
         from ..evidence.select import select_coverage
 
-        order = select_coverage(evaluate(cands.double(), 32).numpy(), np.ones(len(cands)), surface, n,
+        order = select_coverage(evaluate(cands.double(), 32).numpy(), weight, surface, n,
                                 placed=None if drawn is None else drawn.numpy(), cap=cover_cap, min_gain=1e-7)
     else:
-        order = torch.argsort(lengths(cands.double(), 32), descending=True).tolist()
+        score = lengths(cands.double(), 32) * torch.as_tensor(weight)
+        order = torch.argsort(score, descending=True).tolist()
     taken: list[torch.Tensor] = []
     for i in order:
         if len(taken) >= n:
@@ -303,7 +312,8 @@ def initial_curves(stage: int, st: StageConfig, cfg: Config, surf, frozen: torch
     surf_np = np.asarray(surf, dtype=np.float64)[:: max(1, len(surf) // 4000)] if cover else None
     n_outline = min(st.outline_curves, st.n_curves)
     outline = outline_curves(renders, n_outline, st.outline_views, seed, frozen, surface=surf_np,
-                             cover_cap=st.cover_cap) if renders is not None else torch.zeros(0, 4, 3)
+                             cover_cap=st.cover_cap, support_power=st.outline_support) if renders is not None \
+        else torch.zeros(0, 4, 3)
     if len(outline):  # stable evidence the outlines already draw is not drawn again
         d, _ = cKDTree(evaluate(outline.double(), 64).reshape(-1, 3).numpy()).query(ev["points"])
         keep &= d > 0.02

@@ -69,3 +69,27 @@ def test_evidence_curves_coverage_order_reaches_the_second_patch():
     assert by_cover[:, :, 0].max() > 1.9                 # one on the far line
     with pytest.raises(ValueError):
         evidence_curves(ev, 2, select="coverage")
+
+
+def test_line_support_is_high_on_lines_every_view_draws_and_low_elsewhere():
+    import torch
+
+    from pipeline.evidence.select import line_support
+    from pipeline.geometry.cameras import make_camera, project
+    from pipeline.geometry.curves import evaluate
+    from pipeline.raster import rasterize_polylines
+
+    cams = [make_camera(15.0, 45.0 * i, res=96) for i in range(8)]
+    line = torch.tensor([[[-0.5, 0.0, 0.0], [-0.2, 0.1, 0.0], [0.2, 0.1, 0.0], [0.5, 0.0, 0.0]]])
+    with torch.no_grad():
+        ink = rasterize_polylines(project(evaluate(line, 64), cams)[0], 96, 1.5)[:, 0].numpy()
+    on = evaluate(line.double(), 32).numpy()
+    off = on + np.array([0.0, 0.4, 0.3])                     # a parallel stroke far from the line
+    # drawn in only half the views: half the support
+    half = ink.copy()
+    half[::2] = 0.0
+    sup = line_support(np.concatenate([on, off]), cams, ink)
+    assert sup[0] > 0.95 and sup[1] < 0.05
+    assert abs(line_support(on, cams, half)[0] - 0.5) < 0.05
+    with pytest.raises(ValueError):
+        line_support(on, cams[:3], ink)
