@@ -1,0 +1,46 @@
+"""Outline starts of a stage (pipeline.stages.optimize.outline_curves) on an analytic sphere with a painted
+equator (no Blender): curves lie on the lifted lines, and weighting by line support across views puts the line
+every view draws (the equator) before a silhouette that only its own view draws."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from pipeline.geometry.curves import evaluate
+from pipeline.render.targets import RenderSet
+from pipeline.stages.optimize import outline_curves
+from tests.evidence.test_evidence_stability import make_scene
+
+
+def _renders():
+    cams, depth, sil, eq = make_scene()
+    lines = torch.from_numpy(np.maximum(sil, eq).astype(np.float32))
+    return RenderSet(cameras=cams, freestyle=lines, surface=None, depth=torch.from_numpy(depth),
+                     freestyle_visible=lines)
+
+
+def _height(curves):
+    return evaluate(curves.double(), 32)[..., 1].abs().amax(dim=1)       # (n,) largest |y| along each curve
+
+
+def test_outlines_lie_on_the_lifted_lines_and_support_prefers_the_equator():
+    r = _renders()
+    plain = outline_curves(r, 6, 4, seed=0, existing=None)
+    assert len(plain) == 6
+    radius = evaluate(plain.double(), 32).norm(dim=-1)
+    assert float((radius - 0.8).abs().max()) < 0.06                    # on the sphere
+    supported = outline_curves(r, 2, 4, seed=0, existing=None, support_power=4.0)
+    assert float(_height(supported).max()) < 0.08                     # both on the equator (y = 0)
+    assert float(_height(plain).max()) > 0.3                          # longest first also takes silhouettes
+
+
+def test_coverage_selection_of_outlines_avoids_drawn_lines():
+    r = _renders()
+    first = outline_curves(r, 1, 4, seed=0, existing=None, support_power=4.0)
+    rng = np.random.default_rng(0)
+    surf = rng.normal(size=(3000, 3))
+    surf = 0.8 * surf / np.linalg.norm(surf, axis=1, keepdims=True)
+    nxt = outline_curves(r, 1, 4, seed=0, existing=first, surface=surf, support_power=4.0)
+    a, b = evaluate(first.double(), 32)[0], evaluate(nxt.double(), 32)[0]
+    assert float(torch.cdist(b, a).min(dim=1).values.mean()) > 0.1        # not the same line again
