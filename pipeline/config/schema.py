@@ -156,6 +156,12 @@ class StageConfig:
     weighted by stability; 0 = off)"""
     evidence_min_stability: float = 0.3
     """evidence points below this stability are ignored by the evidence start and the attraction"""
+    evidence_fit_tol: float = 0.02
+    """evidence chains are split until their cubic passes within this distance of every point (normalised units)"""
+    evidence_max_turn: float = 60.0
+    """evidence chains are cut where their 3D direction turns by more than this (degrees; 180 = never)"""
+    evidence_smooth: int = 0
+    """moving-average window (points) along each evidence chain before its fit (0 = none)"""
     outline_curves: int = 0
     """with init "evidence": how many (at most n_curves) of the stage's curves start on outlines (the visible contours of a few
     key training views lifted to 3D), which stable evidence misses because a silhouette slides with the view"""
@@ -165,6 +171,12 @@ class StageConfig:
     """outline candidates are weighted by their line support across all training views (share of their
     samples within 2 px of each view's Freestyle lines, averaged) to this power: silhouettes of one view only,
     interior strokes from every other side, lose to outlines many views draw (0 = all weigh the same)"""
+    outline_fit_tol: float = 0.02
+    """outline chains are split until their cubic passes within this distance of every point (normalised units)"""
+    outline_max_turn: float = 60.0
+    """outline chains are cut where their 3D direction turns by more than this (degrees; 180 = never)"""
+    outline_smooth: int = 0
+    """moving-average window (points) along each outline chain before its fit (0 = none)"""
     init_select: str = "score"
     """with init "evidence": which candidate curves start: "score" (longest / most stable first) or "coverage"
     (greedy: each next curve the one that most reduces the surface's squared distance to the curves placed)"""
@@ -410,6 +422,12 @@ def validate(cfg: Config) -> None:
         need(st.init_select in ("score", "coverage"), f"{name}.init_select must be 'score' or 'coverage', got {st.init_select!r}")
         need(st.cover_cap > 0, f"{name}.cover_cap must be > 0")
         need(st.outline_support >= 0, f"{name}.outline_support must be >= 0")
+        need(st.outline_fit_tol > 0, f"{name}.outline_fit_tol must be > 0")
+        need(st.evidence_fit_tol > 0, f"{name}.evidence_fit_tol must be > 0")
+        need(0 < st.evidence_max_turn <= 180, f"{name}.evidence_max_turn must be in (0, 180]")
+        need(st.evidence_smooth >= 0, f"{name}.evidence_smooth must be >= 0")
+        need(0 < st.outline_max_turn <= 180, f"{name}.outline_max_turn must be in (0, 180]")
+        need(st.outline_smooth >= 0, f"{name}.outline_smooth must be >= 0")
         need(st.w_coverage >= 0, f"{name}.w_coverage must be >= 0")
         need(st.coverage_points >= 1, f"{name}.coverage_points must be >= 1")
         need(st.coverage_target >= 0, f"{name}.coverage_target must be >= 0")

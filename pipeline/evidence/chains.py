@@ -265,13 +265,24 @@ def split_fit(x: np.ndarray, *, fit_tol: float, min_points: int, iters: int = 10
     return left + [(c, a + cut, b + cut) for c, a, b in right]
 
 
+def _moving_average(x: np.ndarray, window: int) -> np.ndarray:
+    """Points (M, 3) of an ordered chain averaged over ``window`` neighbours (shrinking at the ends)."""
+    if window <= 1 or len(x) < 3:
+        return x
+    h = window // 2
+    c = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(x, axis=0)])
+    lo = np.clip(np.arange(len(x)) - h, 0, len(x))
+    hi = np.clip(np.arange(len(x)) + h + 1, 0, len(x))
+    return (c[hi] - c[lo]) / (hi - lo)[:, None]
+
+
 def evidence_curves(ev: dict, n_curves: int, *, seed: int = 0, kinds=None, min_weight: float = 0.3,
                     voxel: float = 0.015, knn: int = 8, max_edge: float | None = None,
                     max_turn_deg: float = 60.0, turn_len: float = 0.05, min_points: int = 6,
                     fit_tol: float = 0.02, min_length: float = 0.05, nms_dist: float = 0.02,
                     nms_overlap: float = 0.5, max_points: int = 60000, select: str = "score",
                     surface: np.ndarray | None = None, placed: np.ndarray | None = None, cover_cap: float = 0.25,
-                    return_info: bool = False):
+                    trace_points: np.ndarray | None = None, smooth: int = 0, return_info: bool = False):
     """Initial curves of a stage from its 3D line evidence (see the module docstring).
 
     Args:
@@ -290,6 +301,10 @@ def evidence_curves(ev: dict, n_curves: int, *, seed: int = 0, kinds=None, min_w
         surface: (P, 3) surface samples, needed by ``select="coverage"``.
         placed: (M, 3) samples of curves already placed (coverage selection counts them as drawn).
         cover_cap: the coverage selection's ``cap``.
+        trace_points: (N, 3) coordinates the chains are traced on instead of ``points`` (e.g. the image
+            positions of one view's lifted lines, whose depth is noisy at silhouettes); the curves are
+            still fitted to ``points``.
+        smooth: moving-average window (points) applied along each chain before fitting (0 = none).
         return_info: also return a dict (candidate count, scores, point indices of each curve).
 
     Returns:
@@ -308,12 +323,13 @@ def evidence_curves(ev: dict, n_curves: int, *, seed: int = 0, kinds=None, min_w
     info = {"points_used": int(len(sel)), "chains": 0, "candidates": 0, "scores": [], "members": []}
     cands = []
     if n_curves > 0 and len(sel) >= min_points:
-        chains = trace_chains(pts[sel], w[sel], min_weight=min_weight, knn=knn, max_edge=max_edge,
+        tp = pts if trace_points is None else np.asarray(trace_points, dtype=np.float64)
+        chains = trace_chains(tp[sel], w[sel], min_weight=min_weight, knn=knn, max_edge=max_edge,
                               max_turn_deg=max_turn_deg, turn_len=turn_len, min_points=min_points,
                               voxel=voxel)
         info["chains"] = len(chains)
         for ch in chains:
-            x = pts[sel[ch]]
+            x = _moving_average(pts[sel[ch]], smooth)
             # Quick fits (10 corrections) decide the splits; the curves taken are refitted fully below.
             for ctrl, a, b in split_fit(x, fit_tol=fit_tol, min_points=min_points, iters=10):
                 samples = bezier_points(ctrl, 32)

@@ -226,12 +226,17 @@ def _evidence_kinds(stage: int, ev: dict):
 
 
 def outline_curves(renders, n: int, n_views: int, seed: int, existing: torch.Tensor | None, *,
-                   surface=None, cover_cap: float = 0.25, support_power: float = 0.0) -> torch.Tensor:
+                   surface=None, cover_cap: float = 0.25, support_power: float = 0.0, fit_tol: float = 0.02,
+                   max_turn_deg: float = 60.0, smooth: int = 0) -> torch.Tensor:
     """Up to ``n`` curves fitted to the lifted visible contours of ``n_views`` key training views (evenly
     spaced azimuths, the elevation closest to the middle one), none drawn twice: longest first, or, given
     ``surface`` samples (P, 3), in the order of greedy coverage (:func:`pipeline.evidence.select.select_coverage`).
     With ``support_power`` p > 0 each candidate's weight is its line support across all training views
-    (:func:`pipeline.evidence.select.line_support`) to the power p: outlines that many views draw come first."""
+    (:func:`pipeline.evidence.select.line_support`) to the power p: outlines that many views draw come first.
+    ``fit_tol``, ``max_turn_deg`` and ``smooth`` go to :func:`pipeline.evidence.chains.evidence_curves` (a
+    silhouette lifted with its view's depth zigzags in depth, which the 3D turn test reads as corners: a
+    turn limit of 180 degrees leaves the splitting to the fit tolerance, and smoothing along the chain
+    removes the zigzag before the fit)."""
     import numpy as np
 
     from ..evidence.chains import evidence_curves
@@ -254,7 +259,8 @@ def outline_curves(renders, n: int, n_views: int, seed: int, existing: torch.Ten
         pts, _, _ = lift_lines(renders.freestyle_visible[v : v + 1].numpy(), renders.depth[v : v + 1].numpy(),
                                [cams[v]], normals=False)
         ev = {"points": pts, "stability": np.ones(len(pts)), "kind": np.zeros(len(pts), dtype=np.int8)}
-        per_view.append(evidence_curves(ev, n, seed=seed + v, min_weight=0.0))
+        per_view.append(evidence_curves(ev, n, seed=seed + v, min_weight=0.0, fit_tol=fit_tol,
+                                        max_turn_deg=max_turn_deg, smooth=smooth))
     cands = torch.cat(per_view) if per_view else torch.zeros(0, 4, 3)
     from ..geometry.curves import evaluate, lengths
 
@@ -312,7 +318,8 @@ def initial_curves(stage: int, st: StageConfig, cfg: Config, surf, frozen: torch
     surf_np = np.asarray(surf, dtype=np.float64)[:: max(1, len(surf) // 4000)] if cover else None
     n_outline = min(st.outline_curves, st.n_curves)
     outline = outline_curves(renders, n_outline, st.outline_views, seed, frozen, surface=surf_np,
-                             cover_cap=st.cover_cap, support_power=st.outline_support) if renders is not None \
+                             cover_cap=st.cover_cap, support_power=st.outline_support, fit_tol=st.outline_fit_tol,
+                             max_turn_deg=st.outline_max_turn, smooth=st.outline_smooth) if renders is not None \
         else torch.zeros(0, 4, 3)
     if len(outline):  # stable evidence the outlines already draw is not drawn again
         d, _ = cKDTree(evaluate(outline.double(), 64).reshape(-1, 3).numpy()).query(ev["points"])
@@ -321,7 +328,8 @@ def initial_curves(stage: int, st: StageConfig, cfg: Config, surf, frozen: torch
     drawn = [c for c in (frozen, outline) if c is not None and len(c)]
     placed = evaluate(torch.cat(drawn).double(), 32).reshape(-1, 3).numpy() if drawn and cover else None
     curves = evidence_curves(sub, st.n_curves - len(outline), seed=seed, min_weight=st.evidence_min_stability,
-                             select=st.init_select, surface=surf_np, placed=placed, cover_cap=st.cover_cap)
+                             select=st.init_select, surface=surf_np, placed=placed, cover_cap=st.cover_cap,
+                             fit_tol=st.evidence_fit_tol, max_turn_deg=st.evidence_max_turn, smooth=st.evidence_smooth)
     n_ev = int(len(curves))
     curves = torch.cat([outline, curves])
     placed = curves if frozen is None else torch.cat([frozen, curves])
