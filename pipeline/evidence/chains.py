@@ -282,7 +282,7 @@ def evidence_curves(ev: dict, n_curves: int, *, seed: int = 0, kinds=None, min_w
                     fit_tol: float = 0.02, min_length: float = 0.05, nms_dist: float = 0.02,
                     nms_overlap: float = 0.5, max_points: int = 60000, select: str = "score",
                     surface: np.ndarray | None = None, placed: np.ndarray | None = None, cover_cap: float = 0.25,
-                    trace_points: np.ndarray | None = None, smooth: int = 0, return_info: bool = False):
+                    smooth: int = 0, return_info: bool = False):
     """Initial curves of a stage from its 3D line evidence (see the module docstring).
 
     Args:
@@ -301,9 +301,6 @@ def evidence_curves(ev: dict, n_curves: int, *, seed: int = 0, kinds=None, min_w
         surface: (P, 3) surface samples, needed by ``select="coverage"``.
         placed: (M, 3) samples of curves already placed (coverage selection counts them as drawn).
         cover_cap: the coverage selection's ``cap``.
-        trace_points: (N, 3) coordinates the chains are traced on instead of ``points`` (e.g. the image
-            positions of one view's lifted lines, whose depth is noisy at silhouettes); the curves are
-            still fitted to ``points``.
         smooth: moving-average window (points) applied along each chain before fitting (0 = none).
         return_info: also return a dict (candidate count, scores, point indices of each curve).
 
@@ -323,8 +320,7 @@ def evidence_curves(ev: dict, n_curves: int, *, seed: int = 0, kinds=None, min_w
     info = {"points_used": int(len(sel)), "chains": 0, "candidates": 0, "scores": [], "members": []}
     cands = []
     if n_curves > 0 and len(sel) >= min_points:
-        tp = pts if trace_points is None else np.asarray(trace_points, dtype=np.float64)
-        chains = trace_chains(tp[sel], w[sel], min_weight=min_weight, knn=knn, max_edge=max_edge,
+        chains = trace_chains(pts[sel], w[sel], min_weight=min_weight, knn=knn, max_edge=max_edge,
                               max_turn_deg=max_turn_deg, turn_len=turn_len, min_points=min_points,
                               voxel=voxel)
         info["chains"] = len(chains)

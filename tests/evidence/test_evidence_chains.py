@@ -101,3 +101,4 @@ def test_evidence_curves_budget_fallback_and_determinism():
     none = evidence_curves({**ev, "stability": np.zeros(len(pts), np.float32)}, 10, seed=0)
     assert none.shape == (0, 4, 3)
     assert evidence_curves(ev, 10, seed=0, kinds=[1]).shape == (0, 4, 3)
+

@@ -44,3 +44,16 @@ def test_coverage_selection_of_outlines_avoids_drawn_lines():
     nxt = outline_curves(r, 1, 4, seed=0, existing=first, surface=surf, support_power=4.0)
     a, b = evaluate(first.double(), 32)[0], evaluate(nxt.double(), 32)[0]
     assert float(torch.cdist(b, a).min(dim=1).values.mean()) > 0.1        # not the same line again
+
+
+def test_looser_chain_fits_give_longer_outlines_still_on_the_sphere():
+    """The lifted silhouettes are cut into short pieces by the 3D turn test and the 0.02 fit tolerance; with
+    no turn cuts, smoothing along the chain and a 0.03 tolerance the outlines come out much longer."""
+    from pipeline.geometry.curves import lengths
+
+    r = _renders()
+    short = outline_curves(r, 40, 4, seed=0, existing=None)
+    long = outline_curves(r, 40, 4, seed=0, existing=None, max_turn_deg=180.0, smooth=5, fit_tol=0.03)
+    assert float(lengths(long.double(), 64).mean()) > 1.4 * float(lengths(short.double(), 64).mean())
+    radius = evaluate(long.double(), 64).norm(dim=-1)
+    assert float((radius - 0.8).abs().max()) < 0.06
