@@ -3,7 +3,7 @@
 Repair: remove unreferenced vertices -> weld duplicate vertices -> merge vertices closer than
 ``merge_tolerance`` x bbox diagonal -> remove zero-area faces -> remove duplicate faces (also the
 opposite-winding copies of double-sided meshes) -> repair non-manifold edges and vertices (split),
-repeated until clean -> remove unreferenced vertices.
+repeated until clean -> remove unreferenced vertices -> one coherent winding per connected part.
 
 Textured meshes carry per-vertex UVs (vertices split at UV seams). Welding by position would merge the
 two sides of a seam and lose UVs, so for them welding is done in numpy on the pair (position, UV) and the
@@ -117,11 +117,29 @@ def repair(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, merge_tolerance:
     m = ms.current_mesh()
     V2 = np.array(m.vertex_matrix(), dtype=np.float64)
     F2 = np.array(m.face_matrix(), dtype=np.int64)
+    F2, n_flipped = orient_coherently(V2, F2)
+    if n_flipped:
+        record(f"flipped {n_flipped} faces to one winding per connected part (outward where closed)")
     src = np.rint(m.vertex_scalar_array()).astype(np.int64)
     uv2 = None
     if uv is not None:
         uv2 = uv[src0[src]]
     return V2, F2, uv2, repairs
+
+
+def orient_coherently(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, int]:
+    """Faces (M, 3) with one winding per connected part, outward for closed parts (trimesh's fix_normals),
+    and how many faces were flipped. A double-sided mesh whose opposite-winding copies were removed keeps
+    one copy of each face with whichever winding it had: neighbours then disagree, which shades the surface
+    in stripes and makes Freestyle see a crease at every edge between them."""
+    import trimesh
+
+    mesh = trimesh.Trimesh(V, F, process=False)
+    if len(F) == 0 or mesh.is_winding_consistent:
+        return F, 0
+    trimesh.repair.fix_normals(mesh, multibody=True)
+    out = np.asarray(mesh.faces, dtype=np.int64)
+    return out, int((out != F).any(axis=1).sum())
 
 
 def decimate(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, target: int,

@@ -34,4 +34,4 @@ def load_clean_mesh(clean_dir: Path) -> tuple[np.ndarray, np.ndarray, dict]:
 
 
 STAGE = Stage(name="clean", task="CleanMesh", title="clean mesh", inputs=(), claims=("mesh.*",),
-              externals=("mesh",), version=1, run=run)
+              externals=("mesh",), version=2, run=run)

@@ -356,6 +356,24 @@ def test_repairs_are_counted(tmp_path):
     assert r.faces.dtype == np.int64 and r.vertices.dtype == np.float64
 
 
+def test_double_sided_faces_leave_one_outward_winding(tmp_path):
+    """Every face stored twice, once per winding (as in the shared chair): after the duplicates go, the kept
+    copies disagree about the winding; the repair flips them to one winding, outward on a closed part, so
+    face normals (shading, Freestyle creases) no longer alternate."""
+    s = trimesh.creation.icosphere(subdivisions=2)
+    V, F = np.asarray(s.vertices), np.asarray(s.faces)
+    rng = np.random.default_rng(0)
+    flip = rng.random(len(F)) < 0.5
+    first = np.where(flip[:, None], F[:, ::-1], F)                  # which copy comes first is random
+    both = np.vstack([np.stack([first, first[:, ::-1]], 1).reshape(-1, 3)])
+    lines = [f"v {x:.9f} {y:.9f} {z:.9f}" for x, y, z in V] + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in both]
+    r = clean_mesh(write(tmp_path / "two_sided.obj", "\n".join(lines) + "\n"))
+    out = trimesh.Trimesh(r.vertices, r.faces, process=False)
+    assert len(r.faces) == len(F)
+    assert out.is_winding_consistent and out.volume > 0              # coherent and outward
+    assert any(s.startswith("flipped") for s in r.meta["repairs"]), r.meta["repairs"]
+
+
 def test_merge_tolerance(tmp_path):
     text = TETRA + "v 1.0000000001 0 0\nf 5 3 4\n"  # a near-duplicate of vertex 2
     r = clean_mesh(write(tmp_path / "near.obj", text))
