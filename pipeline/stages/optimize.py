@@ -265,16 +265,16 @@ def outline_curves(renders, n: int, n_views: int, seed: int, existing: torch.Ten
     from ..geometry.curves import evaluate, lengths
 
     drawn = evaluate(existing.double(), 32).reshape(-1, 3) if existing is not None and len(existing) else None
+    samples = evaluate(cands.double(), 32)                                 # (N, 32, 3)
     weight = np.ones(len(cands))
     if support_power > 0 and len(cands) and renders.freestyle is not None:
         from ..evidence.select import line_support
 
-        weight = line_support(evaluate(cands.double(), 32).numpy(), cams, renders.freestyle[:, 0].numpy()) \
-            ** float(support_power)
+        weight = line_support(samples.numpy(), cams, renders.freestyle[:, 0].numpy()) ** float(support_power)
     if surface is not None and len(cands):
         from ..evidence.select import select_coverage
 
-        order = select_coverage(evaluate(cands.double(), 32).numpy(), weight, surface, n,
+        order = select_coverage(samples.numpy(), weight, surface, n,
                                 placed=None if drawn is None else drawn.numpy(), cap=cover_cap, min_gain=1e-7)
     else:
         score = lengths(cands.double(), 32) * torch.as_tensor(weight)
@@ -283,7 +283,7 @@ def outline_curves(renders, n: int, n_views: int, seed: int, existing: torch.Ten
     for i in order:
         if len(taken) >= n:
             break
-        s = evaluate(cands[i : i + 1].double(), 32)[0]
+        s = samples[i]
         if drawn is not None and (torch.cdist(s, drawn).min(dim=1).values < 0.03).double().mean() > 0.5:
             continue
         taken.append(cands[i])
@@ -311,9 +311,6 @@ def initial_curves(stage: int, st: StageConfig, cfg: Config, surf, frozen: torch
     from ..evidence.chains import evidence_curves
 
     keep = _evidence_kinds(stage, ev)
-    if frozen is not None and len(frozen):  # evidence that stage I already draws is not drawn again
-        d, _ = cKDTree(evaluate(frozen.double(), 64).reshape(-1, 3).numpy()).query(ev["points"])
-        keep &= d > 0.02
     cover = st.init_select == "coverage"
     surf_np = np.asarray(surf, dtype=np.float64)[:: max(1, len(surf) // 4000)] if cover else None
     n_outline = min(st.outline_curves, st.n_curves)
@@ -321,21 +318,21 @@ def initial_curves(stage: int, st: StageConfig, cfg: Config, surf, frozen: torch
                              cover_cap=st.cover_cap, support_power=st.outline_support, fit_tol=st.outline_fit_tol,
                              max_turn_deg=st.outline_max_turn, smooth=st.outline_smooth) if renders is not None \
         else torch.zeros(0, 4, 3)
-    if len(outline):  # stable evidence the outlines already draw is not drawn again
-        d, _ = cKDTree(evaluate(outline.double(), 64).reshape(-1, 3).numpy()).query(ev["points"])
+    drawn = torch.cat([c.float() for c in (frozen, outline) if c is not None and len(c)] or [torch.zeros(0, 4, 3)])
+    if len(drawn):  # evidence that stage I or the outlines already draw is not drawn again
+        d, _ = cKDTree(evaluate(drawn.double(), 64).reshape(-1, 3).numpy()).query(ev["points"])
         keep &= d > 0.02
     sub = {k: np.asarray(v)[keep] for k, v in ev.items() if np.ndim(v) >= 1 and len(v) == len(keep)}
-    drawn = [c for c in (frozen, outline) if c is not None and len(c)]
-    placed = evaluate(torch.cat(drawn).double(), 32).reshape(-1, 3).numpy() if drawn and cover else None
+    placed = evaluate(drawn.double(), 32).reshape(-1, 3).numpy() if len(drawn) and cover else None
     curves = evidence_curves(sub, st.n_curves - len(outline), seed=seed, min_weight=st.evidence_min_stability,
                              select=st.init_select, surface=surf_np, placed=placed, cover_cap=st.cover_cap,
                              fit_tol=st.evidence_fit_tol, max_turn_deg=st.evidence_max_turn, smooth=st.evidence_smooth)
     n_ev = int(len(curves))
     curves = torch.cat([outline, curves])
-    placed = curves if frozen is None else torch.cat([frozen, curves])
+    so_far = curves if frozen is None else torch.cat([frozen, curves])
     rest = st.n_curves - n_ev - len(outline)
     if rest > 0:
-        fill = init_curves(surf, rest, sigma=st.init_sigma, seed=seed, existing=placed if len(placed) else None)
+        fill = init_curves(surf, rest, sigma=st.init_sigma, seed=seed, existing=so_far if len(so_far) else None)
         curves = torch.cat([curves, fill])
     return curves.float(), {"outline": int(len(outline)), "evidence": n_ev, "furthest": rest}
 
