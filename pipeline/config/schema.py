@@ -195,6 +195,16 @@ class StageConfig:
     spread until the surface is covered this well, then lines alone decide (0 = always pull)"""
     coverage_points: int = 2000
     """surface samples (a fixed subset of init_surface_points) the coverage term scores"""
+    coverage_floor: float = 0.0
+    """precision guard of the coverage term (0 = off, the weight stays w_coverage): at every validation the
+    line precision of all curves on the validation views (share of curve pixels within coverage_floor_px of
+    a Freestyle line, mean over views) is measured; below this floor the coverage weight steps down (to 0),
+    above it, while coverage exceeds coverage_target, it doubles, up to w_coverage_max. Strokes spread over
+    the surface only as far as they stay on the shape's lines"""
+    coverage_floor_px: float = 2.0
+    """tolerance of that precision, in pixels of the training renders"""
+    w_coverage_max: float = 0.0
+    """with coverage_floor > 0: the largest weight the guard may raise the coverage term to (0 = w_coverage)"""
     dedup_dist: float = 0.0
     """a curve with more than half its samples within this distance of another curve draws the same line
     twice and is treated as dead (respawned or dropped), checked at every validation; 0 = off"""
@@ -431,5 +441,8 @@ def validate(cfg: Config) -> None:
         need(st.w_coverage >= 0, f"{name}.w_coverage must be >= 0")
         need(st.coverage_points >= 1, f"{name}.coverage_points must be >= 1")
         need(st.coverage_target >= 0, f"{name}.coverage_target must be >= 0")
+        need(0 <= st.coverage_floor <= 1, f"{name}.coverage_floor must be in [0, 1], got {st.coverage_floor}")
+        need(st.coverage_floor_px >= 0, f"{name}.coverage_floor_px must be >= 0")
+        need(st.w_coverage_max >= 0, f"{name}.w_coverage_max must be >= 0")
     need(cfg.stage1.enabled or cfg.stage2.enabled, "at least one of stage1 / stage2 must be enabled")
     validate_sections(cfg, need)

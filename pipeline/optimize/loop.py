@@ -3,7 +3,11 @@
 Per iteration: pick the next training view(s) (each view once per epoch, seeded permutation), sample the
 3D curves, project the samples with the camera, rasterize them, and descend the image loss plus the
 view (NDC) regulariser, the surface-adherence term and the optional priors (length, bending, fold, 3D
-evidence attraction, 3D coverage of a fixed subset of the surface samples), with Adam.
+evidence attraction, 3D coverage of a fixed subset of the surface samples), with Adam. With a precision
+guard (``coverage_floor``) the coverage weight is adjusted at every validation: halved towards 0 while the
+curves' line precision on the validation views is below the floor, doubled (up to ``w_coverage_max``) while
+it is above and coverage misses its target, so strokes leave the lines for coverage only as far as
+precision allows.
 
 Curves whose length stays below ``prune_length`` for ``prune_patience`` iterations are *dead*. The
 authors drop them; we reuse their budget: a dead curve is re-initialised at the surface point furthest
@@ -58,6 +62,8 @@ class StageInputs:
         respawn_points: (Q, 3) points where dead curves may restart (default ``surface_points``; e.g. the
             stable line evidence, so a respawned curve starts on a line still undrawn).
         device: where the optimisation runs (the loss must be there too); results come back on the CPU.
+        guard_lines: (V, R, R) bool line pixels of the training views (their Freestyle renders), for the
+            precision guard of the coverage term (``coverage_floor``); None disables the guard.
     """
 
     cameras: list[Camera]
@@ -70,6 +76,7 @@ class StageInputs:
     evidence: Callable | None = None
     respawn_points: np.ndarray | None = None
     device: torch.device | str = "cpu"
+    guard_lines: torch.Tensor | np.ndarray | None = None
 
 
 @dataclass
@@ -108,11 +115,60 @@ class _Stage:
         self.respawned = 0
         self.history: list[dict] = []
         self.it = 0
+        self.w_cov = float(cfg.w_coverage)
+        self.near = self._guard_maps()
+        if self.near is not None:  # the guard starts the coverage term only on curves that are on lines
+            self.w_cov = float(cfg.w_coverage) if self.guard_precision() >= cfg.coverage_floor else 0.0
+
+    # -- the precision guard of the coverage term ----------------------------------------------
+    def _guard_maps(self) -> torch.Tensor | None:
+        """(Vval, R, R) bool: pixels within ``coverage_floor_px`` of a line of each validation view."""
+        cfg, lines = self.cfg, self.inp.guard_lines
+        if cfg.coverage_floor <= 0 or cfg.w_coverage <= 0 or lines is None:
+            return None
+        from scipy.ndimage import distance_transform_edt
+
+        lines = np.asarray(lines.cpu() if isinstance(lines, torch.Tensor) else lines).astype(bool)
+        if lines.shape != (len(self.inp.cameras), self.res, self.res):
+            raise ValueError(f"guard_lines must be (V={len(self.inp.cameras)}, {self.res}, {self.res}), "
+                             f"got {lines.shape}")
+        near = [distance_transform_edt(~lines[v]) <= cfg.coverage_floor_px for v in self.val_views]
+        return torch.from_numpy(np.stack(near)).to(self.dev)
+
+    def guard_precision(self) -> float:
+        """Line precision of all live and frozen curves on the validation views: the mean over views of the
+        share of curve pixels (ink > 0.5) on ``near`` (the metric of metrics.md at the training resolution)."""
+        with torch.no_grad():
+            allc = torch.cat([self.frozen, self.params.detach()], dim=0)
+            mask = torch.cat([torch.ones(len(self.frozen), dtype=torch.bool, device=self.dev), self.alive])
+            uv, _ = project(evaluate(allc, self.t_render), [self.inp.cameras[v] for v in self.val_views])
+            ink = rasterize_polylines(uv, self.res, self.inp.width, curve_mask=mask)[:, 0] > 0.5
+        drawn = ink.flatten(1).sum(1)
+        good = (ink & self.near).flatten(1).sum(1)
+        per_view = torch.where(drawn > 0, good / drawn.clamp(min=1), torch.zeros_like(drawn, dtype=torch.float32))
+        return float(per_view.float().mean())
+
+    def guard(self) -> dict[str, float]:
+        """One step of the guard: below the floor the coverage weight halves (under w_coverage: 0); at or
+        above it, while coverage misses its target, it doubles (from 0: w_coverage), up to w_coverage_max."""
+        cfg = self.cfg
+        p = self.guard_precision()
+        with torch.no_grad():
+            allc = torch.cat([self.frozen, self.params.detach()[self.alive]], dim=0)
+            cov = float(coverage_term(self.cover_points, evaluate(allc, self.t_render).reshape(-1, 3), cfg.cover_cap))
+        top = max(cfg.w_coverage_max, cfg.w_coverage)
+        if p < cfg.coverage_floor:
+            self.w_cov = 0.0 if self.w_cov <= cfg.w_coverage else self.w_cov / 2.0
+        elif cov > cfg.coverage_target:
+            self.w_cov = float(cfg.w_coverage) if self.w_cov == 0 else min(2.0 * self.w_cov, top)
+        return {"guard_precision": p, "guard_coverage": cov, "w_coverage": self.w_cov}
 
     # -- one forward pass ----------------------------------------------------------------------
     def objective(self, curves: torch.Tensor, alive: torch.Tensor, views: list[int],
-                  adherence_t: torch.Tensor | None) -> tuple[torch.Tensor, dict[str, float]]:
+                  adherence_t: torch.Tensor | None, w_coverage: float | None = None
+                  ) -> tuple[torch.Tensor, dict[str, float]]:
         cfg = self.cfg
+        w_cov = self.w_cov if w_coverage is None else float(w_coverage)
         allc = torch.cat([self.frozen, curves], dim=0)
         mask = torch.cat([torch.ones(len(self.frozen), dtype=torch.bool, device=self.dev), alive])
         pts = evaluate(allc, self.t_render)                               # (Ca, S, 3)
@@ -155,10 +211,10 @@ class _Stage:
             ev = self.inp.evidence(evaluate(curves[alive], t), evaluate(self.frozen, t) if len(self.frozen) else None)
             parts["evidence"] = float(ev.detach())
             total = total + cfg.w_evidence * ev
-        if cfg.w_coverage > 0 and alive.any():
+        if w_cov > 0 and alive.any():
             cv = coverage_term(self.cover_points, pts[mask].reshape(-1, 3), cfg.cover_cap)
             parts["coverage"] = float(cv.detach())
-            total = total + cfg.w_coverage * torch.relu(cv - cfg.coverage_target)
+            total = total + w_cov * torch.relu(cv - cfg.coverage_target)
         parts["total"] = float(total.detach())
         return total, parts
 
@@ -167,7 +223,9 @@ class _Stage:
         saved = _loss_state(loss)
         _load_loss_state(loss, self.loss_state0)
         with torch.no_grad():
-            vals = [float(self.objective(self.params, self.alive, [v], None)[0]) for v in self.val_views]
+            # the configured coverage weight, not the guard's current one: validations stay comparable
+            vals = [float(self.objective(self.params, self.alive, [v], None, self.cfg.w_coverage)[0])
+                    for v in self.val_views]
         _load_loss_state(loss, saved)
         return float(np.mean(vals))
 
@@ -226,6 +284,7 @@ class _Stage:
                 "opt": _cpu(self.opt.state_dict()), "gen": self.gen.get_state(), "short": self.short.cpu(),
                 "alive": self.alive.cpu(), "best": _cpu(self.best), "best_val": self.best_val,
                 "best_iter": self.best_iter, "respawned": self.respawned, "history": self.history,
+                "w_cov": self.w_cov,
                 "loss_state": _loss_state(self.inp.loss), "torch_rng": torch.get_rng_state()}
 
     def load(self, s: dict) -> None:
@@ -238,6 +297,7 @@ class _Stage:
         self.best = tuple(t.to(self.dev) for t in s["best"])
         self.best_val, self.best_iter = float(s["best_val"]), int(s["best_iter"])
         self.respawned, self.history = int(s["respawned"]), list(s["history"])
+        self.w_cov = float(s.get("w_cov", self.cfg.w_coverage))
         _load_loss_state(self.inp.loss, s["loss_state"])
         torch.set_rng_state(s["torch_rng"])
 
@@ -307,13 +367,16 @@ def optimize_stage(inp: StageInputs, cfg: StageConfig, *, seed: int, checkpoint:
         t_adh = torch.rand(20, generator=st.gen).to(st.dev)
         st.opt.zero_grad(set_to_none=True)
         total, parts = st.objective(st.params, st.alive, views, t_adh)
-        total.backward()
+        if total.requires_grad:  # every active term can be constant (e.g. the guard holding coverage at 0)
+            total.backward()
         st.opt.step()
         st.prune()
         st.it += 1
         if st.it % cfg.val_every == 0 or st.it == total_it:
             val = st.validate()
             parts["val"] = val
+            if st.near is not None:
+                parts.update(st.guard())
             st.history.append({"it": st.it, **parts})
             if val < st.best_val:
                 st.best_val, st.best_iter = val, st.it

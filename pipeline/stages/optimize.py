@@ -138,7 +138,8 @@ def optimize(stage: int, ctx: StageContext) -> dict:
                                             min_stability=st.evidence_min_stability, seed=cfg.run.seed + stage)
         inp = StageInputs(cameras=renders.cameras, loss=loss, init=init, surface_points=surf, mesh=mesh,
                           frozen=frozen, width=stroke_width_px(renders.res, cfg.render.line_width_at_512),
-                          evidence=attraction, respawn_points=_respawn_pool(stage, st, ev), device=device)
+                          evidence=attraction, respawn_points=_respawn_pool(stage, st, ev), device=device,
+                          guard_lines=None if renders.freestyle is None else renders.freestyle[:, 0] > 0.5)
         result = optimize_stage(inp, st, seed=cfg.run.seed + stage, checkpoint=ctx.checkpoint, signature=ctx.key,
                                 progress=ctx.progress, desc=f"stage {'I' * stage}")
         out_curves = result.curves

@@ -171,3 +171,90 @@ def test_coverage_term_spreads_curves_until_its_target():
     assert cov(run(w_coverage=100.0, cover_cap=2.0)) < 0.25 * c0
     held = run(w_coverage=100.0, cover_cap=2.0, coverage_target=2.0 * c0)
     assert torch.allclose(held, init, atol=1e-6)
+
+
+def _bar_setup():
+    """Three short curves piled on one end of a long bar of surface samples, seen by 4 cameras."""
+    cams, targets, truth, _, _ = _setup()
+    rng = np.random.default_rng(0)
+    bar = np.c_[rng.uniform(-0.8, 0.8, 3000), rng.normal(0, 0.02, 3000), rng.normal(0, 0.02, 3000)]
+    t = torch.linspace(0, 1, 4)[:, None]
+    init = torch.stack([torch.tensor([-0.8, 0.02 * i, 0.0]) + t * torch.tensor([0.2, 0.0, 0.0]) for i in range(3)])
+    return cams, targets, bar, init
+
+
+def _ink(curves, cams, res=64, width=1.5):
+    with torch.no_grad():
+        uv, _ = project(evaluate(curves.float(), 24), cams)
+        return rasterize_polylines(uv, res, width)[:, 0]
+
+
+def test_guard_precision_matches_the_line_metric():
+    """The guard's precision on the validation views equals metrics.md's line precision (scipy distance
+    transforms in pipeline.evaluate.lines) of the same renders: 1 on the lines, lower when shifted off them."""
+    from pipeline.evaluate.lines import line_precision_recall
+    from pipeline.optimize.loop import _Stage
+
+    cams, targets, truth, init, pts = _setup()
+    lines = targets[:, 0] > 0.5
+    for curves in (truth, truth + torch.tensor([0.08, 0.0, 0.0]), init):
+        inp = StageInputs(cams, LineLoss(targets, levels=4), curves, pts, width=1.5, guard_lines=lines)
+        st = _Stage(inp, _cfg(w_coverage=1.0, coverage_floor=0.5, coverage_floor_px=1.5), seed=0)
+        ink = _ink(curves, cams)
+        ref = np.mean([line_precision_recall(ink[v].numpy() > 0.5, lines[v].numpy(), 1.5)[0] for v in st.val_views])
+        assert abs(st.guard_precision() - ref) < 1e-6
+    assert _Stage(StageInputs(cams, LineLoss(targets, levels=4), truth, pts, width=1.5, guard_lines=lines),
+                  _cfg(w_coverage=1.0, coverage_floor=0.5), seed=0).guard_precision() == 1.0
+
+
+def test_precision_guard_spreads_curves_on_lines_and_holds_curves_off_them():
+    """Coverage term with the guard: when every view draws a line along the whole bar the curves are on lines,
+    the weight doubles up to its maximum and they spread along the bar; when no view draws a line there,
+    precision is 0, the weight is 0 from the start and nothing moves."""
+    cams, targets, bar, init = _bar_setup()
+    whole = torch.tensor([[[-0.8, 0.0, 0.0], [-0.3, 0.0, 0.0], [0.3, 0.0, 0.0], [0.8, 0.0, 0.0]]])
+    on = _ink(whole, cams, width=6.0) > 0.5
+
+    def cov(curves):
+        s = evaluate(curves.double(), 64).reshape(-1, 3).numpy()
+        return float((((bar[:, None] - s[None]) ** 2).sum(-1).min(1)).mean())
+
+    def run(lines, **kw):
+        inp = StageInputs(cams, LineLoss(targets, levels=4, w_pyramid=0.0, w_chamfer=0.0), init, bar, width=1.5,
+                          guard_lines=lines)
+        cfg = _cfg(iterations=150, lr=1e-2, w_ndc=0.0, w_coverage=25.0, w_coverage_max=100.0, cover_cap=2.0,
+                   coverage_floor=0.6, coverage_floor_px=3.0, **kw)
+        return optimize_stage(inp, cfg, seed=0, show_bar=False)
+
+    c0 = cov(init)
+    spread = run(on)
+    assert cov(spread.curves) < 0.25 * c0
+    ws = [h["w_coverage"] for h in spread.history]
+    assert ws[:3] == [50.0, 100.0, 100.0] and all(h["guard_precision"] >= 0.6 for h in spread.history[:3])
+    held = run(torch.zeros_like(on))
+    assert torch.allclose(held.curves, init, atol=1e-6)
+    assert all(h["w_coverage"] == 0.0 and h["guard_precision"] == 0.0 for h in held.history)
+
+
+def test_guard_weight_steps_down_below_the_floor_and_resumes_exactly(tmp_path):
+    """Curves that leave the lines while the coverage term pulls them: the guard's weight falls once
+    precision drops below the floor; a run resumed from a checkpoint ends with the same curves and weights."""
+    cams, targets, bar, init = _bar_setup()
+    lines = _ink(init, cams, width=3.0) > 0.5   # lines only where the curves start: spreading leaves them
+    loss = lambda: LineLoss(targets, levels=4, w_pyramid=0.0, w_chamfer=0.0)
+    cfg = _cfg(iterations=200, lr=1e-2, w_ndc=0.0, w_coverage=25.0, w_coverage_max=200.0, cover_cap=2.0,
+               coverage_floor=0.9, coverage_floor_px=2.0)
+    full = optimize_stage(StageInputs(cams, loss(), init, bar, width=1.5, guard_lines=lines), cfg, seed=0,
+                          show_bar=False)
+    ws = [h["w_coverage"] for h in full.history]
+    top = max(range(len(ws)), key=lambda i: ws[i])
+    assert ws[top] > 25.0 and min(ws[top:]) < ws[top]          # rose while on the lines, then stepped down
+    assert any(h["guard_precision"] < 0.9 for h in full.history)
+    ck = tmp_path / "g.ckpt"
+    optimize_stage(StageInputs(cams, loss(), init, bar, width=1.5, guard_lines=lines),
+                   _cfg(**{**cfg.__dict__, "iterations": 120}), seed=0, checkpoint=ck, signature="s", show_bar=False)
+    resumed = optimize_stage(StageInputs(cams, loss(), init, bar, width=1.5, guard_lines=lines), cfg, seed=0,
+                             checkpoint=ck, signature="s", show_bar=False)
+    assert resumed.resumed_from == 100
+    assert torch.equal(resumed.curves, full.curves)
+    assert [h["w_coverage"] for h in resumed.history] == ws
