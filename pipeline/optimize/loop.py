@@ -14,7 +14,8 @@ authors drop them; we reuse their budget: a dead curve is re-initialised at the 
 from all live curves (where coverage is worst), with fresh Adam moments.
 
 The result is the best curve set by the loss on a fixed set of validation views evaluated every
-``val_every`` iterations (not the noisy single-iteration loss). Everything runs on ``StageInputs.device``
+``val_every`` iterations (not the noisy single-iteration loss); with the guard, sets that meet the precision
+floor come first, scored with coverage at ``w_coverage_max``, the others without coverage. Everything runs on ``StageInputs.device``
 (curves, projection, rasterizer, the loss, which the caller put there); the random numbers come from CPU
 generators, so a CUDA run draws the same views, samples and respawns as a CPU run. Every
 ``checkpoint_every`` iterations the whole state (curves, Adam, RNG states, pruning counters, best-so-far)
@@ -111,6 +112,7 @@ class _Stage:
         self.loss_state0 = _loss_state(inp.loss)
         self.best = (self.params.detach().clone(), self.alive.clone())
         self.best_val = float("inf")
+        self.best_rank = 1 << 30
         self.best_iter = -1
         self.respawned = 0
         self.history: list[dict] = []
@@ -148,20 +150,40 @@ class _Stage:
         per_view = torch.where(drawn > 0, good / drawn.clamp(min=1), torch.zeros_like(drawn, dtype=torch.float32))
         return float(per_view.float().mean())
 
-    def guard(self) -> dict[str, float]:
+    @property
+    def guard_top(self) -> float:
+        """The largest coverage weight the guard may reach."""
+        return float(max(self.cfg.w_coverage_max, self.cfg.w_coverage))
+
+    def guard_measure(self) -> dict[str, float]:
+        """The guard's precision (:meth:`guard_precision`) and the coverage term of the current curves."""
+        with torch.no_grad():
+            allc = torch.cat([self.frozen, self.params.detach()[self.alive]], dim=0)
+            cov = coverage_term(self.cover_points, evaluate(allc, self.t_render).reshape(-1, 3), self.cfg.cover_cap)
+        return {"guard_precision": self.guard_precision(), "guard_coverage": float(cov)}
+
+    def guard_step(self, g: dict[str, float]) -> None:
         """One step of the guard: below the floor the coverage weight halves (under w_coverage: 0); at or
         above it, while coverage misses its target, it doubles (from 0: w_coverage), up to w_coverage_max."""
         cfg = self.cfg
-        p = self.guard_precision()
-        with torch.no_grad():
-            allc = torch.cat([self.frozen, self.params.detach()[self.alive]], dim=0)
-            cov = float(coverage_term(self.cover_points, evaluate(allc, self.t_render).reshape(-1, 3), cfg.cover_cap))
-        top = max(cfg.w_coverage_max, cfg.w_coverage)
-        if p < cfg.coverage_floor:
+        if g["guard_precision"] < cfg.coverage_floor:
             self.w_cov = 0.0 if self.w_cov <= cfg.w_coverage else self.w_cov / 2.0
-        elif cov > cfg.coverage_target:
-            self.w_cov = float(cfg.w_coverage) if self.w_cov == 0 else min(2.0 * self.w_cov, top)
-        return {"guard_precision": p, "guard_coverage": cov, "w_coverage": self.w_cov}
+        elif g["guard_coverage"] > cfg.coverage_target:
+            self.w_cov = float(cfg.w_coverage) if self.w_cov == 0 else min(2.0 * self.w_cov, self.guard_top)
+
+    def checkpoint_score(self) -> tuple[tuple[int, float], dict]:
+        """How good the current curves are, lower is better, and what was measured.
+
+        Without the guard: (0, validation loss). With it, curve sets that meet the precision floor come first,
+        scored with the coverage term at its largest weight (they may trade lines for coverage); the others
+        are scored without the coverage term (they may not)."""
+        if self.near is None:
+            val = self.validate()
+            return (0, val), {"val": val}
+        g = self.guard_measure()
+        ok = g["guard_precision"] >= self.cfg.coverage_floor
+        val = self.validate(self.guard_top if ok else 0.0)
+        return (0 if ok else 1, val), {"val": val, **g}
 
     # -- one forward pass ----------------------------------------------------------------------
     def objective(self, curves: torch.Tensor, alive: torch.Tensor, views: list[int],
@@ -218,14 +240,15 @@ class _Stage:
         parts["total"] = float(total.detach())
         return total, parts
 
-    def validate(self) -> float:
+    def validate(self, w_coverage: float | None = None) -> float:
+        """Mean objective on the validation views, the coverage term at ``w_coverage`` (default: the
+        configured weight, not the guard's current one, so that validations stay comparable)."""
         loss = self.inp.loss
         saved = _loss_state(loss)
         _load_loss_state(loss, self.loss_state0)
+        w = self.cfg.w_coverage if w_coverage is None else w_coverage
         with torch.no_grad():
-            # the configured coverage weight, not the guard's current one: validations stay comparable
-            vals = [float(self.objective(self.params, self.alive, [v], None, self.cfg.w_coverage)[0])
-                    for v in self.val_views]
+            vals = [float(self.objective(self.params, self.alive, [v], None, w)[0]) for v in self.val_views]
         _load_loss_state(loss, saved)
         return float(np.mean(vals))
 
@@ -284,7 +307,7 @@ class _Stage:
                 "opt": _cpu(self.opt.state_dict()), "gen": self.gen.get_state(), "short": self.short.cpu(),
                 "alive": self.alive.cpu(), "best": _cpu(self.best), "best_val": self.best_val,
                 "best_iter": self.best_iter, "respawned": self.respawned, "history": self.history,
-                "w_cov": self.w_cov,
+                "w_cov": self.w_cov, "best_rank": self.best_rank,
                 "loss_state": _loss_state(self.inp.loss), "torch_rng": torch.get_rng_state()}
 
     def load(self, s: dict) -> None:
@@ -298,6 +321,7 @@ class _Stage:
         self.best_val, self.best_iter = float(s["best_val"]), int(s["best_iter"])
         self.respawned, self.history = int(s["respawned"]), list(s["history"])
         self.w_cov = float(s.get("w_cov", self.cfg.w_coverage))
+        self.best_rank = int(s.get("best_rank", 0 if self.best_iter >= 0 else 1 << 30))
         _load_loss_state(self.inp.loss, s["loss_state"])
         torch.set_rng_state(s["torch_rng"])
 
@@ -373,13 +397,14 @@ def optimize_stage(inp: StageInputs, cfg: StageConfig, *, seed: int, checkpoint:
         st.prune()
         st.it += 1
         if st.it % cfg.val_every == 0 or st.it == total_it:
-            val = st.validate()
-            parts["val"] = val
+            (rank, val), measured = st.checkpoint_score()
+            parts.update(measured)
             if st.near is not None:
-                parts.update(st.guard())
+                st.guard_step(measured)
+                parts["w_coverage"] = st.w_cov
             st.history.append({"it": st.it, **parts})
-            if val < st.best_val:
-                st.best_val, st.best_iter = val, st.it
+            if (rank, val) < (st.best_rank, st.best_val):
+                st.best_rank, st.best_val, st.best_iter = rank, val, st.it
                 st.best = (st.params.detach().clone(), st.alive.clone())
         if ckpt is not None and (st.it % cfg.checkpoint_every == 0) and st.it < total_it:
             save_checkpoint(ckpt, {"version": CKPT_VERSION, "signature": signature, "state": st.state()})

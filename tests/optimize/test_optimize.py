@@ -231,6 +231,7 @@ def test_precision_guard_spreads_curves_on_lines_and_holds_curves_off_them():
     assert cov(spread.curves) < 0.25 * c0
     ws = [h["w_coverage"] for h in spread.history]
     assert ws[:3] == [50.0, 100.0, 100.0] and all(h["guard_precision"] >= 0.6 for h in spread.history[:3])
+    assert spread.best_iter == 150   # every checkpoint meets the floor; the most spread one wins
     held = run(torch.zeros_like(on))
     assert torch.allclose(held.curves, init, atol=1e-6)
     assert all(h["w_coverage"] == 0.0 and h["guard_precision"] == 0.0 for h in held.history)
@@ -250,6 +251,10 @@ def test_guard_weight_steps_down_below_the_floor_and_resumes_exactly(tmp_path):
     top = max(range(len(ws)), key=lambda i: ws[i])
     assert ws[top] > 25.0 and min(ws[top:]) < ws[top]          # rose while on the lines, then stepped down
     assert any(h["guard_precision"] < 0.9 for h in full.history)
+    # the result is a checkpoint that met the floor, though later ones (off the lines) had lower coverage
+    best = next(h for h in full.history if h["it"] == full.best_iter)
+    assert best["guard_precision"] >= 0.9
+    assert min(h["guard_coverage"] for h in full.history) < best["guard_coverage"]
     ck = tmp_path / "g.ckpt"
     optimize_stage(StageInputs(cams, loss(), init, bar, width=1.5, guard_lines=lines),
                    _cfg(**{**cfg.__dict__, "iterations": 120}), seed=0, checkpoint=ck, signature="s", show_bar=False)
