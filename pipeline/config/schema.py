@@ -205,6 +205,10 @@ class StageConfig:
     """tolerance of that precision, in pixels of the training renders"""
     w_coverage_max: float = 0.0
     """with coverage_floor > 0: the largest weight the guard may raise the coverage term to (0 = w_coverage)"""
+    coverage_spare_lines: bool = False
+    """with coverage_floor > 0: the coverage term's pull on each curve is scaled by 1 - its line support (the
+    share of its samples within coverage_floor_px of the validation views' lines, measured at every
+    validation): curves on lines stay there, the others spread over the surface"""
     dedup_dist: float = 0.0
     """a curve with more than half its samples within this distance of another curve draws the same line
     twice and is treated as dead (respawned or dropped), checked at every validation; 0 = off"""

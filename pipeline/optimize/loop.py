@@ -119,8 +119,10 @@ class _Stage:
         self.it = 0
         self.w_cov = float(cfg.w_coverage)
         self.near = self._guard_maps()
+        self.spare: torch.Tensor | None = None   # (n,) share of each curve's coverage pull (coverage_spare_lines)
         if self.near is not None:  # the guard starts the coverage term only on curves that are on lines
             self.w_cov = float(cfg.w_coverage) if self.guard_precision() >= cfg.coverage_floor else 0.0
+            self.update_spare()
 
     # -- the precision guard of the coverage term ----------------------------------------------
     def _guard_maps(self) -> torch.Tensor | None:
@@ -149,6 +151,22 @@ class _Stage:
         good = (ink & self.near).flatten(1).sum(1)
         per_view = torch.where(drawn > 0, good / drawn.clamp(min=1), torch.zeros_like(drawn, dtype=torch.float32))
         return float(per_view.float().mean())
+
+    def line_support(self) -> torch.Tensor:
+        """(n,) share of each curve's samples (all views of the validation set) on ``near``."""
+        with torch.no_grad():
+            uv, _ = project(evaluate(self.params.detach(), self.t_render),
+                            [self.inp.cameras[v] for v in self.val_views])             # (Vval, n, S, 2)
+            px = uv.floor().long()
+            inside = ((px >= 0) & (px < self.res)).all(-1)
+            px = px.clamp(0, self.res - 1)
+            vi = torch.arange(len(self.val_views), device=self.dev)[:, None, None].expand_as(px[..., 0])
+            hit = self.near[vi, px[..., 1], px[..., 0]] & inside
+        return hit.float().mean(dim=(0, 2))
+
+    def update_spare(self) -> None:
+        if self.near is not None and self.cfg.coverage_spare_lines:
+            self.spare = 1.0 - self.line_support()
 
     @property
     def guard_top(self) -> float:
@@ -234,7 +252,12 @@ class _Stage:
             parts["evidence"] = float(ev.detach())
             total = total + cfg.w_evidence * ev
         if w_cov > 0 and alive.any():
-            cv = coverage_term(self.cover_points, pts[mask].reshape(-1, 3), cfg.cover_cap)
+            cp = pts
+            if self.spare is not None and curves.requires_grad:  # same values, each curve's pull scaled
+                nf, w = len(self.frozen), self.spare.to(pts.dtype)[:, None, None]
+                live = pts[nf:]
+                cp = torch.cat([pts[:nf], live * w + live.detach() * (1.0 - w)])
+            cv = coverage_term(self.cover_points, cp[mask].reshape(-1, 3), cfg.cover_cap)
             parts["coverage"] = float(cv.detach())
             total = total + w_cov * torch.relu(cv - cfg.coverage_target)
         parts["total"] = float(total.detach())
@@ -308,6 +331,7 @@ class _Stage:
                 "alive": self.alive.cpu(), "best": _cpu(self.best), "best_val": self.best_val,
                 "best_iter": self.best_iter, "respawned": self.respawned, "history": self.history,
                 "w_cov": self.w_cov, "best_rank": self.best_rank,
+                "spare": None if self.spare is None else self.spare.cpu().clone(),
                 "loss_state": _loss_state(self.inp.loss), "torch_rng": torch.get_rng_state()}
 
     def load(self, s: dict) -> None:
@@ -322,6 +346,7 @@ class _Stage:
         self.respawned, self.history = int(s["respawned"]), list(s["history"])
         self.w_cov = float(s.get("w_cov", self.cfg.w_coverage))
         self.best_rank = int(s.get("best_rank", 0 if self.best_iter >= 0 else 1 << 30))
+        self.spare = s["spare"].to(self.dev) if s.get("spare") is not None else self.spare
         _load_loss_state(self.inp.loss, s["loss_state"])
         torch.set_rng_state(s["torch_rng"])
 
@@ -401,6 +426,7 @@ def optimize_stage(inp: StageInputs, cfg: StageConfig, *, seed: int, checkpoint:
             parts.update(measured)
             if st.near is not None:
                 st.guard_step(measured)
+                st.update_spare()
                 parts["w_coverage"] = st.w_cov
             st.history.append({"it": st.it, **parts})
             if (rank, val) < (st.best_rank, st.best_val):

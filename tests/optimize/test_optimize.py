@@ -263,3 +263,28 @@ def test_guard_weight_steps_down_below_the_floor_and_resumes_exactly(tmp_path):
     assert resumed.resumed_from == 100
     assert torch.equal(resumed.curves, full.curves)
     assert [h["w_coverage"] for h in resumed.history] == ws
+
+
+def test_coverage_spares_curves_on_lines():
+    """coverage_spare_lines: of two curves at the two ends of the bar, the one every view draws as a line
+    feels no coverage pull and stays exactly where it is, the other spreads; without it both move."""
+    cams, targets, bar, _ = _bar_setup()
+    t = torch.linspace(0, 1, 4)[:, None]
+    init = torch.stack([torch.tensor([x, 0.0, 0.0]) + t * torch.tensor([0.2, 0.0, 0.0]) for x in (-0.8, 0.6)])
+    lines = _ink(init[:1], cams, width=6.0) > 0.5
+
+    def run(spare):
+        inp = StageInputs(cams, LineLoss(targets, levels=4, w_pyramid=0.0, w_chamfer=0.0), init, bar, width=1.5,
+                          guard_lines=lines)
+        cfg = _cfg(iterations=100, lr=1e-2, w_ndc=0.0, w_coverage=50.0, cover_cap=2.0, coverage_floor=0.2,
+                   coverage_floor_px=1.0, coverage_spare_lines=spare)
+        return optimize_stage(inp, cfg, seed=0, show_bar=False).curves
+
+    from pipeline.optimize.loop import _Stage
+    st = _Stage(StageInputs(cams, LineLoss(targets, levels=4), init, bar, width=1.5, guard_lines=lines),
+                _cfg(w_coverage=1.0, coverage_floor=0.2, coverage_floor_px=1.0, coverage_spare_lines=True), seed=0)
+    sup = st.line_support()
+    assert sup[0] == 1.0 and sup[1] < 0.5
+    spared, plain = run(True), run(False)
+    assert torch.equal(spared[0], init[0]) and (spared[1] - init[1]).abs().max() > 0.05
+    assert (plain[0] - init[0]).abs().max() > 0.05
