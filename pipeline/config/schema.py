@@ -197,7 +197,7 @@ class StageConfig:
     """surface samples (a fixed subset of init_surface_points) the coverage term scores"""
     coverage_floor: float = 0.0
     """precision guard of the coverage term (0 = off, the weight stays w_coverage): at every validation the
-    line precision of all curves on the validation views (share of curve pixels within coverage_floor_px of
+    line precision of all curves on the training views (share of curve pixels within coverage_floor_px of
     a Freestyle line, mean over views) is measured; below this floor the coverage weight steps down (to 0),
     above it, while coverage exceeds coverage_target, it doubles, up to w_coverage_max. Strokes spread over
     the surface only as far as they stay on the shape's lines"""
@@ -207,7 +207,7 @@ class StageConfig:
     """with coverage_floor > 0: the largest weight the guard may raise the coverage term to (0 = w_coverage)"""
     coverage_spare_lines: bool = False
     """with coverage_floor > 0: the coverage term's pull on each curve is scaled by 1 - its line support (the
-    share of its samples within coverage_floor_px of the validation views' lines, measured at every
+    share of its samples within coverage_floor_px of the training views' lines, measured at every
     validation): curves on lines stay there, the others spread over the surface"""
     dedup_dist: float = 0.0
     """a curve with more than half its samples within this distance of another curve draws the same line

@@ -5,7 +5,7 @@ Per iteration: pick the next training view(s) (each view once per epoch, seeded 
 view (NDC) regulariser, the surface-adherence term and the optional priors (length, bending, fold, 3D
 evidence attraction, 3D coverage of a fixed subset of the surface samples), with Adam. With a precision
 guard (``coverage_floor``) the coverage weight is adjusted at every validation: halved towards 0 while the
-curves' line precision on the validation views is below the floor, doubled (up to ``w_coverage_max``) while
+curves' line precision on the training views (measured at every validation) is below the floor, doubled (up to ``w_coverage_max``) while
 it is above and coverage misses its target, so strokes leave the lines for coverage only as far as
 precision allows.
 
@@ -126,7 +126,8 @@ class _Stage:
 
     # -- the precision guard of the coverage term ----------------------------------------------
     def _guard_maps(self) -> torch.Tensor | None:
-        """(Vval, R, R) bool: pixels within ``coverage_floor_px`` of a line of each validation view."""
+        """(V, R, R) bool: pixels within ``coverage_floor_px`` of a line of each training view (all of them:
+        measured on the 8 validation views alone, precision missed the novel-view value by up to 0.03)."""
         cfg, lines = self.cfg, self.inp.guard_lines
         if cfg.coverage_floor <= 0 or cfg.w_coverage <= 0 or lines is None:
             return None
@@ -136,31 +137,33 @@ class _Stage:
         if lines.shape != (len(self.inp.cameras), self.res, self.res):
             raise ValueError(f"guard_lines must be (V={len(self.inp.cameras)}, {self.res}, {self.res}), "
                              f"got {lines.shape}")
-        near = [distance_transform_edt(~lines[v]) <= cfg.coverage_floor_px for v in self.val_views]
+        near = [distance_transform_edt(~lines[v]) <= cfg.coverage_floor_px for v in range(len(lines))]
         return torch.from_numpy(np.stack(near)).to(self.dev)
 
-    def guard_precision(self) -> float:
-        """Line precision of all live and frozen curves on the validation views: the mean over views of the
+    def guard_precision(self, chunk: int = 8) -> float:
+        """Line precision of all live and frozen curves on the training views: the mean over views of the
         share of curve pixels (ink > 0.5) on ``near`` (the metric of metrics.md at the training resolution)."""
+        per_view = []
         with torch.no_grad():
             allc = torch.cat([self.frozen, self.params.detach()], dim=0)
             mask = torch.cat([torch.ones(len(self.frozen), dtype=torch.bool, device=self.dev), self.alive])
-            uv, _ = project(evaluate(allc, self.t_render), [self.inp.cameras[v] for v in self.val_views])
-            ink = rasterize_polylines(uv, self.res, self.inp.width, curve_mask=mask)[:, 0] > 0.5
-        drawn = ink.flatten(1).sum(1)
-        good = (ink & self.near).flatten(1).sum(1)
-        per_view = torch.where(drawn > 0, good / drawn.clamp(min=1), torch.zeros_like(drawn, dtype=torch.float32))
-        return float(per_view.float().mean())
+            pts = evaluate(allc, self.t_render)
+            for i in range(0, len(self.near), chunk):
+                uv, _ = project(pts, self.inp.cameras[i : i + chunk])
+                ink = rasterize_polylines(uv, self.res, self.inp.width, curve_mask=mask)[:, 0] > 0.5
+                drawn = ink.flatten(1).sum(1).float()
+                good = (ink & self.near[i : i + chunk]).flatten(1).sum(1).float()
+                per_view.append(torch.where(drawn > 0, good / drawn.clamp(min=1), torch.zeros_like(drawn)))
+        return float(torch.cat(per_view).mean())
 
     def line_support(self) -> torch.Tensor:
-        """(n,) share of each curve's samples (all views of the validation set) on ``near``."""
+        """(n,) share of each curve's samples (over all training views) on ``near``."""
         with torch.no_grad():
-            uv, _ = project(evaluate(self.params.detach(), self.t_render),
-                            [self.inp.cameras[v] for v in self.val_views])             # (Vval, n, S, 2)
+            uv, _ = project(evaluate(self.params.detach(), self.t_render), self.inp.cameras)   # (V, n, S, 2)
             px = uv.floor().long()
             inside = ((px >= 0) & (px < self.res)).all(-1)
             px = px.clamp(0, self.res - 1)
-            vi = torch.arange(len(self.val_views), device=self.dev)[:, None, None].expand_as(px[..., 0])
+            vi = torch.arange(len(self.near), device=self.dev)[:, None, None].expand_as(px[..., 0])
             hit = self.near[vi, px[..., 1], px[..., 0]] & inside
         return hit.float().mean(dim=(0, 2))
 

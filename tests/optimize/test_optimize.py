@@ -201,7 +201,7 @@ def test_guard_precision_matches_the_line_metric():
         inp = StageInputs(cams, LineLoss(targets, levels=4), curves, pts, width=1.5, guard_lines=lines)
         st = _Stage(inp, _cfg(w_coverage=1.0, coverage_floor=0.5, coverage_floor_px=1.5), seed=0)
         ink = _ink(curves, cams)
-        ref = np.mean([line_precision_recall(ink[v].numpy() > 0.5, lines[v].numpy(), 1.5)[0] for v in st.val_views])
+        ref = np.mean([line_precision_recall(ink[v].numpy() > 0.5, lines[v].numpy(), 1.5)[0] for v in range(len(cams))])
         assert abs(st.guard_precision() - ref) < 1e-6
     assert _Stage(StageInputs(cams, LineLoss(targets, levels=4), truth, pts, width=1.5, guard_lines=lines),
                   _cfg(w_coverage=1.0, coverage_floor=0.5), seed=0).guard_precision() == 1.0
