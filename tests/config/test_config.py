@@ -69,14 +69,16 @@ PRESET_MEANING = {
     "paper": lambda c: c.run.encoder == "clip" and c.stage1.iterations == 20000 and c.stage1.w_length == 0
     and not c.stage1.respawn and c.stage1.ndc_reduction == "sum" and c.views.res == 400,
     "cpu": lambda c: c.run.encoder == "auto" and c.stage1.iterations == 2000 and c.stage1.views_per_iter == 4
-    and c.stage1.respawn and c.stage1.ndc_reduction == "mean",
+    and c.stage1.respawn and c.stage1.ndc_reduction == "mean" and c.stage1.w_coverage == 0
+    and c.stage2.w_coverage > 0 and c.stage2.coverage_floor > 0,
     "smoke": lambda c: c.run.encoder == "lines" and c.stage1.iterations < 200 and c.views.res <= 128,
     "smoke-clip": lambda c: c.run.encoder == "clip-random" and c.stage2.lpips_weight > 0,
     "cpu-clip": lambda c: c.run.encoder == "clip" and c.stage1.views_per_iter == 1 and c.stage1.iterations < 2000,
     "3doodle": lambda c: not c.stage1.enabled and c.stage2.n_curves == 40 and not c.stage2.freestyle_targets
-    and c.stage2.init == "furthest" and c.stage2.w_adherence == 0 and not c.stage2.use_keypoints,
+    and c.stage2.init == "furthest" and c.stage2.w_adherence == 0 and not c.stage2.use_keypoints
+    and c.stage2.w_coverage == 0,
     "cover": lambda c: c.stage1.w_coverage > 0 and c.stage2.w_coverage > 0 and c.stage2.coverage_target > 0
-    and c.stage1.init == "evidence",
+    and c.stage1.init == "evidence" and c.stage1.coverage_floor == 0 and c.stage2.coverage_floor == 0,
     "freestyle_off": lambda c: not c.stage1.freestyle_targets and c.stage1.enabled,
     "naive_contours": lambda c: c.stage1.init == "contours" and c.stage1.iterations == 0 and not c.stage2.enabled,
     "no_stage1": lambda c: not c.stage1.enabled and c.stage2.n_curves == 40,
