@@ -196,19 +196,16 @@ class StageConfig:
     coverage_points: int = 2000
     """surface samples (a fixed subset of init_surface_points) the coverage term scores"""
     coverage_floor: float = 0.0
-    """precision guard of the coverage term (0 = off, the weight stays w_coverage): at every validation the
-    line precision of all curves on the training views (share of curve pixels within coverage_floor_px of
-    a Freestyle line, mean over views) is measured; below this floor the coverage weight steps down (to 0),
-    above it, while coverage exceeds coverage_target, it doubles, up to w_coverage_max. Strokes spread over
-    the surface only as far as they stay on the shape's lines"""
+    """precision guard of the coverage term (0 = off; pipeline/optimize/guard.py): at every validation the
+    line precision of all curves on the training views is measured; below this floor the coverage weight
+    halves (to 0), above it, while coverage exceeds coverage_target, it doubles, up to w_coverage_max"""
     coverage_floor_px: float = 2.0
     """tolerance of that precision, in pixels of the training renders"""
     w_coverage_max: float = 0.0
     """with coverage_floor > 0: the largest weight the guard may raise the coverage term to (0 = w_coverage)"""
     coverage_spare_lines: bool = False
-    """with coverage_floor > 0: the coverage term's pull on each curve is scaled by 1 - its line support (the
-    share of its samples within coverage_floor_px of the training views' lines, measured at every
-    validation): curves on lines stay there, the others spread over the surface"""
+    """with coverage_floor > 0: each curve's coverage pull is scaled by 1 - its line support (share of its
+    samples near the training views' lines): curves on lines stay, the others spread"""
     dedup_dist: float = 0.0
     """a curve with more than half its samples within this distance of another curve draws the same line
     twice and is treated as dead (respawned or dropped), checked at every validation; 0 = off"""

@@ -40,6 +40,7 @@ from ..geometry.distance import MeshDistance
 from ..losses.base import ImageLoss
 from ..losses.regularizers import bending_prior, coverage_term, fold_prior, length_prior, ndc_loss
 from ..raster import rasterize_polylines
+from . import guard
 from .checkpoint import CKPT_VERSION, load_checkpoint, save_checkpoint
 from .schedule import validation_views, view_schedule
 
@@ -124,73 +125,40 @@ class _Stage:
             self.w_cov = float(cfg.w_coverage) if self.guard_precision() >= cfg.coverage_floor else 0.0
             self.update_spare()
 
-    # -- the precision guard of the coverage term ----------------------------------------------
+    # -- the precision guard of the coverage term (pipeline/optimize/guard.py) --------------------
     def _guard_maps(self) -> torch.Tensor | None:
-        """(V, R, R) bool: pixels within ``coverage_floor_px`` of a line of each training view (all of them:
-        measured on the 8 validation views alone, precision missed the novel-view value by up to 0.03)."""
+        """(V, R, R) line neighbourhoods of all training views (the 8 validation views alone missed the
+        novel-view precision by up to 0.03), or None without the guard."""
         cfg, lines = self.cfg, self.inp.guard_lines
         if cfg.coverage_floor <= 0 or cfg.w_coverage <= 0 or lines is None:
             return None
-        from scipy.ndimage import distance_transform_edt
+        if len(lines) != len(self.inp.cameras):
+            raise ValueError(f"guard_lines has {len(lines)} views for {len(self.inp.cameras)} cameras")
+        return guard.near_maps(lines, self.res, cfg.coverage_floor_px, self.dev)
 
-        lines = np.asarray(lines.cpu() if isinstance(lines, torch.Tensor) else lines).astype(bool)
-        if lines.shape != (len(self.inp.cameras), self.res, self.res):
-            raise ValueError(f"guard_lines must be (V={len(self.inp.cameras)}, {self.res}, {self.res}), "
-                             f"got {lines.shape}")
-        near = [distance_transform_edt(~lines[v]) <= cfg.coverage_floor_px for v in range(len(lines))]
-        return torch.from_numpy(np.stack(near)).to(self.dev)
+    def _drawn(self) -> tuple[torch.Tensor, torch.Tensor]:
+        mask = torch.cat([torch.ones(len(self.frozen), dtype=torch.bool, device=self.dev), self.alive])
+        return torch.cat([self.frozen, self.params.detach()], dim=0), mask
 
-    def guard_precision(self, chunk: int = 8) -> float:
-        """Line precision of all live and frozen curves on the training views: the mean over views of the
-        share of curve pixels (ink > 0.5) on ``near`` (the metric of metrics.md at the training resolution)."""
-        per_view = []
-        with torch.no_grad():
-            allc = torch.cat([self.frozen, self.params.detach()], dim=0)
-            mask = torch.cat([torch.ones(len(self.frozen), dtype=torch.bool, device=self.dev), self.alive])
-            pts = evaluate(allc, self.t_render)
-            for i in range(0, len(self.near), chunk):
-                uv, _ = project(pts, self.inp.cameras[i : i + chunk])
-                ink = rasterize_polylines(uv, self.res, self.inp.width, curve_mask=mask)[:, 0] > 0.5
-                drawn = ink.flatten(1).sum(1).float()
-                good = (ink & self.near[i : i + chunk]).flatten(1).sum(1).float()
-                per_view.append(torch.where(drawn > 0, good / drawn.clamp(min=1), torch.zeros_like(drawn)))
-        return float(torch.cat(per_view).mean())
+    def guard_precision(self) -> float:
+        """Line precision of all live and frozen curves on the training views."""
+        return guard.line_precision(*self._drawn(), self.t_render, self.inp.cameras, self.near, self.inp.width)
 
     def line_support(self) -> torch.Tensor:
-        """(n,) share of each curve's samples (over all training views) on ``near``."""
-        with torch.no_grad():
-            uv, _ = project(evaluate(self.params.detach(), self.t_render), self.inp.cameras)   # (V, n, S, 2)
-            px = uv.floor().long()
-            inside = ((px >= 0) & (px < self.res)).all(-1)
-            px = px.clamp(0, self.res - 1)
-            vi = torch.arange(len(self.near), device=self.dev)[:, None, None].expand_as(px[..., 0])
-            hit = self.near[vi, px[..., 1], px[..., 0]] & inside
-        return hit.float().mean(dim=(0, 2))
+        """(n,) share of each live curve's samples (over all training views) on the line neighbourhoods."""
+        return guard.line_support(self.params, self.t_render, self.inp.cameras, self.near)
 
     def update_spare(self) -> None:
         if self.near is not None and self.cfg.coverage_spare_lines:
             self.spare = 1.0 - self.line_support()
 
-    @property
-    def guard_top(self) -> float:
-        """The largest coverage weight the guard may reach."""
-        return float(max(self.cfg.w_coverage_max, self.cfg.w_coverage))
-
     def guard_measure(self) -> dict[str, float]:
-        """The guard's precision (:meth:`guard_precision`) and the coverage term of the current curves."""
+        """The guard's precision and the coverage term of the current curves."""
+        curves, mask = self._drawn()
         with torch.no_grad():
-            allc = torch.cat([self.frozen, self.params.detach()[self.alive]], dim=0)
-            cov = coverage_term(self.cover_points, evaluate(allc, self.t_render).reshape(-1, 3), self.cfg.cover_cap)
+            cov = coverage_term(self.cover_points, evaluate(curves[mask], self.t_render).reshape(-1, 3),
+                                self.cfg.cover_cap)
         return {"guard_precision": self.guard_precision(), "guard_coverage": float(cov)}
-
-    def guard_step(self, g: dict[str, float]) -> None:
-        """One step of the guard: below the floor the coverage weight halves (under w_coverage: 0); at or
-        above it, while coverage misses its target, it doubles (from 0: w_coverage), up to w_coverage_max."""
-        cfg = self.cfg
-        if g["guard_precision"] < cfg.coverage_floor:
-            self.w_cov = 0.0 if self.w_cov <= cfg.w_coverage else self.w_cov / 2.0
-        elif g["guard_coverage"] > cfg.coverage_target:
-            self.w_cov = float(cfg.w_coverage) if self.w_cov == 0 else min(2.0 * self.w_cov, self.guard_top)
 
     def checkpoint_score(self) -> tuple[tuple[int, float], dict]:
         """How good the current curves are, lower is better, and what was measured.
@@ -203,7 +171,7 @@ class _Stage:
             return (0, val), {"val": val}
         g = self.guard_measure()
         ok = g["guard_precision"] >= self.cfg.coverage_floor
-        val = self.validate(self.guard_top if ok else 0.0)
+        val = self.validate(guard.top_weight(self.cfg) if ok else 0.0)
         return (0 if ok else 1, val), {"val": val, **g}
 
     # -- one forward pass ----------------------------------------------------------------------
@@ -428,7 +396,7 @@ def optimize_stage(inp: StageInputs, cfg: StageConfig, *, seed: int, checkpoint:
             (rank, val), measured = st.checkpoint_score()
             parts.update(measured)
             if st.near is not None:
-                st.guard_step(measured)
+                st.w_cov = guard.next_weight(st.w_cov, measured["guard_precision"], measured["guard_coverage"], cfg)
                 st.update_spare()
                 parts["w_coverage"] = st.w_cov
             st.history.append({"it": st.it, **parts})
