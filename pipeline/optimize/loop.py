@@ -4,10 +4,10 @@ Per iteration: pick the next training view(s) (each view once per epoch, seeded 
 3D curves, project the samples with the camera, rasterize them, and descend the image loss plus the
 view (NDC) regulariser, the surface-adherence term and the optional priors (length, bending, fold, 3D
 evidence attraction, 3D coverage of a fixed subset of the surface samples), with Adam. With a precision
-guard (``coverage_floor``) the coverage weight is adjusted at every validation: halved towards 0 while the
-curves' line precision on the training views (measured at every validation) is below the floor, doubled (up to ``w_coverage_max``) while
-it is above and coverage misses its target, so strokes leave the lines for coverage only as far as
-precision allows.
+guard (``coverage_floor``, :mod:`pipeline.optimize.guard`) the coverage weight is adjusted at every
+validation: halved towards 0 while the curves' line precision on the training views is below the floor,
+doubled (up to ``w_coverage_max``) while it is above and coverage misses its target, so strokes leave the
+lines for coverage only as far as precision allows.
 
 Curves whose length stays below ``prune_length`` for ``prune_patience`` iterations are *dead*. The
 authors drop them; we reuse their budget: a dead curve is re-initialised at the surface point furthest
@@ -15,8 +15,8 @@ from all live curves (where coverage is worst), with fresh Adam moments.
 
 The result is the best curve set by the loss on a fixed set of validation views evaluated every
 ``val_every`` iterations (not the noisy single-iteration loss); with the guard, sets that meet the precision
-floor come first, scored with coverage at ``w_coverage_max``, the others without coverage. Everything runs on ``StageInputs.device``
-(curves, projection, rasterizer, the loss, which the caller put there); the random numbers come from CPU
+floor come first, scored with coverage at ``w_coverage_max``, the others without coverage. Everything runs
+on ``StageInputs.device`` (curves, projection, rasterizer, the loss, which the caller put there); the random numbers come from CPU
 generators, so a CUDA run draws the same views, samples and respawns as a CPU run. Every
 ``checkpoint_every`` iterations the whole state (curves, Adam, RNG states, pruning counters, best-so-far)
 is written atomically (on the CPU), so a killed stage resumes where it stopped and ends with exactly the
