@@ -16,8 +16,8 @@ from all live curves (where coverage is worst), with fresh Adam moments.
 The result is the best curve set by the loss on a fixed set of validation views evaluated every
 ``val_every`` iterations (not the noisy single-iteration loss); with the guard, sets that meet the precision
 floor come first, scored with coverage at ``w_coverage_max``, the others without coverage. Everything runs
-on ``StageInputs.device`` (curves, projection, rasterizer, the loss, which the caller put there); the random numbers come from CPU
-generators, so a CUDA run draws the same views, samples and respawns as a CPU run. Every
+on ``StageInputs.device`` (curves, projection, rasterizer, the loss, which the caller put there); the random
+numbers come from CPU generators, so a CUDA run draws the same views, samples and respawns as a CPU run. Every
 ``checkpoint_every`` iterations the whole state (curves, Adam, RNG states, pruning counters, best-so-far)
 is written atomically (on the CPU), so a killed stage resumes where it stopped and ends with exactly the
 curves of an uninterrupted run.
