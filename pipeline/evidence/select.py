@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-__all__ = ["select_coverage", "line_support"]
+__all__ = ["select_coverage", "line_support", "line_neighbourhoods"]
 
 
 def select_coverage(samples: np.ndarray, weights: np.ndarray, surface: np.ndarray, n: int, *,
@@ -75,7 +75,20 @@ def _min_sq_dist(points: torch.Tensor, curve: torch.Tensor) -> torch.Tensor:
     return out
 
 
-def line_support(samples: np.ndarray, cameras: list, ink: np.ndarray, radius_px: float = 2.0) -> np.ndarray:
+def line_neighbourhoods(ink, radius_px: float) -> np.ndarray:
+    """(V, R, R) bool: the pixels within ``radius_px`` of a line pixel (ink > 0.5) of each view.
+
+    Args:
+        ink: (V, R, R) line ink in [0, 1] (1 = line) or bool line pixels, numpy or torch.
+    """
+    from scipy.ndimage import distance_transform_edt
+
+    ink = np.asarray(ink.detach().cpu() if isinstance(ink, torch.Tensor) else ink, dtype=np.float32)
+    return np.stack([distance_transform_edt(ink[v] <= 0.5) <= radius_px for v in range(len(ink))])
+
+
+def line_support(samples: np.ndarray, cameras: list, ink: np.ndarray | None = None, radius_px: float = 2.0, *,
+                 near: np.ndarray | None = None) -> np.ndarray:
     """How consistently each candidate lies on the shape's lines across views: (N,) in [0, 1].
 
     For every view, the share of a candidate's samples that project within ``radius_px`` of a line pixel of
@@ -87,25 +100,27 @@ def line_support(samples: np.ndarray, cameras: list, ink: np.ndarray, radius_px:
         cameras: V cameras of the line images (one resolution R).
         ink: (V, R, R) line ink in [0, 1] (1 = line), e.g. the training views' Freestyle renders.
         radius_px: tolerance in pixels of those images.
+        near: instead of ``ink``, its (V, R, R) :func:`line_neighbourhoods` computed already.
     """
-    from scipy.ndimage import distance_transform_edt
-
     from ..geometry.cameras import project
 
     samples = np.asarray(samples, dtype=np.float64)
-    ink = np.asarray(ink)
-    if ink.ndim != 3 or len(ink) != len(cameras):
-        raise ValueError(f"ink must be (V={len(cameras)}, R, R), got {ink.shape}")
+    if near is None:
+        ink = np.asarray(ink)
+        if ink.ndim != 3 or len(ink) != len(cameras):
+            raise ValueError(f"ink must be (V={len(cameras)}, R, R), got {ink.shape}")
+        near = line_neighbourhoods(ink, radius_px)
+    elif near.ndim != 3 or len(near) != len(cameras):
+        raise ValueError(f"near must be (V={len(cameras)}, R, R), got {near.shape}")
     if len(samples) == 0:
         return np.zeros(0)
-    res = ink.shape[-1]
+    res = near.shape[-1]
     uv, _ = project(torch.as_tensor(samples, dtype=torch.float64), cameras)       # (V, N, S, 2)
     uv = uv.numpy()
     hits = np.zeros(samples.shape[:2])
     for v in range(len(cameras)):
-        near = distance_transform_edt(ink[v] <= 0.5) <= radius_px                  # (R, R)
         u = np.clip(np.floor(uv[v, ..., 0]).astype(int), 0, res - 1)
         w = np.clip(np.floor(uv[v, ..., 1]).astype(int), 0, res - 1)
         inside = (uv[v, ..., 0] >= 0) & (uv[v, ..., 0] < res) & (uv[v, ..., 1] >= 0) & (uv[v, ..., 1] < res)
-        hits += near[w, u] & inside
+        hits += near[v][w, u] & inside
     return hits.mean(axis=1) / len(cameras)

@@ -11,28 +11,27 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from ..checks import check_shape
 from ..config.schema import StageConfig
+from ..evidence.select import line_neighbourhoods
 from ..geometry.cameras import Camera, project
 from ..geometry.curves import evaluate
 from ..raster import rasterize_polylines
 
-__all__ = ["near_maps", "line_precision", "line_support", "next_weight", "top_weight"]
+__all__ = ["near_maps", "line_precision", "next_weight", "top_weight"]
 
 
-def near_maps(lines: torch.Tensor | np.ndarray, res: int, radius_px: float,
-              device: torch.device | str = "cpu") -> torch.Tensor:
-    """(V, R, R) bool: the pixels within ``radius_px`` of a line pixel of each view.
+def near_maps(lines: torch.Tensor | np.ndarray, res: int, radius_px: float, device: torch.device | str = "cpu",
+              views: int | None = None) -> torch.Tensor:
+    """(V, R, R) bool on ``device``: the pixels within ``radius_px`` of a line pixel of each view
+    (:func:`pipeline.evidence.select.line_neighbourhoods`).
 
     Args:
-        lines: (V, R, R) bool line pixels of the training views (their Freestyle renders).
+        lines: (V, R, R) line ink in [0, 1] (> 0.5 is a line) or bool line pixels of the training views.
+        views: the number of views V expected (None: any).
     """
-    from scipy.ndimage import distance_transform_edt
-
-    lines = np.asarray(lines.cpu() if isinstance(lines, torch.Tensor) else lines).astype(bool)
-    if lines.ndim != 3 or lines.shape[1:] != (res, res):
-        raise ValueError(f"guard_lines must be (V, {res}, {res}), got {lines.shape}")
-    near = [distance_transform_edt(~lines[v]) <= radius_px for v in range(len(lines))]
-    return torch.from_numpy(np.stack(near)).to(device)
+    check_shape(lines, ["V" if views is None else str(views), str(res), str(res)], "guard_lines")
+    return torch.from_numpy(line_neighbourhoods(lines, radius_px)).to(device)
 
 
 def line_precision(curves: torch.Tensor, mask: torch.Tensor, t: torch.Tensor, cameras: list[Camera],
@@ -55,19 +54,6 @@ def line_precision(curves: torch.Tensor, mask: torch.Tensor, t: torch.Tensor, ca
             good = (ink & near[i : i + chunk]).flatten(1).sum(1).float()
             per_view.append(torch.where(drawn > 0, good / drawn.clamp(min=1), torch.zeros_like(drawn)))
     return float(torch.cat(per_view).mean())
-
-
-def line_support(curves: torch.Tensor, t: torch.Tensor, cameras: list[Camera], near: torch.Tensor) -> torch.Tensor:
-    """(N,) share of each curve's samples (over all views) that project onto ``near``."""
-    res = near.shape[-1]
-    with torch.no_grad():
-        uv, _ = project(evaluate(curves.detach(), t), cameras)                        # (V, N, S, 2)
-        px = uv.floor().long()
-        inside = ((px >= 0) & (px < res)).all(-1)
-        px = px.clamp(0, res - 1)
-        vi = torch.arange(len(near), device=near.device)[:, None, None].expand_as(px[..., 0])
-        hit = near[vi, px[..., 1], px[..., 0]] & inside
-    return hit.float().mean(dim=(0, 2))
 
 
 def top_weight(cfg: StageConfig) -> float:

@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from ..config.schema import StageConfig
+from ..evidence.select import line_support as sample_line_support
 from ..geometry.curves import evaluate, furthest_point_seeds, lengths, random_walk_curves
 from ..geometry.cameras import Camera, project
 from ..geometry.distance import MeshDistance
@@ -64,8 +65,8 @@ class StageInputs:
         respawn_points: (Q, 3) points where dead curves may restart (default ``surface_points``; e.g. the
             stable line evidence, so a respawned curve starts on a line still undrawn).
         device: where the optimisation runs (the loss must be there too); results come back on the CPU.
-        guard_lines: (V, R, R) bool line pixels of the training views (their Freestyle renders), for the
-            precision guard of the coverage term (``coverage_floor``); None disables the guard.
+        guard_lines: (V, R, R) line ink of the training views (their Freestyle renders; > 0.5 is a line, bool
+            works too), for the precision guard of the coverage term (``coverage_floor``); None: no guard.
     """
 
     cameras: list[Camera]
@@ -132,9 +133,7 @@ class _Stage:
         cfg, lines = self.cfg, self.inp.guard_lines
         if cfg.coverage_floor <= 0 or cfg.w_coverage <= 0 or lines is None:
             return None
-        if len(lines) != len(self.inp.cameras):
-            raise ValueError(f"guard_lines has {len(lines)} views for {len(self.inp.cameras)} cameras")
-        return guard.near_maps(lines, self.res, cfg.coverage_floor_px, self.dev)
+        return guard.near_maps(lines, self.res, cfg.coverage_floor_px, self.dev, views=len(self.inp.cameras))
 
     def _drawn(self) -> tuple[torch.Tensor, torch.Tensor]:
         mask = torch.cat([torch.ones(len(self.frozen), dtype=torch.bool, device=self.dev), self.alive])
@@ -146,7 +145,9 @@ class _Stage:
 
     def line_support(self) -> torch.Tensor:
         """(n,) share of each live curve's samples (over all training views) on the line neighbourhoods."""
-        return guard.line_support(self.params, self.t_render, self.inp.cameras, self.near)
+        samples = evaluate(self.params.detach().double(), self.t_render.double()).cpu().numpy()
+        sup = sample_line_support(samples, self.inp.cameras, near=self.near.cpu().numpy())
+        return torch.as_tensor(sup, dtype=torch.float32, device=self.dev)
 
     def update_spare(self) -> None:
         if self.near is not None and self.cfg.coverage_spare_lines:
@@ -224,7 +225,7 @@ class _Stage:
             total = total + cfg.w_evidence * ev
         if w_cov > 0 and alive.any():
             cp = pts
-            if self.spare is not None and curves.requires_grad:  # same values, each curve's pull scaled
+            if self.spare is not None:  # same values, each curve's pull scaled
                 nf, w = len(self.frozen), self.spare.to(pts.dtype)[:, None, None]
                 live = pts[nf:]
                 cp = torch.cat([pts[:nf], live * w + live.detach() * (1.0 - w)])
@@ -315,9 +316,8 @@ class _Stage:
         self.best = tuple(t.to(self.dev) for t in s["best"])
         self.best_val, self.best_iter = float(s["best_val"]), int(s["best_iter"])
         self.respawned, self.history = int(s["respawned"]), list(s["history"])
-        self.w_cov = float(s.get("w_cov", self.cfg.w_coverage))
-        self.best_rank = int(s.get("best_rank", 0 if self.best_iter >= 0 else 1 << 30))
-        self.spare = s["spare"].to(self.dev) if s.get("spare") is not None else self.spare
+        self.w_cov, self.best_rank = float(s["w_cov"]), int(s["best_rank"])
+        self.spare = None if s["spare"] is None else s["spare"].to(self.dev)
         _load_loss_state(self.inp.loss, s["loss_state"])
         torch.set_rng_state(s["torch_rng"])
 

@@ -139,7 +139,7 @@ def optimize(stage: int, ctx: StageContext) -> dict:
         inp = StageInputs(cameras=renders.cameras, loss=loss, init=init, surface_points=surf, mesh=mesh,
                           frozen=frozen, width=stroke_width_px(renders.res, cfg.render.line_width_at_512),
                           evidence=attraction, respawn_points=_respawn_pool(stage, st, ev), device=device,
-                          guard_lines=None if renders.freestyle is None else renders.freestyle[:, 0] > 0.5)
+                          guard_lines=None if renders.freestyle is None else renders.freestyle[:, 0])
         result = optimize_stage(inp, st, seed=cfg.run.seed + stage, checkpoint=ctx.checkpoint, signature=ctx.key,
                                 progress=ctx.progress, desc=f"stage {'I' * stage}")
         out_curves = result.curves
@@ -363,5 +363,5 @@ STAGE1 = Stage(name="stage1", task="StageI", title="stage I", inputs=_inputs(1),
                run=lambda ctx: optimize(1, ctx), checkpointed=True)
 STAGE2 = Stage(name="stage2", task="StageII", title="stage II", inputs=_inputs(2),
                claims=("stage2.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON,
-               externals=("encoder_stage2", "keypoints", "device"), version=6,
+               externals=("encoder_stage2", "keypoints", "device"), version=7,
                run=lambda ctx: optimize(2, ctx), checkpointed=True)

@@ -29,6 +29,22 @@ def _cfg(**kw):
     return StageConfig(**base)
 
 
+def _bar_setup():
+    """Three short curves piled on one end of a long bar of surface samples, seen by 4 cameras."""
+    cams, targets, truth, _, _ = _setup()
+    rng = np.random.default_rng(0)
+    bar = np.c_[rng.uniform(-0.8, 0.8, 3000), rng.normal(0, 0.02, 3000), rng.normal(0, 0.02, 3000)]
+    t = torch.linspace(0, 1, 4)[:, None]
+    init = torch.stack([torch.tensor([-0.8, 0.02 * i, 0.0]) + t * torch.tensor([0.2, 0.0, 0.0]) for i in range(3)])
+    return cams, targets, bar, init
+
+
+
+def _bar_coverage(bar, curves):
+    """Brute-force coverage (metrics.md) of the bar samples by the curves."""
+    s = evaluate(curves.double(), 64).reshape(-1, 3).numpy()
+    return float((((bar[:, None] - s[None]) ** 2).sum(-1).min(1)).mean())
+
 def test_view_schedule_visits_each_view_once_per_epoch():
     seq = [view_schedule(i, 7, 1, seed=3)[0] for i in range(21)]
     for e in range(3):
@@ -153,15 +169,8 @@ def test_adherence_term_pulls_curves_onto_the_surface():
 def test_coverage_term_spreads_curves_until_its_target():
     """Three curves piled on one end of a long bar of surface samples: with the coverage term they spread along
     the bar (coverage falls several-fold); with a target above the starting coverage nothing moves."""
-    cams, targets, truth, _, _ = _setup()
-    rng = np.random.default_rng(0)
-    bar = np.c_[rng.uniform(-0.8, 0.8, 3000), rng.normal(0, 0.02, 3000), rng.normal(0, 0.02, 3000)]
-    t = torch.linspace(0, 1, 4)[:, None]
-    init = torch.stack([torch.tensor([-0.8, 0.02 * i, 0.0]) + t * torch.tensor([0.2, 0.0, 0.0]) for i in range(3)])
-
-    def cov(curves):
-        s = evaluate(curves.double(), 64).reshape(-1, 3).numpy()
-        return float((((bar[:, None] - s[None]) ** 2).sum(-1).min(1)).mean())
+    cams, targets, bar, init = _bar_setup()
+    cov = lambda curves: _bar_coverage(bar, curves)
 
     def run(**kw):
         inp = StageInputs(cams, LineLoss(targets, levels=4, w_pyramid=0.0, w_chamfer=0.0), init, bar, width=1.5)
@@ -171,16 +180,6 @@ def test_coverage_term_spreads_curves_until_its_target():
     assert cov(run(w_coverage=100.0, cover_cap=2.0)) < 0.25 * c0
     held = run(w_coverage=100.0, cover_cap=2.0, coverage_target=2.0 * c0)
     assert torch.allclose(held, init, atol=1e-6)
-
-
-def _bar_setup():
-    """Three short curves piled on one end of a long bar of surface samples, seen by 4 cameras."""
-    cams, targets, truth, _, _ = _setup()
-    rng = np.random.default_rng(0)
-    bar = np.c_[rng.uniform(-0.8, 0.8, 3000), rng.normal(0, 0.02, 3000), rng.normal(0, 0.02, 3000)]
-    t = torch.linspace(0, 1, 4)[:, None]
-    init = torch.stack([torch.tensor([-0.8, 0.02 * i, 0.0]) + t * torch.tensor([0.2, 0.0, 0.0]) for i in range(3)])
-    return cams, targets, bar, init
 
 
 def _ink(curves, cams, res=64, width=1.5):
@@ -215,9 +214,7 @@ def test_precision_guard_spreads_curves_on_lines_and_holds_curves_off_them():
     whole = torch.tensor([[[-0.8, 0.0, 0.0], [-0.3, 0.0, 0.0], [0.3, 0.0, 0.0], [0.8, 0.0, 0.0]]])
     on = _ink(whole, cams, width=6.0) > 0.5
 
-    def cov(curves):
-        s = evaluate(curves.double(), 64).reshape(-1, 3).numpy()
-        return float((((bar[:, None] - s[None]) ** 2).sum(-1).min(1)).mean())
+    cov = lambda curves: _bar_coverage(bar, curves)
 
     def run(lines, **kw):
         inp = StageInputs(cams, LineLoss(targets, levels=4, w_pyramid=0.0, w_chamfer=0.0), init, bar, width=1.5,
