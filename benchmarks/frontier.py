@@ -1,0 +1,152 @@
+"""The precision / coverage frontier: how far a run's line precision and coverage can be traded by choosing
+its curves from an over-complete pool (``pipeline/evaluate/frontier.py``), scored on the novel views.
+
+    python -m benchmarks.frontier --meshes spot teapot bunny cow [--lams 0 2 5 10 20]
+
+For each mesh the ``new`` variant of ``benchmarks/quality.py`` is run (cached stages are reused). Its pool:
+the run's own curves, the lifted outlines of all 16 key views, up to 400 stable-evidence chains and the naive
+contour chains. Greedy selection of as many curves as the run has maximises ``F - lam * coverage`` on the
+training views; every selected set, and the run itself, is scored by the binding metrics on the 24 novel
+views. Table on stdout and in ``benchmarks/results/frontier-cpu.md`` (and ``.json``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from benchmarks.quality import REPO, command, mesh_path
+
+#: the acceptance bounds of issue 7 a row is checked against
+BOUNDS = {"line_precision": (">=", 0.70), "line_recall": (">=", 0.80), "line_precision_visible": (">=", 0.65),
+          "loop_rate": ("<=", 0.05), "turning": ("<=", 2.5), "coverage": ("<=", 0.006)}
+SHOWN = ["line_precision", "line_recall", "line_f", "line_precision_visible", "loop_rate", "turning", "coverage"]
+
+
+def pool(run) -> tuple[torch.Tensor, list[str]]:
+    """(N, 4, 3) candidates and their source: the run's curves first, then outlines, evidence, contours."""
+    from pipeline.evidence.chains import evidence_curves
+    from pipeline.evidence.naive import contour_curves
+    from pipeline.evidence.stability import read_evidence
+    from pipeline.render.targets import load_render_set
+    from pipeline.stages.optimize import outline_curves
+
+    st = run.cfg.stage2
+    renders = load_render_set(run.stage_folder("render_train"))
+    ev = read_evidence(run.stage_folder("evidence") / "evidence.npz")
+    parts = {"run": run.curves.float(),
+             "outline": outline_curves(renders, 400, 16, run.cfg.run.seed, None, fit_tol=st.outline_fit_tol,
+                                       max_turn_deg=st.outline_max_turn, smooth=st.outline_smooth),
+             "evidence": evidence_curves(ev, 400, min_weight=st.evidence_min_stability).float(),
+             "contours": contour_curves(ev)[0].float()}
+    curves = torch.cat(list(parts.values()))
+    return curves, [k for k, v in parts.items() for _ in range(len(v))]
+
+
+def novel_scores(run, curves: torch.Tensor) -> dict[str, float]:
+    """Every line metric, the tangle statistics and the coverage of ``curves`` on the run's novel views."""
+    from pipeline.evaluate.geometry import coverage
+    from pipeline.stages.clean import load_clean_mesh
+    from pipeline.render.curves import render_curves
+    from pipeline.render.targets import load_render_set
+    from pipeline.stages.evaluate import line_metrics
+
+    V, F, _ = load_clean_mesh(run.stage_folder("clean"))
+    novel = load_render_set(run.stage_folder("render_novel"))
+    ink = render_curves(curves, novel.cameras, width_at_512=run.cfg.render.line_width_at_512)
+    out = line_metrics(run.cfg, V, F, curves, novel, ink)
+    out["coverage"] = float(coverage(V, F, curves.double()))
+    return out
+
+
+def meets(row: dict) -> str:
+    bad = [k for k, (op, b) in BOUNDS.items()
+           if row.get(k) is None or (row[k] < b if op == ">=" else row[k] > b)]
+    return "all" if not bad else "fails " + ", ".join(k.replace("line_", "") for k in bad)
+
+
+def frontier(name: str, lams: list[float], out_root: Path) -> tuple[list[dict], str]:
+    from pipeline.apps.result import open_result
+    from pipeline.evaluate.frontier import greedy_select, ink_table, set_scores, surface_distances
+    from pipeline.geometry.sampling import sample_surface
+    from pipeline.stages.clean import load_clean_mesh
+    from pipeline.raster import stroke_width_px
+    from pipeline.render.targets import load_render_set
+
+    out = out_root / f"{Path(name).stem}-new"
+    cmd = command(mesh_path(name), "new", out)
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise SystemExit(f"wir3d: error: {shlex.join(cmd)} failed: {(r.stderr.strip().splitlines() or ['?'])[-1]}")
+    run = open_result(REPO / out)
+    t0 = time.perf_counter()
+    cand, src = pool(run)
+    train = load_render_set(run.stage_folder("render_train"))
+    table = ink_table(cand, train.cameras, train.freestyle[:, 0].numpy(), tol_px=run.cfg.stage2.coverage_floor_px,
+                      width=stroke_width_px(train.res, run.cfg.render.line_width_at_512))
+    V, F, _ = load_clean_mesh(run.stage_folder("clean"))
+    d2 = surface_distances(cand, np.asarray(sample_surface(V, F, n=20000, seed=run.cfg.run.seed)))
+    n = len(run.curves)
+    sets = [("run", list(range(n)))] + [(f"greedy lam {lam:g}", greedy_select(table, d2, n, lam)) for lam in lams]
+    rows = []
+    for label, chosen in sets:
+        tr = set_scores(table, d2, chosen)
+        row = {"mesh": Path(name).stem, "set": label, "train_precision": tr["precision"],
+               "train_recall": tr["recall"], "train_coverage": tr["coverage"],
+               "sources": {s: sum(src[i] == s for i in chosen) for s in dict.fromkeys(src)},
+               **{k: v for k, v in novel_scores(run, cand[chosen]).items() if k in SHOWN}}
+        row["meets"] = meets(row)
+        rows.append(row)
+        print(f"{row['mesh']:10s} {label:16s} " + " ".join(f"{k.replace('line_', '')}={row[k]:.4f}" for k in SHOWN)
+              + f"  {row['meets']}", flush=True)
+    print(f"{Path(name).stem}: pool {len(cand)} curves, {time.perf_counter() - t0:.0f} s", flush=True)
+    return rows, shlex.join(cmd)
+
+
+def write(path: Path, rows: list[dict], cmds: list[str], argv: list[str]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.with_suffix(".json").write_text(json.dumps({"rows": rows, "commands": cmds}, indent=1))
+    head = "| mesh | set | train P / R / cov | " + " | ".join(k.replace("line_", "") for k in SHOWN) + " | sources | bounds |"
+    lines = ["# Precision / coverage frontier (preset cpu)", "",
+             "Made by `python -m benchmarks.frontier " + " ".join(argv) + "` (see its docstring). `run` is the "
+             "run itself; `greedy lam L` picks as many curves from the run's pool (its curves, outlines, "
+             "evidence chains, naive contours) maximising training-view line F - L * coverage. Novel-view "
+             "metrics as defined in `../shared/notes/metrics.md`; bounds are issue 7's acceptance.", "",
+             head, "|---|---|---|" + "---|" * len(SHOWN) + "---|---|"]
+    for r in rows:
+        src = ", ".join(f"{k} {v}" for k, v in r["sources"].items() if v)
+        lines.append(f"| {r['mesh']} | {r['set']} | {r['train_precision']:.3f} / {r['train_recall']:.3f} / "
+                     f"{r['train_coverage']:.4f} | " + " | ".join(f"{r[k]:.4f}" for k in SHOWN)
+                     + f" | {src} | {r['meets']} |")
+    lines += ["", "Runs:", "", *[f"    {c}" for c in cmds], ""]
+    path.with_suffix(".md").write_text("\n".join(lines))
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--meshes", nargs="+", default=["spot", "teapot", "bunny", "cow"])
+    ap.add_argument("--lams", nargs="+", type=float, default=[0.0, 2.0, 5.0, 10.0, 20.0])
+    ap.add_argument("--out", default="results/quality")
+    ap.add_argument("--table", default="benchmarks/results/frontier-cpu")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    rows, cmds = [], []
+    for name in a.meshes:
+        r, c = frontier(name, a.lams, Path(a.out))
+        rows += r
+        cmds.append(c)
+        write(REPO / a.table, rows, cmds, argv)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,178 @@
+"""How far line precision and coverage can be traded: greedy subset selection from an over-complete pool.
+
+A fixed budget of curves is picked, one at a time, from a pool of candidates (a run's optimised curves plus
+the raw lifted outlines, evidence chains and naive contours) to maximise ``line F - lam * coverage`` on the
+*training* views (the views the method may look at). Sweeping ``lam`` traces a precision / coverage frontier
+that no re-weighting of the same candidates would cross easily; the selected sets are then scored on the
+novel views by the binding metrics (``benchmarks/frontier.py``). Greedy selection is not optimal, so the
+frontier is what is reachable, not a proof of what is not.
+
+Functional core, numpy only: :func:`ink_table` rasterises every candidate once into sparse per-view pixel
+lists, :func:`surface_distances` gives every candidate's squared distance to the surface samples, and
+:func:`greedy_select` / :func:`set_scores` work on those tables.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from ..checks import check_shape
+
+__all__ = ["InkTable", "ink_table", "surface_distances", "set_scores", "greedy_select"]
+
+
+@dataclass(frozen=True)
+class InkTable:
+    """Sparse ink of N candidates in V views of side ``res``.
+
+    ``cand``, ``view``, ``pix`` (M,): one entry per (candidate, view, ink pixel), ``pix`` a flat index
+    ``row * res + col``; ``on_line`` (M,) whether that pixel lies within the tolerance of a line.
+    ``hit_cand``, ``hit_view``, ``hit_pix`` (H,): the line pixels within the tolerance of each
+    candidate's ink (what it recalls). ``n_lines`` (V,): line pixels per view.
+    """
+
+    cand: np.ndarray
+    view: np.ndarray
+    pix: np.ndarray
+    on_line: np.ndarray
+    hit_cand: np.ndarray
+    hit_view: np.ndarray
+    hit_pix: np.ndarray
+    n_lines: np.ndarray
+    n: int
+    views: int
+    res: int
+
+
+def _disk(radius: float) -> list[tuple[int, int]]:
+    r = int(np.floor(radius))
+    return [(dy, dx) for dy in range(-r, r + 1) for dx in range(-r, r + 1) if dy * dy + dx * dx <= radius * radius]
+
+
+def ink_table(curves: torch.Tensor, cameras: Sequence, lines: np.ndarray, *, width: float, tol_px: float,
+              samples: int = 64) -> InkTable:
+    """Rasterise each candidate alone into every view (the run's rasteriser and stroke width).
+
+    Args:
+        curves: (N, 4, 3) candidate control points (normalised frame).
+        cameras: V cameras of one resolution R.
+        lines: (V, R, R) line ink in [0, 1] (> 0.5 is a line), e.g. the training views' Freestyle renders.
+        width: stroke width in pixels at R; ``tol_px`` the precision / recall tolerance in pixels at R.
+        samples: points per curve for the polylines.
+    """
+    from ..evidence.select import line_neighbourhoods
+    from ..geometry.cameras import project
+    from ..geometry.curves import evaluate
+    from ..raster import rasterize_polylines
+
+    check_shape(curves, ["N", "4", "3"], "curves")
+    res = int(cameras[0].res)
+    check_shape(lines, [str(len(cameras)), str(res), str(res)], "lines")
+    target = np.asarray(lines) > 0.5
+    near = line_neighbourhoods(target, tol_px).reshape(len(cameras), -1)
+    flat_target = target.reshape(len(cameras), -1)
+    t = torch.linspace(0.0, 1.0, samples, dtype=torch.float32)
+    cand, view, pix = [], [], []
+    with torch.no_grad():
+        for i in range(len(curves)):
+            uv, _ = project(evaluate(curves[i : i + 1].float(), t), cameras)
+            ink = (rasterize_polylines(uv, res, width)[:, 0] > 0.5).reshape(len(cameras), -1).numpy()
+            v, p = np.nonzero(ink)
+            cand.append(np.full(len(v), i, np.int64))
+            view.append(v.astype(np.int64))
+            pix.append(p.astype(np.int64))
+    cand_a, view_a, pix_a = (np.concatenate(x) if x else np.zeros(0, np.int64) for x in (cand, view, pix))
+    rows, cols = pix_a // res, pix_a % res
+    keys = []
+    for dy, dx in _disk(tol_px):
+        r, c = rows + dy, cols + dx
+        ok = (r >= 0) & (r < res) & (c >= 0) & (c < res)
+        q = r[ok] * res + c[ok]
+        hit = flat_target[view_a[ok], q]
+        keys.append((cand_a[ok][hit] * len(cameras) + view_a[ok][hit]) * res * res + q[hit])
+    k = np.unique(np.concatenate(keys)) if keys else np.zeros(0, np.int64)
+    per = len(cameras) * res * res
+    return InkTable(cand=cand_a, view=view_a, pix=pix_a, on_line=near[view_a, pix_a],
+                    hit_cand=k // per, hit_view=(k % per) // (res * res), hit_pix=k % (res * res),
+                    n_lines=flat_target.sum(1).astype(np.float64), n=len(curves), views=len(cameras), res=res)
+
+
+def surface_distances(curves: torch.Tensor, surface: np.ndarray, samples: int = 64) -> np.ndarray:
+    """(N, P) squared distance from each surface sample (P, 3) to each candidate's ``samples`` points."""
+    from ..geometry.curves import evaluate
+
+    check_shape(curves, ["N", "4", "3"], "curves")
+    check_shape(surface, ["P", "3"], "surface")
+    pts = evaluate(curves.double(), samples)
+    s = torch.as_tensor(np.asarray(surface, dtype=np.float64))
+    return torch.stack([torch.cdist(s, c).min(dim=1).values ** 2 for c in pts]).numpy()
+
+
+def _f(p: np.ndarray, r: np.ndarray) -> np.ndarray:
+    return np.where(p + r > 0, 2.0 * p * r / np.maximum(p + r, 1e-12), 0.0)
+
+
+def set_scores(table: InkTable, d2: np.ndarray | None, chosen: Sequence[int]) -> dict[str, float]:
+    """Line precision / recall / F of the union of ``chosen`` (mean over views, as in metrics.md) and the
+    coverage (mean squared distance of the surface samples to the nearest chosen curve; None without d2)."""
+    size = table.res * table.res
+    drawn = np.zeros((table.views, size), bool)
+    recalled = np.zeros((table.views, size), bool)
+    sel = np.isin(table.cand, np.asarray(chosen, np.int64))
+    drawn[table.view[sel], table.pix[sel]] = True
+    hs = np.isin(table.hit_cand, np.asarray(chosen, np.int64))
+    recalled[table.hit_view[hs], table.hit_pix[hs]] = True
+    on = np.zeros((table.views, size), bool)
+    on[table.view[table.on_line], table.pix[table.on_line]] = True
+    n_drawn = drawn.sum(1)
+    p = np.where(n_drawn > 0, (drawn & on).sum(1) / np.maximum(n_drawn, 1), 0.0)
+    r = np.where(table.n_lines > 0, recalled.sum(1) / np.maximum(table.n_lines, 1), 0.0)
+    both_empty = (n_drawn == 0) & (table.n_lines == 0)
+    p, r = np.where(both_empty, 1.0, p), np.where(both_empty, 1.0, r)
+    out = {"precision": float(p.mean()), "recall": float(r.mean())}
+    out["f"] = float(_f(np.float64(out["precision"]), np.float64(out["recall"])))
+    out["coverage"] = None if d2 is None or not len(chosen) else float(d2[list(chosen)].min(axis=0).mean())
+    return out
+
+
+def greedy_select(table: InkTable, d2: np.ndarray | None, n: int, lam: float = 0.0) -> list[int]:
+    """Up to ``n`` candidate indices, in the order greedy selection takes them: each step adds the
+    candidate that maximises ``F - lam * coverage`` of the set so far (F of the mean precision and recall
+    over the views, scored as :func:`set_scores` does; ``d2`` (N, P) from :func:`surface_distances`, ignored
+    when ``lam`` is 0 or it is None). Ties go to the lower index."""
+    N, V, size = table.n, table.views, table.res * table.res
+    lines_v = table.n_lines > 0
+    drawn = np.zeros((V, size), bool)
+    recalled = np.zeros((V, size), bool)
+    good, n_drawn, n_hit = np.zeros(V), np.zeros(V), np.zeros(V)
+    use_cov = d2 is not None and lam > 0
+    cur = np.full(d2.shape[1], np.inf) if use_cov else None
+    slot = table.cand * V + table.view
+    hslot = table.hit_cand * V + table.hit_view
+    chosen: list[int] = []
+    for _ in range(min(int(n), N)):
+        new = ~drawn[table.view, table.pix]
+        nd = np.bincount(slot, weights=new, minlength=N * V).reshape(N, V)
+        ng = np.bincount(slot, weights=new & table.on_line, minlength=N * V).reshape(N, V)
+        nh = np.bincount(hslot, weights=~recalled[table.hit_view, table.hit_pix], minlength=N * V).reshape(N, V)
+        tot = n_drawn + nd
+        p = np.where(tot > 0, (good + ng) / np.maximum(tot, 1), ~lines_v)
+        r = np.where(lines_v, (n_hit + nh) / np.maximum(table.n_lines, 1), tot == 0)
+        score = _f(p.mean(1), r.mean(1))
+        if use_cov:
+            score = score - lam * np.minimum(cur[None], d2).mean(1)
+        score[chosen] = -np.inf
+        j = int(np.argmax(score))
+        chosen.append(j)
+        mine = table.cand == j
+        drawn[table.view[mine], table.pix[mine]] = True
+        hm = table.hit_cand == j
+        recalled[table.hit_view[hm], table.hit_pix[hm]] = True
+        good, n_drawn, n_hit = good + ng[j], n_drawn + nd[j], n_hit + nh[j]
+        if use_cov:
+            cur = np.minimum(cur, d2[j])
+    return chosen

@@ -1,0 +1,108 @@
+"""The selection frontier (pipeline/evaluate/frontier.py): its scores equal the binding line metrics on the
+same renders, and greedy selection prefers strokes on lines, or spread strokes when coverage weighs."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+import torch
+
+from pipeline.evaluate.frontier import greedy_select, ink_table, set_scores, surface_distances
+from pipeline.evaluate.lines import line_scores
+from pipeline.geometry.cameras import make_camera, project
+from pipeline.geometry.curves import evaluate
+from pipeline.raster import rasterize_polylines, stroke_width_px
+
+RES = 64
+
+
+def _segment(a, b) -> list[list[float]]:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return [list(a + (b - a) * k / 3.0) for k in range(4)]
+
+
+def _renders(curves: torch.Tensor, cams) -> np.ndarray:
+    """(V, R, R) bool ink of each candidate alone, OR-ed: the independent union."""
+    t = torch.linspace(0, 1, 64)
+    ink = np.zeros((len(cams), RES, RES), bool)
+    for c in curves:
+        uv, _ = project(evaluate(c[None].float(), t), cams)
+        ink |= (rasterize_polylines(uv, RES, stroke_width_px(RES))[:, 0] > 0.5).numpy()
+    return ink
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """Three views; the lines are the render of a square's four edges in the y = 0.3 plane; the candidates
+    are those edges (on lines), two diagonals across the square (off them) and one edge shifted by 0.05."""
+    cams = [make_camera(20.0, a, res=RES) for a in (10.0, 100.0, 200.0)]
+    s = 0.5
+    corners = [(-s, 0.3, -s), (s, 0.3, -s), (s, 0.3, s), (-s, 0.3, s)]
+    edges = [_segment(corners[i], corners[(i + 1) % 4]) for i in range(4)]
+    diags = [_segment(corners[0], corners[2]), _segment(corners[1], corners[3])]
+    shifted = [_segment((-s, 0.35, -s), (s, 0.35, -s))]
+    cand = torch.tensor(edges + diags + shifted, dtype=torch.float32)
+    lines = _renders(cand[:4], cams).astype(np.float32)
+    table = ink_table(cand, cams, lines, width=stroke_width_px(RES), tol_px=1.5)
+    gx, gz = np.meshgrid(np.linspace(-s, s, 9), np.linspace(-s, s, 9))
+    surface = np.stack([gx.ravel(), np.full(gx.size, 0.3), gz.ravel()], 1)
+    return cams, cand, lines, table, surface_distances(cand, surface)
+
+
+def test_set_scores_equal_the_line_metric_on_the_union(scene):
+    cams, cand, lines, table, _ = scene
+    for chosen in ([0], [4], [0, 1, 4], [2, 5, 6], list(range(7))):
+        union = _renders(cand[chosen], cams).astype(np.float32)
+        want = line_scores(list(union), list(lines), taus=(1.5,))
+        got = set_scores(table, None, chosen)
+        assert got["precision"] == pytest.approx(want["line_precision_1.5px"], abs=1e-12)
+        assert got["recall"] == pytest.approx(want["line_recall_1.5px"], abs=1e-12)
+        assert got["f"] == pytest.approx(want["line_f_1.5px"], abs=1e-12)
+    assert set_scores(table, None, [0, 1, 2, 3])["f"] == pytest.approx(1.0)
+    assert set_scores(table, None, [4])["precision"] < 0.5
+
+
+def test_coverage_is_the_nearest_squared_distance(scene):
+    _, cand, _, table, d2 = scene
+    s = 0.5
+    gx, gz = np.meshgrid(np.linspace(-s, s, 9), np.linspace(-s, s, 9))
+    surface = np.stack([gx.ravel(), np.full(gx.size, 0.3), gz.ravel()], 1)
+    pts = evaluate(cand[[0, 4]].double(), 64).reshape(-1, 3).numpy()
+    brute = ((surface[:, None] - pts[None]) ** 2).sum(-1).min(1).mean()
+    assert set_scores(table, d2, [0, 4])["coverage"] == pytest.approx(brute, rel=1e-9)
+
+
+def test_greedy_takes_the_best_set_first(scene):
+    _, _, _, table, d2 = scene
+    # the first pick is the single candidate of highest F, the first pair the best pair given it
+    f1 = [set_scores(table, None, [i])["f"] for i in range(table.n)]
+    chosen = greedy_select(table, None, 4)
+    assert chosen[0] == int(np.argmax(f1))
+    f2 = {j: set_scores(table, None, [chosen[0], j])["f"] for j in range(table.n) if j != chosen[0]}
+    assert chosen[1] == max(f2, key=lambda j: (f2[j], -j))
+    # without coverage, four picks are the four edges (the exact lines); brute force agrees it is the best set
+    assert sorted(chosen) == [0, 1, 2, 3]
+    best = max(itertools.combinations(range(table.n), 4), key=lambda c: set_scores(table, None, c)["f"])
+    assert sorted(best) == [0, 1, 2, 3]
+
+
+def test_coverage_weight_trades_precision_for_spread(scene):
+    _, _, _, table, d2 = scene
+    plain = greedy_select(table, d2, 2, lam=0.0)
+    spread = greedy_select(table, d2, 2, lam=1000.0)
+    a, b = set_scores(table, d2, plain), set_scores(table, d2, spread)
+    assert b["coverage"] < a["coverage"]
+    assert b["precision"] < a["precision"]
+    assert any(j in (4, 5) for j in spread)      # a diagonal reaches the middle of the square
+
+
+def test_checks_at_the_door(scene):
+    cams, cand, lines, _, _ = scene
+    with pytest.raises(ValueError, match="curves"):
+        ink_table(cand[:, :3], cams, lines, width=1.0, tol_px=1.0)
+    with pytest.raises(ValueError, match="lines"):
+        ink_table(cand, cams, lines[:2], width=1.0, tol_px=1.0)
+    with pytest.raises(ValueError, match="surface"):
+        surface_distances(cand, np.zeros((5, 2)))
