@@ -75,7 +75,7 @@ def meets(row: dict) -> str:
 
 def frontier(name: str, lams: list[float], out_root: Path) -> tuple[list[dict], str]:
     from pipeline.apps.result import open_result
-    from pipeline.evaluate.frontier import greedy_select, ink_table, set_scores, surface_distances
+    from pipeline.optimize.select import greedy_select, ink_table, set_scores, surface_distances
     from pipeline.geometry.sampling import sample_surface
     from pipeline.stages.clean import load_clean_mesh
     from pipeline.raster import stroke_width_px

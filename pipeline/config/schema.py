@@ -206,6 +206,10 @@ class StageConfig:
     coverage_spare_lines: bool = False
     """with coverage_floor > 0: each curve's coverage pull is scaled by 1 - its line support (share of its
     samples near the training views' lines): curves on lines stay, the others spread"""
+    select_lams: list[float] = field(default_factory=list)
+    """after the stage: one greedy choice of as many curves from the pool of the final curves and the raw
+    candidates (outlines, evidence chains) per value of lam (training-view line F - lam * coverage), kept
+    where better without losing precision or coverage (pipeline/optimize/select.py); [] = off"""
     dedup_dist: float = 0.0
     """a curve with more than half its samples within this distance of another curve draws the same line
     twice and is treated as dead (respawned or dropped), checked at every validation; 0 = off"""
@@ -428,22 +432,17 @@ def validate(cfg: Config) -> None:
              f"{name}.init must be furthest, evidence, contours or keypoints")
         need(st.curves_per_keypoint >= 1, f"{name}.curves_per_keypoint must be >= 1")
         need(st.fold_max_ratio >= 1.0, f"{name}.fold_max_ratio must be >= 1")
-        need(st.outline_curves >= 0, f"{name}.outline_curves must be >= 0")
         need(st.outline_views >= 1, f"{name}.outline_views must be >= 1")
         need(st.init_select in ("score", "coverage"), f"{name}.init_select must be 'score' or 'coverage', got {st.init_select!r}")
-        need(st.cover_cap > 0, f"{name}.cover_cap must be > 0")
-        need(st.outline_support >= 0, f"{name}.outline_support must be >= 0")
-        need(st.outline_fit_tol > 0, f"{name}.outline_fit_tol must be > 0")
-        need(st.evidence_fit_tol > 0, f"{name}.evidence_fit_tol must be > 0")
         need(0 < st.evidence_max_turn <= 180, f"{name}.evidence_max_turn must be in (0, 180]")
-        need(st.evidence_smooth >= 0, f"{name}.evidence_smooth must be >= 0")
         need(0 < st.outline_max_turn <= 180, f"{name}.outline_max_turn must be in (0, 180]")
-        need(st.outline_smooth >= 0, f"{name}.outline_smooth must be >= 0")
-        need(st.w_coverage >= 0, f"{name}.w_coverage must be >= 0")
         need(st.coverage_points >= 1, f"{name}.coverage_points must be >= 1")
-        need(st.coverage_target >= 0, f"{name}.coverage_target must be >= 0")
         need(0 <= st.coverage_floor <= 1, f"{name}.coverage_floor must be in [0, 1], got {st.coverage_floor}")
-        need(st.coverage_floor_px >= 0, f"{name}.coverage_floor_px must be >= 0")
-        need(st.w_coverage_max >= 0, f"{name}.w_coverage_max must be >= 0")
+        for k in ("cover_cap", "outline_fit_tol", "evidence_fit_tol"):
+            need(getattr(st, k) > 0, f"{name}.{k} must be > 0")
+        for k in ("outline_curves", "outline_support", "evidence_smooth", "outline_smooth", "w_coverage",
+                  "coverage_target", "coverage_floor_px", "w_coverage_max"):
+            need(getattr(st, k) >= 0, f"{name}.{k} must be >= 0")
+        need(all(lam >= 0 for lam in st.select_lams), f"{name}.select_lams must all be >= 0")
     need(cfg.stage1.enabled or cfg.stage2.enabled, "at least one of stage1 / stage2 must be enabled")
     validate_sections(cfg, need)

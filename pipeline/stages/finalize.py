@@ -60,7 +60,7 @@ def finalize(cfg: Config, folders: dict[str, Path], out: Path) -> dict:
         "seed": cfg.run.seed,
         "seconds": seconds,
         "stage1": {k: s1.get(k) for k in ("best_iter", "best_val", "iterations", "respawned", "n_curves_stage", "init")},
-        "stage2": {k: s2.get(k) for k in ("best_iter", "best_val", "iterations", "respawned", "n_curves_stage", "init")},
+        "stage2": {k: s2.get(k) for k in ("best_iter", "best_val", "iterations", "respawned", "n_curves_stage", "init", "select")},
         "mesh": {k: meta.get(k) for k in ("source", "textured") if k in meta},
     })
     last = s2 if not s2.get("encoder_info", {}).get("skipped") else s1

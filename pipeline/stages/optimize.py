@@ -100,7 +100,7 @@ def optimize(stage: int, ctx: StageContext) -> dict:
     prev = ctx.inputs.get("stage1")
     frozen = read_stage_output(prev)[0] if prev is not None and (prev / "curves.json").is_file() else None
     surf = sample_surface(V, F, n=st.init_surface_points, seed=cfg.run.seed + 11 * stage)
-    result = None
+    result, ev = None, None
     if not st.enabled or st.n_curves == 0:
         out_curves = torch.zeros(0, 4, 3)
         info: dict = {"encoder": "none", "skipped": True, "adherence": {}}
@@ -115,7 +115,6 @@ def optimize(stage: int, ctx: StageContext) -> dict:
         from .sdf import adherence_distance
 
         loss, info = image_loss(stage, st, cfg, renders, kp, device)
-        ev = None
         if "evidence" in ctx.inputs:
             from ..evidence.stability import read_evidence
 
@@ -145,6 +144,10 @@ def optimize(stage: int, ctx: StageContext) -> dict:
         out_curves = result.curves
     all_curves = out_curves if frozen is None else torch.cat([frozen, out_curves])
     stages = [1] * (0 if frozen is None else len(frozen)) + [stage] * len(out_curves)
+    selection = None
+    if result is not None and st.select_lams and ev is not None and renders.freestyle is not None and len(all_curves):
+        all_curves, stages, selection = select_final(all_curves, stages, stage, cfg, renders, ev, V, F)
+        out_curves = all_curves[[i for i, s_ in enumerate(stages) if s_ == stage]]
     atomic_write_json(ctx.out / "curves.json", {"curves": all_curves.detach().double().tolist(), "stages": stages})
     summary = {"stage": stage, "encoder": info.get("encoder"), "encoder_info": info, "init": info.get("init"),
                "n_curves_stage": int(len(out_curves)), "n_curves_total": int(len(all_curves)),
@@ -154,7 +157,7 @@ def optimize(stage: int, ctx: StageContext) -> dict:
         summary.update({"best_iter": result.best_iter, "best_val": result.best_val,
                         "iterations": result.iterations, "respawned": result.respawned,
                         "resumed_from": result.resumed_from, "optimize_seconds": result.seconds,
-                        "history": result.history})
+                        "history": result.history, "select": selection})
     atomic_write_json(ctx.out / "stage.json", summary)
     return {k: v for k, v in summary.items() if k != "history"}
 
@@ -292,6 +295,38 @@ def outline_curves(renders, n: int, n_views: int, seed: int, existing: torch.Ten
     return torch.stack(taken).float() if taken else torch.zeros(0, 4, 3)
 
 
+def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Config, renders, ev: dict, V, F
+                 ) -> tuple[torch.Tensor, list[int], dict]:
+    """The final curves, chosen from the pool of ``curves`` (N, 4, 3; ``stages`` their labels) and the raw
+    candidates, the lifted outlines of every azimuth of the middle ring and stable-evidence chains, by
+    :func:`pipeline.optimize.select.choose` on the training views (coverage on 20k samples of the mesh ``V``,
+    ``F``; the naive contours as well cost 40 s and changed nothing measurable on spot and cow). Returns the
+    kept curves (stage I first), their labels (``stage`` for a raw candidate) and the record of the choice."""
+    import numpy as np
+
+    from ..evidence.chains import evidence_curves
+    from ..geometry.sampling import sample_surface
+    from ..optimize.select import choose, ink_table, surface_distances
+    from ..raster import stroke_width_px
+
+    st: StageConfig = cfg.stage1 if stage == 1 else cfg.stage2
+    raw = {"outline": outline_curves(renders, 400, cfg.views.n_azim, cfg.run.seed, None, fit_tol=st.outline_fit_tol,
+                                     max_turn_deg=st.outline_max_turn, smooth=st.outline_smooth),
+           "evidence": evidence_curves(ev, 400, min_weight=st.evidence_min_stability).float()}
+    pool = torch.cat([curves.float(), *raw.values()])
+    source = ["stage"] * len(curves) + [k for k, v in raw.items() for _ in range(len(v))]
+    table = ink_table(pool, renders.cameras, renders.freestyle[:, 0].numpy(), tol_px=st.coverage_floor_px,
+                      width=stroke_width_px(renders.res, cfg.render.line_width_at_512))
+    d2 = surface_distances(pool, np.asarray(sample_surface(V, F, n=20000, seed=cfg.run.seed + 7), dtype=np.float64))
+    chosen, record = choose(table, d2, range(len(curves)), st.select_lams, floor=st.coverage_floor,
+                            target=st.coverage_target)
+    label = [stages[i] if i < len(curves) else stage for i in range(len(pool))]
+    chosen = sorted(chosen, key=lambda i: (label[i], i))
+    record["sources"] = {k: sum(source[i] == k for i in chosen) for k in dict.fromkeys(source)}
+    record["pool"] = len(pool)
+    return pool[chosen], [label[i] for i in chosen], record
+
+
 def initial_curves(stage: int, st: StageConfig, cfg: Config, surf, frozen: torch.Tensor | None,
                    ev: dict | None, renders=None) -> tuple[torch.Tensor, dict]:
     """The stage's initial curves (n, 4, 3) and a note of where they came from.
@@ -363,5 +398,5 @@ STAGE1 = Stage(name="stage1", task="StageI", title="stage I", inputs=_inputs(1),
                run=lambda ctx: optimize(1, ctx), checkpointed=True)
 STAGE2 = Stage(name="stage2", task="StageII", title="stage II", inputs=_inputs(2),
                claims=("stage2.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON,
-               externals=("encoder_stage2", "keypoints", "device"), version=7,
+               externals=("encoder_stage2", "keypoints", "device"), version=8,
                run=lambda ctx: optimize(2, ctx), checkpointed=True)

@@ -1,4 +1,4 @@
-"""The selection frontier (pipeline/evaluate/frontier.py): its scores equal the binding line metrics on the
+"""Choosing the final curves from an over-complete pool (pipeline/optimize/select.py): its scores equal the binding line metrics on the
 same renders, and greedy selection prefers strokes on lines, or spread strokes when coverage weighs."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.evaluate.frontier import greedy_select, ink_table, set_scores, surface_distances
+from pipeline.optimize.select import greedy_select, ink_table, set_scores, surface_distances
 from pipeline.evaluate.lines import line_scores
 from pipeline.geometry.cameras import make_camera, project
 from pipeline.geometry.curves import evaluate

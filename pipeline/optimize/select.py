@@ -1,15 +1,16 @@
-"""How far line precision and coverage can be traded: greedy subset selection from an over-complete pool.
+"""The final choice of curves from an over-complete pool, on the training views.
 
-A fixed budget of curves is picked, one at a time, from a pool of candidates (a run's optimised curves plus
-the raw lifted outlines, evidence chains and naive contours) to maximise ``line F - lam * coverage`` on the
-*training* views (the views the method may look at). Sweeping ``lam`` traces a precision / coverage frontier
-that no re-weighting of the same candidates would cross easily; the selected sets are then scored on the
-novel views by the binding metrics (``benchmarks/frontier.py``). Greedy selection is not optimal, so the
-frontier is what is reachable, not a proof of what is not.
+After stage II the curves of both stages are pooled with the raw candidates they started from (the lifted
+outlines of every key view, stable-evidence chains, the naive contours); greedy selection of the same number
+of curves maximises ``line F - lam * coverage`` measured on the *training* views, for a few values of ``lam``,
+and :func:`choose` keeps a selected set only where it is no worse than the optimised curves on what the
+precision guard protects (training-view line precision, coverage) and better on line F. Sweeping ``lam``
+also traces the precision / coverage frontier of ``benchmarks/frontier.py``; greedy selection is not
+optimal, so that frontier is what is reachable, not a proof of what is not.
 
 Functional core, numpy only: :func:`ink_table` rasterises every candidate once into sparse per-view pixel
 lists, :func:`surface_distances` gives every candidate's squared distance to the surface samples, and
-:func:`greedy_select` / :func:`set_scores` work on those tables.
+:func:`greedy_select` / :func:`set_scores` / :func:`choose` work on those tables.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import torch
 
 from ..checks import check_shape
 
-__all__ = ["InkTable", "ink_table", "surface_distances", "set_scores", "greedy_select"]
+__all__ = ["InkTable", "ink_table", "surface_distances", "set_scores", "greedy_select", "choose"]
 
 
 @dataclass(frozen=True)
@@ -54,7 +55,7 @@ def _disk(radius: float) -> list[tuple[int, int]]:
 
 
 def ink_table(curves: torch.Tensor, cameras: Sequence, lines: np.ndarray, *, width: float, tol_px: float,
-              samples: int = 64) -> InkTable:
+              samples: int = 64, chunk: int = 16) -> InkTable:
     """Rasterise each candidate alone into every view (the run's rasteriser and stroke width).
 
     Args:
@@ -62,7 +63,7 @@ def ink_table(curves: torch.Tensor, cameras: Sequence, lines: np.ndarray, *, wid
         cameras: V cameras of one resolution R.
         lines: (V, R, R) line ink in [0, 1] (> 0.5 is a line), e.g. the training views' Freestyle renders.
         width: stroke width in pixels at R; ``tol_px`` the precision / recall tolerance in pixels at R.
-        samples: points per curve for the polylines.
+        samples: points per curve for the polylines; ``chunk`` candidates are drawn per rasteriser call.
     """
     from ..evidence.select import line_neighbourhoods
     from ..geometry.cameras import project
@@ -77,13 +78,16 @@ def ink_table(curves: torch.Tensor, cameras: Sequence, lines: np.ndarray, *, wid
     flat_target = target.reshape(len(cameras), -1)
     t = torch.linspace(0.0, 1.0, samples, dtype=torch.float32)
     cand, view, pix = [], [], []
+    V = len(cameras)
     with torch.no_grad():
-        for i in range(len(curves)):
-            uv, _ = project(evaluate(curves[i : i + 1].float(), t), cameras)
-            ink = (rasterize_polylines(uv, res, width)[:, 0] > 0.5).reshape(len(cameras), -1).numpy()
-            v, p = np.nonzero(ink)
-            cand.append(np.full(len(v), i, np.int64))
-            view.append(v.astype(np.int64))
+        for i in range(0, len(curves), chunk):
+            uv, _ = project(evaluate(curves[i : i + chunk].float(), t), cameras)     # (V, k, S, 2)
+            k = uv.shape[1]
+            # every (candidate, view) pair is its own canvas: one call draws the chunk's candidates apart
+            ink = rasterize_polylines(uv.transpose(0, 1).reshape(k * V, 1, samples, 2), res, width)[:, 0] > 0.5
+            c, p = np.nonzero(ink.reshape(k * V, -1).numpy())
+            cand.append((i + c // V).astype(np.int64))
+            view.append((c % V).astype(np.int64))
             pix.append(p.astype(np.int64))
     cand_a, view_a, pix_a = (np.concatenate(x) if x else np.zeros(0, np.int64) for x in (cand, view, pix))
     rows, cols = pix_a // res, pix_a % res
@@ -176,3 +180,29 @@ def greedy_select(table: InkTable, d2: np.ndarray | None, n: int, lam: float = 0
         if use_cov:
             cur = np.minimum(cur, d2[j])
     return chosen
+
+
+def choose(table: InkTable, d2: np.ndarray, current: Sequence[int], lams: Sequence[float], *, floor: float,
+           target: float) -> tuple[list[int], dict]:
+    """The curve set to keep: ``current`` (the optimised curves' indices) or one greedy set per ``lam``.
+
+    A greedy set of ``len(current)`` curves is admissible when its training-view line precision is at least
+    ``min(floor, precision of current)`` and its coverage at most ``max(target, coverage of current)``;
+    of ``current`` and the admissible sets the one of highest training-view line F is kept (ties: current).
+
+    Returns:
+        the kept indices and a record: the scores of current and of each greedy set, and which was kept.
+    """
+    cur = list(current)
+    base = set_scores(table, d2, cur)
+    p_min, c_max = min(float(floor), base["precision"]), max(float(target), base["coverage"])
+    best, best_f, kept = cur, base["f"], "optimised"
+    record: dict = {"optimised": base, "greedy": {}}
+    for lam in lams:
+        chosen = greedy_select(table, d2, len(cur), float(lam))
+        sc = set_scores(table, d2, chosen)
+        record["greedy"][f"{float(lam):g}"] = sc
+        if sc["precision"] >= p_min and sc["coverage"] <= c_max and sc["f"] > best_f:
+            best, best_f, kept = chosen, sc["f"], f"{float(lam):g}"
+    record["kept"] = kept
+    return best, record
