@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.optimize.select import greedy_select, ink_table, set_scores, surface_distances
+from pipeline.optimize.select import choose, greedy_select, ink_table, set_scores, surface_distances
 from pipeline.evaluate.lines import line_scores
 from pipeline.geometry.cameras import make_camera, project
 from pipeline.geometry.curves import evaluate
@@ -96,6 +96,29 @@ def test_coverage_weight_trades_precision_for_spread(scene):
     assert b["coverage"] < a["coverage"]
     assert b["precision"] < a["precision"]
     assert any(j in (4, 5) for j in spread)      # a diagonal reaches the middle of the square
+
+
+def test_choose_keeps_the_optimised_set_unless_a_greedy_one_is_better_and_no_worse(scene):
+    _, _, _, table, d2 = scene
+    # the four edges are the lines exactly: nothing beats them
+    kept, rec = choose(table, d2, [0, 1, 2, 3], [0.0, 10.0], floor=0.7, target=0.0)
+    assert kept == [0, 1, 2, 3] and rec["kept"] == "optimised" and set(rec["greedy"]) == {"0", "10"}
+    # a worse set (both diagonals, the shifted edge, one edge) is replaced when coverage may grow to the target ...
+    worse = [4, 5, 6, 0]
+    kept, rec = choose(table, d2, worse, [0.0], floor=0.7, target=1.0)
+    assert rec["kept"] == "0" and sorted(kept) == [0, 1, 2, 3]
+    assert set_scores(table, d2, kept)["f"] > set_scores(table, d2, worse)["f"]
+    # ... and kept when the edges would cover worse than it and the target is already missed
+    base = set_scores(table, d2, worse)
+    assert set_scores(table, d2, [0, 1, 2, 3])["coverage"] > base["coverage"]
+    kept, rec = choose(table, d2, worse, [0.0], floor=0.7, target=0.0)
+    assert rec["kept"] == "optimised" and kept == worse
+    # whatever is kept, precision and coverage are no worse than the bounds
+    for lams, floor, target in (([0.0, 1.0, 100.0], 0.9, 0.0), ([5.0, 1000.0], 0.2, 0.02)):
+        kept, rec = choose(table, d2, worse, lams, floor=floor, target=target)
+        sc = set_scores(table, d2, kept)
+        assert sc["precision"] >= min(floor, base["precision"]) - 1e-12
+        assert sc["coverage"] <= max(target, base["coverage"]) + 1e-12 and sc["f"] >= base["f"]
 
 
 def test_checks_at_the_door(scene):
