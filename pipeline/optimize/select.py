@@ -23,7 +23,7 @@ import torch
 
 from ..checks import check_shape
 
-__all__ = ["InkTable", "ink_table", "surface_distances", "set_scores", "greedy_select", "choose"]
+__all__ = ["InkTable", "ink_table", "surface_distances", "curve_turning", "set_scores", "greedy_select", "choose"]
 
 
 @dataclass(frozen=True)
@@ -114,6 +114,20 @@ def surface_distances(curves: torch.Tensor, surface: np.ndarray, samples: int = 
     pts = evaluate(curves.double(), samples)
     s = torch.as_tensor(np.asarray(surface, dtype=np.float64))
     return torch.stack([torch.cdist(s, c).min(dim=1).values ** 2 for c in pts]).numpy()
+
+
+def curve_turning(curves: torch.Tensor, cameras: Sequence, samples: int = 64) -> np.ndarray:
+    """(N,) mean over the views of each curve's total absolute turning (radians) as a projected polyline of
+    ``samples`` points: the ``turning`` of metrics.md, per curve."""
+    from ..geometry.cameras import project
+    from ..geometry.curves import evaluate
+
+    check_shape(curves, ["N", "4", "3"], "curves")
+    uv, _ = project(evaluate(curves.double(), samples), cameras)        # (V, N, S, 2)
+    d = uv[..., 1:, :] - uv[..., :-1, :]
+    a, b = d[..., :-1, :], d[..., 1:, :]
+    turn = torch.atan2(a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0], (a * b).sum(-1)).abs().sum(-1)
+    return turn.mean(0).numpy()
 
 
 def _f(p: np.ndarray, r: np.ndarray) -> np.ndarray:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.optimize.select import choose, greedy_select, ink_table, set_scores, surface_distances
+from pipeline.optimize.select import choose, curve_turning, greedy_select, ink_table, set_scores, surface_distances
 from pipeline.evaluate.lines import line_scores
 from pipeline.geometry.cameras import make_camera, project
 from pipeline.geometry.curves import evaluate
@@ -119,6 +119,18 @@ def test_choose_keeps_the_optimised_set_unless_a_greedy_one_is_better_and_no_wor
         sc = set_scores(table, d2, kept)
         assert sc["precision"] >= min(floor, base["precision"]) - 1e-12
         assert sc["coverage"] <= max(target, base["coverage"]) + 1e-12 and sc["f"] >= base["f"]
+
+
+def test_curve_turning_is_the_tangle_metric_per_curve(scene):
+    from pipeline.evaluate.lines import tangle_stats
+
+    cams = scene[0]
+    gen = torch.Generator().manual_seed(3)
+    curves = torch.rand(6, 4, 3, generator=gen) - 0.5
+    turn = curve_turning(curves, cams)
+    uv, _ = project(evaluate(curves.double(), 64), cams)
+    assert turn.mean() == pytest.approx(tangle_stats(uv.numpy())["turning"], rel=1e-9)
+    assert curve_turning(torch.tensor([_segment((-0.5, 0, 0), (0.5, 0.2, 0.1))]), cams)[0] == pytest.approx(0, abs=1e-6)
 
 
 def test_checks_at_the_door(scene):
