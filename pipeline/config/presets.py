@@ -98,10 +98,23 @@ def dump_toml(d: dict[str, Any]) -> str:
     return "\n".join(lines).lstrip() + "\n"
 
 
+def _items(text: str) -> list[str]:
+    """Split at spaces and commas outside brackets: ``"a=1, b=[1,2]"`` -> ``["a=1", "b=[1,2]"]``."""
+    items, cur, depth = [], "", 0
+    for ch in text:
+        depth += (ch == "[") - (ch == "]")
+        if ch in " ,\t\n" and depth <= 0:
+            items, cur = items + [cur] if cur else items, ""
+        else:
+            cur += ch
+    return items + [cur] if cur else items
+
+
 def parse_overrides(text: str) -> dict[str, Any]:
-    """Parse ``"stage1.iterations=400 run.encoder=lines"`` (TOML values; bare words are strings)."""
+    """Parse ``"stage1.iterations=400 run.encoder=lines stage2.select_lams=[0,10]"`` (TOML values; bare words
+    are strings; items are separated by spaces or commas outside brackets)."""
     out: dict[str, Any] = {}
-    for item in text.replace(",", " ").split():
+    for item in _items(text):
         if "=" not in item:
             raise ConfigError(f"bad override '{item}': expected KEY=VALUE, e.g. stage1.iterations=400")
         key, raw = item.split("=", 1)

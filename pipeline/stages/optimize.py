@@ -301,7 +301,7 @@ def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Confi
     candidates, the lifted outlines of every azimuth of the middle ring and stable-evidence chains, by
     :func:`pipeline.optimize.select.choose` on the training views (coverage on 20k samples of the mesh ``V``,
     ``F``; the naive contours as well cost 40 s and changed nothing measurable on spot and cow); raw candidates
-    that turn more than the median optimised curve on the training views are left out. Returns the
+    that turn more than three quarters of the optimised curves on the training views are left out. Returns the
     kept curves (stage I first), their labels (``stage`` for a raw candidate) and the record of the choice."""
     import numpy as np
 
@@ -314,8 +314,8 @@ def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Confi
     raw = {"outline": outline_curves(renders, 400, cfg.views.n_azim, cfg.run.seed, None, fit_tol=st.outline_fit_tol,
                                      max_turn_deg=st.outline_max_turn, smooth=st.outline_smooth),
            "evidence": evidence_curves(ev, 400, min_weight=st.evidence_min_stability).float()}
-    # raw candidates no wigglier than the median optimised curve: the choice must not buy F with hooks
-    limit = float(np.median(curve_turning(curves, renders.cameras)))
+    # raw candidates no wigglier than three quarters of the optimised curves: the choice must not buy F with hooks
+    limit = float(np.percentile(curve_turning(curves, renders.cameras), 75))
     raw = {k: v[torch.as_tensor(curve_turning(v, renders.cameras) <= limit)] if len(v) else v for k, v in raw.items()}
     pool = torch.cat([curves.float(), *raw.values()])
     source = ["stage"] * len(curves) + [k for k, v in raw.items() for _ in range(len(v))]
@@ -402,5 +402,5 @@ STAGE1 = Stage(name="stage1", task="StageI", title="stage I", inputs=_inputs(1),
                run=lambda ctx: optimize(1, ctx), checkpointed=True)
 STAGE2 = Stage(name="stage2", task="StageII", title="stage II", inputs=_inputs(2),
                claims=("stage2.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON,
-               externals=("encoder_stage2", "keypoints", "device"), version=9,
+               externals=("encoder_stage2", "keypoints", "device"), version=10,
                run=lambda ctx: optimize(2, ctx), checkpointed=True)

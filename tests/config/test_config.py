@@ -143,3 +143,14 @@ def test_dataclass_defaults_are_independent():
     a.stage1.layer_weights[0] = 5.0
     assert b.stage1.layer_weights[0] == 0.0
     assert dataclasses.asdict(b)["stage2"]["clip_model"] == "RN50x16"
+
+
+def test_overrides_take_lists_and_commas():
+    from pipeline.config.presets import parse_overrides
+
+    got = parse_overrides("stage2.select_lams=[0, 2.5,10] stage2.lr=0.002, run.encoder=lines")
+    assert got == {"stage2.select_lams": [0, 2.5, 10], "stage2.lr": 0.002, "run.encoder": "lines"}
+    cfg = load_config("cpu", {"stage2.select_lams": got["stage2.select_lams"]})
+    assert cfg.stage2.select_lams == [0, 2.5, 10] and load_config("cpu").stage2.select_lams == []
+    with pytest.raises(UserError, match="select_lams"):
+        load_config("cpu", {"stage2.select_lams": [1.0, -1.0]})
