@@ -119,7 +119,9 @@ def write(path: Path, rows: list[dict], cmds: list[str], argv: list[str]) -> Non
              "Made by `python -m benchmarks.frontier " + " ".join(argv) + "` (see its docstring). `run` is the "
              "run itself; `greedy lam L` picks as many curves from the run's pool (its curves, outlines, "
              "evidence chains, naive contours) maximising training-view line F - L * coverage. Novel-view "
-             "metrics as defined in `../shared/notes/metrics.md`; bounds are issue 7's acceptance.", "",
+             "metrics as defined in `../shared/notes/metrics.md`; bounds are issue 7's acceptance. Greedy picks "
+             "are not optimal: the frontier is what is reachable. The pool is wider than the final choice's "
+             "(`stage2.select_lams`), which leaves out the contours and the wiggly candidates.", "",
              head, "|---|---|---|" + "---|" * len(SHOWN) + "---|---|"]
     for r in rows:
         src = ", ".join(f"{k} {v}" for k, v in r["sources"].items() if v)
