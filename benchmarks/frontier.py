@@ -31,36 +31,24 @@ BOUNDS = {"line_precision": (">=", 0.70), "line_recall": (">=", 0.80), "line_pre
 SHOWN = ["line_precision", "line_recall", "line_f", "line_precision_visible", "loop_rate", "turning", "coverage"]
 
 
-def pool(run) -> tuple[torch.Tensor, list[str]]:
-    """(N, 4, 3) candidates and their source: the run's curves first, then outlines, evidence, contours."""
-    from pipeline.evidence.chains import evidence_curves
-    from pipeline.evidence.naive import contour_curves
-    from pipeline.evidence.stability import read_evidence
-    from pipeline.render.targets import load_render_set
-    from pipeline.stages.optimize import outline_curves
+def pool(run, renders, ev: dict) -> tuple[torch.Tensor, list[str]]:
+    """(N, 4, 3) candidates and their source: the run's curves first, then the stage's raw candidates from
+    its training ``renders`` and evidence (:func:`pipeline.stages.optimize.raw_candidates`: outlines, evidence,
+    contours)."""
+    from pipeline.stages.optimize import raw_candidates
 
-    st = run.cfg.stage2
-    renders = load_render_set(run.stage_folder("render_train"))
-    ev = read_evidence(run.stage_folder("evidence") / "evidence.npz")
-    parts = {"run": run.curves.float(),
-             "outline": outline_curves(renders, 400, 16, run.cfg.run.seed, None, fit_tol=st.outline_fit_tol,
-                                       max_turn_deg=st.outline_max_turn, smooth=st.outline_smooth),
-             "evidence": evidence_curves(ev, 400, min_weight=st.evidence_min_stability).float(),
-             "contours": contour_curves(ev)[0].float()}
+    parts = {"run": run.curves.float(), **raw_candidates(run.cfg, 2, renders, ev, contours=True)}
     curves = torch.cat(list(parts.values()))
     return curves, [k for k, v in parts.items() for _ in range(len(v))]
 
 
-def novel_scores(run, curves: torch.Tensor) -> dict[str, float]:
-    """Every line metric, the tangle statistics and the coverage of ``curves`` on the run's novel views."""
+def novel_scores(run, curves: torch.Tensor, V, F, novel) -> dict[str, float]:
+    """Every line metric, the tangle statistics and the coverage of ``curves`` on the run's ``novel`` views
+    (its render set) and cleaned mesh ``V``, ``F``."""
     from pipeline.evaluate.geometry import coverage
-    from pipeline.stages.clean import load_clean_mesh
     from pipeline.render.curves import render_curves
-    from pipeline.render.targets import load_render_set
     from pipeline.stages.evaluate import line_metrics
 
-    V, F, _ = load_clean_mesh(run.stage_folder("clean"))
-    novel = load_render_set(run.stage_folder("render_novel"))
     ink = render_curves(curves, novel.cameras, width_at_512=run.cfg.render.line_width_at_512)
     out = line_metrics(run.cfg, V, F, curves, novel, ink)
     out["coverage"] = float(coverage(V, F, curves.double()))
@@ -75,11 +63,12 @@ def meets(row: dict) -> str:
 
 def frontier(name: str, lams: list[float], out_root: Path) -> tuple[list[dict], str]:
     from pipeline.apps.result import open_result
-    from pipeline.optimize.select import greedy_select, ink_table, set_scores, surface_distances
+    from pipeline.evidence.stability import read_evidence
     from pipeline.geometry.sampling import sample_surface
-    from pipeline.stages.clean import load_clean_mesh
+    from pipeline.optimize.select import greedy_select, ink_table, set_scores, surface_distances
     from pipeline.raster import stroke_width_px
     from pipeline.render.targets import load_render_set
+    from pipeline.stages.clean import load_clean_mesh
 
     out = out_root / f"{Path(name).stem}-new"
     cmd = command(mesh_path(name), "new", out)
@@ -88,11 +77,12 @@ def frontier(name: str, lams: list[float], out_root: Path) -> tuple[list[dict], 
         raise SystemExit(f"wir3d: error: {shlex.join(cmd)} failed: {(r.stderr.strip().splitlines() or ['?'])[-1]}")
     run = open_result(REPO / out)
     t0 = time.perf_counter()
-    cand, src = pool(run)
     train = load_render_set(run.stage_folder("render_train"))
+    novel = load_render_set(run.stage_folder("render_novel"))
+    V, F, _ = load_clean_mesh(run.stage_folder("clean"))
+    cand, src = pool(run, train, read_evidence(run.stage_folder("evidence") / "evidence.npz"))
     table = ink_table(cand, train.cameras, train.freestyle[:, 0].numpy(), tol_px=run.cfg.stage2.coverage_floor_px,
                       width=stroke_width_px(train.res, run.cfg.render.line_width_at_512))
-    V, F, _ = load_clean_mesh(run.stage_folder("clean"))
     d2 = surface_distances(cand, np.asarray(sample_surface(V, F, n=20000, seed=run.cfg.run.seed)))
     n = len(run.curves)
     sets = [("run", list(range(n)))] + [(f"greedy lam {lam:g}", greedy_select(table, d2, n, lam)) for lam in lams]
@@ -102,7 +92,7 @@ def frontier(name: str, lams: list[float], out_root: Path) -> tuple[list[dict], 
         row = {"mesh": Path(name).stem, "set": label, "train_precision": tr["precision"],
                "train_recall": tr["recall"], "train_coverage": tr["coverage"],
                "sources": {s: sum(src[i] == s for i in chosen) for s in dict.fromkeys(src)},
-               **{k: v for k, v in novel_scores(run, cand[chosen]).items() if k in SHOWN}}
+               **{k: v for k, v in novel_scores(run, cand[chosen], V, F, novel).items() if k in SHOWN}}
         row["meets"] = meets(row)
         rows.append(row)
         print(f"{row['mesh']:10s} {label:16s} " + " ".join(f"{k.replace('line_', '')}={row[k]:.4f}" for k in SHOWN)

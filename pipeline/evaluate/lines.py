@@ -21,7 +21,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-__all__ = ["line_precision_recall", "line_scores", "tangle_stats", "hidden_samples",
+__all__ = ["line_precision_recall", "line_scores", "tangle_stats", "polyline_turning", "hidden_samples",
            "render_visible_curves", "HIDDEN_MARGIN"]
 
 HIDDEN_MARGIN = 0.01  # metrics.md: hidden when the ray hits the mesh more than 0.01 before the sample
@@ -186,6 +186,38 @@ def _proper_intersections(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.nda
     return (o1 * o2 < 0) & (o3 * o4 < 0)
 
 
+def _segments(p: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """Segments (V*N, S-1, 2) of polylines (V, N, S, 2) and which are not degenerate (V*N, S-1)."""
+    V, N, S, _ = p.shape
+    seg = np.diff(p, axis=2).reshape(V * N, S - 1, 2)
+    return seg, np.hypot(seg[..., 0], seg[..., 1]) > _REL_EPS * scale
+
+
+def _turning(seg: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """(P,) total absolute angle between each non-degenerate segment and the previous non-degenerate one."""
+    P, K = valid.shape
+    if K < 2:
+        return np.zeros(P)
+    prev = np.maximum.accumulate(np.where(valid, np.arange(K), -1), axis=1)  # last valid segment at or before k
+    k_prev = prev[:, :-1]  # for segment k+1, the last valid segment at or before k
+    has = valid[:, 1:] & (k_prev >= 0)
+    d0 = seg[np.arange(P)[:, None], np.maximum(k_prev, 0)]
+    d1 = seg[:, 1:]
+    ang = np.abs(np.arctan2(d0[..., 0] * d1[..., 1] - d0[..., 1] * d1[..., 0], (d0 * d1).sum(-1)))
+    return np.where(has, ang, 0.0).sum(axis=1)
+
+
+def polyline_turning(polylines: np.ndarray) -> np.ndarray:
+    """(V, N) total absolute turning in radians of each projected polyline (V, N, S, 2): the per-polyline
+    values whose mean is :func:`tangle_stats`' ``turning``."""
+    p = np.asarray(_as_np(polylines), dtype=np.float64)
+    if p.ndim != 4 or p.shape[-1] != 2 or 0 in p.shape:
+        raise ValueError(f"polylines must be (V, N, S, 2) with V, N, S >= 1, got {p.shape}")
+    if p.shape[2] < 2:
+        return np.zeros(p.shape[:2])
+    return _turning(*_segments(p, 1.0 + float(np.abs(p).max()))).reshape(p.shape[:2])
+
+
 def tangle_stats(polylines: np.ndarray) -> dict[str, float]:
     """Hook and loop statistics of projected curves (metrics.md "Tangle statistics").
 
@@ -216,25 +248,8 @@ def tangle_stats(polylines: np.ndarray) -> dict[str, float]:
         return {"loop_rate": 0.0, "turning": 0.0, "crossings": 0.0}
 
     scale = 1.0 + float(np.abs(p).max())
-    seg = np.diff(p, axis=2).reshape(n_poly, S - 1, 2)  # (P, S-1, 2)
-    length = np.hypot(seg[..., 0], seg[..., 1])
-    valid = length > _REL_EPS * scale  # (P, S-1)
-
-    # --- turning: angle between each non-degenerate segment and the previous non-degenerate one
-    idx = np.where(valid, np.arange(S - 1), -1)
-    prev = np.maximum.accumulate(idx, axis=1)  # last valid segment index at or before k
-    if S >= 3:
-        k_prev = prev[:, :-1]  # for segment k+1, the last valid segment at or before k
-        has = valid[:, 1:] & (k_prev >= 0)
-        rows = np.arange(n_poly)[:, None]
-        d0 = seg[rows, np.maximum(k_prev, 0)]
-        d1 = seg[:, 1:]
-        cross = d0[..., 0] * d1[..., 1] - d0[..., 1] * d1[..., 0]
-        dot = (d0 * d1).sum(-1)
-        ang = np.abs(np.arctan2(cross, dot))
-        turning = float(np.where(has, ang, 0.0).sum() / n_poly)
-    else:
-        turning = 0.0
+    seg, valid = _segments(p, scale)
+    turning = float(_turning(seg, valid).mean())
 
     # --- segment-segment crossings (self and between curves), one sweep over all views
     poly_id, seg_id = np.nonzero(valid)  # non-degenerate segments only

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-__all__ = ["select_coverage", "line_support", "line_neighbourhoods"]
+__all__ = ["select_coverage", "sample_sq_dists", "line_support", "line_neighbourhoods"]
 
 
 def select_coverage(samples: np.ndarray, weights: np.ndarray, surface: np.ndarray, n: int, *,
@@ -51,7 +51,7 @@ def select_coverage(samples: np.ndarray, weights: np.ndarray, surface: np.ndarra
     if placed is not None and len(placed):
         cur = torch.minimum(cur, _min_sq_dist(surf, torch.as_tensor(np.asarray(placed, dtype=np.float64))))
     cand = torch.as_tensor(samples)
-    d2 = torch.stack([_min_sq_dist(surf, c) for c in cand]).clamp(max=cap2)  # (N, P)
+    d2 = sample_sq_dists(cand, surf).clamp(max=cap2)  # (N, P)
     wt = torch.as_tensor(w)
     taken: list[int] = []
     free = torch.ones(len(cand), dtype=torch.bool)
@@ -73,6 +73,13 @@ def _min_sq_dist(points: torch.Tensor, curve: torch.Tensor) -> torch.Tensor:
     for a in range(0, len(points), 8192):
         out[a : a + 8192] = torch.cdist(points[a : a + 8192], curve.reshape(-1, 3)).amin(dim=1) ** 2
     return out
+
+
+def sample_sq_dists(samples: torch.Tensor, surface: torch.Tensor) -> torch.Tensor:
+    """(N, P) float64 squared distance from each surface point (P, 3) to the nearest of each candidate's
+    samples (N, S, 3)."""
+    surface = torch.as_tensor(surface, dtype=torch.float64)
+    return torch.stack([_min_sq_dist(surface, torch.as_tensor(c, dtype=torch.float64)) for c in samples])
 
 
 def line_neighbourhoods(ink, radius_px: float) -> np.ndarray:

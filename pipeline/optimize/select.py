@@ -71,14 +71,13 @@ def ink_table(curves: torch.Tensor, cameras: Sequence, lines: np.ndarray, *, wid
     from ..raster import rasterize_polylines
 
     check_shape(curves, ["N", "4", "3"], "curves")
-    res = int(cameras[0].res)
-    check_shape(lines, [str(len(cameras)), str(res), str(res)], "lines")
+    V, res = len(cameras), int(cameras[0].res)
+    check_shape(lines, [str(V), str(res), str(res)], "lines")
     target = np.asarray(lines) > 0.5
-    near = line_neighbourhoods(target, tol_px).reshape(len(cameras), -1)
-    flat_target = target.reshape(len(cameras), -1)
+    near = line_neighbourhoods(target, tol_px).reshape(V, -1)
+    flat_target = target.reshape(V, -1)
     t = torch.linspace(0.0, 1.0, samples, dtype=torch.float32)
     cand, view, pix = [], [], []
-    V = len(cameras)
     with torch.no_grad():
         for i in range(0, len(curves), chunk):
             uv, _ = project(evaluate(curves[i : i + chunk].float(), t), cameras)     # (V, k, S, 2)
@@ -97,37 +96,36 @@ def ink_table(curves: torch.Tensor, cameras: Sequence, lines: np.ndarray, *, wid
         ok = (r >= 0) & (r < res) & (c >= 0) & (c < res)
         q = r[ok] * res + c[ok]
         hit = flat_target[view_a[ok], q]
-        keys.append((cand_a[ok][hit] * len(cameras) + view_a[ok][hit]) * res * res + q[hit])
+        keys.append((cand_a[ok][hit] * V + view_a[ok][hit]) * res * res + q[hit])
     k = np.unique(np.concatenate(keys)) if keys else np.zeros(0, np.int64)
-    per = len(cameras) * res * res
+    per = V * res * res
     return InkTable(cand=cand_a, view=view_a, pix=pix_a, on_line=near[view_a, pix_a],
                     hit_cand=k // per, hit_view=(k % per) // (res * res), hit_pix=k % (res * res),
-                    n_lines=flat_target.sum(1).astype(np.float64), n=len(curves), views=len(cameras), res=res)
+                    n_lines=flat_target.sum(1).astype(np.float64), n=len(curves), views=V, res=res)
 
 
 def surface_distances(curves: torch.Tensor, surface: np.ndarray, samples: int = 64) -> np.ndarray:
-    """(N, P) squared distance from each surface sample (P, 3) to each candidate's ``samples`` points."""
+    """(N, P) squared distance from each surface sample (P, 3) to each candidate's ``samples`` points
+    (:func:`pipeline.evidence.select.sample_sq_dists`)."""
+    from ..evidence.select import sample_sq_dists
     from ..geometry.curves import evaluate
 
     check_shape(curves, ["N", "4", "3"], "curves")
     check_shape(surface, ["P", "3"], "surface")
-    pts = evaluate(curves.double(), samples)
-    s = torch.as_tensor(np.asarray(surface, dtype=np.float64))
-    return torch.stack([torch.cdist(s, c).min(dim=1).values ** 2 for c in pts]).numpy()
+    return sample_sq_dists(evaluate(curves.double(), samples), torch.as_tensor(np.asarray(surface))).numpy()
 
 
 def curve_turning(curves: torch.Tensor, cameras: Sequence, samples: int = 64) -> np.ndarray:
     """(N,) mean over the views of each curve's total absolute turning (radians) as a projected polyline of
-    ``samples`` points: the ``turning`` of metrics.md, per curve."""
+    ``samples`` points: the ``turning`` of metrics.md, per curve
+    (:func:`pipeline.evaluate.lines.polyline_turning`)."""
+    from ..evaluate.lines import polyline_turning
     from ..geometry.cameras import project
     from ..geometry.curves import evaluate
 
     check_shape(curves, ["N", "4", "3"], "curves")
     uv, _ = project(evaluate(curves.double(), samples), cameras)        # (V, N, S, 2)
-    d = uv[..., 1:, :] - uv[..., :-1, :]
-    a, b = d[..., :-1, :], d[..., 1:, :]
-    turn = torch.atan2(a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0], (a * b).sum(-1)).abs().sum(-1)
-    return turn.mean(0).numpy()
+    return polyline_turning(uv.numpy()).mean(axis=0)
 
 
 def _f(p: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -144,10 +142,10 @@ def set_scores(table: InkTable, d2: np.ndarray | None, chosen: Sequence[int]) ->
     drawn[table.view[sel], table.pix[sel]] = True
     hs = np.isin(table.hit_cand, np.asarray(chosen, np.int64))
     recalled[table.hit_view[hs], table.hit_pix[hs]] = True
-    on = np.zeros((table.views, size), bool)
-    on[table.view[table.on_line], table.pix[table.on_line]] = True
+    good = np.zeros((table.views, size), bool)
+    good[table.view[sel & table.on_line], table.pix[sel & table.on_line]] = True
     n_drawn = drawn.sum(1)
-    p = np.where(n_drawn > 0, (drawn & on).sum(1) / np.maximum(n_drawn, 1), 0.0)
+    p = np.where(n_drawn > 0, good.sum(1) / np.maximum(n_drawn, 1), 0.0)
     r = np.where(table.n_lines > 0, recalled.sum(1) / np.maximum(table.n_lines, 1), 0.0)
     both_empty = (n_drawn == 0) & (table.n_lines == 0)
     p, r = np.where(both_empty, 1.0, p), np.where(both_empty, 1.0, r)

@@ -295,25 +295,39 @@ def outline_curves(renders, n: int, n_views: int, seed: int, existing: torch.Ten
     return torch.stack(taken).float() if taken else torch.zeros(0, 4, 3)
 
 
+def raw_candidates(cfg: Config, stage: int, renders, ev: dict, *, contours: bool = False) -> dict[str, torch.Tensor]:
+    """The raw curves a stage's curves come from, by source: ``outline`` (the lifted outlines of every
+    azimuth of the middle ring), ``evidence`` (up to 400 stable-evidence chains) and, with ``contours``,
+    ``contours`` (the naive contour chains); each (n, 4, 3) float32."""
+    from ..evidence.chains import evidence_curves
+
+    st: StageConfig = cfg.stage1 if stage == 1 else cfg.stage2
+    raw = {"outline": outline_curves(renders, 400, cfg.views.n_azim, cfg.run.seed, None, fit_tol=st.outline_fit_tol,
+                                     max_turn_deg=st.outline_max_turn, smooth=st.outline_smooth),
+           "evidence": evidence_curves(ev, 400, min_weight=st.evidence_min_stability).float()}
+    if contours:
+        from ..evidence.naive import contour_curves
+
+        raw["contours"] = contour_curves(ev)[0].float()
+    return raw
+
+
 def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Config, renders, ev: dict, V, F
                  ) -> tuple[torch.Tensor, list[int], dict]:
-    """The final curves, chosen from the pool of ``curves`` (N, 4, 3; ``stages`` their labels) and the raw
-    candidates, the lifted outlines of every azimuth of the middle ring and stable-evidence chains, by
+    """The final curves, chosen from the pool of ``curves`` (N, 4, 3; ``stages`` their labels) and the
+    :func:`raw_candidates` (outlines and stable-evidence chains), by
     :func:`pipeline.optimize.select.choose` on the training views (coverage on 20k samples of the mesh ``V``,
     ``F``; the naive contours as well cost 40 s and changed nothing measurable on spot and cow); raw candidates
     that turn more than three quarters of the optimised curves on the training views are left out. Returns the
     kept curves (stage I first), their labels (``stage`` for a raw candidate) and the record of the choice."""
     import numpy as np
 
-    from ..evidence.chains import evidence_curves
     from ..geometry.sampling import sample_surface
     from ..optimize.select import choose, curve_turning, ink_table, surface_distances
     from ..raster import stroke_width_px
 
     st: StageConfig = cfg.stage1 if stage == 1 else cfg.stage2
-    raw = {"outline": outline_curves(renders, 400, cfg.views.n_azim, cfg.run.seed, None, fit_tol=st.outline_fit_tol,
-                                     max_turn_deg=st.outline_max_turn, smooth=st.outline_smooth),
-           "evidence": evidence_curves(ev, 400, min_weight=st.evidence_min_stability).float()}
+    raw = raw_candidates(cfg, stage, renders, ev)
     # raw candidates no wigglier than three quarters of the optimised curves: the choice must not buy F with hooks
     limit = float(np.percentile(curve_turning(curves, renders.cameras), 75))
     raw = {k: v[torch.as_tensor(curve_turning(v, renders.cameras) <= limit)] if len(v) else v for k, v in raw.items()}
