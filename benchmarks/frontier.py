@@ -1,13 +1,15 @@
 """The precision / coverage frontier: how far a run's line precision and coverage can be traded by choosing
 its curves from an over-complete pool (``pipeline/evaluate/frontier.py``), scored on the novel views.
 
-    python -m benchmarks.frontier --meshes spot teapot bunny cow [--lams 0 2 5 10 20]
+    python -m benchmarks.frontier --meshes spot teapot bunny cow [--lams 0 2 5 10 20] [--betas 1 0.6]
 
 For each mesh the ``new`` variant of ``benchmarks/quality.py`` is run (cached stages are reused). Its pool:
-the run's own curves, the lifted outlines of all 16 key views, up to 400 stable-evidence chains and the naive
-contour chains. Greedy selection of as many curves as the run has maximises ``F - lam * coverage`` on the
-training views; every selected set, and the run itself, is scored by the binding metrics on the 24 novel
-views. Table on stdout and in ``benchmarks/results/frontier-cpu.md`` (and ``.json``).
+the run's own curves, the lifted outlines of all 16 key views, up to 400 stable-evidence chains, the naive
+contour chains and surface-hugging chords through the parts of the surface the run covers worst
+(:func:`pipeline.optimize.select.coverage_candidates`). Greedy selection of as many curves as the run has
+maximises ``F_beta - lam * coverage`` on the training views (``beta`` < 1 trades recall, not precision, for
+coverage); every selected set, and the run itself, is scored by the binding metrics on the 24 novel views.
+Table on stdout and in ``benchmarks/results/frontier-cpu.md`` (and ``.json``).
 """
 
 from __future__ import annotations
@@ -31,13 +33,15 @@ BOUNDS = {"line_precision": (">=", 0.70), "line_recall": (">=", 0.80), "line_pre
 SHOWN = ["line_precision", "line_recall", "line_f", "line_precision_visible", "loop_rate", "turning", "coverage"]
 
 
-def pool(run, renders, ev: dict) -> tuple[torch.Tensor, list[str]]:
+def pool(run, renders, ev: dict, surface: np.ndarray) -> tuple[torch.Tensor, list[str]]:
     """(N, 4, 3) candidates and their source: the run's curves first, then the stage's raw candidates from
     its training ``renders`` and evidence (:func:`pipeline.stages.optimize.raw_candidates`: outlines, evidence,
-    contours)."""
+    contours), then chords through the parts of ``surface`` (P, 3) the run's curves cover worst."""
+    from pipeline.optimize.select import coverage_candidates, surface_distances
     from pipeline.stages.optimize import raw_candidates
 
-    parts = {"run": run.curves.float(), **raw_candidates(run.cfg, 2, renders, ev, contours=True)}
+    cover = coverage_candidates(surface, surface_distances(run.curves.float(), surface).min(axis=0))
+    parts = {"run": run.curves.float(), **raw_candidates(run.cfg, 2, renders, ev, contours=True), "cover": cover}
     curves = torch.cat(list(parts.values()))
     return curves, [k for k, v in parts.items() for _ in range(len(v))]
 
@@ -61,7 +65,7 @@ def meets(row: dict) -> str:
     return "all" if not bad else "fails " + ", ".join(k.replace("line_", "") for k in bad)
 
 
-def frontier(name: str, lams: list[float], out_root: Path) -> tuple[list[dict], str]:
+def frontier(name: str, lams: list[float], betas: list[float], out_root: Path) -> tuple[list[dict], str]:
     from pipeline.apps.result import open_result
     from pipeline.evidence.stability import read_evidence
     from pipeline.geometry.sampling import sample_surface
@@ -80,12 +84,15 @@ def frontier(name: str, lams: list[float], out_root: Path) -> tuple[list[dict], 
     train = load_render_set(run.stage_folder("render_train"))
     novel = load_render_set(run.stage_folder("render_novel"))
     V, F, _ = load_clean_mesh(run.stage_folder("clean"))
-    cand, src = pool(run, train, read_evidence(run.stage_folder("evidence") / "evidence.npz"))
+    surface = np.asarray(sample_surface(V, F, n=20000, seed=run.cfg.run.seed))
+    cand, src = pool(run, train, read_evidence(run.stage_folder("evidence") / "evidence.npz"), surface)
     table = ink_table(cand, train.cameras, train.freestyle[:, 0].numpy(), tol_px=run.cfg.stage2.coverage_floor_px,
                       width=stroke_width_px(train.res, run.cfg.render.line_width_at_512))
-    d2 = surface_distances(cand, np.asarray(sample_surface(V, F, n=20000, seed=run.cfg.run.seed)))
+    d2 = surface_distances(cand, surface)
     n = len(run.curves)
-    sets = [("run", list(range(n)))] + [(f"greedy lam {lam:g}", greedy_select(table, d2, n, lam)) for lam in lams]
+    sets = [("run", list(range(n)))] + [
+        (f"greedy lam {lam:g}" + (f" beta {beta:g}" if beta != 1 else ""), greedy_select(table, d2, n, lam, beta))
+        for beta in betas for lam in lams]
     rows = []
     for label, chosen in sets:
         tr = set_scores(table, d2, chosen)
@@ -95,7 +102,7 @@ def frontier(name: str, lams: list[float], out_root: Path) -> tuple[list[dict], 
                **{k: v for k, v in novel_scores(run, cand[chosen], V, F, novel).items() if k in SHOWN}}
         row["meets"] = meets(row)
         rows.append(row)
-        print(f"{row['mesh']:10s} {label:16s} " + " ".join(f"{k.replace('line_', '')}={row[k]:.4f}" for k in SHOWN)
+        print(f"{row['mesh']:10s} {label:24s} " + " ".join(f"{k.replace('line_', '')}={row[k]:.4f}" for k in SHOWN)
               + f"  {row['meets']}", flush=True)
     print(f"{Path(name).stem}: pool {len(cand)} curves, {time.perf_counter() - t0:.0f} s", flush=True)
     return rows, shlex.join(cmd)
@@ -107,11 +114,12 @@ def write(path: Path, rows: list[dict], cmds: list[str], argv: list[str]) -> Non
     head = "| mesh | set | train P / R / cov | " + " | ".join(k.replace("line_", "") for k in SHOWN) + " | sources | bounds |"
     lines = ["# Precision / coverage frontier (preset cpu)", "",
              "Made by `python -m benchmarks.frontier " + " ".join(argv) + "` (see its docstring). `run` is the "
-             "run itself; `greedy lam L` picks as many curves from the run's pool (its curves, outlines, "
-             "evidence chains, naive contours) maximising training-view line F - L * coverage. Novel-view "
+             "run itself; `greedy lam L [beta B]` picks as many curves from the run's pool (its curves, outlines, "
+             "evidence chains, naive contours, chords through its worst-covered surface) maximising training-view "
+             "line F_B - L * coverage (B = 1 unless shown; B < 1 weighs precision more). Novel-view "
              "metrics as defined in `../shared/notes/metrics.md`; bounds are issue 7's acceptance. Greedy picks "
              "are not optimal: the frontier is what is reachable. The pool is wider than the final choice's "
-             "(`stage2.select_lams`), which leaves out the contours and the wiggly candidates.", "",
+             "(`stage2.select_lams`), which leaves out the contours, the chords and the wiggly candidates.", "",
              head, "|---|---|---|" + "---|" * len(SHOWN) + "---|---|"]
     for r in rows:
         src = ", ".join(f"{k} {v}" for k, v in r["sources"].items() if v)
@@ -127,13 +135,14 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--meshes", nargs="+", default=["spot", "teapot", "bunny", "cow"])
     ap.add_argument("--lams", nargs="+", type=float, default=[0.0, 2.0, 5.0, 10.0, 20.0])
+    ap.add_argument("--betas", nargs="+", type=float, default=[1.0])
     ap.add_argument("--out", default="results/quality")
     ap.add_argument("--table", default="benchmarks/results/frontier-cpu")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     rows, cmds = [], []
     for name in a.meshes:
-        r, c = frontier(name, a.lams, Path(a.out))
+        r, c = frontier(name, a.lams, a.betas, Path(a.out))
         rows += r
         cmds.append(c)
         write(REPO / a.table, rows, cmds, argv)

@@ -23,7 +23,8 @@ import torch
 
 from ..checks import check_shape
 
-__all__ = ["InkTable", "ink_table", "surface_distances", "curve_turning", "set_scores", "greedy_select", "choose"]
+__all__ = ["InkTable", "ink_table", "surface_distances", "coverage_candidates", "curve_turning", "set_scores",
+           "greedy_select", "choose"]
 
 
 @dataclass(frozen=True)
@@ -115,6 +116,49 @@ def surface_distances(curves: torch.Tensor, surface: np.ndarray, samples: int = 
     return sample_sq_dists(evaluate(curves.double(), samples), torch.as_tensor(np.asarray(surface))).numpy()
 
 
+def coverage_candidates(surface: np.ndarray, d2: np.ndarray, *, n_seeds: int = 60,
+                        radii: Sequence[float] = (0.15, 0.3), quantile: float = 0.8, points: int = 15) -> torch.Tensor:
+    """Surface-hugging candidates through the worst-covered parts of the surface (for the frontier's pool).
+
+    Seeds are the furthest-point samples (starting at the worst) of the surface samples whose squared distance
+    ``d2`` to the current curves is above its ``quantile``. Through each seed, for each radius, two chords of
+    that half-length run along the principal axes of the surface samples within the radius; ``points`` points
+    of a chord, each snapped to its nearest surface sample, are fitted by a cubic Bezier
+    (:func:`pipeline.evidence.chains.fit_bezier`).
+
+    Args:
+        surface: (P, 3) surface samples (normalised frame); d2: (P,) their squared distance to the curves.
+    Returns:
+        (M, 4, 3) float32 control points, M <= 2 * n_seeds * len(radii); deterministic.
+    """
+    from scipy.spatial import cKDTree
+
+    from ..evidence.chains import fit_bezier
+
+    check_shape(surface, ["P", "3"], "surface")
+    check_shape(d2, [str(len(surface))], "d2")
+    surface, d2 = np.asarray(surface, np.float64), np.asarray(d2, np.float64)
+    unc = np.nonzero(d2 >= np.quantile(d2, quantile))[0]
+    seeds = [int(unc[np.argmax(d2[unc])])]
+    far = np.full(len(unc), np.inf)
+    for _ in range(min(int(n_seeds), len(unc)) - 1):
+        far = np.minimum(far, ((surface[unc] - surface[seeds[-1]]) ** 2).sum(1))
+        seeds.append(int(unc[np.argmax(far)]))
+    tree, out = cKDTree(surface), []
+    for s in seeds:
+        for rho in radii:
+            near = surface[tree.query_ball_point(surface[s], float(rho))]
+            if len(near) < 3:
+                continue
+            axes = np.linalg.svd(near - near.mean(0), full_matrices=False)[2][:2]
+            for e in axes:
+                path = surface[tree.query(surface[s] + np.linspace(-rho, rho, points)[:, None] * e)[1]]
+                path = path[np.r_[True, np.linalg.norm(np.diff(path, axis=0), axis=1) > 1e-9]]
+                if len(path) >= 5:
+                    out.append(fit_bezier(path))
+    return torch.as_tensor(np.stack(out) if out else np.zeros((0, 4, 3))).float()
+
+
 def curve_turning(curves: torch.Tensor, cameras: Sequence, samples: int = 64) -> np.ndarray:
     """(N,) mean over the views of each curve's total absolute turning (radians) as a projected polyline of
     ``samples`` points: the ``turning`` of metrics.md, per curve
@@ -155,11 +199,14 @@ def set_scores(table: InkTable, d2: np.ndarray | None, chosen: Sequence[int]) ->
     return out
 
 
-def greedy_select(table: InkTable, d2: np.ndarray | None, n: int, lam: float = 0.0) -> list[int]:
+def greedy_select(table: InkTable, d2: np.ndarray | None, n: int, lam: float = 0.0, beta: float = 1.0) -> list[int]:
     """Up to ``n`` candidate indices, in the order greedy selection takes them: each step adds the
-    candidate that maximises ``F - lam * coverage`` of the set so far (F of the mean precision and recall
-    over the views, scored as :func:`set_scores` does; ``d2`` (N, P) from :func:`surface_distances`, ignored
-    when ``lam`` is 0 or it is None). Ties go to the lower index."""
+    candidate that maximises ``F_beta - lam * coverage`` of the set so far (F_beta of the mean precision and
+    recall over the views, scored as :func:`set_scores` does; ``beta`` < 1 weighs precision more, 1 is F;
+    ``d2`` (N, P) from :func:`surface_distances`, ignored when ``lam`` is 0 or it is None). Ties go to the
+    lower index."""
+    if not beta > 0:
+        raise ValueError(f"beta must be > 0, got {beta}")
     N, V, size = table.n, table.views, table.res * table.res
     lines_v = table.n_lines > 0
     drawn = np.zeros((V, size), bool)
@@ -178,7 +225,9 @@ def greedy_select(table: InkTable, d2: np.ndarray | None, n: int, lam: float = 0
         tot = n_drawn + nd
         p = np.where(tot > 0, (good + ng) / np.maximum(tot, 1), ~lines_v)
         r = np.where(lines_v, (n_hit + nh) / np.maximum(table.n_lines, 1), tot == 0)
-        score = _f(p.mean(1), r.mean(1))
+        pm, rm = p.mean(1), r.mean(1)
+        score = _f(pm, rm) if beta == 1.0 else np.where(pm + rm > 0, (1 + beta * beta) * pm * rm
+                                                          / np.maximum(beta * beta * pm + rm, 1e-12), 0.0)
         if use_cov:
             score = score - lam * np.minimum(cur[None], d2).mean(1)
         score[chosen] = -np.inf

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.optimize.select import choose, curve_turning, greedy_select, ink_table, set_scores, surface_distances
+from pipeline.optimize.select import (choose, coverage_candidates, curve_turning, greedy_select, ink_table, set_scores,
+                                      surface_distances)
 from pipeline.evaluate.lines import line_scores
 from pipeline.geometry.cameras import make_camera, project
 from pipeline.geometry.curves import evaluate
@@ -96,6 +97,44 @@ def test_coverage_weight_trades_precision_for_spread(scene):
     assert b["coverage"] < a["coverage"]
     assert b["precision"] < a["precision"]
     assert any(j in (4, 5) for j in spread)      # a diagonal reaches the middle of the square
+
+
+def test_beta_below_one_trades_recall_for_precision(scene):
+    _, _, _, table, _ = scene
+    # two picks: F takes the two edges of the lines; with precision weighed far more a pick never leaves them
+    assert greedy_select(table, None, 2, beta=1.0) == greedy_select(table, None, 2)
+    for beta in (1.0, 0.5, 0.1):
+        sc = set_scores(table, None, greedy_select(table, None, 3, beta=beta))
+        assert sc["precision"] == pytest.approx(1.0)
+    # on candidates that all leave the lines, the precise one (the shifted edge) beats the long diagonals
+    off = ink_table(torch.cat([scene[1][4:6], scene[1][6:7]]), scene[0], scene[2], width=stroke_width_px(RES),
+                    tol_px=1.5)
+    p = [set_scores(off, None, [i])["precision"] for i in range(3)]
+    r = [set_scores(off, None, [i])["recall"] for i in range(3)]
+    assert greedy_select(off, None, 1, beta=0.05) == [int(np.argmax(p))]
+    assert greedy_select(off, None, 1, beta=20.0) == [int(np.argmax(r))] != [int(np.argmax(p))]
+    with pytest.raises(ValueError, match="beta"):
+        greedy_select(table, None, 1, beta=0.0)
+
+
+def test_coverage_candidates_lie_on_the_surface_where_it_is_uncovered():
+    # a 1 x 1 square of surface samples in the plane y = 0.3; one curve covers its left edge x = -0.5
+    g = np.linspace(-0.5, 0.5, 41)
+    gx, gz = np.meshgrid(g, g)
+    surface = np.stack([gx.ravel(), np.full(gx.size, 0.3), gz.ravel()], 1)
+    edge = torch.tensor([_segment((-0.5, 0.3, -0.5), (-0.5, 0.3, 0.5))])
+    d2 = surface_distances(edge, surface)[0]
+    cand = coverage_candidates(surface, d2, n_seeds=6, radii=(0.2,))
+    assert cand.shape[1:] == (4, 3) and 6 <= len(cand) <= 12
+    assert torch.allclose(cand[:, :, 1], torch.full_like(cand[:, :, 1], 0.3), atol=1e-5)   # in the plane
+    mid = evaluate(cand.double(), 3)[:, 1].numpy()
+    assert (mid[:, 0] > 0.0).mean() >= 0.5       # mostly in the far half, the worst covered
+    # every candidate is a chord of about 2 * 0.2 through its seed, and each lowers the coverage
+    length = np.linalg.norm(np.diff(evaluate(cand.double(), 64).numpy(), axis=1), axis=-1).sum(1)
+    assert np.all((length > 0.15) & (length < 0.5))
+    both = surface_distances(torch.cat([edge, cand]), surface)
+    assert np.all(np.minimum(both[0], both[1:]).mean(1) < d2.mean())
+    assert torch.equal(cand, coverage_candidates(surface, d2, n_seeds=6, radii=(0.2,)))
 
 
 def test_choose_keeps_the_optimised_set_unless_a_greedy_one_is_better_and_no_worse(scene):
