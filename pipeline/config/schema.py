@@ -162,6 +162,8 @@ class StageConfig:
     """evidence chains are cut where their 3D direction turns by more than this (degrees; 180 = never)"""
     evidence_smooth: int = 0
     """moving-average window (points) along each evidence chain before its fit (0 = none)"""
+    init_min_length: float = 0.05
+    """shortest curve fitted to an evidence or outline chain that may start a curve (arc length, normalised units)"""
     outline_curves: int = 0
     """with init "evidence": how many (at most n_curves) of the stage's curves start on outlines (the visible contours of a few
     key training views lifted to 3D), which stable evidence misses because a silhouette slides with the view"""
@@ -438,7 +440,7 @@ def validate(cfg: Config) -> None:
         need(0 < st.outline_max_turn <= 180, f"{name}.outline_max_turn must be in (0, 180]")
         need(st.coverage_points >= 1, f"{name}.coverage_points must be >= 1")
         need(0 <= st.coverage_floor <= 1, f"{name}.coverage_floor must be in [0, 1], got {st.coverage_floor}")
-        for k in ("cover_cap", "outline_fit_tol", "evidence_fit_tol"):
+        for k in ("cover_cap", "outline_fit_tol", "evidence_fit_tol", "init_min_length"):
             need(getattr(st, k) > 0, f"{name}.{k} must be > 0")
         for k in ("outline_curves", "outline_support", "evidence_smooth", "outline_smooth", "w_coverage",
                   "coverage_target", "coverage_floor_px", "w_coverage_max"):

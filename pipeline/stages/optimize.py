@@ -132,7 +132,7 @@ def optimize(stage: int, ctx: StageContext) -> dict:
         if ev is not None and st.w_evidence > 0:
             from ..losses.evidence import EvidenceAttraction
 
-            keep = _evidence_kinds(stage, ev)
+            keep = _evidence_kinds(stage, ev, st)
             attraction = EvidenceAttraction(ev["points"][keep], ev["stability"][keep],
                                             min_stability=st.evidence_min_stability, seed=cfg.run.seed + stage)
         inp = StageInputs(cameras=renders.cameras, loss=loss, init=init, surface_points=surf, mesh=mesh,
@@ -217,27 +217,31 @@ def _respawn_pool(stage: int, st: StageConfig, ev: dict | None):
         return None
     import numpy as np
 
-    keep = _evidence_kinds(stage, ev) & (np.asarray(ev["stability"]) >= st.evidence_min_stability)
+    keep = _evidence_kinds(stage, ev, st) & (np.asarray(ev["stability"]) >= st.evidence_min_stability)
     return np.asarray(ev["points"])[keep] if keep.sum() >= 16 else None
 
 
-def _evidence_kinds(stage: int, ev: dict):
-    """Stage I draws geometry evidence (kind 0); stage II any kind (texture edges and what is left)."""
+def _evidence_kinds(stage: int, ev: dict, st: StageConfig):
+    """The evidence a stage's curves start on and are drawn to: geometry (kind 0) for stage I and for a stage II
+    whose targets are the Freestyle lines alone (a curve started on a texture edge its loss does not see shrinks
+    to a dash); any kind for a stage II that also sees the Canny edges (``canny_targets``, or no Freestyle)."""
     import numpy as np
 
     kind = np.asarray(ev["kind"])
-    return kind == 0 if stage == 1 else np.ones(len(kind), dtype=bool)
+    if stage == 1 or (st.freestyle_targets and not st.canny_targets):
+        return kind == 0
+    return np.ones(len(kind), dtype=bool)
 
 
 def outline_curves(renders, n: int, n_views: int, seed: int, existing: torch.Tensor | None, *,
                    surface=None, cover_cap: float = 0.25, support_power: float = 0.0, fit_tol: float = 0.02,
-                   max_turn_deg: float = 60.0, smooth: int = 0) -> torch.Tensor:
+                   max_turn_deg: float = 60.0, smooth: int = 0, min_length: float = 0.05) -> torch.Tensor:
     """Up to ``n`` curves fitted to the lifted visible contours of ``n_views`` key training views (evenly
     spaced azimuths, the elevation closest to the middle one), none drawn twice: longest first, or, given
     ``surface`` samples (P, 3), in the order of greedy coverage (:func:`pipeline.evidence.select.select_coverage`).
     With ``support_power`` p > 0 each candidate's weight is its line support across all training views
     (:func:`pipeline.evidence.select.line_support`) to the power p: outlines that many views draw come first.
-    ``fit_tol``, ``max_turn_deg`` and ``smooth`` go to :func:`pipeline.evidence.chains.evidence_curves` (a
+    ``fit_tol``, ``max_turn_deg``, ``smooth`` and ``min_length`` go to :func:`pipeline.evidence.chains.evidence_curves` (a
     silhouette lifted with its view's depth zigzags in depth, which the 3D turn test reads as corners: a
     turn limit of 180 degrees leaves the splitting to the fit tolerance, and smoothing along the chain
     removes the zigzag before the fit)."""
@@ -264,7 +268,7 @@ def outline_curves(renders, n: int, n_views: int, seed: int, existing: torch.Ten
                                [cams[v]], normals=False)
         ev = {"points": pts, "stability": np.ones(len(pts)), "kind": np.zeros(len(pts), dtype=np.int8)}
         per_view.append(evidence_curves(ev, n, seed=seed + v, min_weight=0.0, fit_tol=fit_tol,
-                                        max_turn_deg=max_turn_deg, smooth=smooth))
+                                        max_turn_deg=max_turn_deg, smooth=smooth, min_length=min_length))
     cands = torch.cat(per_view) if per_view else torch.zeros(0, 4, 3)
     from ..geometry.curves import evaluate, lengths
 
@@ -303,8 +307,10 @@ def raw_candidates(cfg: Config, stage: int, renders, ev: dict, *, contours: bool
 
     st: StageConfig = cfg.stage1 if stage == 1 else cfg.stage2
     raw = {"outline": outline_curves(renders, 400, cfg.views.n_azim, cfg.run.seed, None, fit_tol=st.outline_fit_tol,
-                                     max_turn_deg=st.outline_max_turn, smooth=st.outline_smooth),
-           "evidence": evidence_curves(ev, 400, min_weight=st.evidence_min_stability).float()}
+                                     max_turn_deg=st.outline_max_turn, smooth=st.outline_smooth,
+                                     min_length=st.init_min_length),
+           "evidence": evidence_curves(ev, 400, min_weight=st.evidence_min_stability,
+                                       min_length=st.init_min_length).float()}
     if contours:
         from ..evidence.naive import contour_curves
 
@@ -364,13 +370,14 @@ def initial_curves(stage: int, st: StageConfig, cfg: Config, surf, frozen: torch
 
     from ..evidence.chains import evidence_curves
 
-    keep = _evidence_kinds(stage, ev)
+    keep = _evidence_kinds(stage, ev, st)
     cover = st.init_select == "coverage"
     surf_np = np.asarray(surf, dtype=np.float64)[:: max(1, len(surf) // 4000)] if cover else None
     n_outline = min(st.outline_curves, st.n_curves)
     outline = outline_curves(renders, n_outline, st.outline_views, seed, frozen, surface=surf_np,
                              cover_cap=st.cover_cap, support_power=st.outline_support, fit_tol=st.outline_fit_tol,
-                             max_turn_deg=st.outline_max_turn, smooth=st.outline_smooth) if renders is not None \
+                             max_turn_deg=st.outline_max_turn, smooth=st.outline_smooth,
+                             min_length=st.init_min_length) if renders is not None \
         else torch.zeros(0, 4, 3)
     drawn = torch.cat([c.float() for c in (frozen, outline) if c is not None and len(c)] or [torch.zeros(0, 4, 3)])
     if len(drawn):  # evidence that stage I or the outlines already draw is not drawn again
@@ -380,7 +387,8 @@ def initial_curves(stage: int, st: StageConfig, cfg: Config, surf, frozen: torch
     placed = evaluate(drawn.double(), 32).reshape(-1, 3).numpy() if len(drawn) and cover else None
     curves = evidence_curves(sub, st.n_curves - len(outline), seed=seed, min_weight=st.evidence_min_stability,
                              select=st.init_select, surface=surf_np, placed=placed, cover_cap=st.cover_cap,
-                             fit_tol=st.evidence_fit_tol, max_turn_deg=st.evidence_max_turn, smooth=st.evidence_smooth)
+                             fit_tol=st.evidence_fit_tol, max_turn_deg=st.evidence_max_turn, smooth=st.evidence_smooth,
+                             min_length=st.init_min_length)
     n_ev = int(len(curves))
     curves = torch.cat([outline, curves])
     so_far = curves if frozen is None else torch.cat([frozen, curves])
@@ -416,5 +424,5 @@ STAGE1 = Stage(name="stage1", task="StageI", title="stage I", inputs=_inputs(1),
                run=lambda ctx: optimize(1, ctx), checkpointed=True)
 STAGE2 = Stage(name="stage2", task="StageII", title="stage II", inputs=_inputs(2),
                claims=("stage2.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON,
-               externals=("encoder_stage2", "keypoints", "device"), version=10,
+               externals=("encoder_stage2", "keypoints", "device"), version=11,
                run=lambda ctx: optimize(2, ctx), checkpointed=True)

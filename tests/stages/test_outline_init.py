@@ -57,3 +57,47 @@ def test_looser_chain_fits_give_longer_outlines_still_on_the_sphere():
     assert float(lengths(long.double(), 64).mean()) > 1.4 * float(lengths(short.double(), 64).mean())
     radius = evaluate(long.double(), 64).norm(dim=-1)
     assert float((radius - 0.8).abs().max()) < 0.06
+
+
+def test_min_length_keeps_short_pieces_from_starting_curves():
+    """Outline pieces shorter than ``min_length`` start no curve (no dashes); the longer ones are the same."""
+    from pipeline.geometry.curves import lengths
+
+    r = _renders()
+    every = outline_curves(r, 40, 4, seed=0, existing=None)
+    lens = lengths(every.double(), 64)
+    cut = float(torch.quantile(lens, 0.5))
+    assert float(lens.min()) < cut                                   # some pieces are short
+    kept = outline_curves(r, 40, 4, seed=0, existing=None, min_length=cut)
+    assert 0 < len(kept) < len(every)
+    assert float(lengths(kept.double(), 64).min()) >= cut - 1e-6
+    # the kept ones are the long pieces of the unrestricted run
+    d = torch.cdist(kept.reshape(len(kept), -1), every.reshape(len(every), -1)).min(dim=1).values
+    assert float(d.max()) < 1e-5
+
+
+def test_stage2_starts_on_the_evidence_its_targets_draw():
+    """With Freestyle targets alone, stage II starts on geometry evidence only (a curve started on a texture edge
+    that its loss does not see shrinks to a dash); with the Canny edges among its targets, on texture too."""
+    from pipeline.config import load_config
+    from pipeline.stages.optimize import initial_curves
+    from tests.evidence.test_evidence_chains import segment
+
+    rng = np.random.default_rng(1)
+    geo = segment([-0.6, -0.3, 0.0], [0.2, -0.3, 0.0], 120, rng, 0.002)
+    tex = segment([-0.4, 0.4, 0.3], [0.3, 0.4, 0.3], 120, rng, 0.002)
+    ev = {"points": np.concatenate([geo, tex]).astype(np.float32), "stability": np.full(240, 0.9, np.float32),
+          "kind": np.repeat(np.array([0, 1], np.int8), 120), "normals": np.zeros((240, 3), np.float32)}
+    surf = rng.uniform(-0.7, 0.7, (500, 3))
+
+    def start(canny: bool) -> torch.Tensor:
+        over = {"stage2.n_curves": 2, "stage2.outline_curves": 0, "stage2.init_select": "score",
+                "stage2.canny_targets": canny}
+        cfg = load_config("cpu", over)
+        curves, info = initial_curves(2, cfg.stage2, cfg, surf, None, ev, renders=None)
+        return evaluate(curves[: info["evidence"]].double(), 32)
+
+    on_geo = start(False)
+    assert len(on_geo) == 1 and float((on_geo[..., 1] + 0.3).abs().max()) < 0.02      # the geometry line only
+    both = start(True)
+    assert len(both) == 2 and sorted(round(float(y), 1) for y in both[..., 1].mean(dim=1)) == [-0.3, 0.4]
