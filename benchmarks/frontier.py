@@ -1,5 +1,5 @@
 """The precision / coverage frontier: how far a run's line precision and coverage can be traded by choosing
-its curves from an over-complete pool (``pipeline/evaluate/frontier.py``), scored on the novel views.
+its curves from an over-complete pool (``pipeline/optimize/select.py``), scored on the novel views.
 
     python -m benchmarks.frontier --meshes spot teapot bunny cow [--lams 0 2 5 10 20] [--betas 1 0.6]
 

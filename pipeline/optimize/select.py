@@ -120,8 +120,8 @@ def coverage_candidates(surface: np.ndarray, d2: np.ndarray, *, n_seeds: int = 6
                         radii: Sequence[float] = (0.15, 0.3), quantile: float = 0.8, points: int = 15) -> torch.Tensor:
     """Surface-hugging candidates through the worst-covered parts of the surface (for the frontier's pool).
 
-    Seeds are the furthest-point samples (starting at the worst) of the surface samples whose squared distance
-    ``d2`` to the current curves is above its ``quantile``. Through each seed, for each radius, two chords of
+    Seeds are the furthest-point samples (starting at the worst, :func:`pipeline.geometry.curves.furthest_point_seeds`)
+    of the surface samples whose squared distance ``d2`` to the current curves is above its ``quantile``. Through each seed, for each radius, two chords of
     that half-length run along the principal axes of the surface samples within the radius; ``points`` points
     of a chord, each snapped to its nearest surface sample, are fitted by a cubic Bezier
     (:func:`pipeline.evidence.chains.fit_bezier`).
@@ -134,16 +134,15 @@ def coverage_candidates(surface: np.ndarray, d2: np.ndarray, *, n_seeds: int = 6
     from scipy.spatial import cKDTree
 
     from ..evidence.chains import fit_bezier
+    from ..geometry.curves import furthest_point_seeds
 
     check_shape(surface, ["P", "3"], "surface")
     check_shape(d2, [str(len(surface))], "d2")
     surface, d2 = np.asarray(surface, np.float64), np.asarray(d2, np.float64)
     unc = np.nonzero(d2 >= np.quantile(d2, quantile))[0]
-    seeds = [int(unc[np.argmax(d2[unc])])]
-    far = np.full(len(unc), np.inf)
-    for _ in range(min(int(n_seeds), len(unc)) - 1):
-        far = np.minimum(far, ((surface[unc] - surface[seeds[-1]]) ** 2).sum(1))
-        seeds.append(int(unc[np.argmax(far)]))
+    worst = int(np.argmax(d2[unc]))
+    rest = furthest_point_seeds(surface[unc], min(int(n_seeds), len(unc)) - 1, existing=surface[unc][[worst]])
+    seeds = unc[np.r_[worst, rest]]
     tree, out = cKDTree(surface), []
     for s in seeds:
         for rho in radii:
@@ -172,8 +171,10 @@ def curve_turning(curves: torch.Tensor, cameras: Sequence, samples: int = 64) ->
     return polyline_turning(uv.numpy()).mean(axis=0)
 
 
-def _f(p: np.ndarray, r: np.ndarray) -> np.ndarray:
-    return np.where(p + r > 0, 2.0 * p * r / np.maximum(p + r, 1e-12), 0.0)
+def _f(p: np.ndarray, r: np.ndarray, beta: float = 1.0) -> np.ndarray:
+    """F_beta of precision ``p`` and recall ``r`` (F for beta 1), 0 where both are 0."""
+    b2 = beta * beta
+    return np.where(p + r > 0, (1.0 + b2) * p * r / np.maximum(b2 * p + r, 1e-12), 0.0)
 
 
 def set_scores(table: InkTable, d2: np.ndarray | None, chosen: Sequence[int]) -> dict[str, float]:
@@ -225,9 +226,7 @@ def greedy_select(table: InkTable, d2: np.ndarray | None, n: int, lam: float = 0
         tot = n_drawn + nd
         p = np.where(tot > 0, (good + ng) / np.maximum(tot, 1), ~lines_v)
         r = np.where(lines_v, (n_hit + nh) / np.maximum(table.n_lines, 1), tot == 0)
-        pm, rm = p.mean(1), r.mean(1)
-        score = _f(pm, rm) if beta == 1.0 else np.where(pm + rm > 0, (1 + beta * beta) * pm * rm
-                                                          / np.maximum(beta * beta * pm + rm, 1e-12), 0.0)
+        score = _f(p.mean(1), r.mean(1), beta)
         if use_cov:
             score = score - lam * np.minimum(cur[None], d2).mean(1)
         score[chosen] = -np.inf

@@ -112,7 +112,7 @@ def test_smoke_end_to_end(tmp_path, spot_path):
     assert m["line_chamfer_views"] == 24 and np.isfinite(m["line_chamfer"]) and m["line_chamfer"] > 0
     assert isinstance(m["warnings"], list)
     assert set(m["seconds"]) >= {"clean", "render_train", "stage1", "stage2", "eval"}
-    sel = m["stage2"]["select"]  # the final choice from the pool (smoke inherits cpu's select_lams)
+    sel = m["stage2"]["select"]  # the final choice from the pool (smoke turns it on)
     assert sel["kept"] in {"optimised", *sel["greedy"]} and sum(sel["sources"].values()) == len(pts) < sel["pool"]
     from PIL import Image
 
