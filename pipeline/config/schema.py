@@ -212,6 +212,20 @@ class StageConfig:
     """after the stage: one greedy choice of as many curves from the pool of the final curves and the raw
     candidates (outlines, evidence chains) per value of lam (training-view line F - lam * coverage), kept
     where better without losing precision or coverage (pipeline/optimize/select.py); [] = off"""
+    select_swaps: int = 0
+    """after the stage (and the greedy choice, if any): at most this many swaps of one final curve for one
+    pool candidate, each the one that most raises training-view line F - select_swap_lam * coverage without
+    losing precision or coverage (pipeline/optimize/select.py: swap_refine); 0 = off"""
+    select_swap_lam: float = 0.0
+    """the weight of coverage (squared normalised units) against line F in those swaps"""
+    select_chords: bool = False
+    """the final choice's pool also holds surface chords through the parts of the surface the curves cover
+    worst (pipeline/optimize/select.py: coverage_candidates)"""
+    select_max_turning: float = 0.0
+    """the final choice's sets turn on average (radians per curve and training view) at most this much or as
+    much as the optimised curves, whichever is more (0 = no more than the optimised curves)"""
+    select_max_loops: float = 0.1
+    """pool candidates that cross themselves in more than this share of the training views are not chosen"""
     dedup_dist: float = 0.0
     """a curve with more than half its samples within this distance of another curve draws the same line
     twice and is treated as dead (respawned or dropped), checked at every validation; 0 = off"""
@@ -446,5 +460,8 @@ def validate(cfg: Config) -> None:
                   "coverage_target", "coverage_floor_px", "w_coverage_max"):
             need(getattr(st, k) >= 0, f"{name}.{k} must be >= 0")
         need(all(lam >= 0 for lam in st.select_lams), f"{name}.select_lams must all be >= 0")
+        for k in ("select_swaps", "select_swap_lam", "select_max_turning"):
+            need(getattr(st, k) >= 0, f"{name}.{k} must be >= 0")
+        need(0 <= st.select_max_loops <= 1, f"{name}.select_max_loops must be in [0, 1], got {st.select_max_loops}")
     need(cfg.stage1.enabled or cfg.stage2.enabled, "at least one of stage1 / stage2 must be enabled")
     validate_sections(cfg, need)

@@ -21,7 +21,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-__all__ = ["line_precision_recall", "line_scores", "tangle_stats", "polyline_turning", "hidden_samples",
+__all__ = ["line_precision_recall", "line_scores", "tangle_stats", "polyline_turning", "polyline_loops", "hidden_samples",
            "render_visible_curves", "HIDDEN_MARGIN"]
 
 HIDDEN_MARGIN = 0.01  # metrics.md: hidden when the ray hits the mesh more than 0.01 before the sample
@@ -218,6 +218,42 @@ def polyline_turning(polylines: np.ndarray) -> np.ndarray:
     return _turning(*_segments(p, 1.0 + float(np.abs(p).max()))).reshape(p.shape[:2])
 
 
+def _crossings(p: np.ndarray, valid: np.ndarray, scale: float, group: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Candidate segment pairs of polylines ``p`` (V, N, S, 2) whose polylines share a ``group`` (V*N,), and
+    which of them properly cross: (polyline of the first, polyline of the second, crossed), each (K,).
+    Adjacent segments of one polyline (no non-degenerate segment strictly between them; they always
+    touch) are left out."""
+    n_poly, S = valid.shape[0], p.shape[2]
+    poly_id, seg_id = np.nonzero(valid)  # non-degenerate segments only
+    a = p.reshape(n_poly, S, 2)[poly_id, seg_id]
+    b = p.reshape(n_poly, S, 2)[poly_id, seg_id + 1]
+    i, j = _candidate_pairs(np.minimum(a, b), np.maximum(a, b), group[poly_id])
+    ci, cj = poly_id[i], poly_id[j]
+    n_valid_before = np.cumsum(valid, axis=1)  # number of valid segments at index <= k
+    lo_s, hi_s = np.minimum(seg_id[i], seg_id[j]), np.maximum(seg_id[i], seg_id[j])
+    between = n_valid_before[ci, np.maximum(hi_s - 1, 0)] - n_valid_before[ci, lo_s]
+    keep = (ci != cj) | (between > 0)
+    i, j, ci, cj = i[keep], j[keep], ci[keep], cj[keep]
+    return ci, cj, _proper_intersections(a[i], b[i], a[j], b[j], tol=_REL_EPS * scale * scale)
+
+
+def polyline_loops(polylines: np.ndarray) -> np.ndarray:
+    """(V, N) bool: which projected polylines (V, N, S, 2) cross themselves, as :func:`tangle_stats`'
+    ``loop_rate`` counts them (only a polyline's own segments are paired: linear in N)."""
+    p = np.asarray(_as_np(polylines), dtype=np.float64)
+    if p.ndim != 4 or p.shape[-1] != 2 or 0 in p.shape:
+        raise ValueError(f"polylines must be (V, N, S, 2) with V, N, S >= 1, got {p.shape}")
+    V, N, S, _ = p.shape
+    looped = np.zeros(V * N, dtype=bool)
+    if S >= 4:
+        scale = 1.0 + float(np.abs(p).max())
+        _, valid = _segments(p, scale)
+        ci, _, hit = _crossings(p, valid, scale, np.arange(V * N))
+        looped[ci[hit]] = True
+    return looped.reshape(V, N)
+
+
 def tangle_stats(polylines: np.ndarray) -> dict[str, float]:
     """Hook and loop statistics of projected curves (metrics.md "Tangle statistics").
 
@@ -250,23 +286,8 @@ def tangle_stats(polylines: np.ndarray) -> dict[str, float]:
     scale = 1.0 + float(np.abs(p).max())
     seg, valid = _segments(p, scale)
     turning = float(_turning(seg, valid).mean())
-
-    # --- segment-segment crossings (self and between curves), one sweep over all views
-    poly_id, seg_id = np.nonzero(valid)  # non-degenerate segments only
-    a = p.reshape(n_poly, S, 2)[poly_id, seg_id]
-    b = p.reshape(n_poly, S, 2)[poly_id, seg_id + 1]
-    view = poly_id // N
-    i, j = _candidate_pairs(np.minimum(a, b), np.maximum(a, b), view)
-    ci, cj = poly_id[i], poly_id[j]
-    # Adjacent in the polyline: no non-degenerate segment strictly between them (they share,
-    # or nearly share, an endpoint and always touch).
-    n_valid_before = np.cumsum(valid, axis=1)  # number of valid segments at index <= k
-    lo_s, hi_s = np.minimum(seg_id[i], seg_id[j]), np.maximum(seg_id[i], seg_id[j])
+    ci, cj, hit = _crossings(p, valid, scale, np.arange(n_poly) // N)  # one sweep over all views
     same = ci == cj
-    between = n_valid_before[ci, np.maximum(hi_s - 1, 0)] - n_valid_before[ci, lo_s]
-    keep = ~same | (between > 0)
-    i, j, ci, cj, same = i[keep], j[keep], ci[keep], cj[keep], same[keep]
-    hit = _proper_intersections(a[i], b[i], a[j], b[j], tol=_REL_EPS * scale * scale)
     looped = np.zeros(n_poly, dtype=bool)
     looped[ci[hit & same]] = True
     n_cross = int(np.count_nonzero(hit & ~same))

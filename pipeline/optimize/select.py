@@ -23,8 +23,8 @@ import torch
 
 from ..checks import check_shape
 
-__all__ = ["InkTable", "ink_table", "surface_distances", "coverage_candidates", "curve_turning", "set_scores",
-           "greedy_select", "choose"]
+__all__ = ["InkTable", "ink_table", "surface_distances", "coverage_candidates", "curve_turning", "curve_loops",
+           "set_scores", "greedy_select", "swap_refine", "choose"]
 
 
 @dataclass(frozen=True)
@@ -118,7 +118,8 @@ def surface_distances(curves: torch.Tensor, surface: np.ndarray, samples: int = 
 
 def coverage_candidates(surface: np.ndarray, d2: np.ndarray, *, n_seeds: int = 60,
                         radii: Sequence[float] = (0.15, 0.3), quantile: float = 0.8, points: int = 15) -> torch.Tensor:
-    """Surface-hugging candidates through the worst-covered parts of the surface (for the frontier's pool).
+    """Surface-hugging candidates through the worst-covered parts of the surface (for the final choice's pool
+    with ``select_chords``, and the frontier's).
 
     Seeds are the furthest-point samples (starting at the worst, :func:`pipeline.geometry.curves.furthest_point_seeds`)
     of the surface samples whose squared distance ``d2`` to the current curves is above its ``quantile``. Through each seed, for each radius, two chords of
@@ -171,6 +172,18 @@ def curve_turning(curves: torch.Tensor, cameras: Sequence, samples: int = 64) ->
     return polyline_turning(uv.numpy()).mean(axis=0)
 
 
+def curve_loops(curves: torch.Tensor, cameras: Sequence, samples: int = 64) -> np.ndarray:
+    """(N,) share of the views in which each curve, as a projected polyline of ``samples`` points, crosses
+    itself: the ``loop_rate`` of metrics.md, per curve (:func:`pipeline.evaluate.lines.polyline_loops`)."""
+    from ..evaluate.lines import polyline_loops
+    from ..geometry.cameras import project
+    from ..geometry.curves import evaluate
+
+    check_shape(curves, ["N", "4", "3"], "curves")
+    uv, _ = project(evaluate(curves.double(), samples), cameras)        # (V, N, S, 2)
+    return polyline_loops(uv.numpy()).mean(axis=0)
+
+
 def _f(p: np.ndarray, r: np.ndarray, beta: float = 1.0) -> np.ndarray:
     """F_beta of precision ``p`` and recall ``r`` (F for beta 1), 0 where both are 0."""
     b2 = beta * beta
@@ -200,12 +213,19 @@ def set_scores(table: InkTable, d2: np.ndarray | None, chosen: Sequence[int]) ->
     return out
 
 
-def greedy_select(table: InkTable, d2: np.ndarray | None, n: int, lam: float = 0.0, beta: float = 1.0) -> list[int]:
+def greedy_select(table: InkTable, d2: np.ndarray | None, n: int, lam: float = 0.0, beta: float = 1.0, *,
+                  turning: np.ndarray | None = None, max_turning: float = np.inf,
+                  allowed: np.ndarray | None = None) -> list[int]:
     """Up to ``n`` candidate indices, in the order greedy selection takes them: each step adds the
     candidate that maximises ``F_beta - lam * coverage`` of the set so far (F_beta of the mean precision and
     recall over the views, scored as :func:`set_scores` does; ``beta`` < 1 weighs precision more, 1 is F;
     ``d2`` (N, P) from :func:`surface_distances`, ignored when ``lam`` is 0 or it is None). Ties go to the
-    lower index."""
+    lower index.
+
+    Only ``allowed`` (N,) candidates are taken (default all), and with ``turning`` (N,) (each candidate's
+    mean turning, :func:`curve_turning`) only those that keep the mean turning of the set at most
+    ``max_turning``: a set may hold a few wiggly strokes among straight ones, not only wiggly ones. Fewer
+    than ``n`` come back when no candidate is left that may be taken."""
     if not beta > 0:
         raise ValueError(f"beta must be > 0, got {beta}")
     N, V, size = table.n, table.views, table.res * table.res
@@ -217,6 +237,11 @@ def greedy_select(table: InkTable, d2: np.ndarray | None, n: int, lam: float = 0
     cur = np.full(d2.shape[1], np.inf) if use_cov else None
     slot = table.cand * V + table.view
     hslot = table.hit_cand * V + table.hit_view
+    barred = np.zeros(N, bool) if allowed is None else ~np.asarray(allowed, bool)
+    check_shape(barred, [str(N)], "allowed")
+    turn = np.zeros(N) if turning is None else np.asarray(turning, np.float64)
+    check_shape(turn, [str(N)], "turning")
+    t_sum = 0.0
     chosen: list[int] = []
     for _ in range(min(int(n), N)):
         new = ~drawn[table.view, table.pix]
@@ -230,8 +255,12 @@ def greedy_select(table: InkTable, d2: np.ndarray | None, n: int, lam: float = 0
         if use_cov:
             score = score - lam * np.minimum(cur[None], d2).mean(1)
         score[chosen] = -np.inf
+        score[barred | ((t_sum + turn) / (len(chosen) + 1) > max_turning)] = -np.inf
         j = int(np.argmax(score))
+        if score[j] == -np.inf:
+            break
         chosen.append(j)
+        t_sum += float(turn[j])
         mine = table.cand == j
         drawn[table.view[mine], table.pix[mine]] = True
         hm = table.hit_cand == j
@@ -242,27 +271,137 @@ def greedy_select(table: InkTable, d2: np.ndarray | None, n: int, lam: float = 0
     return chosen
 
 
-def choose(table: InkTable, d2: np.ndarray, current: Sequence[int], lams: Sequence[float], *, floor: float,
-           target: float) -> tuple[list[int], dict]:
-    """The curve set to keep: ``current`` (the optimised curves' indices) or one greedy set per ``lam``.
+def _per_view_scores(d: np.ndarray, g: np.ndarray, h: np.ndarray, n_lines: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean over the last axis (views) of precision ``g / d`` and recall ``h / n_lines``, with
+    :func:`set_scores`' conventions for empty views."""
+    lines_v = n_lines > 0
+    p = np.where(d > 0, g / np.maximum(d, 1), ~lines_v)
+    r = np.where(lines_v, h / np.maximum(n_lines, 1), d == 0)
+    return p.mean(-1), r.mean(-1)
 
-    A greedy set of ``len(current)`` curves is admissible when its training-view line precision is at least
-    ``min(floor, precision of current)`` and its coverage at most ``max(target, coverage of current)``;
-    of ``current`` and the admissible sets the one of highest training-view line F is kept (ties: current).
+
+def swap_refine(table: InkTable, d2: np.ndarray, start: Sequence[int], *, p_min: float, c_max: float,
+                lam: float = 0.0, turning: np.ndarray | None = None, max_turning: float = np.inf,
+                allowed: np.ndarray | None = None, max_swaps: int = 50) -> tuple[list[int], list[dict]]:
+    """Local search from the set ``start``: each step makes the one swap (a chosen curve out, another
+    candidate in) that most raises the training-view ``line F - lam * coverage`` of the set, among the swaps
+    that keep its line precision >= ``p_min``, its coverage <= ``c_max`` and, with ``turning`` (N,), its
+    mean turning <= ``max_turning``, and take only ``allowed`` (N,) candidates; it stops when no swap
+    raises the objective by more than 1e-6, or after ``max_swaps``. All swaps of a step are scored at once
+    from per-view pixel counts (a pixel inked by one chosen curve alone is lost when that curve leaves).
+
+    Args:
+        table: the pool's :func:`ink_table`; d2: (N, P) :func:`surface_distances`; start: distinct indices.
+    Returns:
+        the refined set (same size; the swapped-in curve takes the place of the one it replaces) and one
+        record per swap: ``out``, ``in`` and the set's ``precision``, ``recall``, ``f``, ``coverage`` after it.
+    """
+    N, V, size = table.n, table.views, table.res * table.res
+    chosen = [int(c) for c in start]
+    n = len(chosen)
+    if n == 0 or len(set(chosen)) != n:
+        raise ValueError("start must be a non-empty set of distinct candidate indices")
+    check_shape(d2, [str(N), "P"], "d2")
+    ok = np.ones(N, bool) if allowed is None else np.asarray(allowed, bool)
+    turn = np.zeros(N) if turning is None else np.asarray(turning, np.float64)
+    check_shape(ok, [str(N)], "allowed")
+    check_shape(turn, [str(N)], "turning")
+    on = np.zeros((V, size), bool)
+    on[table.view[table.on_line], table.pix[table.on_line]] = True
+    slot, hslot = table.cand * V + table.view, table.hit_cand * V + table.hit_view
+    history: list[dict] = []
+    for _ in range(int(max_swaps)):
+        pos = np.full(N, -1, np.int64)
+        pos[chosen] = np.arange(n)
+        # per pixel: how many chosen curves ink it (recall it), and which one when it is one
+        cnt, own = np.zeros((V, size), np.int32), np.full((V, size), -1, np.int64)
+        hcnt, hown = np.zeros((V, size), np.int32), np.full((V, size), -1, np.int64)
+        sel = pos[table.cand] >= 0
+        np.add.at(cnt, (table.view[sel], table.pix[sel]), 1)
+        own[table.view[sel], table.pix[sel]] = pos[table.cand[sel]]
+        hs = pos[table.hit_cand] >= 0
+        np.add.at(hcnt, (table.hit_view[hs], table.hit_pix[hs]), 1)
+        hown[table.hit_view[hs], table.hit_pix[hs]] = pos[table.hit_cand[hs]]
+        drawn = cnt > 0
+        D, G, H = drawn.sum(1), (drawn & on).sum(1), (hcnt > 0).sum(1)
+        # what each chosen curve alone inks (recalls): lost when it leaves
+        lone_v, lone_p = np.nonzero(cnt == 1)
+        k = own[lone_v, lone_p]
+        Ed = np.bincount(k * V + lone_v, minlength=n * V).reshape(n, V)
+        Eg = np.bincount(k * V + lone_v, weights=on[lone_v, lone_p], minlength=n * V).reshape(n, V)
+        hv, hp = np.nonzero(hcnt == 1)
+        Eh = np.bincount(hown[hv, hp] * V + hv, minlength=n * V).reshape(n, V)
+        # what each candidate adds to the whole set ...
+        new = ~drawn[table.view, table.pix]
+        Nd = np.bincount(slot, weights=new, minlength=N * V).reshape(N, V)
+        Ng = np.bincount(slot, weights=new & table.on_line, minlength=N * V).reshape(N, V)
+        hnew = hcnt[table.hit_view, table.hit_pix] == 0
+        Nh = np.bincount(hslot, weights=hnew, minlength=N * V).reshape(N, V)
+        # ... and gets back of what the leaving curve alone inked (recalled)
+        lone = cnt[table.view, table.pix] == 1
+        kk = own[table.view, table.pix][lone] * (N * V) + slot[lone]
+        Pd = np.bincount(kk, minlength=n * N * V).reshape(n, N, V)
+        Pg = np.bincount(kk, weights=table.on_line[lone], minlength=n * N * V).reshape(n, N, V)
+        hl = hcnt[table.hit_view, table.hit_pix] == 1
+        Ph = np.bincount(hown[table.hit_view, table.hit_pix][hl] * (N * V) + hslot[hl],
+                         minlength=n * N * V).reshape(n, N, V)
+        p, r = _per_view_scores(D - Ed[:, None] + Nd[None] + Pd, G - Eg[:, None] + Ng[None] + Pg,
+                                H - Eh[:, None] + Nh[None] + Ph, table.n_lines)
+        f = _f(p, r)
+        # coverage after each swap: the nearest of the others (second nearest where the leaver was nearest)
+        M = d2[chosen]
+        near = np.argmin(M, axis=0)
+        two = np.partition(M, 1, axis=0)[:2] if n > 1 else np.vstack([M, np.full_like(M, np.inf)])
+        cov = np.empty((n, N))
+        for i in range(n):
+            rest = np.where(near == i, two[1], two[0])
+            cov[i] = np.minimum(rest[None], d2).mean(1)
+        mean_turn = (turn[chosen].sum() - turn[chosen][:, None] + turn[None]) / n
+        obj = np.where((p >= p_min) & (cov <= c_max) & (mean_turn <= max_turning) & ok[None], f - lam * cov, -np.inf)
+        obj[:, chosen] = -np.inf
+        cur = set_scores(table, d2, chosen)
+        i, j = np.unravel_index(int(np.argmax(obj)), obj.shape)
+        if not obj[i, j] > cur["f"] - lam * cur["coverage"] + 1e-6:
+            break
+        history.append({"out": chosen[i], "in": int(j), "precision": float(p[i, j]), "recall": float(r[i, j]),
+                        "f": float(f[i, j]), "coverage": float(cov[i, j])})
+        chosen[i] = int(j)
+    return chosen, history
+
+
+def choose(table: InkTable, d2: np.ndarray, current: Sequence[int], lams: Sequence[float], *, floor: float,
+           target: float, turning: np.ndarray | None = None, max_turning: float = np.inf,
+           allowed: np.ndarray | None = None, swaps: int = 0, swap_lam: float = 0.0) -> tuple[list[int], dict]:
+    """The curve set to keep: ``current`` (the optimised curves' indices) or one greedy set per ``lam``,
+    then refined by up to ``swaps`` :func:`swap_refine` swaps.
+
+    The bounds: training-view line precision at least ``min(floor, precision of current)``, coverage at
+    most ``max(target, coverage of current)`` and, with ``turning`` (N,), mean turning at most
+    ``max(max_turning, mean turning of current)``; only ``allowed`` (N,) candidates join (greedy sets are
+    built under the same turning cap and ``allowed``). A greedy set of ``len(current)`` curves within the
+    bounds replaces ``current`` when its line F is higher (of several, the highest; ties: current); the
+    swaps then maximise ``line F - swap_lam * coverage`` within the same bounds.
 
     Returns:
-        the kept indices and a record: the scores of current and of each greedy set, and which was kept.
+        the kept indices and a record: the scores of current, of each greedy set and of the kept set, which
+        start was kept, and the swaps made.
     """
     cur = list(current)
     base = set_scores(table, d2, cur)
     p_min, c_max = min(float(floor), base["precision"]), max(float(target), base["coverage"])
+    cap = np.inf if turning is None else max(float(max_turning), float(np.asarray(turning)[cur].mean()))
     best, best_f, kept = cur, base["f"], "optimised"
     record: dict = {"optimised": base, "greedy": {}}
     for lam in lams:
-        chosen = greedy_select(table, d2, len(cur), float(lam))
+        chosen = greedy_select(table, d2, len(cur), float(lam), turning=turning, max_turning=cap, allowed=allowed)
         sc = set_scores(table, d2, chosen)
         record["greedy"][f"{float(lam):g}"] = sc
-        if sc["precision"] >= p_min and sc["coverage"] <= c_max and sc["f"] > best_f:
+        if len(chosen) == len(cur) and sc["precision"] >= p_min and sc["coverage"] <= c_max and sc["f"] > best_f:
             best, best_f, kept = chosen, sc["f"], f"{float(lam):g}"
     record["kept"] = kept
+    record["swaps"] = []
+    if swaps > 0:
+        best, record["swaps"] = swap_refine(table, d2, best, p_min=p_min, c_max=c_max, lam=float(swap_lam),
+                                            turning=turning, max_turning=cap, allowed=allowed, max_swaps=swaps)
+    record["final"] = set_scores(table, d2, best)
     return best, record

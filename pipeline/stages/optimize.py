@@ -145,7 +145,7 @@ def optimize(stage: int, ctx: StageContext) -> dict:
     all_curves = out_curves if frozen is None else torch.cat([frozen, out_curves])
     stages = [1] * (0 if frozen is None else len(frozen)) + [stage] * len(out_curves)
     selection = None
-    if result is not None and st.select_lams and ev is not None and renders.freestyle is not None and len(all_curves):
+    if result is not None and (st.select_lams or st.select_swaps) and ev is not None and renders.freestyle is not None and len(all_curves):
         all_curves, stages, selection = select_final(all_curves, stages, stage, cfg, renders, ev, V, F)
         out_curves = all_curves[[i for i, s_ in enumerate(stages) if s_ == stage]]
     atomic_write_json(ctx.out / "curves.json", {"curves": all_curves.detach().double().tolist(), "stages": stages})
@@ -321,33 +321,43 @@ def raw_candidates(cfg: Config, stage: int, renders, ev: dict, *, contours: bool
 def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Config, renders, ev: dict, V, F
                  ) -> tuple[torch.Tensor, list[int], dict]:
     """The final curves, chosen from the pool of ``curves`` (N, 4, 3; ``stages`` their labels) and the
-    :func:`raw_candidates` (outlines and stable-evidence chains), by
+    :func:`raw_candidates` (outlines and stable-evidence chains) and, with ``select_chords``, surface chords
+    through the parts of the surface the curves cover worst (:func:`pipeline.optimize.select.coverage_candidates`), by
     :func:`pipeline.optimize.select.choose` on the training views (coverage on 20k samples of the mesh ``V``,
-    ``F``; the naive contours as well cost 40 s and changed nothing measurable on spot and cow); raw candidates
-    that turn more than three quarters of the optimised curves on the training views are left out. Returns the
-    kept curves (stage I first), their labels (``stage`` for a raw candidate) and the record of the choice."""
+    ``F``; the naive contours as well cost 40 s and changed nothing measurable on spot and cow): greedy sets
+    (``select_lams``), then swaps (``select_swaps``), the chosen set no wigglier on average than
+    ``select_max_turning`` (or the optimised curves) and without candidates that loop in more than
+    ``select_max_loops`` of the views. Returns the kept curves (stage I first), their labels (``stage`` for a
+    raw candidate) and the record of the choice."""
     import numpy as np
 
     from ..geometry.sampling import sample_surface
-    from ..optimize.select import choose, curve_turning, ink_table, surface_distances
+    from ..optimize.select import (choose, coverage_candidates, curve_loops, curve_turning, ink_table,
+                                   surface_distances)
     from ..raster import stroke_width_px
 
     st: StageConfig = cfg.stage1 if stage == 1 else cfg.stage2
+    surface = np.asarray(sample_surface(V, F, n=20000, seed=cfg.run.seed + 7), dtype=np.float64)
     raw = raw_candidates(cfg, stage, renders, ev)
-    # raw candidates no wigglier than three quarters of the optimised curves: the choice must not buy F with hooks
-    limit = float(np.percentile(curve_turning(curves, renders.cameras), 75))
-    raw = {k: v[torch.as_tensor(curve_turning(v, renders.cameras) <= limit)] if len(v) else v for k, v in raw.items()}
+    if st.select_chords:
+        raw["cover"] = coverage_candidates(surface, surface_distances(curves.float(), surface).min(axis=0))
     pool = torch.cat([curves.float(), *raw.values()])
     source = ["stage"] * len(curves) + [k for k, v in raw.items() for _ in range(len(v))]
     table = ink_table(pool, renders.cameras, renders.freestyle[:, 0].numpy(), tol_px=st.coverage_floor_px,
                       width=stroke_width_px(renders.res, cfg.render.line_width_at_512))
-    d2 = surface_distances(pool, np.asarray(sample_surface(V, F, n=20000, seed=cfg.run.seed + 7), dtype=np.float64))
+    d2 = surface_distances(pool, surface)
+    turning = curve_turning(pool, renders.cameras)
+    allowed = curve_loops(pool, renders.cameras) <= st.select_max_loops
     chosen, record = choose(table, d2, range(len(curves)), st.select_lams, floor=st.coverage_floor,
-                            target=st.coverage_target)
+                            target=st.coverage_target, turning=turning, max_turning=st.select_max_turning,
+                            allowed=allowed, swaps=st.select_swaps, swap_lam=st.select_swap_lam)
     label = [stages[i] if i < len(curves) else stage for i in range(len(pool))]
     chosen = sorted(chosen, key=lambda i: (label[i], i))
     record["sources"] = {k: sum(source[i] == k for i in chosen) for k in dict.fromkeys(source)}
-    record["pool"], record["turning_limit"] = len(pool), limit
+    record["pool"], record["allowed"] = len(pool), int(allowed.sum())
+    record["turning"] = {"optimised": float(turning[: len(curves)].mean()), "final": float(turning[chosen].mean())}
+    for sw in record["swaps"]:
+        sw["in_source"] = source[sw["in"]]
     return pool[chosen], [label[i] for i in chosen], record
 
 
@@ -420,9 +430,9 @@ def read_stage_output(path: Path) -> tuple[torch.Tensor, list[int]]:
 _COMMON = ("run.seed", "run.weights_dir", "render.line_width_at_512", "run.amp", "sdf.backend")
 
 STAGE1 = Stage(name="stage1", task="StageI", title="stage I", inputs=_inputs(1),
-               claims=("stage1.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON, externals=("encoder_stage1", "device"), version=4,
+               claims=("stage1.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON, externals=("encoder_stage1", "device"), version=5,
                run=lambda ctx: optimize(1, ctx), checkpointed=True)
 STAGE2 = Stage(name="stage2", task="StageII", title="stage II", inputs=_inputs(2),
                claims=("stage2.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON,
-               externals=("encoder_stage2", "keypoints", "device"), version=11,
+               externals=("encoder_stage2", "keypoints", "device"), version=12,
                run=lambda ctx: optimize(2, ctx), checkpointed=True)

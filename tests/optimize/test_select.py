@@ -180,3 +180,110 @@ def test_checks_at_the_door(scene):
         ink_table(cand, cams, lines[:2], width=1.0, tol_px=1.0)
     with pytest.raises(ValueError, match="surface"):
         surface_distances(cand, np.zeros((5, 2)))
+
+
+def _swap_scene():
+    """Four views of a 3 x 3 grid of segments in the plane y = 0.3; the lines are five of them. Pool: all
+    twelve grid segments and four diagonals."""
+    cams = [make_camera(25.0, a, res=RES) for a in (15.0, 80.0, 160.0, 250.0)]
+    g = (-0.5, 0.0, 0.5)
+    segs = [_segment((x, 0.3, g[k]), (x, 0.3, g[k + 1])) for x in g for k in range(2)]
+    segs += [_segment((g[k], 0.3, z), (g[k + 1], 0.3, z)) for z in g for k in range(2)]
+    segs += [_segment((-0.5, 0.3, -0.5), (0.0, 0.3, 0.0)), _segment((0.0, 0.3, 0.0), (0.5, 0.3, 0.5)),
+             _segment((0.5, 0.3, -0.5), (0.0, 0.3, 0.0)), _segment((0.0, 0.3, 0.0), (-0.5, 0.3, 0.5))]
+    cand = torch.tensor(segs, dtype=torch.float32)
+    truth = [0, 1, 4, 6, 11]
+    lines = _renders(cand[truth], cams).astype(np.float32)
+    table = ink_table(cand, cams, lines, width=stroke_width_px(RES), tol_px=1.5)
+    gx, gz = np.meshgrid(np.linspace(-0.5, 0.5, 11), np.linspace(-0.5, 0.5, 11))
+    surface = np.stack([gx.ravel(), np.full(gx.size, 0.3), gz.ravel()], 1)
+    return table, surface_distances(cand, surface), truth
+
+
+def test_swaps_are_scored_as_the_set_they_make_and_only_improve_within_the_bounds():
+    from pipeline.optimize.select import swap_refine
+
+    table, d2, truth = _swap_scene()
+    start = [12, 13, 14, 15, 2]                        # the four diagonals and one segment off the lines
+    base = set_scores(table, d2, start)
+    for lam, p_min, c_max in ((0.0, 0.0, 1.0), (5.0, 0.0, 1.0), (0.0, base["precision"], base["coverage"])):
+        out, hist = swap_refine(table, d2, start, p_min=p_min, c_max=c_max, lam=lam, max_swaps=20)
+        assert len(out) == len(set(out)) == len(start) and hist
+        objective = base["f"] - lam * base["coverage"]
+        s = list(start)
+        for h in hist:                                 # each record is the independent score of the new set
+            s[s.index(h["out"])] = h["in"]
+            sc = set_scores(table, d2, s)
+            for k in ("precision", "recall", "f", "coverage"):
+                assert h[k] == pytest.approx(sc[k], abs=1e-12)
+            assert sc["precision"] >= p_min - 1e-12 and sc["coverage"] <= c_max + 1e-12
+            assert sc["f"] - lam * sc["coverage"] > objective
+            objective = sc["f"] - lam * sc["coverage"]
+        assert s == out
+    # coverage free, F alone: the five line segments are found exactly
+    out, _ = swap_refine(table, d2, start, p_min=0.0, c_max=1.0, max_swaps=20)
+    assert sorted(out) == truth and set_scores(table, d2, out)["f"] == pytest.approx(1.0)
+    # no swap may raise the coverage: then a diagonal crossing the uncovered middle stays
+    out, hist = swap_refine(table, d2, start, p_min=0.0, c_max=base["coverage"], max_swaps=20)
+    assert all(h["coverage"] <= base["coverage"] for h in hist) and sorted(out) != truth
+    # barred candidates never join, a turning cap of the set holds, max_swaps counts
+    allowed = np.ones(table.n, bool)
+    allowed[truth[0]] = False
+    out, _ = swap_refine(table, d2, start, p_min=0.0, c_max=1.0, allowed=allowed, max_swaps=20)
+    assert truth[0] not in out
+    turn = np.zeros(table.n)
+    turn[truth] = 3.0
+    out, _ = swap_refine(table, d2, start, p_min=0.0, c_max=1.0, turning=turn, max_turning=1.2, max_swaps=20)
+    assert turn[out].mean() <= 1.2 and sum(c in truth for c in out) == 2
+    assert len(swap_refine(table, d2, start, p_min=0.0, c_max=1.0, max_swaps=2)[1]) == 2
+    with pytest.raises(ValueError, match="distinct"):
+        swap_refine(table, d2, [1, 1], p_min=0.0, c_max=1.0)
+
+
+def test_greedy_respects_the_turning_cap_and_the_barred_candidates():
+    table, d2, truth = _swap_scene()
+    assert sorted(greedy_select(table, None, 5)) == truth
+    turn = np.zeros(table.n)
+    turn[truth] = 3.0
+    chosen = greedy_select(table, None, 5, turning=turn, max_turning=1.2)
+    assert len(chosen) == 5 and turn[chosen].mean() <= 1.2 and sum(c in truth for c in chosen) == 2
+    allowed = np.ones(table.n, bool)
+    allowed[truth[:2]] = False
+    assert not set(greedy_select(table, None, 5, allowed=allowed)) & set(truth[:2])
+    # nothing left that may be taken: fewer come back
+    assert len(greedy_select(table, None, 5, allowed=np.arange(table.n) < 3)) == 3
+
+
+def test_choose_refines_with_swaps_within_its_bounds():
+    table, d2, truth = _swap_scene()
+    start = [12, 13, 14, 15, 2]
+    base = set_scores(table, d2, start)
+    kept, rec = choose(table, d2, start, [], floor=0.7, target=1.0, swaps=20)
+    assert sorted(kept) == truth and rec["kept"] == "optimised" and len(rec["swaps"]) >= 4
+    assert rec["final"] == set_scores(table, d2, kept)
+    kept, rec = choose(table, d2, start, [], floor=0.7, target=0.0, swaps=20)
+    assert rec["final"]["coverage"] <= base["coverage"] and rec["final"]["f"] > base["f"]
+    # the turning cap is the larger of the configured one and the optimised curves' own
+    turn = np.full(table.n, 2.0)
+    kept, _ = choose(table, d2, start, [0.0], floor=0.0, target=1.0, turning=turn, max_turning=1.0, swaps=20)
+    assert sorted(kept) == truth
+    assert choose(table, d2, start, [], floor=0.7, target=1.0)[0] == start       # no swaps, no greedy: as is
+
+
+def test_curve_loops_is_the_tangle_loop_rate_per_curve(scene):
+    from pipeline.evaluate.lines import polyline_loops, tangle_stats
+    from pipeline.optimize.select import curve_loops
+
+    cams = scene[0]
+    curl = torch.tensor([[[0.0, 0.0, 0.0], [1.0, 1.0, 0.0], [-1.0, 1.0, 0.0], [0.3, -0.2, 0.0]]]) * 0.4
+    straight = torch.tensor([_segment((-0.5, 0, 0), (0.5, 0.2, 0.1))])
+    gen = torch.Generator().manual_seed(5)
+    curves = torch.cat([curl, straight, torch.rand(8, 4, 3, generator=gen) - 0.5])
+    loops = curve_loops(curves, cams)
+    assert loops[0] > 0 and loops[1] == 0
+    uv, _ = project(evaluate(curves.double(), 64), cams)
+    assert loops.mean() == pytest.approx(tangle_stats(uv.numpy())["loop_rate"], abs=1e-12)
+    for i in range(len(curves)):
+        assert loops[i] == pytest.approx(tangle_stats(uv.numpy()[:, i : i + 1])["loop_rate"], abs=1e-12)
+    with pytest.raises(ValueError, match="polylines"):
+        polyline_loops(np.zeros((2, 3, 4)))
