@@ -119,7 +119,8 @@ def write(path: Path, rows: list[dict], cmds: list[str], argv: list[str]) -> Non
              "line F_B - L * coverage (B = 1 unless shown; B < 1 weighs precision more). Novel-view "
              "metrics as defined in `../shared/notes/metrics.md`; bounds are issue 7's acceptance. Greedy picks "
              "are not optimal: the frontier is what is reachable. The pool is wider than the final choice's "
-             "(`stage2.select_lams`), which leaves out the contours, the chords and the wiggly candidates.", "",
+             "(`stage2.select_*`), which leaves out the contours and candidates that loop, and caps the mean "
+             "turning of the set.", "",
              head, "|---|---|---|" + "---|" * len(SHOWN) + "---|---|"]
     for r in rows:
         src = ", ".join(f"{k} {v}" for k, v in r["sources"].items() if v)

@@ -327,10 +327,11 @@ def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Confi
     ``F``; the naive contours as well cost 40 s and changed nothing measurable on spot and cow): greedy sets
     (``select_lams``), then swaps (``select_swaps``), the chosen set no wigglier on average than
     ``select_max_turning`` (or the optimised curves) and without candidates that loop in more than
-    ``select_max_loops`` of the views. Returns the kept curves (stage I first), their labels (``stage`` for a
+    ``select_max_loops`` of the views or, with the length prior on, are shorter than its ``min_length``. Returns the kept curves (stage I first), their labels (``stage`` for a
     raw candidate) and the record of the choice."""
     import numpy as np
 
+    from ..geometry.curves import lengths
     from ..geometry.sampling import sample_surface
     from ..optimize.select import (choose, coverage_candidates, curve_loops, curve_turning, ink_table,
                                    surface_distances)
@@ -348,6 +349,8 @@ def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Confi
     d2 = surface_distances(pool, surface)
     turning = curve_turning(pool, renders.cameras)
     allowed = curve_loops(pool, renders.cameras) <= st.select_max_loops
+    if st.w_length > 0:  # the length prior's strokes, not dashes: no shorter candidate joins
+        allowed &= lengths(pool.double(), 32).numpy() >= st.min_length
     chosen, record = choose(table, d2, range(len(curves)), st.select_lams, floor=st.coverage_floor,
                             target=st.coverage_target, turning=turning, max_turning=st.select_max_turning,
                             allowed=allowed, swaps=st.select_swaps, swap_lam=st.select_swap_lam)
@@ -430,9 +433,9 @@ def read_stage_output(path: Path) -> tuple[torch.Tensor, list[int]]:
 _COMMON = ("run.seed", "run.weights_dir", "render.line_width_at_512", "run.amp", "sdf.backend")
 
 STAGE1 = Stage(name="stage1", task="StageI", title="stage I", inputs=_inputs(1),
-               claims=("stage1.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON, externals=("encoder_stage1", "device"), version=5,
+               claims=("stage1.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON, externals=("encoder_stage1", "device"), version=6,
                run=lambda ctx: optimize(1, ctx), checkpointed=True)
 STAGE2 = Stage(name="stage2", task="StageII", title="stage II", inputs=_inputs(2),
                claims=("stage2.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON,
-               externals=("encoder_stage2", "keypoints", "device"), version=12,
+               externals=("encoder_stage2", "keypoints", "device"), version=13,
                run=lambda ctx: optimize(2, ctx), checkpointed=True)

@@ -101,3 +101,42 @@ def test_stage2_starts_on_the_evidence_its_targets_draw():
     assert len(on_geo) == 1 and float((on_geo[..., 1] + 0.3).abs().max()) < 0.02      # the geometry line only
     both = start(True)
     assert len(both) == 2 and sorted(round(float(y), 1) for y in both[..., 1].mean(dim=1)) == [-0.3, 0.4]
+
+
+def test_final_swaps_trade_off_line_curves_for_the_lines_and_take_no_dashes():
+    """select_final on the analytic sphere: curves along a latitude (on no line of any view) swap places
+    with the pool's lifted equator and silhouettes; a candidate shorter than the length prior's minimum
+    never joins."""
+    import trimesh
+
+    from pipeline.config import load_config
+    from pipeline.evidence.stability import evidence_from_arrays
+    from pipeline.geometry.curves import lengths
+    from pipeline.stages.optimize import raw_candidates, select_final
+
+    cams, depth, sil, eq = make_scene()
+    r = _renders()
+    ev = evidence_from_arrays(np.maximum(sil, eq), depth, cams)
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.8)
+    V, F = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    # six arcs of the latitude at 50 degrees north: on the sphere, on no line
+    y, rho = 0.8 * np.sin(np.radians(50)), 0.8 * np.cos(np.radians(50))
+    arcs = []
+    for k in range(6):
+        a = np.radians(60 * k) + np.linspace(0, np.radians(50), 4)
+        arcs.append(np.stack([rho * np.cos(a), np.full(4, y), rho * np.sin(a)], 1))
+    curves = torch.tensor(np.stack(arcs), dtype=torch.float32)
+    cfg = load_config("cpu", {"views.n_azim": 8, "stage2.select_swaps": 20, "stage2.select_chords": False,
+                              "stage2.min_length": 0.5, "stage2.init_min_length": 0.05})
+    raw = raw_candidates(cfg, 2, r, ev)
+    assert any(len(v) and float(lengths(v.double(), 32).min()) < 0.5 for v in raw.values())   # dashes on offer
+    out, stages, rec = select_final(curves, [2] * 6, 2, cfg, r, ev, V, F)
+    assert len(out) == 6 and stages == [2] * 6 and rec["swaps"]
+    assert rec["final"]["f"] > rec["optimised"]["f"] and rec["final"]["precision"] >= rec["optimised"]["precision"]
+    assert rec["final"]["coverage"] <= max(cfg.stage2.coverage_target, rec["optimised"]["coverage"])
+    new = [c for c in out if not any(torch.equal(c, a) for a in curves)]
+    assert new and float(lengths(torch.stack(new).double(), 32).min()) >= 0.5
+    # without the length prior the short candidates may join
+    cfg0 = load_config("cpu", {"views.n_azim": 8, "stage2.select_swaps": 20, "stage2.select_chords": False,
+                               "stage2.w_length": 0.0, "stage2.min_length": 0.5})
+    assert select_final(curves, [2] * 6, 2, cfg0, r, ev, V, F)[2]["allowed"] > rec["allowed"]
