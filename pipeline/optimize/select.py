@@ -281,12 +281,13 @@ def _per_view_scores(d: np.ndarray, g: np.ndarray, h: np.ndarray, n_lines: np.nd
 
 
 def swap_refine(table: InkTable, d2: np.ndarray, start: Sequence[int], *, p_min: float, c_max: float,
-                lam: float = 0.0, turning: np.ndarray | None = None, max_turning: float = np.inf,
-                allowed: np.ndarray | None = None, max_swaps: int = 50) -> tuple[list[int], list[dict]]:
+                f_min: float = 0.0, lam: float = 0.0, turning: np.ndarray | None = None,
+                max_turning: float = np.inf, allowed: np.ndarray | None = None, max_swaps: int = 50
+                ) -> tuple[list[int], list[dict]]:
     """Local search from the set ``start``: each step makes the one swap (a chosen curve out, another
     candidate in) that most raises the training-view ``line F - lam * coverage`` of the set, among the swaps
-    that keep its line precision >= ``p_min``, its coverage <= ``c_max`` and, with ``turning`` (N,), its
-    mean turning <= ``max_turning``, and take only ``allowed`` (N,) candidates; it stops when no swap
+    that keep its line precision >= ``p_min``, its line F >= ``f_min``, its coverage <= ``c_max`` and, with
+    ``turning`` (N,), its mean turning <= ``max_turning``, and take only ``allowed`` (N,) candidates; it stops when no swap
     raises the objective by more than 1e-6, or after ``max_swaps``. All swaps of a step are scored at once
     from per-view pixel counts (a pixel inked by one chosen curve alone is lost when that curve leaves).
 
@@ -357,7 +358,8 @@ def swap_refine(table: InkTable, d2: np.ndarray, start: Sequence[int], *, p_min:
             rest = np.where(near == i, two[1], two[0])
             cov[i] = np.minimum(rest[None], d2).mean(1)
         mean_turn = (turn[chosen].sum() - turn[chosen][:, None] + turn[None]) / n
-        obj = np.where((p >= p_min) & (cov <= c_max) & (mean_turn <= max_turning) & ok[None], f - lam * cov, -np.inf)
+        feasible = (p >= p_min) & (f >= f_min) & (cov <= c_max) & (mean_turn <= max_turning) & ok[None]
+        obj = np.where(feasible, f - lam * cov, -np.inf)
         obj[:, chosen] = -np.inf
         cur = set_scores(table, d2, chosen)
         i, j = np.unravel_index(int(np.argmax(obj)), obj.shape)
@@ -380,7 +382,8 @@ def choose(table: InkTable, d2: np.ndarray, current: Sequence[int], lams: Sequen
     ``max(max_turning, mean turning of current)``; only ``allowed`` (N,) candidates join (greedy sets are
     built under the same turning cap and ``allowed``). A greedy set of ``len(current)`` curves within the
     bounds replaces ``current`` when its line F is higher (of several, the highest; ties: current); the
-    swaps then maximise ``line F - swap_lam * coverage`` within the same bounds.
+    swaps then maximise ``line F - swap_lam * coverage`` within the same bounds and never bring line F
+    below that of ``current``: coverage is bought with nothing the lines lose.
 
     Returns:
         the kept indices and a record: the scores of current, of each greedy set and of the kept set, which
@@ -401,7 +404,8 @@ def choose(table: InkTable, d2: np.ndarray, current: Sequence[int], lams: Sequen
     record["kept"] = kept
     record["swaps"] = []
     if swaps > 0:
-        best, record["swaps"] = swap_refine(table, d2, best, p_min=p_min, c_max=c_max, lam=float(swap_lam),
+        best, record["swaps"] = swap_refine(table, d2, best, p_min=p_min, c_max=c_max, f_min=base["f"],
+                                            lam=float(swap_lam),
                                             turning=turning, max_turning=cap, allowed=allowed, max_swaps=swaps)
     record["final"] = set_scores(table, d2, best)
     return best, record

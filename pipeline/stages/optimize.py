@@ -433,9 +433,9 @@ def read_stage_output(path: Path) -> tuple[torch.Tensor, list[int]]:
 _COMMON = ("run.seed", "run.weights_dir", "render.line_width_at_512", "run.amp", "sdf.backend")
 
 STAGE1 = Stage(name="stage1", task="StageI", title="stage I", inputs=_inputs(1),
-               claims=("stage1.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON, externals=("encoder_stage1", "device"), version=6,
+               claims=("stage1.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON, externals=("encoder_stage1", "device"), version=7,
                run=lambda ctx: optimize(1, ctx), checkpointed=True)
 STAGE2 = Stage(name="stage2", task="StageII", title="stage II", inputs=_inputs(2),
                claims=("stage2.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON,
-               externals=("encoder_stage2", "keypoints", "device"), version=13,
+               externals=("encoder_stage2", "keypoints", "device"), version=14,
                run=lambda ctx: optimize(2, ctx), checkpointed=True)

@@ -236,6 +236,12 @@ def test_swaps_are_scored_as_the_set_they_make_and_only_improve_within_the_bound
     out, _ = swap_refine(table, d2, start, p_min=0.0, c_max=1.0, turning=turn, max_turning=1.2, max_swaps=20)
     assert turn[out].mean() <= 1.2 and sum(c in truth for c in out) == 2
     assert len(swap_refine(table, d2, start, p_min=0.0, c_max=1.0, max_swaps=2)[1]) == 2
+    # a floor on F: coverage is bought only while F stays above it; without it, lam 100 trades F for coverage
+    good = [0, 1, 4, 6, 2]
+    f0 = set_scores(table, d2, good)["f"]
+    floor_hist = swap_refine(table, d2, good, p_min=0.0, c_max=1.0, lam=100.0, f_min=f0, max_swaps=20)[1]
+    assert all(h["f"] >= f0 for h in floor_hist)
+    assert any(h["f"] < f0 for h in swap_refine(table, d2, good, p_min=0.0, c_max=1.0, lam=100.0, max_swaps=20)[1])
     with pytest.raises(ValueError, match="distinct"):
         swap_refine(table, d2, [1, 1], p_min=0.0, c_max=1.0)
 
