@@ -21,8 +21,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-__all__ = ["line_precision_recall", "line_scores", "tangle_stats", "polyline_turning", "polyline_loops", "hidden_samples",
-           "render_visible_curves", "HIDDEN_MARGIN"]
+__all__ = ["line_precision_recall", "line_scores", "tangle_stats", "polyline_turning", "polyline_loops",
+           "hidden_samples", "render_visible_curves", "HIDDEN_MARGIN"]
 
 HIDDEN_MARGIN = 0.01  # metrics.md: hidden when the ray hits the mesh more than 0.01 before the sample
 

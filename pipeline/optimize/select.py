@@ -287,9 +287,10 @@ def swap_refine(table: InkTable, d2: np.ndarray, start: Sequence[int], *, p_min:
     """Local search from the set ``start``: each step makes the one swap (a chosen curve out, another
     candidate in) that most raises the training-view ``line F - lam * coverage`` of the set, among the swaps
     that keep its line precision >= ``p_min``, its line F >= ``f_min``, its coverage <= ``c_max`` and, with
-    ``turning`` (N,), its mean turning <= ``max_turning``, and take only ``allowed`` (N,) candidates; it stops when no swap
-    raises the objective by more than 1e-6, or after ``max_swaps``. All swaps of a step are scored at once
-    from per-view pixel counts (a pixel inked by one chosen curve alone is lost when that curve leaves).
+    ``turning`` (N,), its mean turning <= ``max_turning``, and take only ``allowed`` (N,) candidates; it
+    stops when no swap raises the objective by more than 1e-6, or after ``max_swaps``. All swaps of a step
+    are scored at once from per-view pixel counts (a pixel inked by one chosen curve alone is lost when that
+    curve leaves); memory grows with len(start) * N * V.
 
     Args:
         table: the pool's :func:`ink_table`; d2: (N, P) :func:`surface_distances`; start: distinct indices.
@@ -315,8 +316,8 @@ def swap_refine(table: InkTable, d2: np.ndarray, start: Sequence[int], *, p_min:
         pos = np.full(N, -1, np.int64)
         pos[chosen] = np.arange(n)
         # per pixel: how many chosen curves ink it (recall it), and which one when it is one
-        cnt, own = np.zeros((V, size), np.int32), np.full((V, size), -1, np.int64)
-        hcnt, hown = np.zeros((V, size), np.int32), np.full((V, size), -1, np.int64)
+        cnt, own = np.zeros((V, size), np.int32), np.full((V, size), -1, np.int32)
+        hcnt, hown = np.zeros((V, size), np.int32), np.full((V, size), -1, np.int32)
         sel = pos[table.cand] >= 0
         np.add.at(cnt, (table.view[sel], table.pix[sel]), 1)
         own[table.view[sel], table.pix[sel]] = pos[table.cand[sel]]
@@ -327,11 +328,11 @@ def swap_refine(table: InkTable, d2: np.ndarray, start: Sequence[int], *, p_min:
         D, G, H = drawn.sum(1), (drawn & on).sum(1), (hcnt > 0).sum(1)
         # what each chosen curve alone inks (recalls): lost when it leaves
         lone_v, lone_p = np.nonzero(cnt == 1)
-        k = own[lone_v, lone_p]
+        k = own[lone_v, lone_p].astype(np.int64)
         Ed = np.bincount(k * V + lone_v, minlength=n * V).reshape(n, V)
         Eg = np.bincount(k * V + lone_v, weights=on[lone_v, lone_p], minlength=n * V).reshape(n, V)
         hv, hp = np.nonzero(hcnt == 1)
-        Eh = np.bincount(hown[hv, hp] * V + hv, minlength=n * V).reshape(n, V)
+        Eh = np.bincount(hown[hv, hp].astype(np.int64) * V + hv, minlength=n * V).reshape(n, V)
         # what each candidate adds to the whole set ...
         new = ~drawn[table.view, table.pix]
         Nd = np.bincount(slot, weights=new, minlength=N * V).reshape(N, V)
@@ -340,11 +341,11 @@ def swap_refine(table: InkTable, d2: np.ndarray, start: Sequence[int], *, p_min:
         Nh = np.bincount(hslot, weights=hnew, minlength=N * V).reshape(N, V)
         # ... and gets back of what the leaving curve alone inked (recalled)
         lone = cnt[table.view, table.pix] == 1
-        kk = own[table.view, table.pix][lone] * (N * V) + slot[lone]
+        kk = own[table.view, table.pix][lone].astype(np.int64) * (N * V) + slot[lone]
         Pd = np.bincount(kk, minlength=n * N * V).reshape(n, N, V)
         Pg = np.bincount(kk, weights=table.on_line[lone], minlength=n * N * V).reshape(n, N, V)
         hl = hcnt[table.hit_view, table.hit_pix] == 1
-        Ph = np.bincount(hown[table.hit_view, table.hit_pix][hl] * (N * V) + hslot[hl],
+        Ph = np.bincount(hown[table.hit_view, table.hit_pix][hl].astype(np.int64) * (N * V) + hslot[hl],
                          minlength=n * N * V).reshape(n, N, V)
         p, r = _per_view_scores(D - Ed[:, None] + Nd[None] + Pd, G - Eg[:, None] + Ng[None] + Pg,
                                 H - Eh[:, None] + Nh[None] + Ph, table.n_lines)

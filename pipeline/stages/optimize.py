@@ -145,7 +145,8 @@ def optimize(stage: int, ctx: StageContext) -> dict:
     all_curves = out_curves if frozen is None else torch.cat([frozen, out_curves])
     stages = [1] * (0 if frozen is None else len(frozen)) + [stage] * len(out_curves)
     selection = None
-    if result is not None and (st.select_lams or st.select_swaps) and ev is not None and renders.freestyle is not None and len(all_curves):
+    if (result is not None and (st.select_lams or st.select_swaps) and ev is not None
+            and renders.freestyle is not None and len(all_curves)):
         all_curves, stages, selection = select_final(all_curves, stages, stage, cfg, renders, ev, V, F)
         out_curves = all_curves[[i for i, s_ in enumerate(stages) if s_ == stage]]
     atomic_write_json(ctx.out / "curves.json", {"curves": all_curves.detach().double().tolist(), "stages": stages})
@@ -322,13 +323,15 @@ def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Confi
                  ) -> tuple[torch.Tensor, list[int], dict]:
     """The final curves, chosen from the pool of ``curves`` (N, 4, 3; ``stages`` their labels) and the
     :func:`raw_candidates` (outlines and stable-evidence chains) and, with ``select_chords``, surface chords
-    through the parts of the surface the curves cover worst (:func:`pipeline.optimize.select.coverage_candidates`), by
+    through the parts of the surface the curves cover worst
+    (:func:`pipeline.optimize.select.coverage_candidates`), by
     :func:`pipeline.optimize.select.choose` on the training views (coverage on 20k samples of the mesh ``V``,
     ``F``; the naive contours as well cost 40 s and changed nothing measurable on spot and cow): greedy sets
     (``select_lams``), then swaps (``select_swaps``), the chosen set no wigglier on average than
     ``select_max_turning`` (or the optimised curves) and without candidates that loop in more than
-    ``select_max_loops`` of the views or, with the length prior on, are shorter than its ``min_length``. Returns the kept curves (stage I first), their labels (``stage`` for a
-    raw candidate) and the record of the choice."""
+    ``select_max_loops`` of the views or, with the length prior on, are shorter than its ``min_length``.
+    Returns the kept curves (stage I first), their labels (``stage`` for a raw candidate) and the record of
+    the choice."""
     import numpy as np
 
     from ..geometry.curves import lengths
