@@ -37,11 +37,12 @@ def pool(run, renders, ev: dict, surface: np.ndarray) -> tuple[torch.Tensor, lis
     """(N, 4, 3) candidates and their source: the run's curves first, then the stage's raw candidates from
     its training ``renders`` and evidence (:func:`pipeline.stages.optimize.raw_candidates`: outlines, evidence,
     contours), then chords through the parts of ``surface`` (P, 3) the run's curves cover worst."""
-    from pipeline.optimize.select import coverage_candidates, surface_distances
+    from pipeline.optimize.select import surface_distances
     from pipeline.stages.optimize import raw_candidates
 
-    cover = coverage_candidates(surface, surface_distances(run.curves.float(), surface).min(axis=0))
-    parts = {"run": run.curves.float(), **raw_candidates(run.cfg, 2, renders, ev, contours=True), "cover": cover}
+    worst = surface_distances(run.curves.float(), surface).min(axis=0)
+    parts = {"run": run.curves.float(),
+             **raw_candidates(run.cfg, 2, renders, ev, contours=True, chords=(surface, worst))}
     curves = torch.cat(list(parts.values()))
     return curves, [k for k, v in parts.items() for _ in range(len(v))]
 

@@ -24,7 +24,7 @@ import torch
 from ..checks import check_shape
 
 __all__ = ["InkTable", "ink_table", "surface_distances", "coverage_candidates", "curve_turning", "curve_loops",
-           "set_scores", "greedy_select", "swap_refine", "choose"]
+           "curve_tangle", "set_scores", "greedy_select", "swap_refine", "choose"]
 
 
 @dataclass(frozen=True)
@@ -121,10 +121,11 @@ def coverage_candidates(surface: np.ndarray, d2: np.ndarray, *, n_seeds: int = 6
     """Surface-hugging candidates through the worst-covered parts of the surface (for the final choice's pool
     with ``select_chords``, and the frontier's).
 
-    Seeds are the furthest-point samples (starting at the worst, :func:`pipeline.geometry.curves.furthest_point_seeds`)
-    of the surface samples whose squared distance ``d2`` to the current curves is above its ``quantile``. Through each seed, for each radius, two chords of
-    that half-length run along the principal axes of the surface samples within the radius; ``points`` points
-    of a chord, each snapped to its nearest surface sample, are fitted by a cubic Bezier
+    Seeds are the furthest-point samples (starting at the worst,
+    :func:`pipeline.geometry.curves.furthest_point_seeds`) of the surface samples whose squared distance ``d2``
+    to the current curves is above its ``quantile``. Through each seed, for each radius, two chords of that
+    half-length run along the principal axes of the surface samples within the radius; ``points`` points of a
+    chord, each snapped to its nearest surface sample, are fitted by a cubic Bezier
     (:func:`pipeline.evidence.chains.fit_bezier`).
 
     Args:
@@ -159,35 +160,62 @@ def coverage_candidates(surface: np.ndarray, d2: np.ndarray, *, n_seeds: int = 6
     return torch.as_tensor(np.stack(out) if out else np.zeros((0, 4, 3))).float()
 
 
+def _polylines(curves: torch.Tensor, cameras: Sequence, samples: int) -> np.ndarray:
+    """(V, N, S, 2) the curves (N, 4, 3) as projected polylines of ``samples`` points in every view."""
+    from ..geometry.cameras import project
+    from ..geometry.curves import evaluate
+
+    check_shape(curves, ["N", "4", "3"], "curves")
+    return project(evaluate(curves.double(), samples), cameras)[0].numpy()
+
+
 def curve_turning(curves: torch.Tensor, cameras: Sequence, samples: int = 64) -> np.ndarray:
     """(N,) mean over the views of each curve's total absolute turning (radians) as a projected polyline of
     ``samples`` points: the ``turning`` of metrics.md, per curve
     (:func:`pipeline.evaluate.lines.polyline_turning`)."""
     from ..evaluate.lines import polyline_turning
-    from ..geometry.cameras import project
-    from ..geometry.curves import evaluate
 
-    check_shape(curves, ["N", "4", "3"], "curves")
-    uv, _ = project(evaluate(curves.double(), samples), cameras)        # (V, N, S, 2)
-    return polyline_turning(uv.numpy()).mean(axis=0)
+    return polyline_turning(_polylines(curves, cameras, samples)).mean(axis=0)
 
 
 def curve_loops(curves: torch.Tensor, cameras: Sequence, samples: int = 64) -> np.ndarray:
     """(N,) share of the views in which each curve, as a projected polyline of ``samples`` points, crosses
     itself: the ``loop_rate`` of metrics.md, per curve (:func:`pipeline.evaluate.lines.polyline_loops`)."""
     from ..evaluate.lines import polyline_loops
-    from ..geometry.cameras import project
-    from ..geometry.curves import evaluate
 
-    check_shape(curves, ["N", "4", "3"], "curves")
-    uv, _ = project(evaluate(curves.double(), samples), cameras)        # (V, N, S, 2)
-    return polyline_loops(uv.numpy()).mean(axis=0)
+    return polyline_loops(_polylines(curves, cameras, samples)).mean(axis=0)
+
+
+def curve_tangle(curves: torch.Tensor, cameras: Sequence, samples: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`curve_turning` and :func:`curve_loops` of the same curves from one projection."""
+    from ..evaluate.lines import polyline_loops, polyline_turning
+
+    uv = _polylines(curves, cameras, samples)
+    return polyline_turning(uv).mean(axis=0), polyline_loops(uv).mean(axis=0)
 
 
 def _f(p: np.ndarray, r: np.ndarray, beta: float = 1.0) -> np.ndarray:
     """F_beta of precision ``p`` and recall ``r`` (F for beta 1), 0 where both are 0."""
     b2 = beta * beta
     return np.where(p + r > 0, (1.0 + b2) * p * r / np.maximum(b2 * p + r, 1e-12), 0.0)
+
+
+def _per_view_scores(d: np.ndarray, g: np.ndarray, h: np.ndarray, n_lines: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean over the last axis (views) of precision ``g / d`` and recall ``h / n_lines``, with
+    :func:`set_scores`' conventions for empty views."""
+    lines_v = n_lines > 0
+    p = np.where(d > 0, g / np.maximum(d, 1), ~lines_v)
+    r = np.where(lines_v, h / np.maximum(n_lines, 1), d == 0)
+    return p.mean(-1), r.mean(-1)
+
+
+def _bounds(n: int, turning: np.ndarray | None, allowed: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """(n,) per-candidate turning (zeros without it) and which candidates may be taken (all without it)."""
+    turn = np.zeros(n) if turning is None else np.asarray(turning, np.float64)
+    ok = np.ones(n, bool) if allowed is None else np.asarray(allowed, bool)
+    check_shape(turn, [str(n)], "turning")
+    check_shape(ok, [str(n)], "allowed")
+    return turn, ok
 
 
 def set_scores(table: InkTable, d2: np.ndarray | None, chosen: Sequence[int]) -> dict[str, float]:
@@ -202,12 +230,8 @@ def set_scores(table: InkTable, d2: np.ndarray | None, chosen: Sequence[int]) ->
     recalled[table.hit_view[hs], table.hit_pix[hs]] = True
     good = np.zeros((table.views, size), bool)
     good[table.view[sel & table.on_line], table.pix[sel & table.on_line]] = True
-    n_drawn = drawn.sum(1)
-    p = np.where(n_drawn > 0, good.sum(1) / np.maximum(n_drawn, 1), 0.0)
-    r = np.where(table.n_lines > 0, recalled.sum(1) / np.maximum(table.n_lines, 1), 0.0)
-    both_empty = (n_drawn == 0) & (table.n_lines == 0)
-    p, r = np.where(both_empty, 1.0, p), np.where(both_empty, 1.0, r)
-    out = {"precision": float(p.mean()), "recall": float(r.mean())}
+    p, r = _per_view_scores(drawn.sum(1), good.sum(1), recalled.sum(1), table.n_lines)
+    out = {"precision": float(p), "recall": float(r)}
     out["f"] = float(_f(np.float64(out["precision"]), np.float64(out["recall"])))
     out["coverage"] = None if d2 is None or not len(chosen) else float(d2[list(chosen)].min(axis=0).mean())
     return out
@@ -229,7 +253,6 @@ def greedy_select(table: InkTable, d2: np.ndarray | None, n: int, lam: float = 0
     if not beta > 0:
         raise ValueError(f"beta must be > 0, got {beta}")
     N, V, size = table.n, table.views, table.res * table.res
-    lines_v = table.n_lines > 0
     drawn = np.zeros((V, size), bool)
     recalled = np.zeros((V, size), bool)
     good, n_drawn, n_hit = np.zeros(V), np.zeros(V), np.zeros(V)
@@ -237,10 +260,7 @@ def greedy_select(table: InkTable, d2: np.ndarray | None, n: int, lam: float = 0
     cur = np.full(d2.shape[1], np.inf) if use_cov else None
     slot = table.cand * V + table.view
     hslot = table.hit_cand * V + table.hit_view
-    barred = np.zeros(N, bool) if allowed is None else ~np.asarray(allowed, bool)
-    check_shape(barred, [str(N)], "allowed")
-    turn = np.zeros(N) if turning is None else np.asarray(turning, np.float64)
-    check_shape(turn, [str(N)], "turning")
+    turn, ok = _bounds(N, turning, allowed)
     t_sum = 0.0
     chosen: list[int] = []
     for _ in range(min(int(n), N)):
@@ -248,14 +268,11 @@ def greedy_select(table: InkTable, d2: np.ndarray | None, n: int, lam: float = 0
         nd = np.bincount(slot, weights=new, minlength=N * V).reshape(N, V)
         ng = np.bincount(slot, weights=new & table.on_line, minlength=N * V).reshape(N, V)
         nh = np.bincount(hslot, weights=~recalled[table.hit_view, table.hit_pix], minlength=N * V).reshape(N, V)
-        tot = n_drawn + nd
-        p = np.where(tot > 0, (good + ng) / np.maximum(tot, 1), ~lines_v)
-        r = np.where(lines_v, (n_hit + nh) / np.maximum(table.n_lines, 1), tot == 0)
-        score = _f(p.mean(1), r.mean(1), beta)
+        score = _f(*_per_view_scores(n_drawn + nd, good + ng, n_hit + nh, table.n_lines), beta)
         if use_cov:
             score = score - lam * np.minimum(cur[None], d2).mean(1)
         score[chosen] = -np.inf
-        score[barred | ((t_sum + turn) / (len(chosen) + 1) > max_turning)] = -np.inf
+        score[~ok | ((t_sum + turn) / (len(chosen) + 1) > max_turning)] = -np.inf
         j = int(np.argmax(score))
         if score[j] == -np.inf:
             break
@@ -269,15 +286,6 @@ def greedy_select(table: InkTable, d2: np.ndarray | None, n: int, lam: float = 0
         if use_cov:
             cur = np.minimum(cur, d2[j])
     return chosen
-
-
-def _per_view_scores(d: np.ndarray, g: np.ndarray, h: np.ndarray, n_lines: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Mean over the last axis (views) of precision ``g / d`` and recall ``h / n_lines``, with
-    :func:`set_scores`' conventions for empty views."""
-    lines_v = n_lines > 0
-    p = np.where(d > 0, g / np.maximum(d, 1), ~lines_v)
-    r = np.where(lines_v, h / np.maximum(n_lines, 1), d == 0)
-    return p.mean(-1), r.mean(-1)
 
 
 def swap_refine(table: InkTable, d2: np.ndarray, start: Sequence[int], *, p_min: float, c_max: float,
@@ -304,10 +312,7 @@ def swap_refine(table: InkTable, d2: np.ndarray, start: Sequence[int], *, p_min:
     if n == 0 or len(set(chosen)) != n:
         raise ValueError("start must be a non-empty set of distinct candidate indices")
     check_shape(d2, [str(N), "P"], "d2")
-    ok = np.ones(N, bool) if allowed is None else np.asarray(allowed, bool)
-    turn = np.zeros(N) if turning is None else np.asarray(turning, np.float64)
-    check_shape(ok, [str(N)], "allowed")
-    check_shape(turn, [str(N)], "turning")
+    turn, ok = _bounds(N, turning, allowed)
     on = np.zeros((V, size), bool)
     on[table.view[table.on_line], table.pix[table.on_line]] = True
     slot, hslot = table.cand * V + table.view, table.hit_cand * V + table.hit_view
@@ -362,9 +367,9 @@ def swap_refine(table: InkTable, d2: np.ndarray, start: Sequence[int], *, p_min:
         feasible = (p >= p_min) & (f >= f_min) & (cov <= c_max) & (mean_turn <= max_turning) & ok[None]
         obj = np.where(feasible, f - lam * cov, -np.inf)
         obj[:, chosen] = -np.inf
-        cur = set_scores(table, d2, chosen)
+        cur = _f(*_per_view_scores(D, G, H, table.n_lines)) - lam * two[0].mean()
         i, j = np.unravel_index(int(np.argmax(obj)), obj.shape)
-        if not obj[i, j] > cur["f"] - lam * cur["coverage"] + 1e-6:
+        if not obj[i, j] > cur + 1e-6:
             break
         history.append({"out": chosen[i], "in": int(j), "precision": float(p[i, j]), "recall": float(r[i, j]),
                         "f": float(f[i, j]), "coverage": float(cov[i, j])})

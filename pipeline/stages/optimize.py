@@ -242,7 +242,8 @@ def outline_curves(renders, n: int, n_views: int, seed: int, existing: torch.Ten
     ``surface`` samples (P, 3), in the order of greedy coverage (:func:`pipeline.evidence.select.select_coverage`).
     With ``support_power`` p > 0 each candidate's weight is its line support across all training views
     (:func:`pipeline.evidence.select.line_support`) to the power p: outlines that many views draw come first.
-    ``fit_tol``, ``max_turn_deg``, ``smooth`` and ``min_length`` go to :func:`pipeline.evidence.chains.evidence_curves` (a
+    ``fit_tol``, ``max_turn_deg``, ``smooth`` and ``min_length`` go to
+    :func:`pipeline.evidence.chains.evidence_curves` (a
     silhouette lifted with its view's depth zigzags in depth, which the 3D turn test reads as corners: a
     turn limit of 180 degrees leaves the splitting to the fit tolerance, and smoothing along the chain
     removes the zigzag before the fit)."""
@@ -300,10 +301,13 @@ def outline_curves(renders, n: int, n_views: int, seed: int, existing: torch.Ten
     return torch.stack(taken).float() if taken else torch.zeros(0, 4, 3)
 
 
-def raw_candidates(cfg: Config, stage: int, renders, ev: dict, *, contours: bool = False) -> dict[str, torch.Tensor]:
+def raw_candidates(cfg: Config, stage: int, renders, ev: dict, *, contours: bool = False,
+                   chords: tuple | None = None) -> dict[str, torch.Tensor]:
     """The raw curves a stage's curves come from, by source: ``outline`` (the lifted outlines of every
-    azimuth of the middle ring), ``evidence`` (up to 400 stable-evidence chains) and, with ``contours``,
-    ``contours`` (the naive contour chains); each (n, 4, 3) float32."""
+    azimuth of the middle ring), ``evidence`` (up to 400 stable-evidence chains), with ``contours``
+    ``contours`` (the naive contour chains) and, with ``chords`` = (surface samples (P, 3), their squared
+    distance (P,) to the current curves), ``cover``: surface chords through the worst-covered parts
+    (:func:`pipeline.optimize.select.coverage_candidates`); each (n, 4, 3) float32."""
     from ..evidence.chains import evidence_curves
 
     st: StageConfig = cfg.stage1 if stage == 1 else cfg.stage2
@@ -316,6 +320,10 @@ def raw_candidates(cfg: Config, stage: int, renders, ev: dict, *, contours: bool
         from ..evidence.naive import contour_curves
 
         raw["contours"] = contour_curves(ev)[0].float()
+    if chords is not None:
+        from ..optimize.select import coverage_candidates
+
+        raw["cover"] = coverage_candidates(*chords)
     return raw
 
 
@@ -336,22 +344,21 @@ def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Confi
 
     from ..geometry.curves import lengths
     from ..geometry.sampling import sample_surface
-    from ..optimize.select import (choose, coverage_candidates, curve_loops, curve_turning, ink_table,
-                                   surface_distances)
+    from ..optimize.select import choose, curve_tangle, ink_table, surface_distances
     from ..raster import stroke_width_px
 
     st: StageConfig = cfg.stage1 if stage == 1 else cfg.stage2
     surface = np.asarray(sample_surface(V, F, n=20000, seed=cfg.run.seed + 7), dtype=np.float64)
-    raw = raw_candidates(cfg, stage, renders, ev)
-    if st.select_chords:
-        raw["cover"] = coverage_candidates(surface, surface_distances(curves.float(), surface).min(axis=0))
+    d2_own = surface_distances(curves.float(), surface)
+    chords = (surface, d2_own.min(axis=0)) if st.select_chords else None
+    raw = raw_candidates(cfg, stage, renders, ev, chords=chords)
     pool = torch.cat([curves.float(), *raw.values()])
     source = ["stage"] * len(curves) + [k for k, v in raw.items() for _ in range(len(v))]
     table = ink_table(pool, renders.cameras, renders.freestyle[:, 0].numpy(), tol_px=st.coverage_floor_px,
                       width=stroke_width_px(renders.res, cfg.render.line_width_at_512))
-    d2 = surface_distances(pool, surface)
-    turning = curve_turning(pool, renders.cameras)
-    allowed = curve_loops(pool, renders.cameras) <= st.select_max_loops
+    d2 = np.concatenate([d2_own, *(surface_distances(v, surface) for v in raw.values() if len(v))])
+    turning, loops = curve_tangle(pool, renders.cameras)
+    allowed = loops <= st.select_max_loops
     if st.w_length > 0:  # the length prior's strokes, not dashes: no shorter candidate joins
         allowed &= lengths(pool.double(), 32).numpy() >= st.min_length
     chosen, record = choose(table, d2, range(len(curves)), st.select_lams, floor=st.coverage_floor,
