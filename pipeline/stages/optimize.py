@@ -309,6 +309,7 @@ def raw_candidates(cfg: Config, stage: int, renders, ev: dict, *, contours: bool
     distance (P,) to the current curves), ``cover``: surface chords through the worst-covered parts
     (:func:`pipeline.optimize.select.coverage_candidates`); each (n, 4, 3) float32."""
     from ..evidence.chains import evidence_curves
+    from ..optimize.select import coverage_candidates
 
     st: StageConfig = cfg.stage1 if stage == 1 else cfg.stage2
     raw = {"outline": outline_curves(renders, 400, cfg.views.n_azim, cfg.run.seed, None, fit_tol=st.outline_fit_tol,
@@ -321,8 +322,6 @@ def raw_candidates(cfg: Config, stage: int, renders, ev: dict, *, contours: bool
 
         raw["contours"] = contour_curves(ev)[0].float()
     if chords is not None:
-        from ..optimize.select import coverage_candidates
-
         raw["cover"] = coverage_candidates(*chords)
     return raw
 
