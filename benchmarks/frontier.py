@@ -5,8 +5,9 @@ its curves from an over-complete pool (``pipeline/optimize/select.py``), scored 
 
 For each mesh the ``new`` variant of ``benchmarks/quality.py`` is run (cached stages are reused). Its pool:
 the run's own curves, the lifted outlines of all 16 key views, up to 400 stable-evidence chains, the naive
-contour chains and surface-hugging chords through the parts of the surface the run covers worst
-(:func:`pipeline.optimize.select.coverage_candidates`). Greedy selection of as many curves as the run has
+contour chains, surface-hugging chords through the parts of the surface the run covers worst
+(:func:`pipeline.optimize.select.coverage_candidates`) and up to 400 pieces of the mesh's contour generators
+for the training views (:func:`pipeline.evidence.contours.mesh_contour_curves`). Greedy selection of as many curves as the run has
 maximises ``F_beta - lam * coverage`` on the training views (``beta`` < 1 trades recall, not precision, for
 coverage); every selected set, and the run itself, is scored by the binding metrics on the 24 novel views.
 Table on stdout and in ``benchmarks/results/frontier-cpu.md`` (and ``.json``).
@@ -33,16 +34,17 @@ BOUNDS = {"line_precision": (">=", 0.70), "line_recall": (">=", 0.80), "line_pre
 SHOWN = ["line_precision", "line_recall", "line_f", "line_precision_visible", "loop_rate", "turning", "coverage"]
 
 
-def pool(run, renders, ev: dict, surface: np.ndarray) -> tuple[torch.Tensor, list[str]]:
+def pool(run, renders, ev: dict, surface: np.ndarray, mesh: tuple) -> tuple[torch.Tensor, list[str]]:
     """(N, 4, 3) candidates and their source: the run's curves first, then the stage's raw candidates from
     its training ``renders`` and evidence (:func:`pipeline.stages.optimize.raw_candidates`: outlines, evidence,
-    contours), then chords through the parts of ``surface`` (P, 3) the run's curves cover worst."""
+    contours), chords through the parts of ``surface`` (P, 3) the run's curves cover worst and the contour
+    generators of the ``mesh`` (V, F)."""
     from pipeline.optimize.select import surface_distances
     from pipeline.stages.optimize import raw_candidates
 
     worst = surface_distances(run.curves.float(), surface).min(axis=0)
     parts = {"run": run.curves.float(),
-             **raw_candidates(run.cfg, 2, renders, ev, contours=True, chords=(surface, worst))}
+             **raw_candidates(run.cfg, 2, renders, ev, contours=True, chords=(surface, worst), mesh=mesh)}
     curves = torch.cat(list(parts.values()))
     return curves, [k for k, v in parts.items() for _ in range(len(v))]
 
@@ -86,7 +88,7 @@ def frontier(name: str, lams: list[float], betas: list[float], out_root: Path) -
     novel = load_render_set(run.stage_folder("render_novel"))
     V, F, _ = load_clean_mesh(run.stage_folder("clean"))
     surface = np.asarray(sample_surface(V, F, n=20000, seed=run.cfg.run.seed))
-    cand, src = pool(run, train, read_evidence(run.stage_folder("evidence") / "evidence.npz"), surface)
+    cand, src = pool(run, train, read_evidence(run.stage_folder("evidence") / "evidence.npz"), surface, (V, F))
     table = ink_table(cand, train.cameras, train.freestyle[:, 0].numpy(), tol_px=run.cfg.stage2.coverage_floor_px,
                       width=stroke_width_px(train.res, run.cfg.render.line_width_at_512))
     d2 = surface_distances(cand, surface)
@@ -116,7 +118,7 @@ def write(path: Path, rows: list[dict], cmds: list[str], argv: list[str]) -> Non
     lines = ["# Precision / coverage frontier (preset cpu)", "",
              "Made by `python -m benchmarks.frontier " + " ".join(argv) + "` (see its docstring). `run` is the "
              "run itself; `greedy lam L [beta B]` picks as many curves from the run's pool (its curves, outlines, "
-             "evidence chains, naive contours, chords through its worst-covered surface) maximising training-view "
+             "evidence chains, naive contours, chords through its worst-covered surface, mesh contour generators) maximising training-view "
              "line F_B - L * coverage (B = 1 unless shown; B < 1 weighs precision more). Novel-view "
              "metrics as defined in `../shared/notes/metrics.md`; bounds are issue 7's acceptance. Greedy picks "
              "are not optimal: the frontier is what is reachable. The pool is wider than the final choice's "

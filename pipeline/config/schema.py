@@ -221,6 +221,9 @@ class StageConfig:
     select_chords: bool = False
     """the final choice's pool also holds surface chords through the parts of the surface the curves cover
     worst (pipeline/optimize/select.py: coverage_candidates)"""
+    select_mesh_contours: bool = False
+    """the final choice's pool also holds pieces of the mesh's exact contour generators for the training views
+    (pipeline/evidence/contours.py): on the surface, smooth, seen and hidden parts"""
     select_max_turning: float = 0.0
     """the final choice's sets turn on average (radians per curve and training view) at most this much or as
     much as the optimised curves, whichever is more (0 = no more than the optimised curves)"""

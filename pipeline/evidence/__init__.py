@@ -10,5 +10,7 @@ Library code only (the stage registry / luigi task call it); nothing is imported
 * :mod:`pipeline.evidence.chains`    chains through stable evidence, least-squares cubic Bézier fits,
   ``evidence_curves`` (the stage initialisation);
 * :mod:`pipeline.evidence.select`    greedy coverage selection among candidate line curves;
-* :mod:`pipeline.evidence.naive`     the naive-contours baseline (lifted contours, no optimisation).
+* :mod:`pipeline.evidence.naive`     the naive-contours baseline (lifted contours, no optimisation);
+* :mod:`pipeline.evidence.outlines`  the lifted outlines of key views as curves (outline starts, candidates);
+* :mod:`pipeline.evidence.contours`  the mesh's exact contour generators as curves (final-choice candidates).
 """

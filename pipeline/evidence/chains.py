@@ -35,7 +35,8 @@ from scipy.spatial import cKDTree
 
 from ..geometry.curves import bernstein, evaluate
 
-__all__ = ["bezier_points", "fit_bezier", "thin_points", "trace_chains", "split_fit", "evidence_curves"]
+__all__ = ["bezier_points", "fit_bezier", "thin_points", "trace_chains", "split_fit", "suppress_duplicates",
+           "evidence_curves"]
 
 
 def _bernstein(t: np.ndarray) -> np.ndarray:
@@ -276,6 +277,25 @@ def _moving_average(x: np.ndarray, window: int) -> np.ndarray:
     return (c[hi] - c[lo]) / (hi - lo)[:, None]
 
 
+def suppress_duplicates(samples: list[np.ndarray], order, n: int, nms_dist: float, nms_overlap: float) -> list[int]:
+    """Indices of at most ``n`` curves taken in ``order``, skipping one whose samples (S, 3) lie mostly
+    (``> nms_overlap``) within ``nms_dist`` of the samples of the curves taken before it."""
+    taken: list[int] = []
+    taken_samples = np.zeros((0, 3))
+    tree = None
+    for i in order:
+        if len(taken) >= n:
+            break
+        if tree is not None:
+            d, _ = tree.query(samples[i])
+            if (d <= nms_dist).mean() > nms_overlap:
+                continue
+        taken.append(i)
+        taken_samples = np.concatenate([taken_samples, samples[i]])
+        tree = cKDTree(taken_samples)
+    return taken
+
+
 def evidence_curves(ev: dict, n_curves: int, *, seed: int = 0, kinds=None, min_weight: float = 0.3,
                     voxel: float = 0.015, knn: int = 8, max_edge: float | None = None,
                     max_turn_deg: float = 60.0, turn_len: float = 0.05, min_points: int = 6,
@@ -346,18 +366,7 @@ def evidence_curves(ev: dict, n_curves: int, *, seed: int = 0, kinds=None, min_w
                                 surface, n_curves, placed=placed, cap=cover_cap, min_gain=1e-7)
     else:
         order = sorted(range(len(cands)), key=lambda i: (-cands[i][0], i))
-    taken: list[int] = []
-    taken_samples = np.zeros((0, 3))
-    for i in order:
-        if len(taken) >= n_curves:
-            break
-        samples = cands[i][2]
-        if len(taken_samples):
-            d, _ = cKDTree(taken_samples).query(samples)
-            if (d <= nms_dist).mean() > nms_overlap:
-                continue
-        taken.append(i)
-        taken_samples = np.concatenate([taken_samples, samples])
+    taken = suppress_duplicates([c[2] for c in cands], order, n_curves, nms_dist, nms_overlap)
     ctrls = [fit_bezier(cands[i][4]) for i in taken]
     curves = torch.from_numpy(np.stack(ctrls).astype(np.float32)) if taken \
         else torch.zeros((0, 4, 3), dtype=torch.float32)

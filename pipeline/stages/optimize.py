@@ -18,6 +18,7 @@ import torch
 from ..config.schema import Config, StageConfig
 from ..errors import warn
 from ..io.atomic import atomic_write_json
+from ..evidence.outlines import outline_curves
 from .clean import load_clean_mesh
 from .registry import Stage, StageContext
 
@@ -234,81 +235,17 @@ def _evidence_kinds(stage: int, ev: dict, st: StageConfig):
     return np.ones(len(kind), dtype=bool)
 
 
-def outline_curves(renders, n: int, n_views: int, seed: int, existing: torch.Tensor | None, *,
-                   surface=None, cover_cap: float = 0.25, support_power: float = 0.0, fit_tol: float = 0.02,
-                   max_turn_deg: float = 60.0, smooth: int = 0, min_length: float = 0.05) -> torch.Tensor:
-    """Up to ``n`` curves fitted to the lifted visible contours of ``n_views`` key training views (evenly
-    spaced azimuths, the elevation closest to the middle one), none drawn twice: longest first, or, given
-    ``surface`` samples (P, 3), in the order of greedy coverage (:func:`pipeline.evidence.select.select_coverage`).
-    With ``support_power`` p > 0 each candidate's weight is its line support across all training views
-    (:func:`pipeline.evidence.select.line_support`) to the power p: outlines that many views draw come first.
-    ``fit_tol``, ``max_turn_deg``, ``smooth`` and ``min_length`` go to
-    :func:`pipeline.evidence.chains.evidence_curves` (a
-    silhouette lifted with its view's depth zigzags in depth, which the 3D turn test reads as corners: a
-    turn limit of 180 degrees leaves the splitting to the fit tolerance, and smoothing along the chain
-    removes the zigzag before the fit)."""
-    import numpy as np
-
-    from ..evidence.chains import evidence_curves
-    from ..evidence.lift import lift_lines
-
-    if n <= 0 or renders.freestyle_visible is None or renders.depth is None:
-        return torch.zeros(0, 4, 3)
-    cams = renders.cameras
-    elevs = np.array([c.elev for c in cams])
-    mid = elevs[np.argmin(np.abs(elevs - np.median(elevs)))]
-    ring = [i for i, c in enumerate(cams) if c.elev == mid]
-    azims = np.array([cams[i].azim % 360.0 for i in ring])
-    picks = []
-    for a in np.arange(n_views) * 360.0 / n_views:
-        d = np.abs((azims - a + 180.0) % 360.0 - 180.0)
-        picks.append(ring[int(np.argmin(d))])
-    picks = sorted(set(picks))
-    per_view = []
-    for v in picks:
-        pts, _, _ = lift_lines(renders.freestyle_visible[v : v + 1].numpy(), renders.depth[v : v + 1].numpy(),
-                               [cams[v]], normals=False)
-        ev = {"points": pts, "stability": np.ones(len(pts)), "kind": np.zeros(len(pts), dtype=np.int8)}
-        per_view.append(evidence_curves(ev, n, seed=seed + v, min_weight=0.0, fit_tol=fit_tol,
-                                        max_turn_deg=max_turn_deg, smooth=smooth, min_length=min_length))
-    cands = torch.cat(per_view) if per_view else torch.zeros(0, 4, 3)
-    from ..geometry.curves import evaluate, lengths
-
-    drawn = evaluate(existing.double(), 32).reshape(-1, 3) if existing is not None and len(existing) else None
-    samples = evaluate(cands.double(), 32)                                 # (N, 32, 3)
-    weight = np.ones(len(cands))
-    if support_power > 0 and len(cands) and renders.freestyle is not None:
-        from ..evidence.select import line_support
-
-        weight = line_support(samples.numpy(), cams, renders.freestyle[:, 0].numpy()) ** float(support_power)
-    if surface is not None and len(cands):
-        from ..evidence.select import select_coverage
-
-        order = select_coverage(samples.numpy(), weight, surface, n,
-                                placed=None if drawn is None else drawn.numpy(), cap=cover_cap, min_gain=1e-7)
-    else:
-        score = lengths(cands.double(), 32) * torch.as_tensor(weight)
-        order = torch.argsort(score, descending=True).tolist()
-    taken: list[torch.Tensor] = []
-    for i in order:
-        if len(taken) >= n:
-            break
-        s = samples[i]
-        if drawn is not None and (torch.cdist(s, drawn).min(dim=1).values < 0.03).double().mean() > 0.5:
-            continue
-        taken.append(cands[i])
-        drawn = s if drawn is None else torch.cat([drawn, s])
-    return torch.stack(taken).float() if taken else torch.zeros(0, 4, 3)
-
-
 def raw_candidates(cfg: Config, stage: int, renders, ev: dict, *, contours: bool = False,
-                   chords: tuple | None = None) -> dict[str, torch.Tensor]:
+                   chords: tuple | None = None, mesh: tuple | None = None) -> dict[str, torch.Tensor]:
     """The raw curves a stage's curves come from, by source: ``outline`` (the lifted outlines of every
     azimuth of the middle ring), ``evidence`` (up to 400 stable-evidence chains), with ``contours``
-    ``contours`` (the naive contour chains) and, with ``chords`` = (surface samples (P, 3), their squared
+    ``contours`` (the naive contour chains), with ``chords`` = (surface samples (P, 3), their squared
     distance (P,) to the current curves), ``cover``: surface chords through the worst-covered parts
-    (:func:`pipeline.optimize.select.coverage_candidates`); each (n, 4, 3) float32."""
+    (:func:`pipeline.optimize.select.coverage_candidates`) and with ``mesh`` = (V, F), ``mesh``: up to 400
+    pieces of the mesh's contour generators for the training eyes
+    (:func:`pipeline.evidence.contours.mesh_contour_curves`); each (n, 4, 3) float32."""
     from ..evidence.chains import evidence_curves
+    from ..evidence.contours import mesh_contour_curves
     from ..optimize.select import coverage_candidates
 
     st: StageConfig = cfg.stage1 if stage == 1 else cfg.stage2
@@ -323,15 +260,17 @@ def raw_candidates(cfg: Config, stage: int, renders, ev: dict, *, contours: bool
         raw["contours"] = contour_curves(ev)[0].float()
     if chords is not None:
         raw["cover"] = coverage_candidates(*chords)
+    if mesh is not None:
+        shortest = max(st.init_min_length, st.min_length if st.w_length > 0 else 0.0)  # no dashes join anyway
+        raw["mesh"] = mesh_contour_curves(*mesh, [c.eye for c in renders.cameras], 400, min_length=shortest)
     return raw
 
 
 def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Config, renders, ev: dict, V, F
                  ) -> tuple[torch.Tensor, list[int], dict]:
     """The final curves, chosen from the pool of ``curves`` (N, 4, 3; ``stages`` their labels) and the
-    :func:`raw_candidates` (outlines and stable-evidence chains) and, with ``select_chords``, surface chords
-    through the parts of the surface the curves cover worst
-    (:func:`pipeline.optimize.select.coverage_candidates`), by
+    :func:`raw_candidates` (outlines, stable-evidence chains, with ``select_chords`` chords through the parts
+    of the surface the curves cover worst, with ``select_mesh_contours`` the mesh's contour generators) by
     :func:`pipeline.optimize.select.choose` on the training views (coverage on 20k samples of the mesh ``V``,
     ``F``; the naive contours as well cost 40 s and changed nothing measurable on spot and cow): greedy sets
     (``select_lams``), then swaps (``select_swaps``), the chosen set no wigglier on average than
@@ -350,7 +289,7 @@ def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Confi
     surface = np.asarray(sample_surface(V, F, n=20000, seed=cfg.run.seed + 7), dtype=np.float64)
     d2_own = surface_distances(curves.float(), surface)
     chords = (surface, d2_own.min(axis=0)) if st.select_chords else None
-    raw = raw_candidates(cfg, stage, renders, ev, chords=chords)
+    raw = raw_candidates(cfg, stage, renders, ev, chords=chords, mesh=(V, F) if st.select_mesh_contours else None)
     pool = torch.cat([curves.float(), *raw.values()])
     source = ["stage"] * len(curves) + [k for k, v in raw.items() for _ in range(len(v))]
     table = ink_table(pool, renders.cameras, renders.freestyle[:, 0].numpy(), tol_px=st.coverage_floor_px,
@@ -446,5 +385,5 @@ STAGE1 = Stage(name="stage1", task="StageI", title="stage I", inputs=_inputs(1),
                run=lambda ctx: optimize(1, ctx), checkpointed=True)
 STAGE2 = Stage(name="stage2", task="StageII", title="stage II", inputs=_inputs(2),
                claims=("stage2.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON,
-               externals=("encoder_stage2", "keypoints", "device"), version=14,
+               externals=("encoder_stage2", "keypoints", "device"), version=15,
                run=lambda ctx: optimize(2, ctx), checkpointed=True)

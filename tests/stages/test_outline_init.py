@@ -1,4 +1,4 @@
-"""Outline starts of a stage (pipeline.stages.optimize.outline_curves) on an analytic sphere with a painted
+"""Outline starts of a stage (pipeline.evidence.outlines.outline_curves) on an analytic sphere with a painted
 equator (no Blender): curves lie on the lifted lines, and weighting by line support across views puts the line
 every view draws (the equator) before a silhouette that only its own view draws."""
 
@@ -9,7 +9,7 @@ import torch
 
 from pipeline.geometry.curves import evaluate
 from pipeline.render.targets import RenderSet
-from pipeline.stages.optimize import outline_curves
+from pipeline.evidence.outlines import outline_curves
 from tests.evidence.test_evidence_stability import make_scene
 
 
@@ -140,3 +140,41 @@ def test_final_swaps_trade_off_line_curves_for_the_lines_and_take_no_dashes():
     cfg0 = load_config("cpu", {"views.n_azim": 8, "stage2.select_swaps": 20, "stage2.select_chords": False,
                                "stage2.w_length": 0.0, "stage2.min_length": 0.5})
     assert select_final(curves, [2] * 6, 2, cfg0, r, ev, V, F)[2]["allowed"] > rec["allowed"]
+
+
+def test_final_choice_takes_the_mesh_contour_generators_of_the_training_eyes():
+    """With select_mesh_contours the pool holds pieces of the sphere's exact contour circles for the training
+    eyes (p . e = r^2 on |p| = r); on the analytic sphere, whose line renders are those silhouettes, swaps
+    take some of them, and each lies on one eye's circle."""
+    import trimesh
+
+    from pipeline.config import load_config
+    from pipeline.evidence.stability import evidence_from_arrays
+    from pipeline.stages.optimize import select_final
+
+    cams, depth, sil, eq = make_scene()
+    r = _renders()
+    ev = evidence_from_arrays(np.maximum(sil, eq), depth, cams)
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.8)
+    V, F = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    y, rho = 0.8 * np.sin(np.radians(50)), 0.8 * np.cos(np.radians(50))
+    a = np.radians(60) * np.arange(6)[:, None] + np.linspace(0, np.radians(50), 4)
+    curves = torch.tensor(np.stack([rho * np.cos(a), np.full(a.shape, y), rho * np.sin(a)], -1), dtype=torch.float32)
+    over = {"views.n_azim": 8, "stage2.select_swaps": 20, "stage2.select_chords": False}
+    rec0 = select_final(curves, [2] * 6, 2, load_config("cpu", {**over, "stage2.select_mesh_contours": False}),
+                        r, ev, V, F)[2]
+    out, _, rec = select_final(curves, [2] * 6, 2, load_config("cpu", {**over, "stage2.select_mesh_contours": True}),
+                               r, ev, V, F)
+    assert "mesh" not in rec0["sources"] and rec["pool"] > rec0["pool"]
+    assert rec["sources"]["mesh"] >= 1 and rec["final"]["f"] > rec["optimised"]["f"]
+    mesh_in = [sw["in"] for sw in rec["swaps"] if sw["in_source"] == "mesh"]
+    assert mesh_in
+    eyes = np.stack([c.eye for c in cams])
+    for c in out:
+        s = evaluate(c[None].double(), 32)[0].numpy()
+        if not any(np.abs(s @ e / np.linalg.norm(e) - 0.64 / np.linalg.norm(e)).max() < 0.03 for e in eyes):
+            continue
+        assert np.abs(np.linalg.norm(s, axis=1) - 0.8).max() < 0.02
+        break
+    else:
+        raise AssertionError("no chosen curve lies on a training eye's contour circle")
