@@ -218,6 +218,9 @@ class StageConfig:
     losing precision or coverage (pipeline/optimize/select.py: swap_refine); 0 = off"""
     select_swap_lam: float = 0.0
     """the weight of coverage (squared normalised units) against line F in those swaps"""
+    select_swap_mu: float = 0.0
+    """the weight of the set's mean turning (radians per curve and training view) against line F in those
+    swaps: curly candidates must earn their place, which leaves room under select_max_turning"""
     select_chords: bool = False
     """the final choice's pool also holds surface chords through the parts of the surface the curves cover
     worst (pipeline/optimize/select.py: coverage_candidates)"""

@@ -290,12 +290,13 @@ def greedy_select(table: InkTable, d2: np.ndarray | None, n: int, lam: float = 0
 
 def swap_refine(table: InkTable, d2: np.ndarray, start: Sequence[int], *, p_min: float, c_max: float,
                 f_min: float = 0.0, lam: float = 0.0, turning: np.ndarray | None = None,
-                max_turning: float = np.inf, allowed: np.ndarray | None = None, max_swaps: int = 50
-                ) -> tuple[list[int], list[dict]]:
+                max_turning: float = np.inf, mu: float = 0.0, allowed: np.ndarray | None = None,
+                max_swaps: int = 50) -> tuple[list[int], list[dict]]:
     """Local search from the set ``start``: each step makes the one swap (a chosen curve out, another
-    candidate in) that most raises the training-view ``line F - lam * coverage`` of the set, among the swaps
-    that keep its line precision >= ``p_min``, its line F >= ``f_min``, its coverage <= ``c_max`` and, with
-    ``turning`` (N,), its mean turning <= ``max_turning``, and take only ``allowed`` (N,) candidates; it
+    candidate in) that most raises the training-view ``line F - lam * coverage - mu * mean turning`` of the
+    set (``mu`` in 1 / rad; the turning term needs ``turning``), among the swaps that keep its line precision
+    >= ``p_min``, its line F >= ``f_min``, its coverage <= ``c_max`` and, with ``turning`` (N,), its mean
+    turning <= ``max_turning``, and take only ``allowed`` (N,) candidates; it
     stops when no swap raises the objective by more than 1e-6, or after ``max_swaps``. All swaps of a step
     are scored at once from per-view pixel counts (a pixel inked by one chosen curve alone is lost when that
     curve leaves); memory grows with len(start) * N * V.
@@ -365,9 +366,9 @@ def swap_refine(table: InkTable, d2: np.ndarray, start: Sequence[int], *, p_min:
             cov[i] = np.minimum(rest[None], d2).mean(1)
         mean_turn = (turn[chosen].sum() - turn[chosen][:, None] + turn[None]) / n
         feasible = (p >= p_min) & (f >= f_min) & (cov <= c_max) & (mean_turn <= max_turning) & ok[None]
-        obj = np.where(feasible, f - lam * cov, -np.inf)
+        obj = np.where(feasible, f - lam * cov - mu * mean_turn, -np.inf)
         obj[:, chosen] = -np.inf
-        cur = _f(*_per_view_scores(D, G, H, table.n_lines)) - lam * two[0].mean()
+        cur = _f(*_per_view_scores(D, G, H, table.n_lines)) - lam * two[0].mean() - mu * turn[chosen].mean()
         i, j = np.unravel_index(int(np.argmax(obj)), obj.shape)
         if not obj[i, j] > cur + 1e-6:
             break
@@ -379,7 +380,8 @@ def swap_refine(table: InkTable, d2: np.ndarray, start: Sequence[int], *, p_min:
 
 def choose(table: InkTable, d2: np.ndarray, current: Sequence[int], lams: Sequence[float], *, floor: float,
            target: float, turning: np.ndarray | None = None, max_turning: float = np.inf,
-           allowed: np.ndarray | None = None, swaps: int = 0, swap_lam: float = 0.0) -> tuple[list[int], dict]:
+           allowed: np.ndarray | None = None, swaps: int = 0, swap_lam: float = 0.0, swap_mu: float = 0.0
+           ) -> tuple[list[int], dict]:
     """The curve set to keep: ``current`` (the optimised curves' indices) or one greedy set per ``lam``,
     then refined by up to ``swaps`` :func:`swap_refine` swaps.
 
@@ -388,8 +390,8 @@ def choose(table: InkTable, d2: np.ndarray, current: Sequence[int], lams: Sequen
     ``max(max_turning, mean turning of current)``; only ``allowed`` (N,) candidates join (greedy sets are
     built under the same turning cap and ``allowed``). A greedy set of ``len(current)`` curves within the
     bounds replaces ``current`` when its line F is higher (of several, the highest; ties: current); the
-    swaps then maximise ``line F - swap_lam * coverage`` within the same bounds and never bring line F
-    below that of ``current``: coverage is bought with nothing the lines lose.
+    swaps then maximise ``line F - swap_lam * coverage - swap_mu * mean turning`` within the same bounds and
+    never bring line F below that of ``current``: coverage is bought with nothing the lines lose.
 
     Returns:
         the kept indices and a record: the scores of current, of each greedy set and of the kept set, which
@@ -411,7 +413,7 @@ def choose(table: InkTable, d2: np.ndarray, current: Sequence[int], lams: Sequen
     record["swaps"] = []
     if swaps > 0:
         best, record["swaps"] = swap_refine(table, d2, best, p_min=p_min, c_max=c_max, f_min=base["f"],
-                                            lam=float(swap_lam),
+                                            lam=float(swap_lam), mu=float(swap_mu) if turning is not None else 0.0,
                                             turning=turning, max_turning=cap, allowed=allowed, max_swaps=swaps)
     record["final"] = set_scores(table, d2, best)
     return best, record

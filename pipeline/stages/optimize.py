@@ -301,7 +301,8 @@ def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Confi
         allowed &= lengths(pool.double(), 32).numpy() >= st.min_length
     chosen, record = choose(table, d2, range(len(curves)), st.select_lams, floor=st.coverage_floor,
                             target=st.coverage_target, turning=turning, max_turning=st.select_max_turning,
-                            allowed=allowed, swaps=st.select_swaps, swap_lam=st.select_swap_lam)
+                            allowed=allowed, swaps=st.select_swaps, swap_lam=st.select_swap_lam,
+                            swap_mu=st.select_swap_mu)
     label = [stages[i] if i < len(curves) else stage for i in range(len(pool))]
     chosen = sorted(chosen, key=lambda i: (label[i], i))
     record["sources"] = {k: sum(source[i] == k for i in chosen) for k in dict.fromkeys(source)}

@@ -236,6 +236,16 @@ def test_swaps_are_scored_as_the_set_they_make_and_only_improve_within_the_bound
     out, _ = swap_refine(table, d2, start, p_min=0.0, c_max=1.0, turning=turn, max_turning=1.2, max_swaps=20)
     assert turn[out].mean() <= 1.2 and sum(c in truth for c in out) == 2
     assert len(swap_refine(table, d2, start, p_min=0.0, c_max=1.0, max_swaps=2)[1]) == 2
+    # a cost on the set's mean turning: without it the curly line segments all join, with it not all, and
+    # every swap raises F - mu * mean turning
+    assert sorted(swap_refine(table, d2, start, p_min=0.0, c_max=1.0, turning=turn, max_swaps=20)[0]) == truth
+    out, hist = swap_refine(table, d2, start, p_min=0.0, c_max=1.0, turning=turn, mu=0.5, max_swaps=20)
+    assert hist and sum(c in truth for c in out) < len(truth)
+    s, objective = list(start), base["f"] - 0.5 * turn[start].mean()
+    for h in hist:
+        s[s.index(h["out"])] = h["in"]
+        assert h["f"] - 0.5 * turn[s].mean() > objective
+        objective = h["f"] - 0.5 * turn[s].mean()
     # a floor on F: coverage is bought only while F stays above it; without it, lam 100 trades F for coverage
     good = [0, 1, 4, 6, 2]
     f0 = set_scores(table, d2, good)["f"]
