@@ -17,8 +17,8 @@ import torch
 
 from ..config.schema import Config, StageConfig
 from ..errors import warn
-from ..io.atomic import atomic_write_json
 from ..evidence.outlines import outline_curves
+from ..io.atomic import atomic_write_json
 from .clean import load_clean_mesh
 from .registry import Stage, StageContext
 

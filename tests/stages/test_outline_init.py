@@ -103,29 +103,31 @@ def test_stage2_starts_on_the_evidence_its_targets_draw():
     assert len(both) == 2 and sorted(round(float(y), 1) for y in both[..., 1].mean(dim=1)) == [-0.3, 0.4]
 
 
+def _sphere_case():
+    """The analytic scene's cameras, renders and evidence, its sphere as a mesh (V, F) and six arcs of the
+    latitude at 50 degrees north (6, 4, 3): on the sphere, on no line of any view."""
+    import trimesh
+
+    from pipeline.evidence.stability import evidence_from_arrays
+
+    cams, depth, sil, eq = make_scene()
+    ev = evidence_from_arrays(np.maximum(sil, eq), depth, cams)
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.8)
+    y, rho = 0.8 * np.sin(np.radians(50)), 0.8 * np.cos(np.radians(50))
+    a = np.radians(60) * np.arange(6)[:, None] + np.linspace(0, np.radians(50), 4)
+    arcs = torch.tensor(np.stack([rho * np.cos(a), np.full(a.shape, y), rho * np.sin(a)], -1), dtype=torch.float32)
+    return cams, _renders(), ev, np.asarray(sphere.vertices), np.asarray(sphere.faces), arcs
+
+
 def test_final_swaps_trade_off_line_curves_for_the_lines_and_take_no_dashes():
     """select_final on the analytic sphere: curves along a latitude (on no line of any view) swap places
     with the pool's lifted equator and silhouettes; a candidate shorter than the length prior's minimum
     never joins."""
-    import trimesh
-
     from pipeline.config import load_config
-    from pipeline.evidence.stability import evidence_from_arrays
     from pipeline.geometry.curves import lengths
     from pipeline.stages.optimize import raw_candidates, select_final
 
-    cams, depth, sil, eq = make_scene()
-    r = _renders()
-    ev = evidence_from_arrays(np.maximum(sil, eq), depth, cams)
-    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.8)
-    V, F = np.asarray(sphere.vertices), np.asarray(sphere.faces)
-    # six arcs of the latitude at 50 degrees north: on the sphere, on no line
-    y, rho = 0.8 * np.sin(np.radians(50)), 0.8 * np.cos(np.radians(50))
-    arcs = []
-    for k in range(6):
-        a = np.radians(60 * k) + np.linspace(0, np.radians(50), 4)
-        arcs.append(np.stack([rho * np.cos(a), np.full(4, y), rho * np.sin(a)], 1))
-    curves = torch.tensor(np.stack(arcs), dtype=torch.float32)
+    cams, r, ev, V, F, curves = _sphere_case()
     cfg = load_config("cpu", {"views.n_azim": 8, "stage2.select_swaps": 20, "stage2.select_chords": False,
                               "stage2.min_length": 0.5, "stage2.init_min_length": 0.05})
     raw = raw_candidates(cfg, 2, r, ev)
@@ -146,20 +148,10 @@ def test_final_choice_takes_the_mesh_contour_generators_of_the_training_eyes():
     """With select_mesh_contours the pool holds pieces of the sphere's exact contour circles for the training
     eyes (p . e = r^2 on |p| = r); on the analytic sphere, whose line renders are those silhouettes, swaps
     take some of them, and each lies on one eye's circle."""
-    import trimesh
-
     from pipeline.config import load_config
-    from pipeline.evidence.stability import evidence_from_arrays
     from pipeline.stages.optimize import select_final
 
-    cams, depth, sil, eq = make_scene()
-    r = _renders()
-    ev = evidence_from_arrays(np.maximum(sil, eq), depth, cams)
-    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.8)
-    V, F = np.asarray(sphere.vertices), np.asarray(sphere.faces)
-    y, rho = 0.8 * np.sin(np.radians(50)), 0.8 * np.cos(np.radians(50))
-    a = np.radians(60) * np.arange(6)[:, None] + np.linspace(0, np.radians(50), 4)
-    curves = torch.tensor(np.stack([rho * np.cos(a), np.full(a.shape, y), rho * np.sin(a)], -1), dtype=torch.float32)
+    cams, r, ev, V, F, curves = _sphere_case()
     over = {"views.n_azim": 8, "stage2.select_swaps": 20, "stage2.select_chords": False}
     rec0 = select_final(curves, [2] * 6, 2, load_config("cpu", {**over, "stage2.select_mesh_contours": False}),
                         r, ev, V, F)[2]
