@@ -24,7 +24,7 @@ import trimesh
 
 from .chains import _moving_average, bezier_points, fit_bezier, split_fit, suppress_duplicates
 
-__all__ = ["smoothed_vertex_normals", "contour_generator", "mesh_contour_curves"]
+__all__ = ["weld_seams", "smoothed_vertex_normals", "contour_generator", "mesh_contour_curves"]
 
 
 def smoothed_vertex_normals(mesh: trimesh.Trimesh, iters: int) -> np.ndarray:
@@ -83,6 +83,28 @@ def contour_generator(mesh: trimesh.Trimesh, normals: np.ndarray, eye: np.ndarra
     return polylines
 
 
+def weld_seams(mesh: trimesh.Trimesh, max_angle_deg: float = 30.0) -> trimesh.Trimesh:
+    """``mesh`` with coincident vertices (to 1e-7) joined where their normals agree within ``max_angle_deg``:
+    UV seams and split smooth patches become one surface, so that contours run across them; the copies of a
+    crease (normals apart) stay split. Vertex positions and count are kept (copies just lose their faces)."""
+    V = np.asarray(mesh.vertices, dtype=np.float64)
+    normals = np.asarray(mesh.vertex_normals, dtype=np.float64)
+    _, group = np.unique(np.round(V / 1e-7).astype(np.int64), axis=0, return_inverse=True)
+    group = group.ravel()
+    order = np.argsort(group, kind="stable")
+    first = np.flatnonzero(np.r_[True, group[order][1:] != group[order][:-1]])
+    target = np.arange(len(V))
+    cos = np.cos(np.radians(max_angle_deg))
+    for a, b in zip(first, np.r_[first[1:], len(order)]):
+        copies = order[a:b]
+        for k, i in enumerate(copies[1:], start=1):      # each copy joins the first earlier one it agrees with
+            for j in copies[:k]:
+                if target[j] == j and normals[i] @ normals[j] >= cos:
+                    target[i] = j
+                    break
+    return trimesh.Trimesh(V, target[np.asarray(mesh.faces)], process=False)
+
+
 def _resample(x: np.ndarray, step: float) -> np.ndarray | None:
     """An ordered polyline (M, 3) resampled every ``step`` of arc length; None when under 3 steps long."""
     cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(x, axis=0), axis=1))])
@@ -100,8 +122,10 @@ def mesh_contour_curves(V: np.ndarray, F: np.ndarray, eyes: Sequence[np.ndarray]
     (3,) in ``eyes``: at most ``n_curves``, longest first, none shorter than ``min_length`` (world units)
     and none lying mostly (``> nms_overlap`` of its 32 samples) within ``nms_dist`` of a longer one (the same
     contour piece seen from neighbouring eyes). Polylines are resampled every ``step``, averaged over
-    ``smooth`` points and split until a curve passes within ``fit_tol`` of them. Returns (k, 4, 3) float32."""
+    ``smooth`` points and split until a curve passes within ``fit_tol`` of them; seams are welded first
+    (:func:`weld_seams`). Returns (k, 4, 3) float32."""
     mesh = trimesh.Trimesh(np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64), process=False)
+    mesh = weld_seams(mesh)
     normals = smoothed_vertex_normals(mesh, normal_smoothing)
     pieces = []  # (length, samples (32, 3), points of the piece)
     for eye in eyes:

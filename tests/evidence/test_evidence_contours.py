@@ -78,3 +78,35 @@ def test_normal_smoothing_removes_noise_loops(sphere):
     assert len(smooth) < len(raw)
     longest = max(np.linalg.norm(np.diff(p, axis=0), axis=1).sum() for p in smooth)
     assert longest > 0.8 * 2 * np.pi * np.sqrt(0.64 - (0.64 / 2.2) ** 2)
+
+
+def _split(mesh):
+    """Every triangle with its own three vertices (as an OBJ with UV seams everywhere)."""
+    return trimesh.Trimesh(mesh.vertices[mesh.faces].reshape(-1, 3), np.arange(3 * len(mesh.faces)).reshape(-1, 3),
+                           process=False)
+
+
+def test_seams_are_welded_and_creases_kept(sphere):
+    from pipeline.evidence.contours import weld_seams
+
+    split = _split(sphere)
+    welded = weld_seams(split)
+    assert len(np.unique(welded.faces)) == len(sphere.vertices)
+    eye = np.array([2.2, 0.0, 0.0])
+    # split, each vertex has its face's normal and no triangle changes sign: no contour; welded, one loop
+    assert contour_generator(split, smoothed_vertex_normals(split, 0), eye) == []
+    assert len(contour_generator(welded, smoothed_vertex_normals(welded, 0), eye)) == 1
+    # the split sphere's pieces are the sphere's: on the circle x = r^2 / D, as long in all
+    pieces = [mesh_contour_curves(m.vertices, m.faces, [eye], normal_smoothing=0).numpy() for m in (sphere, split)]
+    assert len(pieces[1]) == len(pieces[0])
+    s = [np.stack([bezier_points(c, 32) for c in p]) for p in pieces]
+    assert np.abs(s[1][..., 0] - 0.64 / 2.2).max() < 0.02
+    total = [np.linalg.norm(np.diff(x, axis=1), axis=-1).sum() for x in s]
+    assert total[1] == pytest.approx(total[0], rel=0.02)
+    # a box split per face: the two triangles of a face join (4 corners per face), the creases stay split
+    box = weld_seams(_split(trimesh.creation.box()))
+    assert len(np.unique(box.faces)) == 24
+    normals = box.face_normals
+    for v in np.unique(box.faces):
+        n = normals[np.any(box.faces == v, axis=1)]
+        assert np.abs(n - n[0]).max() < 1e-9
