@@ -7,9 +7,10 @@ For each mesh the ``new`` variant of ``benchmarks/quality.py`` is run (cached st
 the run's own curves, the lifted outlines of all 16 key views, up to 400 stable-evidence chains, the naive
 contour chains, surface-hugging chords through the parts of the surface the run covers worst
 (:func:`pipeline.optimize.select.coverage_candidates`) and up to 400 pieces of the mesh's contour generators
-for the training views (:func:`pipeline.evidence.contours.mesh_contour_curves`). Greedy selection of as many curves as the run has
-maximises ``F_beta - lam * coverage`` on the training views (``beta`` < 1 trades recall, not precision, for
-coverage); every selected set, and the run itself, is scored by the binding metrics on the 24 novel views.
+for the training views (:func:`pipeline.evidence.contours.mesh_contour_curves`). Greedy selection of as many
+curves as the run has maximises ``F_beta - lam * coverage`` on the training views (``beta`` < 1 trades recall,
+not precision, for coverage); every selected set, and the run itself, is scored by the binding metrics on the
+24 novel views.
 Table on stdout and in ``benchmarks/results/frontier-cpu.md`` (and ``.json``).
 """
 
@@ -118,8 +119,8 @@ def write(path: Path, rows: list[dict], cmds: list[str], argv: list[str]) -> Non
     lines = ["# Precision / coverage frontier (preset cpu)", "",
              "Made by `python -m benchmarks.frontier " + " ".join(argv) + "` (see its docstring). `run` is the "
              "run itself; `greedy lam L [beta B]` picks as many curves from the run's pool (its curves, outlines, "
-             "evidence chains, naive contours, chords through its worst-covered surface, mesh contour generators) maximising training-view "
-             "line F_B - L * coverage (B = 1 unless shown; B < 1 weighs precision more). Novel-view "
+             "evidence chains, naive contours, chords through its worst-covered surface, mesh contour generators) "
+             "maximising training-view line F_B - L * coverage (B = 1 unless shown; B < 1 weighs precision more). Novel-view "
              "metrics as defined in `../shared/notes/metrics.md`; bounds are issue 7's acceptance. Greedy picks "
              "are not optimal: the frontier is what is reachable. The pool is wider than the final choice's "
              "(`stage2.select_*`), which leaves out the contours and candidates that loop, and caps the mean "

@@ -35,7 +35,7 @@ from scipy.spatial import cKDTree
 
 from ..geometry.curves import bernstein, evaluate
 
-__all__ = ["bezier_points", "fit_bezier", "thin_points", "trace_chains", "split_fit", "suppress_duplicates",
+__all__ = ["bezier_points", "fit_bezier", "thin_points", "trace_chains", "split_fit", "fit_pieces", "suppress_duplicates",
            "evidence_curves"]
 
 
@@ -266,6 +266,20 @@ def split_fit(x: np.ndarray, *, fit_tol: float, min_points: int, iters: int = 10
     return left + [(c, a + cut, b + cut) for c, a, b in right]
 
 
+def fit_pieces(x: np.ndarray, *, fit_tol: float, min_points: int, min_length: float
+               ) -> list[tuple[np.ndarray, float, int, int]]:
+    """The :func:`split_fit` pieces of an ordered chain (M, 3) at least ``min_length`` long, as
+    ``(samples (32, 3) of the piece's curve, its length, start, stop)``. Quick fits (10 corrections) decide
+    the splits; a caller refits the pieces it takes with :func:`fit_bezier` on ``x[start:stop]``."""
+    out = []
+    for ctrl, a, b in split_fit(x, fit_tol=fit_tol, min_points=min_points, iters=10):
+        samples = bezier_points(ctrl, 32)
+        length = float(np.linalg.norm(np.diff(samples, axis=0), axis=1).sum())
+        if length >= min_length:
+            out.append((samples, length, a, b))
+    return out
+
+
 def _moving_average(x: np.ndarray, window: int) -> np.ndarray:
     """Points (M, 3) of an ordered chain averaged over ``window`` neighbours (shrinking at the ends)."""
     if window <= 1 or len(x) < 3:
@@ -346,14 +360,9 @@ def evidence_curves(ev: dict, n_curves: int, *, seed: int = 0, kinds=None, min_w
         info["chains"] = len(chains)
         for ch in chains:
             x = _moving_average(pts[sel[ch]], smooth)
-            # Quick fits (10 corrections) decide the splits; the curves taken are refitted fully below.
-            for ctrl, a, b in split_fit(x, fit_tol=fit_tol, min_points=min_points, iters=10):
-                samples = bezier_points(ctrl, 32)
-                length = float(np.linalg.norm(np.diff(samples, axis=0), axis=1).sum())
-                if length < min_length:
-                    continue
+            for samples, length, a, b in fit_pieces(x, fit_tol=fit_tol, min_points=min_points, min_length=min_length):
                 members = sel[ch[a:b]]
-                cands.append((length * float(w[members].mean()), ctrl, samples, members, x[a:b]))
+                cands.append((length * float(w[members].mean()), samples, members, x[a:b]))
     info["candidates"] = len(cands)
     if select not in ("score", "coverage"):
         raise ValueError(f"select must be 'score' or 'coverage', got {select!r}")
@@ -362,16 +371,16 @@ def evidence_curves(ev: dict, n_curves: int, *, seed: int = 0, kinds=None, min_w
     if select == "coverage" and cands:
         from .select import select_coverage
 
-        order = select_coverage(np.stack([c[2] for c in cands]), np.array([float(w[c[3]].mean()) for c in cands]),
+        order = select_coverage(np.stack([c[1] for c in cands]), np.array([float(w[c[2]].mean()) for c in cands]),
                                 surface, n_curves, placed=placed, cap=cover_cap, min_gain=1e-7)
     else:
         order = sorted(range(len(cands)), key=lambda i: (-cands[i][0], i))
-    taken = suppress_duplicates([c[2] for c in cands], order, n_curves, nms_dist, nms_overlap)
-    ctrls = [fit_bezier(cands[i][4]) for i in taken]
+    taken = suppress_duplicates([c[1] for c in cands], order, n_curves, nms_dist, nms_overlap)
+    ctrls = [fit_bezier(cands[i][3]) for i in taken]
     curves = torch.from_numpy(np.stack(ctrls).astype(np.float32)) if taken \
         else torch.zeros((0, 4, 3), dtype=torch.float32)
     if not return_info:
         return curves
     info["scores"] = [float(cands[i][0]) for i in taken]
-    info["members"] = [cands[i][3] for i in taken]
+    info["members"] = [cands[i][2] for i in taken]
     return curves, info

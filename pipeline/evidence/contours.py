@@ -6,7 +6,7 @@ facing away, which is what a hidden-line render draws as the view's contours, se
 whose vertices change sign the zero set is one segment between two edge crossings; segments that share a
 crossed edge are chained into polylines (a walk over the crossed edges, each on at most two such triangles).
 The polylines are resampled by arc length, smoothed, split until a cubic Bézier passes within ``fit_tol``
-(:func:`pipeline.evidence.chains.split_fit`), and pieces shorter than ``min_length`` are dropped.
+(:func:`pipeline.evidence.chains.fit_pieces`), and pieces shorter than ``min_length`` are dropped.
 
 Unlike the lifted outlines (:func:`pipeline.evidence.outlines.outline_curves`), these curves lie exactly on
 the mesh, do not zigzag in depth and include the hidden parts of each view's contours. A contour piece of one
@@ -22,7 +22,7 @@ import numpy as np
 import torch
 import trimesh
 
-from .chains import _moving_average, bezier_points, fit_bezier, split_fit, suppress_duplicates
+from .chains import _moving_average, fit_bezier, fit_pieces, suppress_duplicates
 
 __all__ = ["weld_seams", "smoothed_vertex_normals", "contour_generator", "mesh_contour_curves"]
 
@@ -134,11 +134,8 @@ def mesh_contour_curves(V: np.ndarray, F: np.ndarray, eyes: Sequence[np.ndarray]
             if x is None:
                 continue
             x = _moving_average(x, smooth)
-            for ctrl, a, b in split_fit(x, fit_tol=fit_tol, min_points=6, iters=10):
-                samples = bezier_points(ctrl, 32)
-                length = float(np.linalg.norm(np.diff(samples, axis=0), axis=1).sum())
-                if length >= min_length:
-                    pieces.append((length, samples, x[a:b]))
+            pieces += [(length, samples, x[a:b]) for samples, length, a, b in
+                       fit_pieces(x, fit_tol=fit_tol, min_points=6, min_length=min_length)]
     order = sorted(range(len(pieces)), key=lambda i: (-pieces[i][0], i))
     taken = suppress_duplicates([p[1] for p in pieces], order, n_curves, nms_dist, nms_overlap)
     if not taken:

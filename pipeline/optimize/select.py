@@ -296,10 +296,10 @@ def swap_refine(table: InkTable, d2: np.ndarray, start: Sequence[int], *, p_min:
     candidate in) that most raises the training-view ``line F - lam * coverage - mu * mean turning`` of the
     set (``mu`` in 1 / rad; the turning term needs ``turning``), among the swaps that keep its line precision
     >= ``p_min``, its line F >= ``f_min``, its coverage <= ``c_max`` and, with ``turning`` (N,), its mean
-    turning <= ``max_turning``, and take only ``allowed`` (N,) candidates; it
-    stops when no swap raises the objective by more than 1e-6, or after ``max_swaps``. All swaps of a step
-    are scored at once from per-view pixel counts (a pixel inked by one chosen curve alone is lost when that
-    curve leaves); memory grows with len(start) * N * V.
+    turning <= ``max_turning``, and take only ``allowed`` (N,) candidates; it stops when no swap raises the
+    objective by more than 1e-6, or after ``max_swaps``. All swaps of a step are scored at once from per-view
+    pixel counts (a pixel inked by one chosen curve alone is lost when that curve leaves); memory grows with
+    len(start) * N * V.
 
     Args:
         table: the pool's :func:`ink_table`; d2: (N, P) :func:`surface_distances`; start: distinct indices.
@@ -413,7 +413,7 @@ def choose(table: InkTable, d2: np.ndarray, current: Sequence[int], lams: Sequen
     record["swaps"] = []
     if swaps > 0:
         best, record["swaps"] = swap_refine(table, d2, best, p_min=p_min, c_max=c_max, f_min=base["f"],
-                                            lam=float(swap_lam), mu=float(swap_mu) if turning is not None else 0.0,
+                                            lam=float(swap_lam), mu=float(swap_mu),
                                             turning=turning, max_turning=cap, allowed=allowed, max_swaps=swaps)
     record["final"] = set_scores(table, d2, best)
     return best, record

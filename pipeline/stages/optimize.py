@@ -235,6 +235,11 @@ def _evidence_kinds(stage: int, ev: dict, st: StageConfig):
     return np.ones(len(kind), dtype=bool)
 
 
+def _shortest_joining(st: StageConfig) -> float:
+    """The shortest pool candidate the final choice takes: with the length prior on, its strokes, not dashes."""
+    return st.min_length if st.w_length > 0 else 0.0
+
+
 def raw_candidates(cfg: Config, stage: int, renders, ev: dict, *, contours: bool = False,
                    chords: tuple | None = None, mesh: tuple | None = None) -> dict[str, torch.Tensor]:
     """The raw curves a stage's curves come from, by source: ``outline`` (the lifted outlines of every
@@ -261,8 +266,8 @@ def raw_candidates(cfg: Config, stage: int, renders, ev: dict, *, contours: bool
     if chords is not None:
         raw["cover"] = coverage_candidates(*chords)
     if mesh is not None:
-        shortest = max(st.init_min_length, st.min_length if st.w_length > 0 else 0.0)  # no dashes join anyway
-        raw["mesh"] = mesh_contour_curves(*mesh, [c.eye for c in renders.cameras], 400, min_length=shortest)
+        raw["mesh"] = mesh_contour_curves(*mesh, [c.eye for c in renders.cameras], 400,
+                                          min_length=max(st.init_min_length, _shortest_joining(st)))
     return raw
 
 
@@ -297,8 +302,8 @@ def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Confi
     d2 = np.concatenate([d2_own, *(surface_distances(v, surface) for v in raw.values() if len(v))])
     turning, loops = curve_tangle(pool, renders.cameras)
     allowed = loops <= st.select_max_loops
-    if st.w_length > 0:  # the length prior's strokes, not dashes: no shorter candidate joins
-        allowed &= lengths(pool.double(), 32).numpy() >= st.min_length
+    if _shortest_joining(st) > 0:
+        allowed &= lengths(pool.double(), 32).numpy() >= _shortest_joining(st)
     chosen, record = choose(table, d2, range(len(curves)), st.select_lams, floor=st.coverage_floor,
                             target=st.coverage_target, turning=turning, max_turning=st.select_max_turning,
                             allowed=allowed, swaps=st.select_swaps, swap_lam=st.select_swap_lam,
