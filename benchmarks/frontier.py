@@ -12,6 +12,13 @@ curves as the run has maximises ``F_beta - lam * coverage`` on the training view
 not precision, for coverage); every selected set, and the run itself, is scored by the binding metrics on the
 24 novel views.
 Table on stdout and in ``benchmarks/results/frontier-cpu.md`` (and ``.json``).
+
+    python -m benchmarks.frontier --oracle --meshes spot teapot bunny --table benchmarks/results/frontier-oracle-cpu
+
+``--oracle`` selects on the 24 *novel* views themselves (at 512², 4 px, the binding metric's tolerance) instead
+of the training views, and refines each ``beta`` = 1 set by :func:`pipeline.optimize.select.swap_refine`:
+a ceiling of what any choice from this pool could score on the evaluation, not a method (no run may see those
+views). Where even the oracle misses a bound, no final choice from the pool meets it.
 """
 
 from __future__ import annotations
@@ -69,11 +76,12 @@ def meets(row: dict) -> str:
     return "all" if not bad else "fails " + ", ".join(k.replace("line_", "") for k in bad)
 
 
-def frontier(name: str, lams: list[float], betas: list[float], out_root: Path) -> tuple[list[dict], str]:
+def frontier(name: str, lams: list[float], betas: list[float], out_root: Path, oracle: bool = False
+             ) -> tuple[list[dict], str]:
     from pipeline.apps.result import open_result
     from pipeline.evidence.stability import read_evidence
     from pipeline.geometry.sampling import sample_surface
-    from pipeline.optimize.select import greedy_select, ink_table, set_scores, surface_distances
+    from pipeline.optimize.select import greedy_select, ink_table, set_scores, surface_distances, swap_refine
     from pipeline.raster import stroke_width_px
     from pipeline.render.targets import load_render_set
     from pipeline.stages.clean import load_clean_mesh
@@ -90,18 +98,28 @@ def frontier(name: str, lams: list[float], betas: list[float], out_root: Path) -
     V, F, _ = load_clean_mesh(run.stage_folder("clean"))
     surface = np.asarray(sample_surface(V, F, n=20000, seed=run.cfg.run.seed))
     cand, src = pool(run, train, read_evidence(run.stage_folder("evidence") / "evidence.npz"), surface, (V, F))
-    table = ink_table(cand, train.cameras, train.freestyle[:, 0].numpy(), tol_px=run.cfg.stage2.coverage_floor_px,
-                      width=stroke_width_px(train.res, run.cfg.render.line_width_at_512))
+    views = novel if oracle else train  # the oracle chooses on the evaluation's own views
+    table = ink_table(cand, views.cameras, views.freestyle[:, 0].numpy(),
+                      tol_px=4.0 if oracle else run.cfg.stage2.coverage_floor_px,
+                      width=stroke_width_px(views.res, run.cfg.render.line_width_at_512))
     d2 = surface_distances(cand, surface)
     n = len(run.curves)
+
+    def pick(lam: float, beta: float) -> list[int]:
+        chosen = greedy_select(table, d2, n, lam, beta)
+        if oracle and beta == 1:
+            chosen, _ = swap_refine(table, d2, chosen, p_min=0.0, c_max=np.inf, lam=lam, max_swaps=30)
+        return chosen
+
+    kind = "oracle" if oracle else "greedy"
     sets = [("run", list(range(n)))] + [
-        (f"greedy lam {lam:g}" + (f" beta {beta:g}" if beta != 1 else ""), greedy_select(table, d2, n, lam, beta))
+        (f"{kind} lam {lam:g}" + (f" beta {beta:g}" if beta != 1 else ""), pick(lam, beta))
         for beta in betas for lam in lams]
     rows = []
     for label, chosen in sets:
-        tr = set_scores(table, d2, chosen)
-        row = {"mesh": Path(name).stem, "set": label, "train_precision": tr["precision"],
-               "train_recall": tr["recall"], "train_coverage": tr["coverage"],
+        tr = set_scores(table, d2, chosen)  # on the oracle's views: novel-view scores, not training-view ones
+        row = {"mesh": Path(name).stem, "set": label, "train_precision": None if oracle else tr["precision"],
+               "train_recall": None if oracle else tr["recall"], "train_coverage": None if oracle else tr["coverage"],
                "sources": {s: sum(src[i] == s for i in chosen) for s in dict.fromkeys(src)},
                **{k: v for k, v in novel_scores(run, cand[chosen], V, F, novel).items() if k in SHOWN}}
         row["meets"] = meets(row)
@@ -115,21 +133,26 @@ def frontier(name: str, lams: list[float], betas: list[float], out_root: Path) -
 def write(path: Path, rows: list[dict], cmds: list[str], argv: list[str]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.with_suffix(".json").write_text(json.dumps({"rows": rows, "commands": cmds}, indent=1))
+    oracle = "--oracle" in argv
     head = "| mesh | set | train P / R / cov | " + " | ".join(k.replace("line_", "") for k in SHOWN) + " | sources | bounds |"
-    lines = ["# Precision / coverage frontier (preset cpu)", "",
+    what = ("`oracle lam L [beta B]` picks them on the 24 novel views themselves (512², 4 px), greedy and, for "
+            "B = 1, refined by up to 30 swaps: a ceiling for any choice from the pool, not a method"
+            if oracle else "`greedy lam L [beta B]` picks them on the training views")
+    lines = ["# Precision / coverage frontier (preset cpu)" + (": oracle ceiling" if oracle else ""), "",
              "Made by `python -m benchmarks.frontier " + " ".join(argv) + "` (see its docstring). `run` is the "
-             "run itself; `greedy lam L [beta B]` picks as many curves from the run's pool (its curves, outlines, "
+             "run itself; the other rows choose as many curves from the run's pool (its curves, outlines, "
              "evidence chains, naive contours, chords through its worst-covered surface, mesh contour generators) "
-             "maximising training-view line F_B - L * coverage (B = 1 unless shown; B < 1 weighs precision more). Novel-view "
-             "metrics as defined in `../shared/notes/metrics.md`; bounds are issue 7's acceptance. Greedy picks "
-             "are not optimal: the frontier is what is reachable. The pool is wider than the final choice's "
-             "(`stage2.select_*`), which leaves out the contours and candidates that loop, and caps the mean "
-             "turning of the set.", "",
+             "maximising line F_B - L * coverage (B = 1 unless shown; B < 1 weighs precision more): " + what + ". "
+             "Novel-view metrics as defined in `../shared/notes/metrics.md`; bounds are issue 7's acceptance. "
+             "Greedy picks are not optimal: the frontier is what is reachable. The pool is wider than the final "
+             "choice's (`stage2.select_*`), which leaves out the contours and candidates that loop, and caps the "
+             "mean turning of the set.", "",
              head, "|---|---|---|" + "---|" * len(SHOWN) + "---|---|"]
     for r in rows:
         src = ", ".join(f"{k} {v}" for k, v in r["sources"].items() if v)
-        lines.append(f"| {r['mesh']} | {r['set']} | {r['train_precision']:.3f} / {r['train_recall']:.3f} / "
-                     f"{r['train_coverage']:.4f} | " + " | ".join(f"{r[k]:.4f}" for k in SHOWN)
+        train = ("-" if r["train_precision"] is None else
+                 f"{r['train_precision']:.3f} / {r['train_recall']:.3f} / {r['train_coverage']:.4f}")
+        lines.append(f"| {r['mesh']} | {r['set']} | {train} | " + " | ".join(f"{r[k]:.4f}" for k in SHOWN)
                      + f" | {src} | {r['meets']} |")
     lines += ["", "Runs:", "", *[f"    {c}" for c in cmds], ""]
     path.with_suffix(".md").write_text("\n".join(lines))
@@ -143,11 +166,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--betas", nargs="+", type=float, default=[1.0])
     ap.add_argument("--out", default="results/quality")
     ap.add_argument("--table", default="benchmarks/results/frontier-cpu")
+    ap.add_argument("--oracle", action="store_true",
+                    help="choose on the novel views themselves: a ceiling for the pool, not a method")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     rows, cmds = [], []
     for name in a.meshes:
-        r, c = frontier(name, a.lams, a.betas, Path(a.out))
+        r, c = frontier(name, a.lams, a.betas, Path(a.out), oracle=a.oracle)
         rows += r
         cmds.append(c)
         write(REPO / a.table, rows, cmds, argv)
