@@ -117,9 +117,9 @@ def frontier(name: str, lams: list[float], betas: list[float], out_root: Path, o
         for beta in betas for lam in lams]
     rows = []
     for label, chosen in sets:
-        tr = set_scores(table, d2, chosen)  # on the oracle's views: novel-view scores, not training-view ones
-        row = {"mesh": Path(name).stem, "set": label, "train_precision": None if oracle else tr["precision"],
-               "train_recall": None if oracle else tr["recall"], "train_coverage": None if oracle else tr["coverage"],
+        tr = {} if oracle else set_scores(table, d2, chosen)  # the oracle's table holds no training views
+        row = {"mesh": Path(name).stem, "set": label, "train_precision": tr.get("precision"),
+               "train_recall": tr.get("recall"), "train_coverage": tr.get("coverage"),
                "sources": {s: sum(src[i] == s for i in chosen) for s in dict.fromkeys(src)},
                **{k: v for k, v in novel_scores(run, cand[chosen], V, F, novel).items() if k in SHOWN}}
         row["meets"] = meets(row)
