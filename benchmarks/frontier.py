@@ -18,7 +18,8 @@ Table on stdout and in ``benchmarks/results/frontier-cpu.md`` (and ``.json``).
 ``--oracle`` selects on the 24 *novel* views themselves (at 512², 4 px, the binding metric's tolerance) instead
 of the training views, and refines each ``beta`` = 1 set by :func:`pipeline.optimize.select.swap_refine`:
 a ceiling of what any choice from this pool could score on the evaluation, not a method (no run may see those
-views). Where even the oracle misses a bound, no final choice from the pool meets it.
+views). Where even the oracle misses a bound, a final choice from the pool is not expected to meet it (the
+oracle is greedy search and swaps, not exhaustive).
 """
 
 from __future__ import annotations
