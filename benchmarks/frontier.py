@@ -80,6 +80,7 @@ def meets(row: dict) -> str:
 def frontier(name: str, lams: list[float], betas: list[float], out_root: Path, oracle: bool = False
              ) -> tuple[list[dict], str]:
     from pipeline.apps.result import open_result
+    from pipeline.evaluate.lines import MAIN_TOL_PX
     from pipeline.evidence.stability import read_evidence
     from pipeline.geometry.sampling import sample_surface
     from pipeline.optimize.select import greedy_select, ink_table, set_scores, surface_distances, swap_refine
@@ -101,7 +102,7 @@ def frontier(name: str, lams: list[float], betas: list[float], out_root: Path, o
     cand, src = pool(run, train, read_evidence(run.stage_folder("evidence") / "evidence.npz"), surface, (V, F))
     views = novel if oracle else train  # the oracle chooses on the evaluation's own views
     table = ink_table(cand, views.cameras, views.freestyle[:, 0].numpy(),
-                      tol_px=4.0 if oracle else run.cfg.stage2.coverage_floor_px,
+                      tol_px=MAIN_TOL_PX if oracle else run.cfg.stage2.coverage_floor_px,
                       width=stroke_width_px(views.res, run.cfg.render.line_width_at_512))
     d2 = surface_distances(cand, surface)
     n = len(run.curves)
@@ -131,10 +132,9 @@ def frontier(name: str, lams: list[float], betas: list[float], out_root: Path, o
     return rows, shlex.join(cmd)
 
 
-def write(path: Path, rows: list[dict], cmds: list[str], argv: list[str]) -> None:
+def write(path: Path, rows: list[dict], cmds: list[str], argv: list[str], oracle: bool = False) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.with_suffix(".json").write_text(json.dumps({"rows": rows, "commands": cmds}, indent=1))
-    oracle = "--oracle" in argv
     head = "| mesh | set | train P / R / cov | " + " | ".join(k.replace("line_", "") for k in SHOWN) + " | sources | bounds |"
     what = ("`oracle lam L [beta B]` picks them on the 24 novel views themselves (512², 4 px), greedy and, for "
             "B = 1, refined by up to 30 swaps: a ceiling for any choice from the pool, not a method"
@@ -176,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
         r, c = frontier(name, a.lams, a.betas, Path(a.out), oracle=a.oracle)
         rows += r
         cmds.append(c)
-        write(REPO / a.table, rows, cmds, argv)
+        write(REPO / a.table, rows, cmds, argv, oracle=a.oracle)
     return 0
 
 

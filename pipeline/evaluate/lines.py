@@ -21,7 +21,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-__all__ = ["line_precision_recall", "line_scores", "tangle_stats", "polyline_turning", "polyline_loops",
+__all__ = ["MAIN_TOL_PX", "line_precision_recall", "line_scores", "tangle_stats", "polyline_turning", "polyline_loops",
            "hidden_samples", "render_visible_curves", "HIDDEN_MARGIN"]
 
 HIDDEN_MARGIN = 0.01  # metrics.md: hidden when the ray hits the mesh more than 0.01 before the sample
@@ -85,13 +85,17 @@ def _f_score(p: float, r: float) -> float:
     return 0.0 if p + r <= 0 else 2.0 * p * r / (p + r)
 
 
+#: the main tolerance of the line metrics, in pixels at 512² (metrics.md): its keys carry no tag
+MAIN_TOL_PX = 4.0
+
+
 def _tau_tag(tau: float) -> str:
-    """Key tag of a tolerance: 4 px is the main one (no tag), others ``_{tau}px`` (``_2px``)."""
-    return "" if float(tau) == 4.0 else f"_{float(tau):g}px"
+    """Key tag of a tolerance: :data:`MAIN_TOL_PX` is the main one (no tag), others ``_{tau}px`` (``_2px``)."""
+    return "" if float(tau) == MAIN_TOL_PX else f"_{float(tau):g}px"
 
 
 def line_scores(curve_inks: Sequence[Any], target_inks: Sequence[Any],
-                taus: Sequence[float] = (4.0, 2.0), threshold: float = 0.5,
+                taus: Sequence[float] = (MAIN_TOL_PX, 2.0), threshold: float = 0.5,
                 suffix: str = "") -> dict[str, float]:
     """Line precision, recall and F over views (metrics.md).
 

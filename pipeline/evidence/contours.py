@@ -93,9 +93,11 @@ def weld_seams(mesh: trimesh.Trimesh, max_angle_deg: float = 30.0) -> trimesh.Tr
     group = group.ravel()
     order = np.argsort(group, kind="stable")
     first = np.flatnonzero(np.r_[True, group[order][1:] != group[order][:-1]])
+    last = np.r_[first[1:], len(order)]
     target = np.arange(len(V))
     cos = np.cos(np.radians(max_angle_deg))
-    for a, b in zip(first, np.r_[first[1:], len(order)]):
+    shared = last - first > 1  # only positions held by several vertices have copies to join
+    for a, b in zip(first[shared], last[shared]):
         copies = order[a:b]
         for k, i in enumerate(copies[1:], start=1):      # each copy joins the first earlier one it agrees with
             for j in copies[:k]:

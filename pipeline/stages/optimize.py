@@ -302,8 +302,9 @@ def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Confi
     d2 = np.concatenate([d2_own, *(surface_distances(v, surface) for v in raw.values() if len(v))])
     turning, loops = curve_tangle(pool, renders.cameras)
     allowed = loops <= st.select_max_loops
-    if _shortest_joining(st) > 0:
-        allowed &= lengths(pool.double(), 32).numpy() >= _shortest_joining(st)
+    shortest = _shortest_joining(st)
+    if shortest > 0:
+        allowed &= lengths(pool.double(), 32).numpy() >= shortest
     chosen, record = choose(table, d2, range(len(curves)), st.select_lams, floor=st.coverage_floor,
                             target=st.coverage_target, turning=turning, max_turning=st.select_max_turning,
                             allowed=allowed, swaps=st.select_swaps, swap_lam=st.select_swap_lam,
