@@ -35,9 +35,9 @@ def write_refine_result(out: Path, run: RunResult, new_curves: torch.Tensor, own
     """
     from ..export import ExportContext, export_result
     from ..export.curves_json import STAGE_REFINE
-    from ..export.turntable import write_turntable_gif
-    from ..render.curves import render_curves
+    from ..export.turntable import turntable_ink, turntable_label, write_turntable_gif
     from ..render.targets import load_render_set
+    from ..stages.clean import load_clean_mesh
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -46,8 +46,10 @@ def write_refine_result(out: Path, run: RunResult, new_curves: torch.Tensor, own
     per_curve = [{} for _ in run.stages] + [{"keypoint": int(k)} for k in owner]
     cfg = run.cfg
     tt = load_render_set(folders["render_turntable"])
-    ink = render_curves(curves, tt.cameras, width_at_512=cfg.render.line_width_at_512)
-    write_turntable_gif(out / "turntable.gif", ink, tt.surface)
+    V, F, _ = load_clean_mesh(folders["clean"])
+    hidden = cfg.eval.turntable_hidden
+    ink = turntable_ink(curves, tt.cameras, V, F, cfg.render.line_width_at_512, hidden)
+    write_turntable_gif(out / "turntable.gif", ink, tt.surface, label=turntable_label(hidden))
     atomic_write_text(out / "config.toml", (run.folder / "config.toml").read_text())
     metrics = {
         "refine_of": str(run.folder.resolve()), "n_curves": int(len(curves)),

@@ -29,6 +29,7 @@ def validate(cfg: Config) -> None:
     need(cfg.views.n_elev >= 1 and cfg.views.n_azim >= 1, "views.n_elev and views.n_azim must be >= 1")
     need(16 <= cfg.views.res <= 2048, "views.res must be in [16, 2048]")
     need(16 <= cfg.eval.res <= 2048, "eval.res must be in [16, 2048]")
+    need(0 <= cfg.eval.turntable_hidden <= 1, f"eval.turntable_hidden must be in [0, 1], got {cfg.eval.turntable_hidden}")
     need(cfg.mesh.decimate_target >= 100, "mesh.decimate_target must be >= 100")
     for name in ("stage1", "stage2"):
         st: StageConfig = getattr(cfg, name)

@@ -353,7 +353,7 @@ def _visible_runs(vis: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def render_visible_curves(curves_pts: Any, cameras: Sequence[Any], scene: Any,
-                          width_at_512: float = 3.0):
+                          width_at_512: float = 3.0, margin: float = HIDDEN_MARGIN):
     """Ink renders of sampled 3D curves with the parts hidden by the mesh left out.
 
     Each curve's samples are projected into every view; a segment between consecutive samples is
@@ -367,6 +367,7 @@ def render_visible_curves(curves_pts: Any, cameras: Sequence[Any], scene: Any,
         cameras: V :class:`pipeline.geometry.cameras.Camera` sharing res and fov.
         scene: ``open3d.t.geometry.RaycastingScene`` of the mesh.
         width_at_512: stroke width in pixels at 512^2 (scaled with ``stroke_width_px``).
+        margin: :func:`hidden_samples`' margin (world units; metrics.md: 0.01).
 
     Returns:
         torch (V, 1, R, R) ink in [0, 1] (R = the cameras' res), dtype and device of
@@ -397,7 +398,7 @@ def render_visible_curves(curves_pts: Any, cameras: Sequence[Any], scene: Any,
         in_front = (depth > 1e-6).cpu().numpy()
         per_view = []
         for v, cam in enumerate(cameras):
-            vis = ~hidden_samples(flat, np.asarray(cam.eye, dtype=np.float64), scene).reshape(N, S)
+            vis = ~hidden_samples(flat, np.asarray(cam.eye, dtype=np.float64), scene, margin).reshape(N, S)
             c, s0, s1 = _visible_runs(vis & in_front[v])
             per_view.append((c, s0, s1))
         n_max = max(len(r[0]) for r in per_view)

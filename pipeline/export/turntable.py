@@ -1,9 +1,11 @@
-"""The turntable GIF: curve renders beside the surface renders, one frame per turntable view."""
+"""The turntable GIF: curve renders (parts behind the surface grey) beside the surface renders, one frame per
+turntable view."""
 
 from __future__ import annotations
 
 import io
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 import torch
@@ -11,7 +13,36 @@ from PIL import Image
 
 from ..io.atomic import atomic_write_bytes
 
-__all__ = ["write_turntable_gif"]
+__all__ = ["turntable_ink", "turntable_label", "write_turntable_gif", "TURNTABLE_MARGIN"]
+
+
+#: for the picture, a curve sample counts as hidden only when the surface is this far (normalised units)
+#: in front of it: strokes on a silhouette graze the surface, and the metric's 0.01 dashes them
+TURNTABLE_MARGIN = 0.04
+
+
+def turntable_ink(curves: torch.Tensor, cameras: Sequence, V: np.ndarray, F: np.ndarray, width_at_512: float,
+                  hidden: float) -> torch.Tensor:
+    """(V, 1, R, R) ink of ``curves`` (N, 4, 3) in ``cameras``, the parts the mesh ``V``, ``F`` hides
+    (:data:`TURNTABLE_MARGIN`) at ``hidden`` times their ink (a depth cue: visible strokes black, hidden
+    ones grey; 1 = all alike)."""
+    from ..evaluate.lines import render_visible_curves
+    from ..geometry.curves import evaluate
+    from ..geometry.distance import raycasting_scene
+    from ..raster import recommended_samples
+    from ..render.curves import render_curves
+
+    ink = render_curves(curves, cameras, width_at_512=width_at_512)
+    if hidden >= 1 or not len(curves):
+        return ink
+    pts = evaluate(curves.float(), recommended_samples(cameras[0].res))
+    seen = render_visible_curves(pts, cameras, raycasting_scene(V, F), width_at_512, margin=TURNTABLE_MARGIN)
+    return torch.maximum(seen.to(ink.dtype), float(hidden) * ink)
+
+
+def turntable_label(hidden: float) -> str:
+    """The curve panel's caption for :func:`turntable_ink`'s ``hidden``."""
+    return "curves" if hidden >= 1 else "curves (grey = hidden)"
 
 
 def _label(img: Image.Image, text: str) -> Image.Image:
@@ -23,8 +54,8 @@ def _label(img: Image.Image, text: str) -> Image.Image:
 
 
 def write_turntable_gif(path: str | Path, curve_ink: torch.Tensor, targets: torch.Tensor | None = None,
-                        *, ms_per_frame: int = 80) -> None:
-    """Turntable GIF: curve render (left) beside the target render (right).
+                        *, ms_per_frame: int = 80, label: str = "curves") -> None:
+    """Turntable GIF: curve render (left, captioned ``label``) beside the target render (right).
 
     Args:
         curve_ink: (V, 1, R, R) ink of the curves.
@@ -34,7 +65,7 @@ def write_turntable_gif(path: str | Path, curve_ink: torch.Tensor, targets: torc
     for i in range(len(curve_ink)):
         left = ((1.0 - curve_ink[i, 0]).clamp(0, 1).numpy() * 255).astype(np.uint8)
         left = np.repeat(left[..., None], 3, axis=2)
-        panels = [_label(Image.fromarray(left), "curves")]
+        panels = [_label(Image.fromarray(left), label)]
         if targets is not None:
             right = (targets[i].permute(1, 2, 0).clamp(0, 1).numpy() * 255).astype(np.uint8)
             panels.append(_label(Image.fromarray(right), "target"))

@@ -50,7 +50,7 @@ def run(ctx: StageContext) -> dict:
     from ..evaluate.chamfer import mean_line_chamfer
     from ..evaluate.geometry import coverage, precision
     from ..evaluate.perceptual import perceptual_metrics, resize224
-    from ..export.turntable import write_turntable_gif
+    from ..export.turntable import turntable_ink, turntable_label, write_turntable_gif
     from ..render.curves import render_curves
     from ..render.targets import load_render_set
 
@@ -83,8 +83,9 @@ def run(ctx: StageContext) -> dict:
             ink224 = render_curves(curves, [c.with_res(224) for c in novel.cameras], width_at_512=width)
             m.update(perceptual_metrics(ink224, resize224(novel.surface), weights_dir=cfg.run.weights_dir or None))
     rs = load_render_set(ctx.inputs["render_turntable"])
-    ink = render_curves(curves, rs.cameras, width_at_512=width)
-    write_turntable_gif(ctx.out / "turntable.gif", ink, rs.surface)
+    ink = turntable_ink(curves, rs.cameras, V, F, width, cfg.eval.turntable_hidden)
+    write_turntable_gif(ctx.out / "turntable.gif", ink, rs.surface,
+                        label=turntable_label(cfg.eval.turntable_hidden))
     atomic_write_json(ctx.out / "metrics.json", m)
     return {"n_curves": m["n_curves"]}
 
@@ -92,4 +93,4 @@ def run(ctx: StageContext) -> dict:
 STAGE = Stage(name="eval", task="Evaluate", title="evaluate", inputs=_inputs,
               claims=("eval.*", "render.line_width_at_512", "render.hidden_lines", "run.weights_dir",
                       "render.canny_sigma", "render.canny_low", "render.canny_high"),
-              externals=(), version=3, run=run)
+              externals=(), version=4, run=run)
