@@ -58,15 +58,15 @@ def pool(run, renders, ev: dict, surface: np.ndarray, mesh: tuple) -> tuple[torc
     return curves, [k for k, v in parts.items() for _ in range(len(v))]
 
 
-def novel_scores(run, curves: torch.Tensor, V, F, novel) -> dict[str, float]:
+def novel_scores(run, curves: torch.Tensor, V, F, novel, scene) -> dict[str, float]:
     """Every line metric, the tangle statistics and the coverage of ``curves`` on the run's ``novel`` views
-    (its render set) and cleaned mesh ``V``, ``F``."""
+    (its render set) and cleaned mesh ``V``, ``F`` (``scene``: its raycasting scene)."""
     from pipeline.evaluate.geometry import coverage
     from pipeline.render.curves import render_curves
     from pipeline.stages.evaluate import line_metrics
 
     ink = render_curves(curves, novel.cameras, width_at_512=run.cfg.render.line_width_at_512)
-    out = line_metrics(run.cfg, V, F, curves, novel, ink)
+    out = line_metrics(run.cfg, scene, curves, novel, ink)
     out["coverage"] = float(coverage(V, F, curves.double()))
     return out
 
@@ -82,6 +82,7 @@ def frontier(name: str, lams: list[float], betas: list[float], out_root: Path, o
     from pipeline.apps.result import open_result
     from pipeline.evaluate.lines import MAIN_TOL_PX
     from pipeline.evidence.stability import read_evidence
+    from pipeline.geometry.distance import raycasting_scene
     from pipeline.geometry.sampling import sample_surface
     from pipeline.optimize.select import greedy_select, ink_table, set_scores, surface_distances, swap_refine
     from pipeline.raster import stroke_width_px
@@ -98,6 +99,7 @@ def frontier(name: str, lams: list[float], betas: list[float], out_root: Path, o
     train = load_render_set(run.stage_folder("render_train"))
     novel = load_render_set(run.stage_folder("render_novel"))
     V, F, _ = load_clean_mesh(run.stage_folder("clean"))
+    scene = raycasting_scene(V, F)  # built once: every set is scored on the same mesh
     surface = np.asarray(sample_surface(V, F, n=20000, seed=run.cfg.run.seed))
     cand, src = pool(run, train, read_evidence(run.stage_folder("evidence") / "evidence.npz"), surface, (V, F))
     views = novel if oracle else train  # the oracle chooses on the evaluation's own views
@@ -123,7 +125,7 @@ def frontier(name: str, lams: list[float], betas: list[float], out_root: Path, o
         row = {"mesh": Path(name).stem, "set": label, "train_precision": tr.get("precision"),
                "train_recall": tr.get("recall"), "train_coverage": tr.get("coverage"),
                "sources": {s: sum(src[i] == s for i in chosen) for s in dict.fromkeys(src)},
-               **{k: v for k, v in novel_scores(run, cand[chosen], V, F, novel).items() if k in SHOWN}}
+               **{k: v for k, v in novel_scores(run, cand[chosen], V, F, novel, scene).items() if k in SHOWN}}
         row["meets"] = meets(row)
         rows.append(row)
         print(f"{row['mesh']:10s} {label:24s} " + " ".join(f"{k.replace('line_', '')}={row[k]:.4f}" for k in SHOWN)

@@ -35,7 +35,8 @@ def write_refine_result(out: Path, run: RunResult, new_curves: torch.Tensor, own
     """
     from ..export import ExportContext, export_result
     from ..export.curves_json import STAGE_REFINE
-    from ..export.turntable import turntable_ink, turntable_label, write_turntable_gif
+    from ..export.turntable import write_turntable
+    from ..geometry.distance import raycasting_scene
     from ..render.targets import load_render_set
     from ..stages.clean import load_clean_mesh
 
@@ -45,11 +46,9 @@ def write_refine_result(out: Path, run: RunResult, new_curves: torch.Tensor, own
     stages = [int(s) for s in run.stages] + [STAGE_REFINE] * len(new_curves)
     per_curve = [{} for _ in run.stages] + [{"keypoint": int(k)} for k in owner]
     cfg = run.cfg
-    tt = load_render_set(folders["render_turntable"])
     V, F, _ = load_clean_mesh(folders["clean"])
-    hidden = cfg.eval.turntable_hidden
-    ink = turntable_ink(curves, tt.cameras, V, F, cfg.render.line_width_at_512, hidden)
-    write_turntable_gif(out / "turntable.gif", ink, tt.surface, label=turntable_label(hidden))
+    write_turntable(out / "turntable.gif", curves, load_render_set(folders["render_turntable"]),
+                    raycasting_scene(V, F), width_at_512=cfg.render.line_width_at_512, hidden=cfg.eval.turntable_hidden)
     atomic_write_text(out / "config.toml", (run.folder / "config.toml").read_text())
     metrics = {
         "refine_of": str(run.folder.resolve()), "n_curves": int(len(curves)),

@@ -13,7 +13,7 @@ from PIL import Image
 
 from ..io.atomic import atomic_write_bytes
 
-__all__ = ["turntable_ink", "turntable_label", "write_turntable_gif", "TURNTABLE_MARGIN"]
+__all__ = ["turntable_ink", "write_turntable", "write_turntable_gif", "TURNTABLE_MARGIN"]
 
 
 #: for the picture, a curve sample counts as hidden only when the surface is this far (normalised units)
@@ -21,14 +21,13 @@ __all__ = ["turntable_ink", "turntable_label", "write_turntable_gif", "TURNTABLE
 TURNTABLE_MARGIN = 0.04
 
 
-def turntable_ink(curves: torch.Tensor, cameras: Sequence, V: np.ndarray, F: np.ndarray, width_at_512: float,
-                  hidden: float) -> torch.Tensor:
-    """(V, 1, R, R) ink of ``curves`` (N, 4, 3) in ``cameras``, the parts the mesh ``V``, ``F`` hides
-    (:data:`TURNTABLE_MARGIN`) at ``hidden`` times their ink (a depth cue: visible strokes black, hidden
-    ones grey; 1 = all alike)."""
+def turntable_ink(curves: torch.Tensor, cameras: Sequence, scene, width_at_512: float, hidden: float
+                  ) -> torch.Tensor:
+    """(V, 1, R, R) ink of ``curves`` (N, 4, 3) in ``cameras``, the parts the mesh in ``scene`` (a
+    :func:`pipeline.geometry.distance.raycasting_scene`) hides (:data:`TURNTABLE_MARGIN`) at ``hidden`` times
+    their ink (a depth cue: visible strokes black, hidden ones grey; 1 = all alike)."""
     from ..evaluate.lines import render_visible_curves
     from ..geometry.curves import evaluate
-    from ..geometry.distance import raycasting_scene
     from ..raster import recommended_samples
     from ..render.curves import render_curves
 
@@ -36,13 +35,16 @@ def turntable_ink(curves: torch.Tensor, cameras: Sequence, V: np.ndarray, F: np.
     if hidden >= 1 or not len(curves):
         return ink
     pts = evaluate(curves.float(), recommended_samples(cameras[0].res))
-    seen = render_visible_curves(pts, cameras, raycasting_scene(V, F), width_at_512, margin=TURNTABLE_MARGIN)
+    seen = render_visible_curves(pts, cameras, scene, width_at_512, margin=TURNTABLE_MARGIN)
     return torch.maximum(seen.to(ink.dtype), float(hidden) * ink)
 
 
-def turntable_label(hidden: float) -> str:
-    """The curve panel's caption for :func:`turntable_ink`'s ``hidden``."""
-    return "curves" if hidden >= 1 else "curves (grey = hidden)"
+def write_turntable(path: str | Path, curves: torch.Tensor, renders, scene, *, width_at_512: float,
+                    hidden: float) -> None:
+    """``turntable.gif`` of ``curves`` (N, 4, 3) (:func:`turntable_ink`) beside the surface renders of
+    ``renders`` (the ``render_turntable`` set: its cameras and surface images)."""
+    ink = turntable_ink(curves, renders.cameras, scene, width_at_512, hidden)
+    write_turntable_gif(path, ink, renders.surface, label="curves" if hidden >= 1 else "curves (grey = hidden)")
 
 
 def _label(img: Image.Image, text: str) -> Image.Image:

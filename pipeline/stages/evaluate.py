@@ -18,13 +18,13 @@ def _inputs(cfg: Config) -> tuple[str, ...]:
     return ("clean", "stage2", "render_turntable") + (("render_novel",) if cfg.eval.novel_views else ())
 
 
-def line_metrics(cfg: Config, V, F, curves, novel, ink) -> dict:
+def line_metrics(cfg: Config, scene, curves, novel, ink) -> dict:
     """Line precision / recall / F (hidden-line, visible and detail targets) and the tangle statistics of
-    metrics.md on the novel views; ``ink`` (V, 1, R, R) is the curve render of those views."""
+    metrics.md on the novel views; ``ink`` (V, 1, R, R) is the curve render of those views, ``scene`` the
+    cleaned mesh's :func:`pipeline.geometry.distance.raycasting_scene` (for the visible lines)."""
     from ..evaluate.lines import line_scores, render_visible_curves, tangle_stats
     from ..geometry.cameras import project
     from ..geometry.curves import evaluate
-    from ..geometry.distance import raycasting_scene
     from ..raster import recommended_samples
     from ..render.targets import canny_ink
 
@@ -33,7 +33,7 @@ def line_metrics(cfg: Config, V, F, curves, novel, ink) -> dict:
     out.update(line_scores(curve_inks, list(novel.freestyle[:, 0].numpy())))
     if novel.freestyle_visible is not None:
         pts = evaluate(curves.float(), recommended_samples(novel.res))
-        vis = render_visible_curves(pts, novel.cameras, raycasting_scene(V, F), cfg.render.line_width_at_512)
+        vis = render_visible_curves(pts, novel.cameras, scene, cfg.render.line_width_at_512)
         out.update(line_scores(list(vis[:, 0].numpy()), list(novel.freestyle_visible[:, 0].numpy()),
                                suffix="_visible"))
     if novel.surface is not None:
@@ -50,7 +50,8 @@ def run(ctx: StageContext) -> dict:
     from ..evaluate.chamfer import mean_line_chamfer
     from ..evaluate.geometry import coverage, precision
     from ..evaluate.perceptual import perceptual_metrics, resize224
-    from ..export.turntable import turntable_ink, turntable_label, write_turntable_gif
+    from ..export.turntable import write_turntable
+    from ..geometry.distance import raycasting_scene
     from ..render.curves import render_curves
     from ..render.targets import load_render_set
 
@@ -72,20 +73,19 @@ def run(ctx: StageContext) -> dict:
     m["hidden_lines"] = cfg.render.hidden_lines
     m["perceptual_note"] = "no novel-view surface renders"
     width = cfg.render.line_width_at_512
+    scene = raycasting_scene(V, F)  # the visible-line metrics' and the turntable's ray casts
     if "render_novel" in ctx.inputs and len(curves):
         novel = load_render_set(ctx.inputs["render_novel"])
         ink = render_curves(curves, novel.cameras, width_at_512=width)
         m["line_chamfer"] = float(mean_line_chamfer(list(ink[:, 0].numpy()), list(novel.freestyle[:, 0].numpy())))
         m["line_chamfer_views"] = len(novel.cameras)
         m["line_chamfer_res"] = novel.res
-        m.update(line_metrics(cfg, V, F, curves, novel, ink))
+        m.update(line_metrics(cfg, scene, curves, novel, ink))
         if novel.surface is not None:  # perceptual metrics are defined at 224^2
             ink224 = render_curves(curves, [c.with_res(224) for c in novel.cameras], width_at_512=width)
             m.update(perceptual_metrics(ink224, resize224(novel.surface), weights_dir=cfg.run.weights_dir or None))
-    rs = load_render_set(ctx.inputs["render_turntable"])
-    ink = turntable_ink(curves, rs.cameras, V, F, width, cfg.eval.turntable_hidden)
-    write_turntable_gif(ctx.out / "turntable.gif", ink, rs.surface,
-                        label=turntable_label(cfg.eval.turntable_hidden))
+    write_turntable(ctx.out / "turntable.gif", curves, load_render_set(ctx.inputs["render_turntable"]), scene,
+                    width_at_512=width, hidden=cfg.eval.turntable_hidden)
     atomic_write_json(ctx.out / "metrics.json", m)
     return {"n_curves": m["n_curves"]}
 

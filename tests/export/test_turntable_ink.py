@@ -9,6 +9,7 @@ import trimesh
 
 from pipeline.geometry.cameras import make_camera, project
 from pipeline.export.turntable import turntable_ink
+from pipeline.geometry.distance import raycasting_scene
 
 
 def _ring(radius: float = 1.05) -> torch.Tensor:
@@ -35,7 +36,7 @@ def scene():
     pts = torch.tensor(np.stack([ring_dir, -ring_dir]) * 1.05, dtype=torch.float32)
     uv, _ = project(pts[None], [cam])
     pix = np.round(uv[0, 0].numpy()).astype(int)
-    return np.asarray(s.vertices), np.asarray(s.faces), cam, pix
+    return raycasting_scene(np.asarray(s.vertices), np.asarray(s.faces)), cam, pix
 
 
 def _ink_at(ink: torch.Tensor, uv) -> float:
@@ -45,11 +46,11 @@ def _ink_at(ink: torch.Tensor, uv) -> float:
 
 @pytest.mark.parametrize("hidden", [0.0, 0.3, 1.0])
 def test_front_of_the_ring_is_black_and_its_back_is_drawn_at_the_hidden_ink(scene, hidden):
-    V, F, cam, pix = scene
-    ink = turntable_ink(_ring(), [cam], V, F, 12.0, hidden)
+    mesh, cam, pix = scene
+    ink = turntable_ink(_ring(), [cam], mesh, 12.0, hidden)
     assert ink.shape == (1, 1, 128, 128)
     assert _ink_at(ink, pix[0]) > 0.9                       # the front arc: visible
-    plain = turntable_ink(_ring(), [cam], V, F, 12.0, 1.0)
+    plain = turntable_ink(_ring(), [cam], mesh, 12.0, 1.0)
     assert _ink_at(plain, pix[1]) > 0.9                     # the back arc, drawn in the plain render
     assert _ink_at(ink, pix[1]) == pytest.approx(hidden * _ink_at(plain, pix[1]), abs=0.02)
 
@@ -57,8 +58,8 @@ def test_front_of_the_ring_is_black_and_its_back_is_drawn_at_the_hidden_ink(scen
 def test_all_alike_is_the_plain_render(scene):
     from pipeline.render.curves import render_curves
 
-    V, F, cam, _ = scene
-    assert torch.equal(turntable_ink(_ring(), [cam], V, F, 12.0, 1.0), render_curves(_ring(), [cam], width_at_512=12.0))
+    mesh, cam, _ = scene
+    assert torch.equal(turntable_ink(_ring(), [cam], mesh, 12.0, 1.0), render_curves(_ring(), [cam], width_at_512=12.0))
 
 
 def test_hidden_ink_out_of_range_is_a_config_error():
