@@ -26,8 +26,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shlex
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -35,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from benchmarks.quality import REPO, command, mesh_path
+from benchmarks.quality import REPO, ensure_run
 
 #: the acceptance bounds of issue 7 a row is checked against
 BOUNDS = {"line_precision": (">=", 0.70), "line_recall": (">=", 0.80), "line_precision_visible": (">=", 0.65),
@@ -79,7 +77,6 @@ def meets(row: dict) -> str:
 
 def frontier(name: str, lams: list[float], betas: list[float], out_root: Path, oracle: bool = False
              ) -> tuple[list[dict], str]:
-    from pipeline.apps.result import open_result
     from pipeline.evaluate.lines import MAIN_TOL_PX
     from pipeline.evidence.stability import read_evidence
     from pipeline.geometry.distance import raycasting_scene
@@ -89,12 +86,7 @@ def frontier(name: str, lams: list[float], betas: list[float], out_root: Path, o
     from pipeline.render.targets import load_render_set
     from pipeline.stages.clean import load_clean_mesh
 
-    out = out_root / f"{Path(name).stem}-new"
-    cmd = command(mesh_path(name), "new", out)
-    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
-    if r.returncode != 0:
-        raise SystemExit(f"wir3d: error: {shlex.join(cmd)} failed: {(r.stderr.strip().splitlines() or ['?'])[-1]}")
-    run = open_result(REPO / out)
+    run, cmd = ensure_run(name, "new", out_root)
     t0 = time.perf_counter()
     train = load_render_set(run.stage_folder("render_train"))
     novel = load_render_set(run.stage_folder("render_novel"))
@@ -131,7 +123,7 @@ def frontier(name: str, lams: list[float], betas: list[float], out_root: Path, o
         print(f"{row['mesh']:10s} {label:24s} " + " ".join(f"{k.replace('line_', '')}={row[k]:.4f}" for k in SHOWN)
               + f"  {row['meets']}", flush=True)
     print(f"{Path(name).stem}: pool {len(cand)} curves, {time.perf_counter() - t0:.0f} s", flush=True)
-    return rows, shlex.join(cmd)
+    return rows, cmd
 
 
 def write(path: Path, rows: list[dict], cmds: list[str], argv: list[str], oracle: bool = False) -> None:

@@ -53,6 +53,20 @@ def command(mesh: Path, variant: str, out: Path) -> list[str]:
     return cmd + (["--set", over] if over else [])
 
 
+def ensure_run(name: str, variant: str, out_root: Path):
+    """Run (or reuse, from the cache) ``variant`` on mesh ``name`` into ``out_root/<stem>-<variant>`` and open
+    the result (:func:`pipeline.apps.result.open_result`); the command, for the tables. A failed run is one
+    ``wir3d: error:`` line."""
+    from pipeline.apps.result import open_result
+
+    out = out_root / f"{Path(name).stem}-{variant}"
+    cmd = command(mesh_path(name), variant, out)
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise SystemExit(f"wir3d: error: {shlex.join(cmd)} failed: {(r.stderr.strip().splitlines() or ['?'])[-1]}")
+    return open_result(REPO / out), shlex.join(cmd)
+
+
 def gallery(result: Path, png: Path, n: int = 6) -> None:
     """Six turntable frames (curves beside the surface render) of ``result`` in a 2-column grid."""
     from PIL import Image

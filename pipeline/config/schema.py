@@ -232,6 +232,29 @@ class StageConfig:
     much as the optimised curves, whichever is more (0 = no more than the optimised curves)"""
     select_max_loops: float = 0.1
     """pool candidates that cross themselves in more than this share of the training views are not chosen"""
+    polish_steps: int = 0
+    """after the stage (and its final choice): steps of the final polish, all kept curves moved together by
+    gradient on the training views to soft line precision and recall and coverage, guarded by the final
+    choice's scores (pipeline/optimize/polish.py); 0 = off"""
+    polish_lr: float = 0.004
+    """Adam learning rate of the polish (normalised units per step)"""
+    polish_lam: float = 20.0
+    """the polish's starting coverage weight (squared normalised units); it halves while the training-view
+    precision is under min(its start, coverage_floor) and doubles while coverage misses coverage_target"""
+    polish_lam_max: float = 0.0
+    """the largest coverage weight of the polish (0 = polish_lam)"""
+    polish_recall: float = 0.5
+    """weight of the soft line recall in the polish (its precision weighs 1)"""
+    polish_visible: float = 0.5
+    """share of the polish's precision taken on the visible curve parts against the visible lines (0 = all
+    against the hidden-line renders)"""
+    polish_tol_px: float = 1.75
+    """tolerance of the polish's soft precision and recall, in pixels of the training renders (1.75 px at
+    224^2 is the metric's 4 px at 512^2)"""
+    polish_adherence: float = 300.0
+    """weight of the polish's squared distance of curve samples to the surface"""
+    polish_every: int = 25
+    """steps between the polish's hard scorings (the guard and the set kept)"""
     dedup_dist: float = 0.0
     """a curve with more than half its samples within this distance of another curve draws the same line
     twice and is treated as dead (respawned or dropped), checked at every validation; 0 = off"""

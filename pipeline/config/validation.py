@@ -61,6 +61,11 @@ def validate(cfg: Config) -> None:
         need(all(lam >= 0 for lam in st.select_lams), f"{name}.select_lams must all be >= 0")
         for k in ("select_swaps", "select_swap_lam", "select_swap_mu", "select_max_turning"):
             need(getattr(st, k) >= 0, f"{name}.{k} must be >= 0")
+        for k in ("polish_steps", "polish_lam", "polish_lam_max", "polish_recall", "polish_adherence"):
+            need(getattr(st, k) >= 0, f"{name}.{k} must be >= 0")
+        for k in ("polish_lr", "polish_tol_px", "polish_every"):
+            need(getattr(st, k) > 0, f"{name}.{k} must be > 0")
+        need(0 <= st.polish_visible <= 1, f"{name}.polish_visible must be in [0, 1], got {st.polish_visible}")
         need(0 <= st.select_max_loops <= 1, f"{name}.select_max_loops must be in [0, 1], got {st.select_max_loops}")
     need(cfg.stage1.enabled or cfg.stage2.enabled, "at least one of stage1 / stage2 must be enabled")
     validate_sections(cfg, need)

@@ -150,6 +150,14 @@ def optimize(stage: int, ctx: StageContext) -> dict:
             and renders.freestyle is not None and len(all_curves)):
         all_curves, stages, selection = select_final(all_curves, stages, stage, cfg, renders, ev, V, F)
         out_curves = all_curves[[i for i, s_ in enumerate(stages) if s_ == stage]]
+    polished = None
+    if result is not None and st.polish_steps > 0 and renders.freestyle is not None and len(all_curves):
+        from ..optimize.polish import polish, polish_targets
+
+        targets = polish_targets(renders, V, F, width=stroke_width_px(renders.res, cfg.render.line_width_at_512),
+                                 seed=cfg.run.seed + 31 * stage)
+        all_curves, polished = polish(all_curves, targets, st, seed=cfg.run.seed + 31 * stage)
+        out_curves = all_curves[[i for i, s_ in enumerate(stages) if s_ == stage]]
     atomic_write_json(ctx.out / "curves.json", {"curves": all_curves.detach().double().tolist(), "stages": stages})
     summary = {"stage": stage, "encoder": info.get("encoder"), "encoder_info": info, "init": info.get("init"),
                "n_curves_stage": int(len(out_curves)), "n_curves_total": int(len(all_curves)),
@@ -159,7 +167,7 @@ def optimize(stage: int, ctx: StageContext) -> dict:
         summary.update({"best_iter": result.best_iter, "best_val": result.best_val,
                         "iterations": result.iterations, "respawned": result.respawned,
                         "resumed_from": result.resumed_from, "optimize_seconds": result.seconds,
-                        "history": result.history, "select": selection})
+                        "history": result.history, "select": selection, "polish": polished})
     atomic_write_json(ctx.out / "stage.json", summary)
     return {k: v for k, v in summary.items() if k != "history"}
 
@@ -392,5 +400,5 @@ STAGE1 = Stage(name="stage1", task="StageI", title="stage I", inputs=_inputs(1),
                run=lambda ctx: optimize(1, ctx), checkpointed=True)
 STAGE2 = Stage(name="stage2", task="StageII", title="stage II", inputs=_inputs(2),
                claims=("stage2.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON,
-               externals=("encoder_stage2", "keypoints", "device"), version=16,
+               externals=("encoder_stage2", "keypoints", "device"), version=17,
                run=lambda ctx: optimize(2, ctx), checkpointed=True)
