@@ -25,9 +25,9 @@ VARIANTS: dict[str, tuple[str, str]] = {
     "today": ("cpu", "stage1.init=furthest stage2.init=furthest stage1.w_fold=0 stage2.w_fold=0 "
                      "stage1.w_chamfer=1000 stage2.chamfer_radius=0 stage2.canny_targets=true "
                      "stage1.w_length=1 stage2.w_length=1 stage1.min_length=0.2 stage2.min_length=0.2 "
-                     "stage1.w_coverage=0 stage2.w_coverage=0 stage2.select_swaps=0"),
+                     "stage1.w_coverage=0 stage2.w_coverage=0 stage2.select_swaps=0 stage2.polish_steps=0"),
     "new": ("cpu", ""),
-    "previous": ("cpu", "stage2.select_mesh_contours=false"),
+    "previous": ("cpu", "stage2.polish_steps=0"),
     "select": ("cpu", "stage2.select_lams=[0.0,2.0,5.0,10.0,20.0]"),
     "cover": ("cover", ""),
     "naive": ("naive_contours", ""),

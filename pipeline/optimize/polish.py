@@ -12,8 +12,9 @@ curve samples to the nearest of dense surface samples (the curves stay on the su
 steps the set is scored as the final choice scores it (line precision / recall at ``coverage_floor_px``, coverage
 on 20k surface samples): ``lam`` halves while precision is under ``min(start precision, coverage_floor)`` and
 doubles (up to ``polish_lam_max``) while coverage misses ``coverage_target``; the set kept is the scored one with
-the highest ``F - select_swap_lam * coverage`` whose precision is not under that floor, so the polish never
-returns a set the choice would score worse than its input.
+the highest ``F - select_swap_lam * coverage`` whose precision is not under that floor and whose coverage is no
+worse than the start's (or ``coverage_target``, if higher), so the polish never returns a set the choice would
+score worse than its input.
 """
 
 from __future__ import annotations
@@ -116,6 +117,7 @@ def polish(curves: torch.Tensor, tg: PolishTargets, st, *, seed: int, n: int = 4
     start = curves.detach().float()
     s0 = _hard(start, tg, st.coverage_floor_px)
     floor = min(s0["precision"], st.coverage_floor) if st.coverage_floor > 0 else s0["precision"]
+    cover_cap = max(s0["coverage"], st.coverage_target)
 
     def crit(s: dict) -> float:
         return s["f"] - st.select_swap_lam * s["coverage"]
@@ -152,13 +154,13 @@ def polish(curves: torch.Tensor, tg: PolishTargets, st, *, seed: int, n: int = 4
         if step % st.polish_every == 0 or step == st.polish_steps:
             s = _hard(c.detach(), tg, st.coverage_floor_px)
             checks.append({"step": step, "lam": lam, **s})
-            if s["precision"] >= floor and crit(s) > best_crit:
+            if s["precision"] >= floor and s["coverage"] <= cover_cap and crit(s) > best_crit:
                 best, best_crit, best_step = c.detach().clone(), crit(s), step
             if s["precision"] < floor:
                 lam = lam / 2
             elif s["coverage"] > st.coverage_target:
                 lam = min(2 * lam, lam_max)
-    record = {"steps": st.polish_steps, "kept_step": best_step, "floor": floor, "before": s0,
+    record = {"steps": st.polish_steps, "kept_step": best_step, "floor": floor, "coverage_cap": cover_cap, "before": s0,
               "after": next((ck for ck in checks if ck["step"] == best_step), s0), "checks": checks,
               "seconds": time.perf_counter() - t0}
     return best, record

@@ -1,6 +1,7 @@
 """The final polish (pipeline/optimize/polish.py) on a cube whose 12 edges are the training views' lines."""
 
 import numpy as np
+import pytest
 import torch
 import trimesh
 
@@ -34,7 +35,7 @@ def _setup():
     renders = RenderSet(cameras=cams, freestyle=ink, surface=None, depth=None, freestyle_visible=None)
     tg = polish_targets(renders, V, F, width=stroke_width_px(RES, WIDTH_AT_512), seed=0)
     st = StageConfig(polish_steps=60, polish_every=20, polish_lam=0.0, polish_tol_px=3.0, polish_recall=0.5,
-                     w_fold=1.0, coverage_floor_px=2.0)
+                     w_fold=1.0, coverage_floor_px=2.0, coverage_target=0.05)
     return edges, tg, st
 
 
@@ -77,3 +78,27 @@ def test_polish_keeps_its_input_when_nothing_scores_better_and_is_deterministic(
     if rec["kept_step"] == 0:
         assert torch.equal(out, edges)
     assert _dist_to_edges(out, edges) < 0.01
+
+
+def test_polish_keeps_no_set_that_covers_worse_than_its_start():
+    """With coverage pursued down to 0 (coverage_target 0), the sets on the edges, which cover the cube worse
+    than the start's inward strokes, are not kept: the polish returns its input."""
+    edges, tg, st = _setup()
+    st.coverage_target = 0.0
+    start = _off_edges(edges)
+    out, rec = polish(start, tg, st, seed=0)
+    assert any(c["coverage"] > rec["before"]["coverage"] for c in rec["checks"])
+    kept = [c for c in rec["checks"] if c["step"] == rec["kept_step"]]
+    assert rec["kept_step"] == 0 or kept[0]["coverage"] <= rec["before"]["coverage"]
+    if rec["kept_step"] == 0:
+        assert torch.equal(out, start.float())
+
+
+@pytest.mark.parametrize("key,value", [("stage2.polish_steps", -1), ("stage2.polish_visible", 1.5),
+                                       ("stage2.polish_tol_px", 0.0), ("stage2.polish_every", 0)])
+def test_bad_polish_settings_are_config_errors(key, value):
+    from pipeline.config import load_config
+    from pipeline.errors import UserError
+
+    with pytest.raises(UserError, match=key.split(".")[1]):
+        load_config("cpu", overrides={key: value})
