@@ -21,10 +21,13 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 import torch
+
+if TYPE_CHECKING:
+    from ..config.schema import StageConfig
 
 __all__ = ["PolishTargets", "polish_targets", "polish"]
 
@@ -34,6 +37,10 @@ RECALL_PIXELS = 600
 RECALL_VIEWS = 4
 #: steps between visibility updates of the visible-line precision
 VISIBILITY_EVERY = 10
+#: softness of the soft precision's step, as a share of polish_tol_px (0.26 px at 1.75 px)
+PRECISION_SOFTNESS = 0.15
+#: the soft recall's step is this many times softer, so that undrawn lines a few pixels away still pull
+RECALL_SOFTNESS = 4.0
 
 
 @dataclass
@@ -104,7 +111,8 @@ def _hard(curves: torch.Tensor, tg: PolishTargets, tol_px: float) -> dict[str, f
     return set_scores(table, surface_distances(curves, tg.score), range(len(curves)))
 
 
-def polish(curves: torch.Tensor, tg: PolishTargets, st, *, seed: int, n: int = 48) -> tuple[torch.Tensor, dict]:
+def polish(curves: torch.Tensor, tg: PolishTargets, st: "StageConfig", *, seed: int, n: int = 48
+           ) -> tuple[torch.Tensor, dict]:
     """Polish ``curves`` (N, 4, 3) for ``st.polish_steps`` steps (module docstring); returns the kept set
     (N, 4, 3) and a record (scores before and after, the step kept, the coverage weight at each check)."""
     from scipy.spatial import cKDTree
@@ -130,7 +138,7 @@ def polish(curves: torch.Tensor, tg: PolishTargets, st, *, seed: int, n: int = 4
     lam, lam_max = st.polish_lam, st.polish_lam_max or st.polish_lam
     vis, checks = None, []
     use_visible = st.polish_visible > 0 and tg.dist_visible is not None
-    temp = 0.15 * st.polish_tol_px
+    temp = PRECISION_SOFTNESS * st.polish_tol_px
     for step in range(1, st.polish_steps + 1):
         if use_visible and (step - 1) % VISIBILITY_EVERY == 0:
             vis = _visible(c, tg, n)
@@ -145,7 +153,7 @@ def polish(curves: torch.Tensor, tg: PolishTargets, st, *, seed: int, n: int = 4
             views = sorted(rng.choice(len(tg.cameras), min(RECALL_VIEWS, len(tg.cameras)), replace=False))
             loss = loss - st.polish_recall * soft_line_recall(
                 c, [tg.cameras[v] for v in views], [tg.line_px[v] for v in views],
-                tol_px=st.polish_tol_px, temp_px=4 * temp, n=n)
+                tol_px=st.polish_tol_px, temp_px=RECALL_SOFTNESS * temp, n=n)
         if st.w_fold > 0:
             loss = loss + st.w_fold * fold_prior(c, st.fold_max_ratio)
         opt.zero_grad()
