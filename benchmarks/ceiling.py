@@ -72,6 +72,7 @@ def ceiling(name: str, lams: list[float], steps: int, fold: float, out_root: Pat
     from pipeline.geometry.sampling import sample_surface
     from pipeline.losses.precision import line_distances, soft_line_precision
     from pipeline.losses.regularizers import coverage_term, fold_prior
+    from pipeline.optimize.polish import sampled_adherence
     from pipeline.render.targets import load_render_set
     from pipeline.stages.clean import load_clean_mesh
 
@@ -96,10 +97,9 @@ def ceiling(name: str, lams: list[float], steps: int, fold: float, out_root: Pat
         opt = torch.optim.Adam([c], lr=0.004)
         for _ in range(steps):
             p = evaluate(c, 48).reshape(-1, 3)
-            near = torch.tensor(dense[tree.query(p.detach().numpy())[1]], dtype=torch.float32)
             loss = (-soft_line_precision(c, novel.cameras, dist, tol_px=MAIN_TOL_PX, temp_px=0.6)
                     + lam * coverage_term(surface, evaluate(c, 64).reshape(-1, 3))
-                    + 300.0 * (p - near).pow(2).sum(-1).mean() + fold * fold_prior(c))
+                    + 300.0 * sampled_adherence(p, dense, tree) + fold * fold_prior(c))
             opt.zero_grad()
             loss.backward()
             opt.step()

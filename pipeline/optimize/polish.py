@@ -29,7 +29,7 @@ import torch
 if TYPE_CHECKING:
     from ..config.schema import StageConfig
 
-__all__ = ["PolishTargets", "polish_targets", "polish"]
+__all__ = ["PolishTargets", "polish_targets", "polish", "sampled_adherence"]
 
 #: line pixels per view the soft recall scores (a seeded subset)
 RECALL_PIXELS = 600
@@ -91,6 +91,13 @@ def polish_targets(renders, V: np.ndarray, F: np.ndarray, *, width: float, seed:
         score=np.asarray(sample_surface(V, F, n=20000, seed=seed + 3), dtype=np.float64), width=float(width))
 
 
+def sampled_adherence(points: torch.Tensor, dense: np.ndarray, tree: Any) -> torch.Tensor:
+    """Mean squared distance of ``points`` (M, 3) to their nearest of the surface samples ``dense`` (Q, 3)
+    (``tree``: a ``scipy.spatial.cKDTree`` of them); the gradient pulls each point towards that sample."""
+    near = torch.tensor(dense[tree.query(points.detach().numpy())[1]], dtype=points.dtype)
+    return (points - near).pow(2).sum(-1).mean()
+
+
 def _visible(curves: torch.Tensor, tg: PolishTargets, n: int) -> torch.Tensor:
     """(V, C, n - 1) 1 where a segment's midpoint is seen from the view (the visible metric's ray test)."""
     from ..evaluate.lines import hidden_samples
@@ -143,12 +150,11 @@ def polish(curves: torch.Tensor, tg: PolishTargets, st: "StageConfig", *, seed: 
         if use_visible and (step - 1) % VISIBILITY_EVERY == 0:
             vis = _visible(c, tg, n)
         p = evaluate(c, n).reshape(-1, 3)
-        near = torch.tensor(tg.dense[tree.query(p.detach().numpy())[1]], dtype=p.dtype)
         prec = soft_line_precision(c, tg.cameras, tg.dist, tol_px=st.polish_tol_px, temp_px=temp, n=n)
         if use_visible:
             prec = (1 - st.polish_visible) * prec + st.polish_visible * soft_line_precision(
                 c, tg.cameras, tg.dist_visible, tol_px=st.polish_tol_px, temp_px=temp, n=n, visible=vis)
-        loss = -prec + lam * coverage_term(tg.cover, p) + st.polish_adherence * (p - near).pow(2).sum(-1).mean()
+        loss = -prec + lam * coverage_term(tg.cover, p) + st.polish_adherence * sampled_adherence(p, tg.dense, tree)
         if st.polish_recall > 0:
             views = sorted(rng.choice(len(tg.cameras), min(RECALL_VIEWS, len(tg.cameras)), replace=False))
             loss = loss - st.polish_recall * soft_line_recall(
