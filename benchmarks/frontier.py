@@ -43,11 +43,11 @@ SHOWN = ["line_precision", "line_recall", "line_f", "line_precision_visible", "l
 
 def pool(run, renders, ev: dict, surface: np.ndarray, mesh: tuple) -> tuple[torch.Tensor, list[str]]:
     """(N, 4, 3) candidates and their source: the run's curves first, then the stage's raw candidates from
-    its training ``renders`` and evidence (:func:`pipeline.stages.optimize.raw_candidates`: outlines, evidence,
+    its training ``renders`` and evidence (:func:`pipeline.stages.select.raw_candidates`: outlines, evidence,
     contours), chords through the parts of ``surface`` (P, 3) the run's curves cover worst and the contour
     generators of the ``mesh`` (V, F)."""
     from pipeline.optimize.select import surface_distances
-    from pipeline.stages.optimize import raw_candidates
+    from pipeline.stages.select import raw_candidates
 
     worst = surface_distances(run.curves.float(), surface).min(axis=0)
     parts = {"run": run.curves.float(),

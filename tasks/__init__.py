@@ -36,13 +36,37 @@ setup_logging()
 _T0 = time.perf_counter()
 
 
-def _cores_per_worker() -> int:
-    """Cores per luigi worker: the cores divided by ``--workers`` (command line or ``[core] workers``)."""
+def _workers() -> int:
+    """luigi's ``--workers`` (command line or ``[core] workers`` of luigi.cfg, 2 there)."""
     try:
-        workers = int(luigi.interface.core().workers)
+        return max(1, int(luigi.interface.core().workers))
     except Exception:  # outside a luigi run (library use, tests)
-        workers = luigi.configuration.get_config().getint("core", "workers", 1)
-    return max(1, (os.cpu_count() or 1) // max(1, workers))
+        return max(1, luigi.configuration.get_config().getint("core", "workers", 1))
+
+
+def _cores_per_worker() -> int:
+    """Cores per luigi worker: the cores divided by the workers."""
+    return max(1, (os.cpu_count() or 1) // _workers())
+
+
+#: luigi runs the pending stage of highest priority first: the chain to the curves, then the renders that
+#: only the evaluation needs, so that with 2 workers those renders run beside the optimisation
+PRIORITY = {"clean": 100, "render_train": 90, "evidence": 80, "keypoints": 80, "sdf": 80, "stage1": 70,
+            "stage2": 60, "select": 50, "polish": 40, "pool": 30, "render_novel": 20, "render_turntable": 10, "eval": 0}
+#: stages on the way to the first optimisation with nothing useful beside them: they take every core (luigi
+#: resource ``cores``, which luigi.cfg's [resources] or this module sets to the machine's cores)
+ALL_CORES = ("clean", "render_train")
+
+
+def _cores(stage_name: str) -> int:
+    return (os.cpu_count() or 1) if stage_name in ALL_CORES else _cores_per_worker()
+
+
+_LUIGI_CONFIG = luigi.configuration.get_config()
+if not _LUIGI_CONFIG.has_option("resources", "cores"):
+    if not _LUIGI_CONFIG.has_section("resources"):
+        _LUIGI_CONFIG.add_section("resources")
+    _LUIGI_CONFIG.set("resources", "cores", str(os.cpu_count() or 1))
 
 
 def _threads(cfg: Config) -> int:
@@ -81,6 +105,14 @@ class StageTask(luigi.Task):
     @property
     def stage(self):
         return STAGES[self.stage_name]
+
+    @property
+    def priority(self) -> int:  # type: ignore[override]
+        return PRIORITY.get(self.stage_name, 0)
+
+    @property
+    def resources(self) -> dict[str, int]:  # type: ignore[override]
+        return {"cores": _cores(self.stage_name)}
 
     def folder(self) -> Path:
         return stage_folder(self.ext["mesh"], self.stage_name, self.keys[self.stage_name])
@@ -121,7 +153,7 @@ class StageTask(luigi.Task):
         with atomic_dir(final) as tmp:
             ctx = StageContext(cfg=self.cfg, out=tmp, inputs=inputs, mesh=self.mesh, keypoints=self.keypoints,
                                externals=self.ext, key=self.keys[self.stage_name], checkpoint=ckpt,
-                               threads=_threads(self.cfg), cores=_cores_per_worker(), log=self._status,
+                               threads=_threads(self.cfg), cores=_cores(self.stage_name), log=self._status,
                                progress=self._progress)
             run_stage(stage, ctx, {name: self.keys[name] for name in inputs})
         if ckpt is not None:

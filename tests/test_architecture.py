@@ -24,7 +24,9 @@ def _imports(path: Path, top_level_only: bool) -> set[str]:
     tree = ast.parse(path.read_text())
     mod = _module_name(path)
     pkg = mod if path.name == "__init__.py" else mod.rsplit(".", 1)[0]
-    nodes = tree.body if top_level_only else list(ast.walk(tree))
+    typing_only = {id(n) for node in ast.walk(tree) if isinstance(node, ast.If) and ast.unparse(node.test) in
+                   ("TYPE_CHECKING", "typing.TYPE_CHECKING") for stmt in node.body for n in ast.walk(stmt)}
+    nodes = tree.body if top_level_only else [n for n in ast.walk(tree) if id(n) not in typing_only]
     out: set[str] = set()
     for node in nodes:
         if isinstance(node, ast.Import):
@@ -51,8 +53,10 @@ def _graph(top_level_only: bool) -> dict[str, set[str]]:
     return {_module_name(f): {i for i in _imports(f, top_level_only) if i in names} for f in files}
 
 
-def test_no_import_cycle_at_import_time():
-    g = _graph(top_level_only=True)
+def test_no_import_cycle_counting_imports_inside_functions():
+    """Not at import time, and not through the lazy imports inside functions either (those under
+    ``if TYPE_CHECKING:`` are for type checkers only and do not count)."""
+    g = _graph(top_level_only=False)
     state: dict[str, int] = {}
 
     def visit(n: str, path: list[str]) -> None:

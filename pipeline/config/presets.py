@@ -1,7 +1,9 @@
 """Preset loading: TOML files in ``configs/`` whose tables mirror :class:`~pipeline.config.schema.Config`.
 
 ``inherit = "name"`` at the top of a preset starts from another preset; ``paper`` is the base (the
-paper's own settings), ``cpu`` the default here. The resolved config is saved with every result
+paper's own settings), ``cpu`` the default here. A ``[stages]`` table sets keys of both optimisation stages at
+once (``[stages] iterations = 2000`` is ``stage1.iterations`` and ``stage2.iterations``; the file's own
+``[stage1]`` / ``[stage2]`` values win), and so does a ``stages.<key>`` override. The resolved config is saved with every result
 (``config.toml``), so a result is reproducible from its folder.
 """
 
@@ -14,6 +16,7 @@ from typing import Any
 
 from ..errors import ConfigError
 from .schema import Config
+from .toml import dump_toml
 
 __all__ = ["CONFIG_DIR", "preset_path", "available_presets", "load_config", "dump_toml", "parse_overrides"]
 
@@ -38,10 +41,27 @@ def _read_preset(name: str, seen: tuple[str, ...] = ()) -> dict[str, Any]:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"preset {path} is not valid TOML: {e}") from None
+    data = _spread_stages(data)
     parent = data.get("inherit")
     if parent:
         base = _read_preset(str(parent), seen + (name,))
         data = _deep_update(base, data)
+    return data
+
+
+#: the sections a ``[stages]`` table (or a ``stages.<key>`` override) sets together
+SHARED_STAGES = ("stage1", "stage2")
+
+
+def _spread_stages(data: dict[str, Any]) -> dict[str, Any]:
+    """``data`` with its ``[stages]`` table copied into [stage1] and [stage2] under their own keys."""
+    shared = data.pop("stages", None)
+    if shared is None:
+        return data
+    if not isinstance(shared, dict):
+        raise ConfigError("'stages' must be a table of keys that both optimisation stages take")
+    for name in SHARED_STAGES:
+        data[name] = {**shared, **data.get(name, {})}
     return data
 
 
@@ -60,42 +80,17 @@ def load_config(preset: str = "cpu", overrides: dict[str, Any] | None = None) ->
     data = _read_preset(preset)
     data.pop("inherit", None)
     data["preset"] = preset
-    for dotted, value in (overrides or {}).items():
+    over: dict[str, Any] = {}
+    for dotted, value in (overrides or {}).items():  # stages.<key>: both stages
+        head, _, rest = dotted.partition(".")
+        over.update({f"{s}.{rest}": value for s in SHARED_STAGES} if head == "stages" and rest else {dotted: value})
+    for dotted, value in over.items():
         cur = data
         parts = dotted.split(".")
         for p in parts[:-1]:
             cur = cur.setdefault(p, {})
         cur[parts[-1]] = value
     return Config.from_dict(data)
-
-
-def dump_toml(d: dict[str, Any]) -> str:
-    """Minimal TOML writer for the config tree (scalars, lists of numbers, nested tables)."""
-    lines: list[str] = []
-
-    def scalar(v: Any) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, (int, float)):
-            return repr(v)
-        if isinstance(v, str):
-            return json.dumps(v)
-        if isinstance(v, list):
-            return "[" + ", ".join(scalar(x) for x in v) + "]"
-        raise TypeError(f"cannot write {type(v)} to TOML")
-
-    def table(prefix: str, t: dict[str, Any]) -> None:
-        plain = {k: v for k, v in t.items() if not isinstance(v, dict)}
-        if prefix:
-            lines.append(f"\n[{prefix}]")
-        for k, v in plain.items():
-            lines.append(f"{k} = {scalar(v)}")
-        for k, v in t.items():
-            if isinstance(v, dict):
-                table(f"{prefix}.{k}" if prefix else k, v)
-
-    table("", d)
-    return "\n".join(lines).lstrip() + "\n"
 
 
 def _items(text: str) -> list[str]:

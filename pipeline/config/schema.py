@@ -15,6 +15,7 @@ from typing import Any, Iterator
 from ..errors import ConfigError
 from ..models.modes import MODES as ENCODER_MODES
 from .sections import KeypointsConfig, SdfConfig
+from .toml import dump_toml
 from .validation import validate
 
 __all__ = ["MeshConfig", "ViewsConfig", "RenderConfig", "EvidenceConfig", "StageConfig", "EvalConfig", "RunConfig", "Config",
@@ -369,8 +370,6 @@ class Config:
         return Config.from_dict(json.loads(s))
 
     def to_toml(self) -> str:
-        from .presets import dump_toml
-
         return dump_toml(self.to_dict())
 
     def get(self, dotted: str) -> Any:

@@ -33,15 +33,18 @@ from scipy.sparse import csgraph
 import torch
 from scipy.spatial import cKDTree
 
-from ..geometry.curves import bernstein, evaluate
+from ..geometry.curves import evaluate
 
 __all__ = ["bezier_points", "fit_bezier", "thin_points", "trace_chains", "split_fit", "fit_pieces", "suppress_duplicates",
            "evidence_curves"]
 
 
 def _bernstein(t: np.ndarray) -> np.ndarray:
-    """(S,) -> (S, 4) cubic Bernstein basis (the project's one: :func:`pipeline.geometry.curves.bernstein`)."""
-    return bernstein(torch.from_numpy(np.asarray(t, dtype=np.float64))).numpy()
+    """(S,) -> (S, 4) cubic Bernstein basis: :func:`pipeline.geometry.curves.bernstein`'s formula in numpy (the
+    same float64 operations in the same order, so the same values, without a tensor round trip per call)."""
+    t = np.asarray(t, dtype=np.float64)
+    s = 1.0 - t
+    return np.stack([s * s * s, 3.0 * s * s * t, 3.0 * s * t * t, t * t * t], axis=-1)
 
 
 def bezier_points(ctrl: np.ndarray, t: np.ndarray | int) -> np.ndarray:

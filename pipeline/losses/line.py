@@ -52,6 +52,19 @@ def gaussian_pyramid(x: torch.Tensor, levels: int) -> list[torch.Tensor]:
     return out
 
 
+def _nearest(q: torch.Tensor, pts: torch.Tensor, radius: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """For each query point ``q`` (K, 2), the index of its nearest of ``pts`` (M, 2) (no gradient), among those
+    within ``radius`` (0 = any distance); returns (indices (K',), bool mask (K,) of the queries that have one)."""
+    from scipy.spatial import cKDTree
+
+    with torch.no_grad():
+        tree = cKDTree(pts.detach().cpu().double().numpy())
+        dist, idx = tree.query(q.detach().cpu().double().numpy(),
+                               distance_upper_bound=radius if radius > 0 else np.inf)
+    near = torch.from_numpy(np.isfinite(dist)).to(q.device)
+    return torch.from_numpy(idx[np.isfinite(dist)]).to(q.device), near
+
+
 class LineLoss:
     """Weight-free line-drawing loss against fixed target ink maps.
 
@@ -142,13 +155,14 @@ class LineLoss:
                 if n == 0:
                     continue
                 q = self.tpts[v, :n]
-                # Nearest curve sample found without autograd (fast matmul cdist); the distance is then
-                # recomputed for the chosen pairs only, so the backward is O(K) and finite at d = 0.
-                with torch.no_grad():
-                    nn_idx = torch.cdist(q, uv[b].detach()).argmin(dim=1)
-                d2 = (q - uv[b][nn_idx]).pow(2).sum(-1)
+                # Nearest curve sample found without autograd (a k-d tree of the curve samples, searched only
+                # within the clamp radius: a pair further apart pulls no more); the distance is then recomputed
+                # for the chosen pairs only, so the backward is O(K) and finite at d = 0.
+                nn_idx, near = _nearest(q, uv[b], self.chamfer_radius)
+                d2 = (q[near] - uv[b][nn_idx]).pow(2).sum(-1)
                 if self.chamfer_radius > 0:
                     d2 = d2.clamp(max=self.chamfer_radius ** 2)
+                    d2 = torch.cat([d2, d2.new_full((n - len(nn_idx),), self.chamfer_radius ** 2)])
                 t2c = t2c + d2.mean() / self.res ** 2
                 grid = (uv[b] / self.res * 2.0 - 1.0).view(1, 1, -1, 2)
                 dt = F.grid_sample(self.dt2[v : v + 1], grid, mode="bilinear", padding_mode="border",

@@ -14,6 +14,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from .regularizers import nearest_sq_dist
+
 __all__ = ["line_distances", "soft_line_precision", "soft_line_recall"]
 
 
@@ -98,6 +100,6 @@ def soft_line_recall(curves: torch.Tensor, cameras: Sequence, line_px: Sequence[
         if len(px) == 0:
             out.append(uv.new_ones(()))
             continue
-        d = torch.cdist(px.to(uv.dtype), uv[v]).amin(dim=1)
+        d = nearest_sq_dist(px.to(uv.dtype), uv[v]).clamp_min(1e-12).sqrt()
         out.append(torch.sigmoid((float(tol_px) - d) / float(temp_px)).mean())
     return torch.stack(out).mean()

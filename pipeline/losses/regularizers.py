@@ -6,7 +6,26 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-__all__ = ["ndc_loss", "length_prior", "bending_prior", "fold_prior", "coverage_term"]
+__all__ = ["ndc_loss", "length_prior", "bending_prior", "fold_prior", "coverage_term", "nearest_sq_dist"]
+
+
+def nearest_sq_dist(points: torch.Tensor, samples: torch.Tensor) -> torch.Tensor:
+    """(P,) squared distance from each of ``points`` (P, D) to its nearest of ``samples`` (M, D), differentiable.
+
+    The nearest sample is found without autograd (a k-d tree on the CPU, cdist on a GPU); the distance is then
+    recomputed for those pairs only, so the backward is O(P) (the backward of a cdist over all pairs costs more
+    than everything else of a polish step) and finite at distance 0. The values and gradient of
+    ``cdist(points, samples).amin(1) ** 2``, computed exactly (cdist's matrix form rounds near pairs).
+    """
+    with torch.no_grad():
+        if samples.device.type == "cpu":
+            from scipy.spatial import cKDTree
+
+            idx = torch.from_numpy(cKDTree(samples.detach().double().numpy()).query(
+                points.detach().double().numpy())[1])
+        else:
+            idx = torch.cdist(points.detach(), samples.detach()).argmin(dim=1)
+    return (points - samples[idx]).pow(2).sum(-1)
 
 
 def ndc_loss(uv: torch.Tensor, res: int, reduction: str = "mean") -> torch.Tensor:
@@ -76,5 +95,5 @@ def coverage_term(surface: torch.Tensor, samples: torch.Tensor, cap: float = 0.2
     Returns:
         scalar, squared normalised units.
     """
-    d2 = torch.cdist(surface.to(samples.dtype), samples).amin(dim=1).pow(2)
+    d2 = nearest_sq_dist(surface.to(samples.dtype), samples)
     return d2.clamp(max=float(cap) ** 2).mean()

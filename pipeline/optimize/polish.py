@@ -118,10 +118,12 @@ def _hard(curves: torch.Tensor, tg: PolishTargets, tol_px: float) -> dict[str, f
     return set_scores(table, surface_distances(curves, tg.score), range(len(curves)))
 
 
-def polish(curves: torch.Tensor, tg: PolishTargets, st: "StageConfig", *, seed: int, n: int = 48
-           ) -> tuple[torch.Tensor, dict]:
+def polish(curves: torch.Tensor, tg: PolishTargets, st: "StageConfig", *, seed: int, n: int = 48,
+           timings: dict | None = None) -> tuple[torch.Tensor, dict]:
     """Polish ``curves`` (N, 4, 3) for ``st.polish_steps`` steps (module docstring); returns the kept set
-    (N, 4, 3) and a record (scores before and after, the step kept, the coverage weight at each check)."""
+    (N, 4, 3) and a record (scores before and after, the step kept, the coverage weight at each check).
+    ``timings`` (a :class:`pipeline.stages.registry.Timings` or a dict) gets the seconds of the gradient steps
+    (``steps``) and of the hard scores (``checks``)."""
     from scipy.spatial import cKDTree
 
     from ..geometry.curves import evaluate
@@ -129,6 +131,7 @@ def polish(curves: torch.Tensor, tg: PolishTargets, st: "StageConfig", *, seed: 
     from ..losses.regularizers import coverage_term, fold_prior
 
     t0 = time.perf_counter()
+    t_checks = 0.0
     start = curves.detach().float()
     s0 = _hard(start, tg, st.coverage_floor_px)
     floor = min(s0["precision"], st.coverage_floor) if st.coverage_floor > 0 else s0["precision"]
@@ -166,7 +169,9 @@ def polish(curves: torch.Tensor, tg: PolishTargets, st: "StageConfig", *, seed: 
         loss.backward()
         opt.step()
         if step % st.polish_every == 0 or step == st.polish_steps:
+            t1 = time.perf_counter()
             s = _hard(c.detach(), tg, st.coverage_floor_px)
+            t_checks += time.perf_counter() - t1
             checks.append({"step": step, "lam": lam, **s})
             if s["precision"] >= floor and s["coverage"] <= cover_cap and crit(s) > best_crit:
                 best, best_crit, best_step = c.detach().clone(), crit(s), step
@@ -177,4 +182,7 @@ def polish(curves: torch.Tensor, tg: PolishTargets, st: "StageConfig", *, seed: 
     record = {"steps": st.polish_steps, "kept_step": best_step, "floor": floor, "coverage_cap": cover_cap, "before": s0,
               "after": next((ck for ck in checks if ck["step"] == best_step), s0), "checks": checks,
               "seconds": time.perf_counter() - t0}
+    if timings is not None:
+        timings["steps"] = round(record["seconds"] - t_checks, 3)
+        timings["checks"] = round(t_checks, 3)
     return best, record

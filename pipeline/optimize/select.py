@@ -79,16 +79,26 @@ def ink_table(curves: torch.Tensor, cameras: Sequence, lines: np.ndarray, *, wid
     flat_target = target.reshape(V, -1)
     t = torch.linspace(0.0, 1.0, samples, dtype=torch.float32)
     cand, view, pix = [], [], []
+    pad = float(np.ceil(width)) + 2.0   # the ink of a stroke lies within width / 2 + 1 px of its polyline
     with torch.no_grad():
         for i in range(0, len(curves), chunk):
             uv, _ = project(evaluate(curves[i : i + chunk].float(), t), cameras)     # (V, k, S, 2)
             k = uv.shape[1]
-            # every (candidate, view) pair is its own canvas: one call draws the chunk's candidates apart
-            ink = rasterize_polylines(uv.transpose(0, 1).reshape(k * V, 1, samples, 2), res, width)[:, 0] > 0.5
-            c, p = np.nonzero(ink.reshape(k * V, -1).numpy())
+            # every (candidate, view) pair is its own canvas: one call draws the chunk's candidates apart, each
+            # in a window around its stroke (shifted by whole pixels), not on a full view
+            uv = uv.transpose(0, 1).reshape(k * V, samples, 2)
+            lo = torch.floor(uv.amin(dim=1) - pad).clamp(0.0, float(res))       # (kV, 2) window corner (x, y)
+            hi = torch.ceil(uv.amax(dim=1) + pad).clamp(0.0, float(res))
+            side = int(min(res, max(1.0, float((hi - lo).amax()))))
+            ink = rasterize_polylines((uv - lo[:, None]).reshape(k * V, 1, samples, 2), side, width)[:, 0] > 0.5
+            c, r, q = np.nonzero(ink.numpy())
+            lo_np = lo.numpy().astype(np.int64)
+            row, col = r + lo_np[c, 1], q + lo_np[c, 0]
+            inside = (row < res) & (col < res)
+            c = c[inside]
             cand.append((i + c // V).astype(np.int64))
             view.append((c % V).astype(np.int64))
-            pix.append(p.astype(np.int64))
+            pix.append((row[inside] * res + col[inside]).astype(np.int64))
     cand_a, view_a, pix_a = (np.concatenate(x) if x else np.zeros(0, np.int64) for x in (cand, view, pix))
     rows, cols = pix_a // res, pix_a % res
     keys = []
@@ -322,13 +332,12 @@ def swap_refine(table: InkTable, d2: np.ndarray, start: Sequence[int], *, p_min:
         pos = np.full(N, -1, np.int64)
         pos[chosen] = np.arange(n)
         # per pixel: how many chosen curves ink it (recall it), and which one when it is one
-        cnt, own = np.zeros((V, size), np.int32), np.full((V, size), -1, np.int32)
-        hcnt, hown = np.zeros((V, size), np.int32), np.full((V, size), -1, np.int32)
+        own, hown = np.full((V, size), -1, np.int32), np.full((V, size), -1, np.int32)
         sel = pos[table.cand] >= 0
-        np.add.at(cnt, (table.view[sel], table.pix[sel]), 1)
+        cnt = np.bincount(table.view[sel] * size + table.pix[sel], minlength=V * size).reshape(V, size)
         own[table.view[sel], table.pix[sel]] = pos[table.cand[sel]]
         hs = pos[table.hit_cand] >= 0
-        np.add.at(hcnt, (table.hit_view[hs], table.hit_pix[hs]), 1)
+        hcnt = np.bincount(table.hit_view[hs] * size + table.hit_pix[hs], minlength=V * size).reshape(V, size)
         hown[table.hit_view[hs], table.hit_pix[hs]] = pos[table.hit_cand[hs]]
         drawn = cnt > 0
         D, G, H = drawn.sum(1), (drawn & on).sum(1), (hcnt > 0).sum(1)
@@ -360,10 +369,15 @@ def swap_refine(table: InkTable, d2: np.ndarray, start: Sequence[int], *, p_min:
         M = d2[chosen]
         near = np.argmin(M, axis=0)
         two = np.partition(M, 1, axis=0)[:2] if n > 1 else np.vstack([M, np.full_like(M, np.inf)])
+        # = mean of min(rest_i, d2[j]) with rest_i the nearest of the others: min(two[0], d2[j]) everywhere,
+        # corrected on the samples whose nearest is the leaver i (they partition the samples: two passes, not n)
+        base = np.minimum(two[0][None], d2)
+        total = base.sum(1)
         cov = np.empty((n, N))
         for i in range(n):
-            rest = np.where(near == i, two[1], two[0])
-            cov[i] = np.minimum(rest[None], d2).mean(1)
+            idx = np.flatnonzero(near == i)
+            fix = (np.minimum(two[1][idx][None], d2[:, idx]) - base[:, idx]).sum(1) if len(idx) else 0.0
+            cov[i] = (total + fix) / d2.shape[1]
         mean_turn = (turn[chosen].sum() - turn[chosen][:, None] + turn[None]) / n
         feasible = (p >= p_min) & (f >= f_min) & (cov <= c_max) & (mean_turn <= max_turning) & ok[None]
         obj = np.where(feasible, f - lam * cov - mu * mean_turn, -np.inf)

@@ -76,8 +76,8 @@ BY_KEY: dict[str, Metric] = {m.key: m for m in METRICS}
 _NOT_METRICS = {"seed", "line_chamfer_views", "line_chamfer_res"}
 
 #: stage names in pipeline order (wall-time columns); unknown stages follow, sorted
-STAGE_ORDER = ("clean", "render_train", "render_novel", "render_turntable", "evidence", "stage1", "stage2",
-               "eval")
+STAGE_ORDER = ("clean", "render_train", "render_novel", "render_turntable", "evidence", "keypoints", "sdf", "stage1",
+               "stage2", "pool", "select", "polish", "eval")
 
 
 def number(v: Any) -> float | None:

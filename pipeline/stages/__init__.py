@@ -3,7 +3,7 @@ is derived from (see :mod:`pipeline.stages.registry`). Adding a stage: one modul
 
 from __future__ import annotations
 
-from . import clean, evaluate, evidence, keypoints, optimize, render, sdf
+from . import clean, evaluate, evidence, keypoints, optimize, polish, pool, render, sdf, select
 from .registry import Stage, StageContext, stage_keys
 
 __all__ = ["STAGES", "Stage", "StageContext", "keys_for", "FINAL"]
@@ -18,6 +18,9 @@ STAGES: dict[str, Stage] = {s.name: s for s in (
     keypoints.STAGE,
     optimize.STAGE1,
     optimize.STAGE2,
+    pool.STAGE,
+    select.STAGE,
+    polish.STAGE,
     evaluate.STAGE,
 )}
 

@@ -9,13 +9,14 @@ from ..config.schema import Config
 from ..io.atomic import atomic_write_json
 from .clean import load_clean_mesh
 from .optimize import read_stage_output
+from .polish import final_curves_stage
 from .registry import Stage, StageContext
 
 __all__ = ["STAGE"]
 
 
 def _inputs(cfg: Config) -> tuple[str, ...]:
-    return ("clean", "stage2", "render_turntable") + (("render_novel",) if cfg.eval.novel_views else ())
+    return ("clean", final_curves_stage(cfg), "render_turntable") + (("render_novel",) if cfg.eval.novel_views else ())
 
 
 def line_metrics(cfg: Config, scene, curves, novel, ink) -> dict:
@@ -57,7 +58,7 @@ def run(ctx: StageContext) -> dict:
 
     cfg = ctx.cfg
     V, F, _ = load_clean_mesh(ctx.inputs["clean"])
-    curves, stages = read_stage_output(ctx.inputs["stage2"])
+    curves, stages = read_stage_output(ctx.inputs[final_curves_stage(cfg)])
     m: dict = {"n_curves": int(len(curves)),
                "n_curves_stage1": int(sum(1 for s in stages if s == 1)),
                "n_curves_stage2": int(sum(1 for s in stages if s == 2))}

@@ -10,6 +10,7 @@ from ..config.schema import Config
 from ..errors import print_warning
 from ..io.atomic import atomic_write_bytes, atomic_write_json, atomic_write_text
 from .optimize import read_stage_output
+from .polish import final_curves_stage
 from .registry import STAGE_INFO
 
 __all__ = ["finalize", "stage_warnings"]
@@ -39,10 +40,12 @@ def finalize(cfg: Config, folders: dict[str, Path], out: Path) -> dict:
 
     meta = _json(folders["clean"] / "mesh_meta.json")
     norm = meta["normalization"]
-    curves, stages = read_stage_output(folders["stage2"])
+    curves, stages = read_stage_output(folders[final_curves_stage(cfg)])
     metrics = _json(folders["eval"] / "metrics.json")
     s1 = _json(folders["stage1"] / "stage.json")
     s2 = _json(folders["stage2"] / "stage.json")
+    chosen = _json(folders["select"] / "stage.json") if "select" in folders else {}
+    polished = _json(folders["polish"] / "stage.json") if "polish" in folders else {}
     encs = [s["encoder"] for s in (s1, s2) if s.get("encoder") not in (None, "none")]
     encoder = encs[0] if encs and all(e == encs[0] for e in encs) else "+".join(encs) or "none"
     seconds = {name: _json(f / STAGE_INFO).get("seconds") for name, f in folders.items()}
@@ -60,7 +63,10 @@ def finalize(cfg: Config, folders: dict[str, Path], out: Path) -> dict:
         "seed": cfg.run.seed,
         "seconds": seconds,
         "stage1": {k: s1.get(k) for k in ("best_iter", "best_val", "iterations", "respawned", "n_curves_stage", "init")},
-        "stage2": {k: s2.get(k) for k in ("best_iter", "best_val", "iterations", "respawned", "n_curves_stage", "init", "select")},
+        "stage2": {**{k: s2.get(k) for k in ("best_iter", "best_val", "iterations", "respawned",
+                                              "n_curves_stage", "init")},
+                   "select": chosen.get("select"),
+                   "polish": {k: v for k, v in (polished.get("polish") or {}).items() if k != "checks"} or None},
         "mesh": {k: meta.get(k) for k in ("source", "textured") if k in meta},
     })
     last = s2 if not s2.get("encoder_info", {}).get("skipped") else s1

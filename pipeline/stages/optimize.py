@@ -20,9 +20,9 @@ from ..errors import warn
 from ..evidence.outlines import outline_curves
 from ..io.atomic import atomic_write_json
 from .clean import load_clean_mesh
-from .registry import Stage, StageContext
+from .registry import Stage, StageContext, Timings
 
-__all__ = ["STAGE1", "STAGE2", "read_stage_output", "image_loss"]
+__all__ = ["STAGE1", "STAGE2", "read_stage_output", "write_curves", "image_loss", "initial_curves"]
 
 
 def image_loss(stage: int, st: StageConfig, cfg: Config, renders, keypoints: torch.Tensor | None,
@@ -85,7 +85,9 @@ def image_loss(stage: int, st: StageConfig, cfg: Config, renders, keypoints: tor
 
 
 def optimize(stage: int, ctx: StageContext) -> dict:
-    """Stage I (``stage=1``) or stage II (``stage=2``) into ``ctx.out``."""
+    """Stage I (``stage=1``) or stage II (``stage=2``) into ``ctx.out``: the starts and the optimisation (the
+    final choice and the polish are stages of their own, :mod:`pipeline.stages.select` and
+    :mod:`pipeline.stages.polish`)."""
     from ..geometry.sampling import sample_surface
     from ..models.device import device_label, resolve_device
     from ..optimize.loop import StageInputs, optimize_stage
@@ -94,13 +96,15 @@ def optimize(stage: int, ctx: StageContext) -> dict:
 
     cfg = ctx.cfg
     st: StageConfig = cfg.stage1 if stage == 1 else cfg.stage2
-    V, F, meta = load_clean_mesh(ctx.inputs["clean"])
-    renders = load_render_set(ctx.inputs["render_train"])
-    device = resolve_device(cfg.run.device)
-    kp, kp_info = stage_keypoints(ctx, meta) if stage == 2 else (None, {"source": "none"})
-    prev = ctx.inputs.get("stage1")
-    frozen = read_stage_output(prev)[0] if prev is not None and (prev / "curves.json").is_file() else None
-    surf = sample_surface(V, F, n=st.init_surface_points, seed=cfg.run.seed + 11 * stage)
+    timings = Timings()
+    with timings("load"):
+        V, F, meta = load_clean_mesh(ctx.inputs["clean"])
+        renders = load_render_set(ctx.inputs["render_train"])
+        device = resolve_device(cfg.run.device)
+        kp, kp_info = stage_keypoints(ctx, meta) if stage == 2 else (None, {"source": "none"})
+        prev = ctx.inputs.get("stage1")
+        frozen = read_stage_output(prev)[0] if prev is not None and (prev / "curves.json").is_file() else None
+        surf = sample_surface(V, F, n=st.init_surface_points, seed=cfg.run.seed + 11 * stage)
     result, ev = None, None
     if not st.enabled or st.n_curves == 0:
         out_curves = torch.zeros(0, 4, 3)
@@ -109,67 +113,67 @@ def optimize(stage: int, ctx: StageContext) -> dict:
         from ..evidence.naive import contour_curves
         from ..evidence.stability import read_evidence
 
-        out_curves, n_points = contour_curves(read_evidence(ctx.inputs["evidence"] / "evidence.npz"))
+        with timings("starts"):
+            out_curves, n_points = contour_curves(read_evidence(ctx.inputs["evidence"] / "evidence.npz"))
         info = {"encoder": "none", "init": {"contours_points": n_points, "curves": int(len(out_curves))},
                 "adherence": {}}
     else:
         from .sdf import adherence_distance
 
-        loss, info = image_loss(stage, st, cfg, renders, kp, device)
-        if "evidence" in ctx.inputs:
-            from ..evidence.stability import read_evidence
+        with timings("loss"):
+            loss, info = image_loss(stage, st, cfg, renders, kp, device)
+        with timings("starts"):
+            if "evidence" in ctx.inputs:
+                from ..evidence.stability import read_evidence
 
-            ev = read_evidence(ctx.inputs["evidence"] / "evidence.npz")
-        if st.init == "keypoints" and kp is not None and len(kp):
-            init, info["init"] = keypoint_curves(kp, st.curves_per_keypoint, st.init_sigma, cfg.run.seed + 1000 * stage)
-        else:
-            if st.init == "keypoints":
-                warn("stage II init 'keypoints' without keypoints: furthest-point seeds instead")
-            init, info["init"] = initial_curves(stage, st, cfg, surf, frozen, ev, renders)
-        mesh, info["adherence"] = None, {}
-        if st.w_adherence > 0:
-            mesh, info["adherence"] = adherence_distance(cfg.sdf.backend, V, F, ctx.inputs.get("sdf"), device)
-        attraction = None
-        if ev is not None and st.w_evidence > 0:
-            from ..losses.evidence import EvidenceAttraction
+                ev = read_evidence(ctx.inputs["evidence"] / "evidence.npz")
+            if st.init == "keypoints" and kp is not None and len(kp):
+                init, info["init"] = keypoint_curves(kp, st.curves_per_keypoint, st.init_sigma,
+                                                     cfg.run.seed + 1000 * stage)
+            else:
+                if st.init == "keypoints":
+                    warn("stage II init 'keypoints' without keypoints: furthest-point seeds instead")
+                init, info["init"] = initial_curves(stage, st, cfg, surf, frozen, ev, renders)
+        with timings("distance"):
+            mesh, info["adherence"] = None, {}
+            if st.w_adherence > 0:
+                mesh, info["adherence"] = adherence_distance(cfg.sdf.backend, V, F, ctx.inputs.get("sdf"), device)
+            attraction = None
+            if ev is not None and st.w_evidence > 0:
+                from ..losses.evidence import EvidenceAttraction
 
-            keep = _evidence_kinds(stage, ev, st)
-            attraction = EvidenceAttraction(ev["points"][keep], ev["stability"][keep],
-                                            min_stability=st.evidence_min_stability, seed=cfg.run.seed + stage)
+                keep = _evidence_kinds(stage, ev, st)
+                attraction = EvidenceAttraction(ev["points"][keep], ev["stability"][keep],
+                                                min_stability=st.evidence_min_stability, seed=cfg.run.seed + stage)
         inp = StageInputs(cameras=renders.cameras, loss=loss, init=init, surface_points=surf, mesh=mesh,
                           frozen=frozen, width=stroke_width_px(renders.res, cfg.render.line_width_at_512),
                           evidence=attraction, respawn_points=_respawn_pool(stage, st, ev), device=device,
                           guard_lines=None if renders.freestyle is None else renders.freestyle[:, 0])
         result = optimize_stage(inp, st, seed=cfg.run.seed + stage, checkpoint=ctx.checkpoint, signature=ctx.key,
                                 progress=ctx.progress, desc=f"stage {'I' * stage}")
+        timings["optimize"] = round(result.seconds, 3)
         out_curves = result.curves
     all_curves = out_curves if frozen is None else torch.cat([frozen, out_curves])
     stages = [1] * (0 if frozen is None else len(frozen)) + [stage] * len(out_curves)
-    selection = None
-    if (result is not None and (st.select_lams or st.select_swaps) and ev is not None
-            and renders.freestyle is not None and len(all_curves)):
-        all_curves, stages, selection = select_final(all_curves, stages, stage, cfg, renders, ev, V, F)
-        out_curves = all_curves[[i for i, s_ in enumerate(stages) if s_ == stage]]
-    polished = None
-    if result is not None and st.polish_steps > 0 and renders.freestyle is not None and len(all_curves):
-        from ..optimize.polish import polish, polish_targets
-
-        targets = polish_targets(renders, V, F, width=stroke_width_px(renders.res, cfg.render.line_width_at_512),
-                                 seed=cfg.run.seed + 31 * stage)
-        all_curves, polished = polish(all_curves, targets, st, seed=cfg.run.seed + 31 * stage)
-        out_curves = all_curves[[i for i, s_ in enumerate(stages) if s_ == stage]]
-    atomic_write_json(ctx.out / "curves.json", {"curves": all_curves.detach().double().tolist(), "stages": stages})
+    with timings("write"):
+        write_curves(ctx.out, all_curves, stages)
     summary = {"stage": stage, "encoder": info.get("encoder"), "encoder_info": info, "init": info.get("init"),
                "n_curves_stage": int(len(out_curves)), "n_curves_total": int(len(all_curves)),
                "device": device_label(device), **info.get("adherence", {}),
                "keypoints": {k: kp_info.get(k) for k in ("source", "count", "feature_kind")}}
     if result is not None:
         summary.update({"best_iter": result.best_iter, "best_val": result.best_val,
-                        "iterations": result.iterations, "respawned": result.respawned,
-                        "resumed_from": result.resumed_from, "optimize_seconds": result.seconds,
-                        "history": result.history, "select": selection, "polish": polished})
+                        "iterations": result.iterations,
+                        "respawned": result.respawned, "resumed_from": result.resumed_from,
+                        "optimize_seconds": result.seconds, "history": result.history})
+    summary["timings"] = timings
     atomic_write_json(ctx.out / "stage.json", summary)
     return {k: v for k, v in summary.items() if k != "history"}
+
+
+def write_curves(folder: Path, curves: torch.Tensor, stages: list[int]) -> None:
+    """``curves.json`` of a curve stage: control points (N, 4, 3) in the normalised frame, the stage of each."""
+    atomic_write_json(Path(folder) / "curves.json", {"curves": curves.detach().double().tolist(), "stages": list(stages)})
 
 
 def stage_keypoints(ctx: StageContext, meta: dict) -> tuple[torch.Tensor | None, dict]:
@@ -243,90 +247,6 @@ def _evidence_kinds(stage: int, ev: dict, st: StageConfig):
     return np.ones(len(kind), dtype=bool)
 
 
-def _shortest_joining(st: StageConfig) -> float:
-    """The shortest pool candidate the final choice takes: with the length prior on, its strokes, not dashes."""
-    return st.min_length if st.w_length > 0 else 0.0
-
-
-def raw_candidates(cfg: Config, stage: int, renders, ev: dict, *, contours: bool = False,
-                   chords: tuple | None = None, mesh: tuple | None = None) -> dict[str, torch.Tensor]:
-    """The raw curves a stage's curves come from, by source: ``outline`` (the lifted outlines of every
-    azimuth of the middle ring), ``evidence`` (up to 400 stable-evidence chains), with ``contours``
-    ``contours`` (the naive contour chains), with ``chords`` = (surface samples (P, 3), their squared
-    distance (P,) to the current curves), ``cover``: surface chords through the worst-covered parts
-    (:func:`pipeline.optimize.select.coverage_candidates`) and with ``mesh`` = (V, F), ``mesh``: up to 400
-    pieces of the mesh's contour generators for the training eyes
-    (:func:`pipeline.evidence.contours.mesh_contour_curves`); each (n, 4, 3) float32."""
-    from ..evidence.chains import evidence_curves
-    from ..evidence.contours import mesh_contour_curves
-    from ..optimize.select import coverage_candidates
-
-    st: StageConfig = cfg.stage1 if stage == 1 else cfg.stage2
-    raw = {"outline": outline_curves(renders, 400, cfg.views.n_azim, cfg.run.seed, None, fit_tol=st.outline_fit_tol,
-                                     max_turn_deg=st.outline_max_turn, smooth=st.outline_smooth,
-                                     min_length=st.init_min_length),
-           "evidence": evidence_curves(ev, 400, min_weight=st.evidence_min_stability,
-                                       min_length=st.init_min_length).float()}
-    if contours:
-        from ..evidence.naive import contour_curves
-
-        raw["contours"] = contour_curves(ev)[0].float()
-    if chords is not None:
-        raw["cover"] = coverage_candidates(*chords)
-    if mesh is not None:
-        raw["mesh"] = mesh_contour_curves(*mesh, [c.eye for c in renders.cameras], 400,
-                                          min_length=max(st.init_min_length, _shortest_joining(st)))
-    return raw
-
-
-def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Config, renders, ev: dict, V, F
-                 ) -> tuple[torch.Tensor, list[int], dict]:
-    """The final curves, chosen from the pool of ``curves`` (N, 4, 3; ``stages`` their labels) and the
-    :func:`raw_candidates` (outlines, stable-evidence chains, with ``select_chords`` chords through the parts
-    of the surface the curves cover worst, with ``select_mesh_contours`` the mesh's contour generators) by
-    :func:`pipeline.optimize.select.choose` on the training views (coverage on 20k samples of the mesh ``V``,
-    ``F``; the naive contours as well cost 40 s and changed nothing measurable on spot and cow): greedy sets
-    (``select_lams``), then swaps (``select_swaps``), the chosen set no wigglier on average than
-    ``select_max_turning`` (or the optimised curves) and without candidates that loop in more than
-    ``select_max_loops`` of the views or, with the length prior on, are shorter than its ``min_length``.
-    Returns the kept curves (stage I first), their labels (``stage`` for a raw candidate) and the record of
-    the choice."""
-    import numpy as np
-
-    from ..geometry.curves import lengths
-    from ..geometry.sampling import sample_surface
-    from ..optimize.select import choose, curve_tangle, ink_table, surface_distances
-    from ..raster import stroke_width_px
-
-    st: StageConfig = cfg.stage1 if stage == 1 else cfg.stage2
-    surface = np.asarray(sample_surface(V, F, n=20000, seed=cfg.run.seed + 7), dtype=np.float64)
-    d2_own = surface_distances(curves.float(), surface)
-    chords = (surface, d2_own.min(axis=0)) if st.select_chords else None
-    raw = raw_candidates(cfg, stage, renders, ev, chords=chords, mesh=(V, F) if st.select_mesh_contours else None)
-    pool = torch.cat([curves.float(), *raw.values()])
-    source = ["stage"] * len(curves) + [k for k, v in raw.items() for _ in range(len(v))]
-    table = ink_table(pool, renders.cameras, renders.freestyle[:, 0].numpy(), tol_px=st.coverage_floor_px,
-                      width=stroke_width_px(renders.res, cfg.render.line_width_at_512))
-    d2 = np.concatenate([d2_own, *(surface_distances(v, surface) for v in raw.values() if len(v))])
-    turning, loops = curve_tangle(pool, renders.cameras)
-    allowed = loops <= st.select_max_loops
-    shortest = _shortest_joining(st)
-    if shortest > 0:
-        allowed &= lengths(pool.double(), 32).numpy() >= shortest
-    chosen, record = choose(table, d2, range(len(curves)), st.select_lams, floor=st.coverage_floor,
-                            target=st.coverage_target, turning=turning, max_turning=st.select_max_turning,
-                            allowed=allowed, swaps=st.select_swaps, swap_lam=st.select_swap_lam,
-                            swap_mu=st.select_swap_mu)
-    label = [stages[i] if i < len(curves) else stage for i in range(len(pool))]
-    chosen = sorted(chosen, key=lambda i: (label[i], i))
-    record["sources"] = {k: sum(source[i] == k for i in chosen) for k in dict.fromkeys(source)}
-    record["pool"], record["allowed"] = len(pool), int(allowed.sum())
-    record["turning"] = {"optimised": float(turning[: len(curves)].mean()), "final": float(turning[chosen].mean())}
-    for sw in record["swaps"]:
-        sw["in_source"] = source[sw["in"]]
-    return pool[chosen], [label[i] for i in chosen], record
-
-
 def initial_curves(stage: int, st: StageConfig, cfg: Config, surf, frozen: torch.Tensor | None,
                    ev: dict | None, renders=None) -> tuple[torch.Tensor, dict]:
     """The stage's initial curves (n, 4, 3) and a note of where they came from.
@@ -381,10 +301,19 @@ def _inputs(stage: int):
     def inputs(cfg: Config) -> tuple[str, ...]:
         st = cfg.stage1 if stage == 1 else cfg.stage2
         uses = st.enabled and (st.init in ("evidence", "contours") or st.w_evidence > 0)
-        sdf = st.enabled and st.w_adherence > 0 and st.init != "contours"
+        sdf = st.enabled and st.w_adherence > 0 and st.init != "contours" and uses_neural_distance(cfg)
         kps = stage == 2 and st.enabled and cfg.keypoints.detect and (st.use_keypoints or st.init == "keypoints")
         return base + (("evidence",) if uses else ()) + (("sdf",) if sdf else ()) + (("keypoints",) if kps else ())
     return inputs
+
+
+def uses_neural_distance(cfg: Config) -> bool:
+    """Whether the adherence distance of this run is the neural SDF (``sdf.backend`` neural, or auto on CUDA):
+    only then is FitSDF in the graph (a run with the exact distance fits nothing)."""
+    from ..geometry.distance import resolve_backend
+    from ..models.device import planned_device
+
+    return resolve_backend(cfg.sdf.backend, planned_device(cfg.run.device)) == "neural"
 
 
 def read_stage_output(path: Path) -> tuple[torch.Tensor, list[int]]:
@@ -399,6 +328,8 @@ STAGE1 = Stage(name="stage1", task="StageI", title="stage I", inputs=_inputs(1),
                claims=("stage1.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON, externals=("encoder_stage1", "device"), version=7,
                run=lambda ctx: optimize(1, ctx), checkpointed=True)
 STAGE2 = Stage(name="stage2", task="StageII", title="stage II", inputs=_inputs(2),
-               claims=("stage2.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON,
-               externals=("encoder_stage2", "keypoints", "device"), version=17,
+               # the final choice and the polish are stages of their own (select.py, polish.py) with their keys
+               claims=("stage2.*", "!stage2.select_*", "!stage2.polish_*", "render.canny_sigma", "render.canny_low",
+                       "render.canny_high") + _COMMON,
+               externals=("encoder_stage2", "keypoints", "device"), version=18,
                run=lambda ctx: optimize(2, ctx), checkpointed=True)

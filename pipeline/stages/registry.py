@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import fnmatch
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -27,7 +28,7 @@ from ..io.atomic import atomic_write_json
 from ..io.hashing import hash_json
 
 __all__ = ["Stage", "StageContext", "NOT_RESULT_KEYS", "EXTERNALS", "expand_claims", "stage_params",
-           "stage_keys", "run_stage", "STAGE_INFO"]
+           "stage_keys", "run_stage", "STAGE_INFO", "Timings"]
 
 #: config keys that do not change any stage's result, with the reason
 NOT_RESULT_KEYS: dict[str, str] = {
@@ -45,6 +46,24 @@ EXTERNALS = ("mesh", "keypoints", "encoder_stage1", "encoder_stage2", "device", 
 STAGE_INFO = "stage_info.json"
 
 Log = Callable[[str], None]
+
+
+class Timings(dict):
+    """Seconds of a stage's sub-steps, ``{name: seconds}`` in the order they ran (``stage_info.json`` keeps
+    them under ``summary.timings``; ``benchmarks/profile.py`` prints them)::
+
+        t = Timings()
+        with t("pool"):
+            ...
+    """
+
+    @contextmanager
+    def __call__(self, name: str):
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self[name] = round(self.get(name, 0.0) + time.perf_counter() - t0, 3)
 
 
 @dataclass
@@ -111,19 +130,22 @@ class Stage:
 
 
 def expand_claims(claims: tuple[str, ...]) -> list[str]:
-    """The schema keys matched by ``claims`` (``"stage2.*"`` -> every key of section stage2), sorted.
+    """The schema keys matched by ``claims`` (``"stage2.*"`` -> every key of section stage2), sorted; a claim
+    ``"!pattern"`` removes the keys it matches (``"!stage2.polish_*"``: the polish stage claims those).
 
     Raises:
         ValueError: a claim matches no key of the schema (a typo would otherwise key nothing).
     """
     keys = list(all_keys())
     out: set[str] = set()
+    drop: set[str] = set()
     for c in claims:
-        hit = [k for k in keys if fnmatch.fnmatchcase(k, c)]
+        pattern = c[1:] if c.startswith("!") else c
+        hit = [k for k in keys if fnmatch.fnmatchcase(k, pattern)]
         if not hit:
             raise ValueError(f"stage claim '{c}' matches no config key")
-        out.update(hit)
-    return sorted(out)
+        (drop if c.startswith("!") else out).update(hit)
+    return sorted(out - drop)
 
 
 def stage_params(stage: Stage, cfg: Config) -> dict[str, Any]:
@@ -155,10 +177,10 @@ def stage_keys(stages: dict[str, Stage], cfg: Config, externals: dict[str, str],
 def run_stage(stage: Stage, ctx: StageContext, input_keys: dict[str, str]) -> dict:
     """Run ``stage`` into ``ctx.out`` and write ``stage_info.json`` (what the key was made from, the
     warnings raised, the wall time and the run function's summary)."""
-    t0 = time.perf_counter()
+    t0, started = time.perf_counter(), time.time()
     with collect_warnings() as warnings:
         summary = stage.run(ctx) or {}
-    info = {"stage": stage.name, "key": ctx.key, "version": stage.version,
+    info = {"stage": stage.name, "key": ctx.key, "version": stage.version, "started": round(started, 3),
             "params": stage_params(stage, ctx.cfg),
             "externals": {e: ctx.externals.get(e, "") for e in stage.externals},
             "inputs": input_keys, "warnings": warnings.messages,

@@ -53,6 +53,7 @@ def render(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, k
     info = render_views(clean_dir / "render_mesh.npz", cameras, out_dir, settings=settings,
                         texture=tex if tex.is_file() else None, kinds=kinds, threads=threads, progress=progress)
     info = dict(info) if isinstance(info, dict) else {}
+    info["kind_seconds"] = info.get("seconds") if isinstance(info.get("seconds"), dict) else {}
     info["seconds"] = time.perf_counter() - t0
     atomic_write_json(out_dir / "render_info.json", info)
     return info
@@ -64,7 +65,9 @@ def _runner(cameras, kinds: tuple[str, ...]):
         bar = _ProgressBar(ctx, len(cams))
         info = render(ctx.inputs["clean"], cams, ctx.cfg, ctx.out, kinds, threads=ctx.cores, progress=bar)
         bar.close()
-        return {"views": len(cams), "kinds": list(kinds), "seconds": info.get("seconds")}
+        timings = {"setup": round(float(info.get("setup_s") or 0.0), 3),
+                   **{k: round(v, 3) for k, v in info["kind_seconds"].items()}}
+        return {"views": len(cams), "kinds": list(kinds), "seconds": info.get("seconds"), "timings": timings}
     return run
 
 

@@ -49,8 +49,21 @@ def test_every_cpu_deviation_says_why():
             explained.add(line.split("=")[0].strip())
     for key in _keys(data):
         section, name = key.split(".", 1)
-        assert load_config("cpu").get(key) != paper.get(key), f"cpu.toml sets {key} to the paper's value"
+        for k in ([f"stage1.{name}", f"stage2.{name}"] if section == "stages" else [key]):  # [stages]: both
+            assert load_config("cpu").get(k) != paper.get(k), f"cpu.toml sets {k} to the paper's value"
         assert name in explained, f"cpu.toml: {key} deviates from the paper without a comment saying why"
+
+
+def test_cpu_sets_at_most_40_keys_and_stages_sets_both():
+    data = tomllib.loads((CONFIG_DIR / "cpu.toml").read_text())
+    data.pop("inherit")
+    assert len(_keys(data)) <= 40
+    cfg = load_config("cpu")
+    for name, value in data["stages"].items():
+        assert cfg.get(f"stage1.{name}") == cfg.get(f"stage2.{name}") == value
+    assert load_config("cpu").stage1.w_chamfer == 0.0 != load_config("cpu").stage2.w_chamfer  # [stage1] wins
+    over = load_config("cpu", {"stages.w_fold": 0.0})
+    assert over.stage1.w_fold == over.stage2.w_fold == 0.0
 
 
 def test_every_knob_is_documented_where_it_is_defined():

@@ -112,19 +112,26 @@ def test_keypoint_start_is_the_authors_three_curves_per_keypoint():
 
 
 def test_fit_sdf_and_detect_keypoints_sit_upstream_of_stage2():
-    cfg = load_config("cpu")
+    cfg = load_config("cpu", {"sdf.backend": "neural"})
     assert {"sdf", "keypoints"} <= set(STAGES["stage2"].input_names(cfg)) and "sdf" in STAGES["stage1"].input_names(cfg)
+    exact = load_config("cpu")  # auto on a CPU: the exact distance, no FitSDF in the graph
+    assert "sdf" not in STAGES["stage1"].input_names(exact) + STAGES["stage2"].input_names(exact)
     assert "keypoints" not in STAGES["stage2"].input_names(load_config("3doodle"))  # no localized loss, no init
     assert "sdf" not in STAGES["stage2"].input_names(load_config("no_sdf"))
     ext = {"mesh": "m" * 16, "keypoints": "", "encoder_stage1": "lines", "encoder_stage2": "lines"}
+    after = {"stage1", "stage2", "select", "polish", "eval"}
 
-    def changed(over, ext2=None):
-        a, b = keys_for(cfg, ext), keys_for(load_config("cpu", over), ext2 or ext)
-        return {n for n in a if a[n] != b[n]}
+    def changed(over, ext2=None, base=cfg):
+        a, b = keys_for(base, ext), keys_for(load_config("cpu", {**base_over(base), **over}), ext2 or ext)
+        return {n for n in a if a[n] != b.get(n)}
 
-    assert changed({"sdf.steps": 10}) == {"sdf", "stage1", "stage2", "eval"}
-    assert changed({"sdf.backend": "neural"}) == {"stage1", "stage2", "eval"}
-    assert changed({"keypoints.count": 5}) == {"keypoints", "stage2", "eval"}
+    def base_over(base):
+        return {"sdf.backend": base.sdf.backend}
+
+    assert changed({"sdf.steps": 10}) == {"sdf"} | after
+    assert changed({"sdf.steps": 10}, base=exact) == set()  # nothing fits the SDF, nothing reruns
+    assert changed({"sdf.backend": "auto"}) == {"sdf"} | after  # sdf: no longer in the graph
+    assert changed({"keypoints.count": 5}) == {"keypoints"} | after - {"stage1"}
     assert changed({"render.device": "cpu"}) == set() and changed({"run.device": "cpu"}) == set()
-    assert changed({}, dict(ext, device="cuda")) == {"sdf", "keypoints", "stage1", "stage2", "eval"}
-    assert changed({}, dict(ext, encoder_keypoints="clip")) == {"keypoints", "stage2", "eval"}
+    assert changed({}, dict(ext, device="cuda")) == {"sdf", "keypoints"} | after
+    assert changed({}, dict(ext, encoder_keypoints="clip")) == {"keypoints"} | after - {"stage1"}

@@ -125,4 +125,5 @@ def test_sdf_and_keypoint_fields_are_documented():
     cpu, paper = load_config("cpu"), load_config("paper")
     assert (paper.sdf.n_features, paper.sdf.feature_scale, paper.sdf.hidden, paper.sdf.layers) == (256, 5.0, 515, 3)
     assert paper.sdf.steps == 20000 and paper.keypoints.clip_model == "RN50x16" and paper.keypoints.count == 20
-    assert cpu.sdf.backend == "auto" and cpu.run.device == "auto" and cpu.sdf.steps < paper.sdf.steps
+    # the cpu preset fits no neural SDF on a CPU (the exact distance); on CUDA it fits the paper's
+    assert cpu.sdf.backend == "auto" and cpu.run.device == "auto" and cpu.sdf == paper.sdf

@@ -303,3 +303,23 @@ def test_curve_loops_is_the_tangle_loop_rate_per_curve(scene):
         assert loops[i] == pytest.approx(tangle_stats(uv.numpy()[:, i : i + 1])["loop_rate"], abs=1e-12)
     with pytest.raises(ValueError, match="polylines"):
         polyline_loops(np.zeros((2, 3, 4)))
+
+
+def test_the_ink_table_holds_each_candidates_full_view_render():
+    """The windowed rasterisation of the ink table gives the pixels of each candidate drawn alone on the whole
+    view, also for strokes that leave the canvas, cross it or lie outside it."""
+    cams = [make_camera(e, a, 2.2, 60.0, 96) for e, a in ((10, 0), (40, 120), (-20, 250))]
+    g = torch.Generator().manual_seed(3)
+    curves = torch.cat([(torch.rand(12, 4, 3, generator=g) - 0.5) * 1.6,            # on the canvas
+                        (torch.rand(4, 4, 3, generator=g) - 0.5) * 6.0,             # partly off it
+                        torch.full((1, 4, 3), 9.0)])                                # far outside
+    lines = np.zeros((3, 96, 96), np.float32)
+    table = ink_table(curves, cams, lines, width=stroke_width_px(96), tol_px=1.75, chunk=5)
+    t = torch.linspace(0, 1, 64)
+    for i, c in enumerate(curves):
+        uv, _ = project(evaluate(c[None].float(), t), cams)
+        full = (rasterize_polylines(uv, 96, stroke_width_px(96))[:, 0] > 0.5).numpy().reshape(3, -1)
+        for v in range(3):
+            got = np.sort(table.pix[(table.cand == i) & (table.view == v)])
+            assert np.array_equal(got, np.flatnonzero(full[v])), (i, v)
+    assert table.pix.size > 0

@@ -125,7 +125,7 @@ def test_final_swaps_trade_off_line_curves_for_the_lines_and_take_no_dashes():
     never joins."""
     from pipeline.config import load_config
     from pipeline.geometry.curves import lengths
-    from pipeline.stages.optimize import raw_candidates, select_final
+    from pipeline.stages.select import raw_candidates, select_final
 
     cams, r, ev, V, F, curves = _sphere_case()
     cfg = load_config("cpu", {"views.n_azim": 8, "stage2.select_swaps": 20, "stage2.select_chords": False,
@@ -149,7 +149,7 @@ def test_final_choice_takes_the_mesh_contour_generators_of_the_training_eyes():
     eyes (p . e = r^2 on |p| = r); on the analytic sphere, whose line renders are those silhouettes, swaps
     take some of them, and each lies on one eye's circle."""
     from pipeline.config import load_config
-    from pipeline.stages.optimize import select_final
+    from pipeline.stages.select import select_final
 
     cams, r, ev, V, F, curves = _sphere_case()
     over = {"views.n_azim": 8, "stage2.select_swaps": 20, "stage2.select_chords": False}
@@ -170,3 +170,29 @@ def test_final_choice_takes_the_mesh_contour_generators_of_the_training_eyes():
         break
     else:
         raise AssertionError("no chosen curve lies on a training eye's contour circle")
+
+
+def test_the_candidate_pool_stage_gives_the_same_choice(tmp_path):
+    """The pool made beforehand by the CandidatePool stage (outlines, evidence chains, mesh contours and their
+    tangle, written to pool.npz) and the chords made by the choice itself give the same choice as the pool made
+    in one piece."""
+    from pipeline.config import load_config
+    from pipeline.optimize.select import curve_tangle
+    from pipeline.stages.pool import POOL_FILE, read_pool
+    from pipeline.stages.select import raw_candidates, select_final
+
+    cams, r, ev, V, F, curves = _sphere_case()
+    cfg = load_config("cpu", {"views.n_azim": 8, "stage2.select_swaps": 20, "stage2.select_chords": True})
+    raw = raw_candidates(cfg, 2, r, ev, mesh=(V, F))
+    arrays = {"sources": np.array(list(raw))}
+    for k, v in raw.items():
+        t, lp = curve_tangle(v, r.cameras)
+        arrays.update({k: v.numpy(), f"{k}_turning": t, f"{k}_loops": lp})
+    np.savez(tmp_path / POOL_FILE, **arrays)
+    pool = read_pool(tmp_path)
+    assert list(pool[0]) == ["outline", "evidence", "mesh"]
+    whole = select_final(curves, [2] * 6, 2, cfg, r, ev, V, F)
+    made = select_final(curves, [2] * 6, 2, cfg, r, None, V, F, pool=pool)
+    assert torch.equal(whole[0], made[0]) and whole[1] == made[1]
+    assert whole[2]["swaps"] == made[2]["swaps"] and whole[2]["sources"] == made[2]["sources"]
+    assert "cover" in made[2]["sources"]
