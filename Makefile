@@ -3,6 +3,7 @@ PY      ?= python3.11
 VENV    ?= .venv
 BIN     := $(VENV)/bin
 PRESET  ?= cpu
+DEMO_PRESET ?= quick
 MESH    ?= ../shared/meshes/spot/spot.obj
 OUT     ?=
 MESHES  ?= $(sort $(wildcard ../shared/meshes/*/*.obj))
@@ -29,10 +30,10 @@ setup:
 	$(BIN)/pip install -q -e '.[dev]'
 	$(BIN)/python -c "import bpy, torch, open3d, pymeshlab, trimesh, luigi, fpsample, skimage, clip, lpips; print('setup ok: torch', torch.__version__, '| bpy', bpy.app.version_string)"
 
-## demo: no mesh needed: build a procedural textured toy (results/demo-mesh/) and abstract it into results/demo/ [PRESET=cpu]
+## demo: no mesh needed: build a procedural textured toy (results/demo-mesh/) and abstract it into results/demo/ [DEMO_PRESET=quick]
 demo:
 	$(BIN)/python -m pipeline.mesh.procedural demo $(DEMO_DIR)
-	$(BIN)/luigi --module tasks Abstract --mesh $(DEMO_DIR)/demo.obj --preset $(PRESET) --out results/demo
+	$(BIN)/luigi --module tasks Abstract --mesh $(DEMO_DIR)/demo.obj --preset $(DEMO_PRESET) --out results/demo
 
 ## test: the whole suite, slow end-to-end tests included (what CI runs)
 test:
@@ -65,11 +66,12 @@ report:
 	@[ -n "$(DIR)" ] || { echo "usage: make report DIR=<result or batch folder>" >&2; exit 2; }
 	$(BIN)/python -m pipeline.report report $(DIR)
 
-## bench: speed benchmarks (tables on stdout, JSON in benchmarks/results/)
+## bench: speed benchmarks (tables on stdout, JSON in benchmarks/results/), with where one run's time goes (MESH, PRESET)
 bench:
 	$(BIN)/python -m benchmarks.raster
 	$(BIN)/python -m benchmarks.losses
 	$(BIN)/python -m benchmarks.deform
+	$(BIN)/python -m benchmarks.profile $(MESH) --preset $(PRESET)
 
 ## gpu-check: on a CUDA machine: the CUDA tests (tests/cuda) and the GPU benchmark (benchmarks/results/gpu.json), under 8 minutes
 gpu-check:

@@ -19,7 +19,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from .quality import REPO, mesh_path
+from .quality import QUALITY_MESHES, REPO, mesh_path, merged_rows
 
 #: component -> (what it is, the --set that removes it from the cpu default)
 COMPONENTS: dict[str, tuple[str, str]] = {
@@ -104,20 +104,14 @@ def write(table: Path, rows: list[dict], summary: list[dict], cmds: list[str], m
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--meshes", nargs="+", default=["spot", "cow", "nefertiti", "chair", "teapot", "bunny",
-                                                    "fandisk", "armadillo"])
+    ap.add_argument("--meshes", nargs="+", default=QUALITY_MESHES)
     ap.add_argument("--components", nargs="+", default=list(COMPONENTS), choices=list(COMPONENTS))
     ap.add_argument("--preset", default="cpu")
     ap.add_argument("--out", default="results/ablation")
     ap.add_argument("--table", default="benchmarks/results/ablation-cpu")
     ap.add_argument("--merge", nargs="+", help="write the table from these JSON files of earlier runs instead")
     a = ap.parse_args(argv)
-    rows, cmds = [], []
-    if a.merge:
-        for f in a.merge:
-            d = json.loads(Path(f).read_text())
-            rows += d["rows"]
-            cmds += d["commands"]
+    rows, cmds = merged_rows(a.merge) if a.merge else ([], [])
     for mesh in [] if a.merge else a.meshes:
         for variant, over in [("default", "")] + [(c, COMPONENTS[c][1]) for c in a.components]:
             row, cmd = run(mesh, variant, over, Path(a.out), a.preset)

@@ -107,22 +107,31 @@ def write_table(a, rows: list[dict], cmds: list[str]) -> None:
     table.with_suffix(".md").write_text("\n".join(lines))
 
 
+#: the eight meshes of the quality tables
+QUALITY_MESHES = ["spot", "cow", "nefertiti", "fandisk", "bunny", "armadillo", "chair", "teapot"]
+
+
+def merged_rows(files: list[str]) -> tuple[list[dict], list[str]]:
+    """The rows and commands of the JSON tables ``files`` of earlier runs, in order."""
+    rows, cmds = [], []
+    for f in files:
+        d = json.loads(Path(f).read_text())
+        rows += d["rows"]
+        cmds += d["commands"]
+    return rows, cmds
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--meshes", nargs="+", default=["spot", "cow", "nefertiti", "fandisk", "bunny", "armadillo",
-                                                    "chair", "teapot"])
+    ap.add_argument("--meshes", nargs="+", default=QUALITY_MESHES)
     ap.add_argument("--variants", nargs="+", default=["today", "new", "naive", "3doodle"], choices=list(VARIANTS))
     ap.add_argument("--out", default="results/quality")
     ap.add_argument("--table", default="benchmarks/results/quality-cpu")
     ap.add_argument("--no-gallery", action="store_true")
     ap.add_argument("--merge", nargs="+", help="write the table from these JSON files of earlier runs instead")
     a = ap.parse_args(argv)
-    rows, cmds = [], []
+    rows, cmds = merged_rows(a.merge) if a.merge else ([], [])
     if a.merge:
-        for f in a.merge:
-            d = json.loads(Path(f).read_text())
-            rows += d["rows"]
-            cmds += d["commands"]
         a.meshes = sorted({r["mesh"] for r in rows}, key=[r["mesh"] for r in rows].index)
         a.variants = sorted({r["variant"] for r in rows}, key=[r["variant"] for r in rows].index)
         a.meshes_done = True

@@ -307,6 +307,8 @@ class EvalConfig:
     """turntable frame side in pixels"""
     turntable_elev: float = 15.0
     """turntable camera elevation in degrees"""
+    turntable_samples: int = 0
+    """Cycles samples of the turntable's surface renders (0 = render.surface_samples)"""
     turntable_hidden: float = 0.3
     """ink of the curve parts the surface hides, in the turntable (1 = as dark as the visible parts, 0 = left out)"""
 

@@ -30,6 +30,7 @@ def validate(cfg: Config) -> None:
     need(16 <= cfg.views.res <= 2048, "views.res must be in [16, 2048]")
     need(16 <= cfg.eval.res <= 2048, "eval.res must be in [16, 2048]")
     need(0 <= cfg.eval.turntable_hidden <= 1, f"eval.turntable_hidden must be in [0, 1], got {cfg.eval.turntable_hidden}")
+    need(cfg.eval.turntable_samples >= 0, f"eval.turntable_samples must be >= 0 (0 = render.surface_samples), got {cfg.eval.turntable_samples}")
     need(cfg.mesh.decimate_target >= 100, "mesh.decimate_target must be >= 100")
     for name in ("stage1", "stage2"):
         st: StageConfig = getattr(cfg, name)

@@ -21,7 +21,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-__all__ = ["MAIN_TOL_PX", "line_precision_recall", "line_scores", "tangle_stats", "polyline_turning", "polyline_loops",
+__all__ = ["MAIN_TOL_PX", "line_precision_recall", "line_precision_recall_at", "line_scores", "tangle_stats", "polyline_turning", "polyline_loops",
            "hidden_samples", "render_visible_curves", "HIDDEN_MARGIN"]
 
 HIDDEN_MARGIN = 0.01  # metrics.md: hidden when the ray hits the mesh more than 0.01 before the sample
@@ -60,25 +60,31 @@ def line_precision_recall(curve_mask: np.ndarray, target_mask: np.ndarray, tau: 
         ``(precision, recall)``: share of A within ``tau`` of B, share of B within ``tau`` of A.
         Both empty -> (1.0, 1.0); exactly one empty -> (0.0, 0.0).
     """
+    return line_precision_recall_at(curve_mask, target_mask, (tau,))[0]
+
+
+def line_precision_recall_at(curve_mask: np.ndarray, target_mask: np.ndarray, taus: Sequence[float]
+                             ) -> list[tuple[float, float]]:
+    """:func:`line_precision_recall` at each of ``taus``, from one pair of distance transforms."""
     from scipy.ndimage import distance_transform_edt
 
     a = _as_2d(curve_mask, "curve_mask").astype(bool)
     b = _as_2d(target_mask, "target_mask").astype(bool)
     if a.shape != b.shape:
         raise ValueError(f"masks differ in shape: {a.shape} vs {b.shape}")
-    tau = float(tau)
-    if not (np.isfinite(tau) and tau >= 0):
-        raise ValueError(f"tau must be a finite number >= 0, got {tau}")
+    taus = [float(t) for t in taus]
+    for tau in taus:
+        if not (np.isfinite(tau) and tau >= 0):
+            raise ValueError(f"tau must be a finite number >= 0, got {tau}")
     na, nb = int(a.sum()), int(b.sum())
     if na == 0 and nb == 0:
-        return 1.0, 1.0
+        return [(1.0, 1.0)] * len(taus)
     if na == 0 or nb == 0:
-        return 0.0, 0.0
-    d_to_b = distance_transform_edt(~b)  # distance of every pixel to the nearest B pixel
-    d_to_a = distance_transform_edt(~a)
-    precision = float(np.count_nonzero(d_to_b[a] <= tau)) / na
-    recall = float(np.count_nonzero(d_to_a[b] <= tau)) / nb
-    return precision, recall
+        return [(0.0, 0.0)] * len(taus)
+    d_to_b = distance_transform_edt(~b)[a]  # distance of every A pixel to the nearest B pixel
+    d_to_a = distance_transform_edt(~a)[b]
+    return [(float(np.count_nonzero(d_to_b <= tau)) / na, float(np.count_nonzero(d_to_a <= tau)) / nb)
+            for tau in taus]
 
 
 def _f_score(p: float, r: float) -> float:
@@ -124,8 +130,9 @@ def line_scores(curve_inks: Sequence[Any], target_inks: Sequence[Any],
     masks = [(_as_2d(c, "curve ink") > threshold, _as_2d(t, "target ink") > threshold)
              for c, t in zip(curve_inks, target_inks)]
     out: dict[str, float] = {}
-    for tau, tag in zip(taus, tags):
-        pr = np.array([line_precision_recall(a, b, tau) for a, b in masks], dtype=np.float64)
+    per_view = np.array([line_precision_recall_at(a, b, taus) for a, b in masks], dtype=np.float64)  # (V, T, 2)
+    for k, (tau, tag) in enumerate(zip(taus, tags)):
+        pr = per_view[:, k]
         p, r = float(pr[:, 0].mean()), float(pr[:, 1].mean())
         out[f"line_precision{tag}{suffix}"] = p
         out[f"line_recall{tag}{suffix}"] = r

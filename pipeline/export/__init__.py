@@ -67,5 +67,14 @@ def export_result(curves: torch.Tensor, stages: Sequence[int], center: Sequence[
     if unknown:
         raise ValueError(f"unknown export format(s) {unknown}; known: {list(EXPORTERS)}")
     names.sort(key=lambda n: n == "curves.json")
-    written = [EXPORTERS[n](curves, stages, center, scale, out_dir, context) for n in names]
+    last = [n for n in names if n == "curves.json"]
+    rest = [n for n in names if n != "curves.json"]
+    # the formats are independent files: written side by side (the .blend waits on its Blender process while
+    # the others run), then curves.json, which marks the folder complete
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=max(1, len(rest))) as pool:
+        futures = [pool.submit(EXPORTERS[n], curves, stages, center, scale, out_dir, context) for n in rest]
+        written = [f.result() for f in futures]
+    written += [EXPORTERS[n](curves, stages, center, scale, out_dir, context) for n in last]
     return [p for p in written if p is not None]

@@ -78,7 +78,7 @@ def png_uri(rgb: np.ndarray, max_side: int | None = None) -> str:
     if max_side and max(im.size) > max_side:
         im.thumbnail((max_side, max_side), Image.LANCZOS)
     buf = io.BytesIO()
-    im.save(buf, format="PNG", optimize=True)
+    im.save(buf, format="PNG")  # optimize=True tried every filter: 3x the time for a few % of bytes
     return data_uri(buf.getvalue(), "image/png")
 
 

@@ -10,7 +10,7 @@ from ..io.atomic import atomic_write_json
 from .clean import load_clean_mesh
 from .optimize import read_stage_output
 from .polish import final_curves_stage
-from .registry import Stage, StageContext
+from .registry import Stage, StageContext, Timings
 
 __all__ = ["STAGE"]
 
@@ -57,38 +57,40 @@ def run(ctx: StageContext) -> dict:
     from ..render.targets import load_render_set
 
     cfg = ctx.cfg
+    t = Timings()
     V, F, _ = load_clean_mesh(ctx.inputs["clean"])
     curves, stages = read_stage_output(ctx.inputs[final_curves_stage(cfg)])
     m: dict = {"n_curves": int(len(curves)),
                "n_curves_stage1": int(sum(1 for s in stages if s == 1)),
                "n_curves_stage2": int(sum(1 for s in stages if s == 2))}
     cnp = curves.double().numpy()
+    m["coverage"] = m["coverage_rms"] = m["precision"] = None
     if len(curves):
-        cov = coverage(V, F, cnp, n_surface=cfg.eval.n_surface, n_per_curve=cfg.eval.n_per_curve, seed=0)
-        m["coverage"] = float(cov)
-        m["coverage_rms"] = float(np.sqrt(cov))
-        m["precision"] = float(precision(V, F, cnp))
-    else:
-        m["coverage"] = m["coverage_rms"] = m["precision"] = None
+        with t("geometry"):
+            cov = coverage(V, F, cnp, n_surface=cfg.eval.n_surface, n_per_curve=cfg.eval.n_per_curve, seed=0)
+            m.update({"coverage": float(cov), "coverage_rms": float(np.sqrt(cov)), "precision": float(precision(V, F, cnp))})
     m["line_chamfer"] = m["lpips"] = m["clip_img"] = None
     m["hidden_lines"] = cfg.render.hidden_lines
     m["perceptual_note"] = "no novel-view surface renders"
     width = cfg.render.line_width_at_512
     scene = raycasting_scene(V, F)  # the visible-line metrics' and the turntable's ray casts
     if "render_novel" in ctx.inputs and len(curves):
-        novel = load_render_set(ctx.inputs["render_novel"])
-        ink = render_curves(curves, novel.cameras, width_at_512=width)
-        m["line_chamfer"] = float(mean_line_chamfer(list(ink[:, 0].numpy()), list(novel.freestyle[:, 0].numpy())))
-        m["line_chamfer_views"] = len(novel.cameras)
-        m["line_chamfer_res"] = novel.res
-        m.update(line_metrics(cfg, scene, curves, novel, ink))
+        with t("lines"):
+            novel = load_render_set(ctx.inputs["render_novel"])
+            ink = render_curves(curves, novel.cameras, width_at_512=width)
+            m["line_chamfer"] = float(mean_line_chamfer(list(ink[:, 0].numpy()), list(novel.freestyle[:, 0].numpy())))
+            m["line_chamfer_views"] = len(novel.cameras)
+            m["line_chamfer_res"] = novel.res
+            m.update(line_metrics(cfg, scene, curves, novel, ink))
         if novel.surface is not None:  # perceptual metrics are defined at 224^2
-            ink224 = render_curves(curves, [c.with_res(224) for c in novel.cameras], width_at_512=width)
-            m.update(perceptual_metrics(ink224, resize224(novel.surface), weights_dir=cfg.run.weights_dir or None))
-    write_turntable(ctx.out / "turntable.gif", curves, load_render_set(ctx.inputs["render_turntable"]), scene,
-                    width_at_512=width, hidden=cfg.eval.turntable_hidden)
+            with t("perceptual"):
+                ink224 = render_curves(curves, [c.with_res(224) for c in novel.cameras], width_at_512=width)
+                m.update(perceptual_metrics(ink224, resize224(novel.surface), weights_dir=cfg.run.weights_dir or None))
+    with t("turntable"):
+        write_turntable(ctx.out / "turntable.gif", curves, load_render_set(ctx.inputs["render_turntable"]), scene,
+                        width_at_512=width, hidden=cfg.eval.turntable_hidden)
     atomic_write_json(ctx.out / "metrics.json", m)
-    return {"n_curves": m["n_curves"]}
+    return {"n_curves": m["n_curves"], "timings": t}
 
 
 STAGE = Stage(name="eval", task="Evaluate", title="evaluate", inputs=_inputs,

@@ -37,8 +37,9 @@ def turntable_cameras(cfg: Config) -> list[Camera]:
 
 
 def render(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, kinds: tuple[str, ...],
-           threads: int = 0, progress=None) -> dict:
-    """Blender renders of the cleaned mesh's render copy for ``cameras``; writes ``render_info.json``."""
+           threads: int = 0, progress=None, surface_samples: int = 0) -> dict:
+    """Blender renders of the cleaned mesh's render copy for ``cameras``; writes ``render_info.json``.
+    ``surface_samples`` > 0 replaces ``render.surface_samples``."""
     from ..raster import stroke_width_px
     from ..render import RenderSettings, render_views
 
@@ -46,7 +47,8 @@ def render(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, k
     r = cfg.render
     settings = RenderSettings(res=res, line_width_px=stroke_width_px(res, r.line_width_at_512),
                               hidden_lines=r.hidden_lines, crease_angle_deg=r.crease_angle_deg,
-                              freestyle_samples=r.freestyle_samples, surface_samples=r.surface_samples,
+                              freestyle_samples=r.freestyle_samples,
+                              surface_samples=surface_samples or r.surface_samples,
                               device=r.device)
     tex = clean_dir / "texture.png"
     t0 = time.perf_counter()
@@ -59,11 +61,12 @@ def render(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, k
     return info
 
 
-def _runner(cameras, kinds: tuple[str, ...]):
+def _runner(cameras, kinds: tuple[str, ...], samples=lambda cfg: 0):
     def run(ctx: StageContext) -> dict:
         cams = cameras(ctx.cfg)
         bar = _ProgressBar(ctx, len(cams))
-        info = render(ctx.inputs["clean"], cams, ctx.cfg, ctx.out, kinds, threads=ctx.cores, progress=bar)
+        info = render(ctx.inputs["clean"], cams, ctx.cfg, ctx.out, kinds, threads=ctx.cores, progress=bar,
+                      surface_samples=samples(ctx.cfg))
         bar.close()
         timings = {"setup": round(float(info.get("setup_s") or 0.0), 3),
                    **{k: round(v, 3) for k, v in info["kind_seconds"].items()}}
@@ -101,5 +104,6 @@ NOVEL = Stage(name="render_novel", task="RenderNovel", title="render novel views
               run=_runner(novel_cameras, ("freestyle", "surface", "freestyle_visible")))
 TURNTABLE = Stage(name="render_turntable", task="RenderTurntable", title="render turntable", inputs=("clean",),
                   claims=RENDER_CLAIMS + ("views.radius", "views.fov_deg", "eval.turntable_views",
-                                          "eval.turntable_res", "eval.turntable_elev"), externals=(), version=1,
-                  run=_runner(turntable_cameras, ("surface",)))
+                                          "eval.turntable_res", "eval.turntable_elev", "eval.turntable_samples"),
+                  externals=(), version=1,
+                  run=_runner(turntable_cameras, ("surface",), lambda cfg: cfg.eval.turntable_samples))

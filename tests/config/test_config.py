@@ -85,6 +85,7 @@ PRESET_MEANING = {
     and c.stage1.respawn and c.stage1.ndc_reduction == "mean" and c.stage1.w_coverage == 0
     and c.stage2.w_coverage > 0 and c.stage2.coverage_floor > 0,
     "smoke": lambda c: c.run.encoder == "lines" and c.stage1.iterations < 200 and c.views.res <= 128,
+    "quick": lambda c: c.stage1.iterations == c.stage2.iterations < 2000 and c.views.n_azim < 16 and c.eval.res == 512,
     "smoke-clip": lambda c: c.run.encoder == "clip-random" and c.stage2.lpips_weight > 0,
     "cpu-clip": lambda c: c.run.encoder == "clip" and c.stage1.views_per_iter == 1 and c.stage1.iterations < 2000,
     "3doodle": lambda c: not c.stage1.enabled and c.stage2.n_curves == 40 and not c.stage2.freestyle_targets

@@ -1,0 +1,80 @@
+"""benchmarks/profile.py (where a run's time goes) and benchmarks/ablation.py (what each component buys): their
+tables from stage folders and runs made here."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from benchmarks.ablation import COMPONENTS, summarize
+from benchmarks.profile import read_profile, table
+from pipeline.config import load_config
+from pipeline.stages import STAGES
+from pipeline.stages.registry import Timings
+
+
+def test_timings_add_up_the_seconds_of_each_named_step():
+    t = Timings()
+    with t("a"):
+        sum(range(1000))
+    with t("a"):
+        pass
+    with t("b"):
+        pass
+    assert list(t) == ["a", "b"] and all(v >= 0 for v in t.values())
+    with pytest.raises(ZeroDivisionError), t("c"):
+        1 / 0
+    assert "c" in t  # a failing step is timed too
+
+
+def test_profile_reads_every_stage_folder_in_the_order_the_stages_started(tmp_path):
+    folders = {}
+    for name, start, sec, sub in (("clean", 100.0, 0.5, {}), ("stage1", 130.0, 40.0, {"optimize": 38.0}),
+                                  ("render_train", 100.5, 22.0, {"freestyle": 9.0, "surface": 4.0})):
+        f = tmp_path / name
+        f.mkdir()
+        (f / "stage_info.json").write_text(json.dumps({"seconds": sec, "started": start,
+                                                       "summary": {"timings": sub}}))
+        folders[name] = f
+    folders["missing"] = tmp_path / "missing"
+    rows = read_profile(folders)
+    assert [r["stage"] for r in rows] == ["clean", "render_train", "stage1", "missing"]
+    assert rows[1]["started"] == 0.5 and rows[2]["timings"] == {"optimize": 38.0}
+    text = table(rows, 70.0, 1234.0)
+    assert "| stage1 | 30.0 | 40.0 | optimize 38.0 |" in text and "| **sum of stages** | | 62.5 | |" in text
+    assert "peak RSS 1234 MB" in text
+
+
+def test_every_ablation_removal_is_a_valid_override_that_changes_the_default():
+    from pipeline.config import parse_overrides
+
+    base = load_config("cpu")
+    for name, (_, over) in COMPONENTS.items():
+        assert load_config("cpu", parse_overrides(over)).to_json() != base.to_json(), name
+
+
+def test_ablation_summary_keeps_only_what_costs_more_than_noise():
+    rows = [{"mesh": m, "variant": "default", "ok": True, "line_f": 0.80, "line_precision_visible": 0.7,
+             "coverage": 0.0060, "loop_rate": 0.01, "turning": 2.0, "seconds": 200.0} for m in ("a", "b")]
+    rows += [{"mesh": "a", "variant": "polish", "ok": True, "line_f": 0.79, "line_precision_visible": 0.65,
+              "coverage": 0.0062, "loop_rate": 0.01, "turning": 2.1, "seconds": 180.0},
+             {"mesh": "b", "variant": "polish", "ok": True, "line_f": 0.78, "line_precision_visible": 0.66,
+              "coverage": 0.0064, "loop_rate": 0.01, "turning": 2.1, "seconds": 182.0},
+             {"mesh": "a", "variant": "chords", "ok": True, "line_f": 0.799, "line_precision_visible": 0.7,
+              "coverage": 0.0061, "loop_rate": 0.01, "turning": 2.0, "seconds": 195.0},
+             {"mesh": "b", "variant": "chords", "ok": False}]
+    out = {s["component"]: s for s in summarize(rows, ["polish", "chords", "swaps"])}
+    assert set(out) == {"polish", "chords"}  # no run without the swaps: no row
+    assert out["polish"]["gain_line_f"] == pytest.approx(0.015) and out["polish"]["verdict"] == "keep"
+    assert out["polish"]["gain_seconds"] == pytest.approx(19.0) and out["polish"]["meshes"] == 2
+    assert out["chords"]["meshes"] == 1 and out["chords"]["verdict"].startswith("within noise")
+
+
+def test_the_scheduler_knows_every_stage():
+    import tasks
+
+    assert set(tasks.PRIORITY) == set(STAGES)
+    # the chain to the curves runs before the renders only the evaluation needs
+    assert tasks.PRIORITY["stage1"] > tasks.PRIORITY["render_novel"] > tasks.PRIORITY["eval"]
+    assert set(tasks.ALL_CORES) <= set(STAGES)
