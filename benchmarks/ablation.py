@@ -26,7 +26,8 @@ COMPONENTS: dict[str, tuple[str, str]] = {
     "polish": ("final polish (stage Polish)", "stage2.polish_steps=0"),
     "swaps": ("final choice: swaps with the pool (stage SelectCurves)", "stage2.select_swaps=0"),
     "mesh_contours": ("mesh contour generators in the final choice's pool", "stage2.select_mesh_contours=false"),
-    "chords": ("chords through the worst-covered surface in the pool", "stage2.select_chords=false"),
+    "chords": ("chords through the worst-covered surface in the pool (off in cpu: the run adds it)",
+               "stage2.select_chords=true"),
     "coverage_term": ("3D coverage term of stage II (and its guard)", "stage2.w_coverage=0"),
     "coverage_guard": ("precision guard of the coverage term", "stage2.coverage_floor=0"),
     "clamped_chamfer": ("chamfer clamp at 8 px (stage II)", "stage2.chamfer_radius=0"),
@@ -37,6 +38,8 @@ COMPONENTS: dict[str, tuple[str, str]] = {
     "length_prior": ("length prior (both stages)", "stages.w_length=0"),
     "respawn": ("respawn of dead curves (both stages)", "stages.respawn=false"),
 }
+#: components the cpu default leaves out: their run adds them, and a gain is what adding them buys
+ADDED = {"chords"}
 COLUMNS = ["line_f", "line_precision_visible", "coverage", "loop_rate", "turning"]
 #: the removal of a component costing less than this (line F, coverage) on average is within noise
 NOISE_F, NOISE_COVERAGE = 0.005, 0.0003
@@ -67,11 +70,14 @@ def summarize(rows: list[dict], components: list[str]) -> list[dict]:
         pairs = [(base[r["mesh"]], r) for r in rows if r["variant"] == c and r["ok"] and r["mesh"] in base]
         if not pairs:
             continue
-        d = {k: sum((b[k] or 0.0) - (w[k] or 0.0) for b, w in pairs) / len(pairs) for k in COLUMNS + ["seconds"]}
-        worst_f = max((w["line_f"] or 0.0) - (b["line_f"] or 0.0) for b, w in pairs)
-        keep = d["line_f"] >= NOISE_F or -d["coverage"] >= NOISE_COVERAGE
+        sign = -1.0 if c in ADDED else 1.0   # with the component minus without it
+        d = {k: sign * sum((b[k] or 0.0) - (w[k] or 0.0) for b, w in pairs) / len(pairs) for k in COLUMNS + ["seconds"]}
+        worst_f = max(-sign * ((w["line_f"] or 0.0) - (b["line_f"] or 0.0)) for b, w in pairs)
+        earns = d["line_f"] >= NOISE_F or -d["coverage"] >= NOISE_COVERAGE
+        verdict = ("earns its place: add it" if earns else "within noise: stays off") if c in ADDED else \
+            ("keep" if earns else "within noise: leaves the default")
         out.append({"component": c, "meshes": len(pairs), **{f"gain_{k}": v for k, v in d.items()},
-                    "best_f_without": worst_f, "verdict": "keep" if keep else "within noise: leaves the default"})
+                    "best_f_without": worst_f, "verdict": verdict})
     return out
 
 
@@ -82,7 +88,7 @@ def write(table: Path, rows: list[dict], summary: list[dict], cmds: list[str], m
     lines = ["# Ablation of the cpu default: each component removed alone", "",
              "Definitions: `../shared/notes/metrics.md` (novel views). Made by `python -m benchmarks.ablation --meshes "
              + " ".join(meshes) + " --components " + " ".join(s["component"] for s in summary) + "`; the commands are "
-             "listed below. A gain is the default's value minus the value without the component, averaged over the "
+             "listed below. A gain is the value with the component minus the value without it, averaged over the "
              f"meshes (for coverage, loop rate and turning lower is better, so a negative gain is what the component "
              f"buys); seconds: what the component costs a run from an empty cache. Rule: a removal costing less than "
              f"{NOISE_F} line F and {NOISE_COVERAGE} coverage is within noise.", "",

@@ -68,7 +68,9 @@ def test_ablation_summary_keeps_only_what_costs_more_than_noise():
     assert set(out) == {"polish", "chords"}  # no run without the swaps: no row
     assert out["polish"]["gain_line_f"] == pytest.approx(0.015) and out["polish"]["verdict"] == "keep"
     assert out["polish"]["gain_seconds"] == pytest.approx(19.0) and out["polish"]["meshes"] == 2
-    assert out["chords"]["meshes"] == 1 and out["chords"]["verdict"].startswith("within noise")
+    # chords are off in cpu: their run adds them, so the gain is with minus without (the default)
+    assert out["chords"]["meshes"] == 1 and out["chords"]["gain_line_f"] == pytest.approx(-0.001)
+    assert out["chords"]["verdict"] == "within noise: stays off"
 
 
 def test_the_scheduler_knows_every_stage():
