@@ -34,6 +34,7 @@ from ._logging import setup_logging
 setup_logging()
 
 _T0 = time.perf_counter()
+_STARTED = time.time()  # epoch seconds: the stages that started after it ran in this run
 
 
 def _workers() -> int:
@@ -56,6 +57,13 @@ PRIORITY = {"clean": 100, "render_train": 90, "evidence": 80, "keypoints": 80, "
 #: stages on the way to the first optimisation with nothing useful beside them: they take every core (luigi
 #: resource ``cores``, which luigi.cfg's [resources] or this module sets to the machine's cores)
 ALL_CORES = ("clean", "render_train")
+
+
+def _local_scheduler() -> bool:
+    try:
+        return bool(luigi.interface.core().local_scheduler)
+    except Exception:
+        return _LUIGI_CONFIG.getboolean("core", "local_scheduler", True)
 
 
 def _cores(stage_name: str) -> int:
@@ -112,7 +120,9 @@ class StageTask(luigi.Task):
 
     @property
     def resources(self) -> dict[str, int]:  # type: ignore[override]
-        return {"cores": _cores(self.stage_name)}
+        # the local scheduler knows this machine's cores (set above); a central luigid counts its own
+        # resources (an unknown one is 1), so there the stages take none and luigid's --workers decide
+        return {"cores": _cores(self.stage_name)} if _local_scheduler() else {}
 
     def folder(self) -> Path:
         return stage_folder(self.ext["mesh"], self.stage_name, self.keys[self.stage_name])
@@ -310,7 +320,7 @@ class Abstract(luigi.Task):
         cfg, p = self.resolved  # type: ignore[misc]
         out = self.out_dir()
         folders = {name: Path(t.path) for name, t in self.input().items()}
-        m = finalize(cfg, folders, out)
+        m = finalize(cfg, folders, out, run_started=_STARTED)
         atomic_write_json(out / ".wir3d-run.json", {"key": self.run_key(), "mesh": p["mesh"]})
         from pipeline.report.result_page import write_report
 

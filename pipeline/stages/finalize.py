@@ -30,11 +30,12 @@ def stage_warnings(folders: dict[str, Path]) -> list[str]:
     return out
 
 
-def finalize(cfg: Config, folders: dict[str, Path], out: Path) -> dict:
+def finalize(cfg: Config, folders: dict[str, Path], out: Path, run_started: float = 0.0) -> dict:
     """Write the result folder from the stage ``folders`` (by stage name) into ``out``.
 
     ``curves.json`` is written last, once every other file exists, so a failed run writes no curves.json.
-    Warnings of cached stages that this process did not print are printed now (one line each).
+    Warnings of cached stages are printed now (one line each); a stage that started after ``run_started`` (epoch
+    seconds: this run's start) ran in this run, and its worker printed its warnings already.
     """
     from ..export import export_result
 
@@ -50,8 +51,11 @@ def finalize(cfg: Config, folders: dict[str, Path], out: Path) -> dict:
     encoder = encs[0] if encs and all(e == encs[0] for e in encs) else "+".join(encs) or "none"
     seconds = {name: _json(f / STAGE_INFO).get("seconds") for name, f in folders.items()}
     warnings = stage_warnings(folders)
+    fresh = set(stage_warnings({n: f for n, f in folders.items()
+                                if run_started and (_json(f / STAGE_INFO).get("started") or 0.0) >= run_started}))
     for w in warnings:
-        print_warning(w)
+        if w not in fresh:
+            print_warning(w)
     metrics.update({
         "preset": cfg.preset,
         "encoder": encoder,
