@@ -31,7 +31,7 @@ STAND_INS = {
     "armadillo": "dense",                # closed, more than 20k faces
 }
 #: the shared meshes that are textured (their stand-ins too)
-TEXTURED = ("spot", "blub")
+TEXTURED = ("spot", "blub", "bob")  # the shared OBJs whose MTL names a texture image that loads
 
 _procedural_root: Path | None = None
 
