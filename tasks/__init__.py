@@ -4,6 +4,7 @@ Main entry point (from the repo root; ``luigi.cfg`` selects the local scheduler 
 
     luigi --module tasks Abstract --mesh ../shared/meshes/spot/spot.obj [--preset cpu] [--out DIR] [--seed N]
           [--encoder auto|clip|lines|clip-random] [--keypoints FILE] [--set "stage1.iterations=400 ..."]
+          [--up x|y|z|-x|-y|-z]   (the file's up axis, mesh.up; a negative one as --up=-z)
 
 One task class per registered stage (``CleanMesh``, ``RenderTrain``, ``StageI``, ...): its ``requires()``
 are the stage's inputs, its output is the stage folder ``<cache>/<mesh hash>/<stage>-<key>/``, written
@@ -35,6 +36,9 @@ setup_logging()
 
 _T0 = time.perf_counter()
 _STARTED = time.time()  # epoch seconds: the stages that started after it ran in this run
+#: help of the ``--up`` parameter (Abstract, Batch)
+UP_HELP = ("the mesh file's up axis, x|y|z|-x|-y|-z (sets mesh.up; default y); it is rotated to +Y, so the views "
+           "orbit it. Write a negative axis as --up=-z")
 
 
 def _workers() -> int:
@@ -230,9 +234,10 @@ def resolve_run(mesh: str, preset: str, overrides: dict, keypoints: str) -> tupl
     kp_path, kp_hash = "", ""
     if keypoints:
         from pipeline.io.hashing import files_hash
+        from pipeline.geometry.frame import Frame
         from pipeline.keypoints.files import load_keypoints
 
-        load_keypoints(keypoints, [0.0, 0.0, 0.0], 1.0, mesh=str(mesh_path))  # validates the file now
+        load_keypoints(keypoints, Frame([0.0, 0.0, 0.0], 1.0), mesh=str(mesh_path))  # validates the file now
         kp_path = str(Path(keypoints).expanduser().resolve())
         kp_hash = files_hash([kp_path])
     if cfg.run.encoder == "clip":  # fail before any work, naming the missing file
@@ -263,6 +268,7 @@ class Abstract(luigi.Task):
     encoder = luigi.Parameter(default="")
     keypoints = luigi.Parameter(default="")
     set = luigi.Parameter(default="", description="config overrides, e.g. 'stage1.iterations=400 run.threads=2'")
+    up = luigi.Parameter(default="", description=UP_HELP)
 
     @cached_property
     def resolved(self) -> tuple[Config, dict] | UserError:
@@ -273,6 +279,8 @@ class Abstract(luigi.Task):
                 overrides["run.seed"] = self.seed
             if self.encoder:
                 overrides["run.encoder"] = self.encoder
+            if self.up:
+                overrides["mesh.up"] = self.up
             check_out_dir(self.out_dir())
             cfg, ext, mesh, kp = resolve_run(self.mesh, self.preset, overrides, self.keypoints)
         except UserError as e:

@@ -96,7 +96,7 @@ class Refine(_ResultTask):
 
         try:
             run = open_result(self.run_dir)
-            kp = load_keypoints(self.keypoints, run.center, run.scale)
+            kp = load_keypoints(self.keypoints, run.frame)
             if len(kp) == 0:
                 raise InputError(f"keypoint file {self.keypoints} holds no keypoints")
             settings = refine_config(run.cfg, curves_per_keypoint=self.curves_per_keypoint,
@@ -146,8 +146,7 @@ class Refine(_ResultTask):
             cached = json.loads((cache / "curves.json").read_text())
             info = json.loads((cache / "refine.json").read_text())
             new = torch.tensor(cached["curves"], dtype=torch.float32).reshape(-1, 4, 3)
-            center = torch.tensor(run.center, dtype=torch.float64)
-            kp_doc = {"file": r["kp_path"], "points": (r["kp"].double() * run.scale + center).tolist(),
+            kp_doc = {"file": r["kp_path"], "points": run.frame.to_original(r["kp"]).tolist(),
                       "normalized": r["kp"].double().tolist()}
             warnings = list(dict.fromkeys(list(info.get("warnings", [])) + log.messages))
             m = write_refine_result(r["out"], run, new, cached["keypoint"], kp_doc, info, folders, warnings)

@@ -2,7 +2,7 @@
 
 ::
 
-    luigi --module tasks Batch --dataset DIR [--preset cpu] [--out DIR] [--set "k=v ..."] [--workers N]
+    luigi --module tasks Batch --dataset DIR [--preset cpu] [--out DIR] [--set "k=v ..."] [--up AXIS] [--workers N]
           [--scheduler-host H --scheduler-port P]   # with a central luigid (see README "Datasets and batch runs")
     luigi --module tasks Compare --batch-a DIR --batch-b DIR [--out FILE.md]
 
@@ -47,7 +47,7 @@ from pipeline.io.atomic import atomic_write_json
 from pipeline.io.cache import safe_name
 from pipeline.stages import keys_for
 
-from . import Abstract, StageTask, say
+from . import UP_HELP, Abstract, StageTask, say
 
 __all__ = ["Batch", "Compare", "dataset_meshes", "mesh_names"]
 
@@ -139,6 +139,7 @@ class Batch(luigi.Task):
     preset = luigi.Parameter(default="cpu")
     out = luigi.Parameter(default="", description="batch folder (default results/batch-<dataset>-<preset>)")
     set = luigi.Parameter(default="", description="config overrides for every mesh, e.g. 'stage1.iterations=400'")
+    up = luigi.Parameter(default="", description=UP_HELP)
 
     def out_dir(self) -> Path:
         if self.out:
@@ -154,10 +155,11 @@ class Batch(luigi.Task):
             UserError: the dataset is not a folder of meshes, or the preset / --set cannot be used (a
                 problem of the whole batch, not of one mesh).
         """
-        load_config(self.preset, parse_overrides(self.set))
+        load_config(self.preset, {**parse_overrides(self.set), **({"mesh.up": self.up} if self.up else {})})
         files = dataset_meshes(Path(self.dataset))
         root = Path(self.dataset).expanduser()
-        return [(n, f, Abstract(mesh=str(f), preset=self.preset, out=str(self.out_dir() / n), set=self.set))
+        return [(n, f, Abstract(mesh=str(f), preset=self.preset, out=str(self.out_dir() / n), set=self.set,
+                                up=self.up))
                 for n, f in zip(mesh_names(files, root), files)]
 
     @cached_property
@@ -228,6 +230,8 @@ class Batch(luigi.Task):
             cmd += f" --out {shlex.quote(str(self.out))}"
         if self.set:
             cmd += f" --set {shlex.quote(self.set)}"
+        if self.up:
+            cmd += f" --up={shlex.quote(self.up)}"
         return {"dataset": Path(self.dataset).expanduser().resolve().name, "dataset_path": str(self.dataset),
                 "preset": self.preset, "set": self.set, "command": cmd,
                 "written": time.strftime("%Y-%m-%d %H:%M:%S"), "host": socket.gethostname()}

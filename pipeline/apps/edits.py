@@ -22,6 +22,7 @@ import numpy as np
 
 from ..checks import check_shape
 from ..errors import InputError
+from ..geometry.frame import Frame
 
 __all__ = ["Edit", "parse_edits", "load_edits", "apply_edits"]
 
@@ -109,26 +110,24 @@ def load_edits(path: str | Path, n_curves: int) -> list[Edit]:
     return parse_edits(data, n_curves, source=f"edit file {p}")
 
 
-def apply_edits(curves: np.ndarray, edits: Sequence[Edit], center: Sequence[float], scale: float) -> np.ndarray:
+def apply_edits(curves: np.ndarray, edits: Sequence[Edit], frame: Frame) -> np.ndarray:
     """The curves after ``edits``.
 
     Args:
         curves: (N, 4, 3) normalised frame.
         edits: validated edits (original mesh coordinates).
-        center, scale: the normalisation of the result (``original = normalised * scale + center``).
+        frame: the normalisation of the result (:class:`~pipeline.geometry.frame.Frame`).
 
     Returns:
         (N, 4, 3) float64, normalised frame.
     """
     check_shape(curves, ["N", "4", "3"], "curves")
-    c = np.asarray(center, dtype=np.float64).reshape(3)
-    s = float(scale)
     out = np.array(curves, dtype=np.float64)
     for e in edits:
         if e.matrix is not None:
             M = np.asarray(e.matrix, dtype=np.float64)
-            orig = out[e.curve] * s + c
-            out[e.curve] = (orig @ M[:3, :3].T + M[:3, 3] - c) / s
+            orig = frame.to_original(out[e.curve])
+            out[e.curve] = frame.to_normalized(orig @ M[:3, :3].T + M[:3, 3])
         else:
-            out[e.curve, e.control_point] = (np.asarray(e.position, dtype=np.float64) - c) / s
+            out[e.curve, e.control_point] = frame.to_normalized(np.asarray(e.position, dtype=np.float64))
     return out

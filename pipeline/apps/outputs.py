@@ -60,7 +60,7 @@ def write_refine_result(out: Path, run: RunResult, new_curves: torch.Tensor, own
     }
     atomic_write_json(out / "metrics.json", metrics)
     ctx = ExportContext(cfg=cfg, folders=dict(folders), doc_extra={"keypoints": keypoints}, curve_extra=per_curve)
-    export_result(curves, stages, run.center, run.scale, out, context=ctx)
+    export_result(curves, stages, run.frame, out, context=ctx)
     return metrics
 
 
@@ -81,19 +81,19 @@ def deform_result(out: Path, run: RunResult, clean: Path, edits: list, settings,
     t0 = time.perf_counter()
     skin = Skinning.build(V, run.curves.double().numpy(), settings)
     t1 = time.perf_counter()
-    edited = apply_edits(run.curves.double().numpy(), edits, run.center, run.scale)
+    edited = apply_edits(run.curves.double().numpy(), edits, run.frame)
     Vd = skin.deform(edited)
     t2 = time.perf_counter()
-    center, scale = np.asarray(run.center, np.float64), float(run.scale)
+    frame = run.frame
     tex = clean / "texture.png"
-    path = write_deformed_obj(out, Vd * scale + center, F, uv, tex if tex.is_file() else None)
+    path = write_deformed_obj(out, frame.to_original(Vd), F, uv, tex if tex.is_file() else None)
     groups = [(s, torch.from_numpy(edited[run.stages == s])) for s in sorted(set(run.stages.tolist()))]
-    write_curves_json(out / "edited_curves.json", curves_document(groups, run.center, run.scale))
-    moved = np.linalg.norm(Vd - V, axis=1) * scale
+    write_curves_json(out / "edited_curves.json", curves_document(groups, frame))
+    moved = np.linalg.norm(Vd - V, axis=1) * frame.scale
     summary = {"run": str(run.folder.resolve()), "edit_file": str(Path(edit_file).resolve()),
                "edits": [e.to_json() for e in edits], "settings": asdict(settings),
                "mesh": path.name, "vertices": int(len(V)), "faces": int(len(F)), "textured": uv is not None,
-               "moved_vertices": int((moved > 1e-9 * scale).sum()), "max_displacement": float(moved.max(initial=0.0)),
+               "moved_vertices": int((moved > 1e-9 * frame.scale).sum()), "max_displacement": float(moved.max(initial=0.0)),
                "seconds": {"weights": round(t1 - t0, 4), "deform": round(t2 - t1, 4)}}
     atomic_write_json(out / "deform.json", summary)
     atomic_write_bytes(out / "edit.json", json.dumps([e.to_json() for e in edits], indent=1).encode() + b"\n")

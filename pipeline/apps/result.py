@@ -21,6 +21,7 @@ import torch
 from ..config.schema import Config
 from ..errors import ConfigError, InputError
 from ..export.curves_json import read_curves_json
+from ..geometry.frame import Frame
 
 __all__ = ["RunResult", "open_result"]
 
@@ -34,7 +35,7 @@ class RunResult:
         curves: (N, 4, 3) float32 curves in the normalised frame.
         stages: (N,) stage numbers (1, 2, 3 = refine).
         doc: the ``curves.json`` document.
-        center, scale: the normalisation (original = normalised * scale + center).
+        center, scale: the normalisation (``frame`` adds the rotation of the file's up axis).
         cfg: the run's config.
         metrics: the run's ``metrics.json`` (may be empty).
         mesh: path of the run's mesh file.
@@ -51,6 +52,12 @@ class RunResult:
     metrics: dict = field(default_factory=dict)
     mesh: str = ""
     key: str = ""
+
+    @property
+    def frame(self) -> Frame:
+        """The map between the normalised frame and the mesh file's coordinates (``curves.json``'s
+        ``normalization``: centre, scale and the up-axis rotation if any)."""
+        return Frame(np.asarray(self.center, np.float64), self.scale, self.doc["normalization"].get("rotation"))
 
     @cached_property
     def mesh_hash(self) -> str:

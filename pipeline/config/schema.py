@@ -32,6 +32,8 @@ class MeshConfig:
     """faces of that render copy"""
     merge_tolerance: float = 1e-6
     """vertices closer than this (relative to the bounding-box diagonal) are merged"""
+    up: str = "y"
+    """the file's up axis (x, y, z, -x, -y, -z; `--up`): rotated to +Y before normalising, so views orbit it"""
 
 
 @dataclass

@@ -7,6 +7,7 @@ import math
 from typing import TYPE_CHECKING
 
 from ..errors import ConfigError
+from ..geometry.frame import UP_AXES
 from ..models.modes import MODES as ENCODER_MODES
 from .sections import validate_sections
 
@@ -32,6 +33,8 @@ def validate(cfg: Config) -> None:
     need(0 <= cfg.eval.turntable_hidden <= 1, f"eval.turntable_hidden must be in [0, 1], got {cfg.eval.turntable_hidden}")
     need(cfg.eval.turntable_samples >= 0, f"eval.turntable_samples must be >= 0 (0 = render.surface_samples), got {cfg.eval.turntable_samples}")
     need(cfg.mesh.decimate_target >= 100, "mesh.decimate_target must be >= 100")
+    need(cfg.mesh.up in UP_AXES,
+         f"mesh.up (--up, the file's up axis) must be one of {', '.join(UP_AXES)}, got '{cfg.mesh.up}'")
     for name in ("stage1", "stage2"):
         st: StageConfig = getattr(cfg, name)
         need(st.n_curves >= 1 or not st.enabled, f"{name}.n_curves must be >= 1")

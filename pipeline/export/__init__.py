@@ -1,9 +1,10 @@
 """Result exports, one module per format behind one table (like trimesh's ``exchange/export.py``).
 
 :data:`EXPORTERS` maps a name in the result folder to its writer
-``write(curves (N, 4, 3) normalised, stages (N,), center (3,), scale, out_dir, context) -> Path | None``
+``write(curves (N, 4, 3) normalised, stages (N,), frame, out_dir, context) -> Path | None``
 (``context``: an :class:`~pipeline.export.context.ExportContext` with the run's config and stage
-folders). Every format is written in the original mesh coordinates. Adding a format is one module and
+folders; ``frame``: the :class:`~pipeline.geometry.frame.Frame` of the mesh). Every format is written in
+the original mesh coordinates (``frame.to_original``). Adding a format is one module and
 one entry. ``curves.json`` is written last by :func:`export_result`: a result folder whose
 ``curves.json`` exists is complete.
 
@@ -25,6 +26,7 @@ from typing import Callable, Sequence
 
 import torch
 
+from ..geometry.frame import Frame
 from . import blend, curves_json, polylines, svg, video, viewer
 from .context import ExportContext, discover_context
 
@@ -43,14 +45,14 @@ EXPORTERS: dict[str, Writer] = {
 }
 
 
-def export_result(curves: torch.Tensor, stages: Sequence[int], center: Sequence[float], scale: float,
-                  out_dir: Path, formats: Sequence[str] | None = None, *,
+def export_result(curves: torch.Tensor, stages: Sequence[int], frame: Frame, out_dir: Path,
+                  formats: Sequence[str] | None = None, *,
                   context: ExportContext | None = None, cfg=None, folders: dict[str, Path] | None = None
                   ) -> list[Path]:
     """Write every format of :data:`EXPORTERS` (or ``formats``) into ``out_dir``; ``curves.json`` last.
 
     Args:
-        curves: (N, 4, 3) normalised frame; stages: (N,) stage numbers; center, scale: the normalisation.
+        curves: (N, 4, 3) normalised frame; stages: (N,) stage numbers; frame: the normalisation.
         context: what the exporters may read besides the curves; built from ``cfg`` and ``folders``
             (the stage folders by name) when given, else rebuilt from the result folder
             (:func:`~pipeline.export.context.discover_context`).
@@ -74,7 +76,7 @@ def export_result(curves: torch.Tensor, stages: Sequence[int], center: Sequence[
     from concurrent.futures import ThreadPoolExecutor
 
     with ThreadPoolExecutor(max_workers=max(1, len(rest))) as pool:
-        futures = [pool.submit(EXPORTERS[n], curves, stages, center, scale, out_dir, context) for n in rest]
+        futures = [pool.submit(EXPORTERS[n], curves, stages, frame, out_dir, context) for n in rest]
         written = [f.result() for f in futures]
-    written += [EXPORTERS[n](curves, stages, center, scale, out_dir, context) for n in last]
+    written += [EXPORTERS[n](curves, stages, frame, out_dir, context) for n in last]
     return [p for p in written if p is not None]

@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from ..errors import UserError
+from ..geometry.frame import Frame
 from . import EXPORTERS, export_result
 from .context import discover_context
 from .curves_json import read_curves_json
@@ -34,8 +35,7 @@ def main(argv: list[str]) -> int:
         ctx.doc_extra = {k: v for k, v in doc.items() if k not in STANDARD}
         extra = [{k: v for k, v in c.items() if k not in ("points", "stage")} for c in doc["curves"]]
         ctx.curve_extra = extra if any(extra) else None
-        norm = doc["normalization"]
-        paths = export_result(curves, stages, norm["center"], norm["scale"], out, formats, context=ctx)
+        paths = export_result(curves, stages, Frame.from_dict(doc["normalization"]), out, formats, context=ctx)
     except UserError as e:
         print(f"wir3d: error: {e}", file=sys.stderr)
         return 2

@@ -3,9 +3,9 @@
 One Bézier curve object per curve (bevelled into a tube; one material per stage: stage I, stage II,
 refine), the cleaned mesh with its UVs and packed texture, a camera and a turntable animation (the
 camera orbits once around the up axis over the run's ``eval.turntable_views`` frames at
-``eval.turntable_elev``), all in original mesh coordinates under an empty that turns y-up into Blender's
-z-up. The scene is described in :mod:`pipeline.export.blend_worker`, which runs after ``import bpy``
-in a subprocess (the parent never imports bpy: it must come before pymeshlab in a process).
+``eval.turntable_elev``), all in original mesh coordinates under an empty that turns the file's up axis
+(y, or ``mesh.up``) into Blender's z-up. The scene is described in :mod:`pipeline.export.blend_worker`,
+which runs after ``import bpy`` in a subprocess (the parent never imports bpy: it must come before pymeshlab in a process).
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ import torch
 
 from ..checks import check_shape
 from ..errors import warn
+from ..geometry.frame import Frame
 from ..io.atomic import atomic_write_bytes
 from .context import STAGE_COLORS, STAGE_NAMES, ExportContext, to_original
 
@@ -57,8 +58,8 @@ def run_blend_worker(job: dict, timeout_s: float = 600.0) -> dict:
     return json.loads(lines[-1][len("WIR3D_RESULT "):])
 
 
-def blend_job(curves: torch.Tensor, stages: Sequence[int], center: Sequence[float], scale: float,
-              out_path: Path, context: ExportContext | None = None, render: dict | None = None) -> dict:
+def blend_job(curves: torch.Tensor, stages: Sequence[int], frame: Frame, out_path: Path,
+              context: ExportContext | None = None, render: dict | None = None) -> dict:
     """The worker's ``write`` job for ``curves`` (N, 4, 3) in the normalised frame."""
     check_shape(curves, ["N", "4", "3"], "curves")
     cfg = context.config if context is not None else None
@@ -66,32 +67,35 @@ def blend_job(curves: torch.Tensor, stages: Sequence[int], center: Sequence[floa
     mesh = None
     if clean is not None and (clean / "mesh.npz").is_file():
         tex = clean / "texture.png"
-        mesh = {"npz": str(clean / "mesh.npz"), "center": [float(c) for c in center], "scale": float(scale),
-                "texture": str(tex) if tex.is_file() else None}
+        mesh = {"npz": str(clean / "mesh.npz"), **frame.as_dict(), "texture": str(tex) if tex.is_file() else None}
     elif context is not None:
         warn("curves.blend: the cleaned mesh is not in the cache; the file holds the curves only")
     views = cfg.views if cfg else None
     ev = cfg.eval if cfg else None
-    return {
+    job = {
         "mode": "write", "out": str(out_path),
-        "curves": to_original(curves, center, scale).tolist(), "stages": [int(s) for s in stages],
+        "curves": to_original(curves, frame).tolist(), "stages": [int(s) for s in stages],
         "stage_names": {str(k): v for k, v in STAGE_NAMES.items()},
         "colors": {str(k): v for k, v in STAGE_COLORS.items()},
-        "bevel": BEVEL * float(scale), "mesh": mesh,
-        "camera": {"target": [float(c) for c in center], "distance": (views.radius if views else 2.2) * float(scale),
+        "bevel": BEVEL * frame.scale, "mesh": mesh,
+        "camera": {"target": to_original(np.zeros(3), frame).tolist(),
+                   "distance": (views.radius if views else 2.2) * frame.scale,
                    "elev": ev.turntable_elev if ev else 15.0, "fov_deg": views.fov_deg if views else 60.0,
                    "frames": ev.turntable_views if ev else 36, "res": max(ev.turntable_res if ev else 256, 512)},
         "render": render,
     }
+    if frame.rotation is not None:  # the file's axes -> y-up: the root and the turntable pivot turn with it
+        job["rotation"] = frame.as_dict()["rotation"]
+    return job
 
 
-def write_blend(curves: torch.Tensor, stages: Sequence[int], center: Sequence[float], scale: float,
-                out_dir: Path, context: ExportContext | None = None, render: dict | None = None) -> Path:
+def write_blend(curves: torch.Tensor, stages: Sequence[int], frame: Frame, out_dir: Path,
+                context: ExportContext | None = None, render: dict | None = None) -> Path:
     """The exporter: ``curves.blend`` in ``out_dir`` (written to a temporary file, then renamed)."""
     path = Path(out_dir) / "curves.blend"
     with tempfile.TemporaryDirectory(prefix="wir3d_blend_out_") as tmp:
         tmp_blend = Path(tmp) / "curves.blend"
-        run_blend_worker(blend_job(curves, stages, center, scale, tmp_blend, context, render))
+        run_blend_worker(blend_job(curves, stages, frame, tmp_blend, context, render))
         atomic_write_bytes(path, tmp_blend.read_bytes())
     return path
 

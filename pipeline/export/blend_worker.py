@@ -6,17 +6,20 @@ everything comes in the job file::
 
     {"mode": "write", "out": path, "curves": [[[x, y, z] x 4], ...]  (original mesh coordinates),
      "stages": [1, 2, 3, ...], "stage_names": {"1": "stage I", ...}, "colors": {"1": "#rrggbb", ...},
-     "bevel": radius, "mesh": {"npz": path, "center": [3], "scale": s, "texture": path | null} | null,
+     "bevel": radius, "mesh": {"npz": path, "center": [3], "scale": s, "rotation": R?, "texture": path | null} | null,
      "camera": {"target": [3], "distance": d, "elev": deg, "fov_deg": deg, "frames": n, "res": px},
+     "rotation": R (3 rows of 3; only when the file's up axis is not y),
      "render": {"png": path, "frame": k, "res": px, "samples": n} | null}
     {"mode": "read", "blend": path, "render": {...} | null}
 
-Scene layout (``write``): an empty ``WIR3D`` turns the project's y-up frame into Blender's z-up (a
-+90 degree rotation about x); under it the mesh ``Shape`` (UVs, packed texture), one Bézier curve object
+Scene layout (``write``): an empty ``WIR3D`` turns the file's up axis into Blender's z-up (a +90 degree
+rotation about x for a y-up file; times ``R`` when the job has a ``rotation``, the identity for a z-up file);
+under it the mesh ``Shape`` (UVs, packed texture), one Bézier curve object
 ``curve_NNN`` per curve (one spline of two points: P0 with right handle P1, P3 with left handle P2, so
 the object's local coordinates are exactly the control points in original mesh coordinates), bevelled
 into a tube, with one material per stage; a pivot empty ``Turntable`` at the mesh centre carrying the
-camera, rotated once around the up axis over ``frames`` frames (linear keys, azimuth as the pipeline's
+camera (under an empty ``Upright`` turned by ``R.T`` when rotated, so its y is the file's up axis),
+rotated once around the up axis over ``frames`` frames (linear keys, azimuth as the pipeline's
 turntable). Prints ``WIR3D_RESULT {json}`` at the end.
 """
 
@@ -58,6 +61,8 @@ def _material(name: str, color, roughness: float = 0.5, image=None):
 def _mesh_object(spec: dict, root):
     with np.load(spec["npz"]) as d:
         V = np.asarray(d["vertices"], np.float64) * float(spec["scale"]) + np.asarray(spec["center"], np.float64)
+        if spec.get("rotation") is not None:  # original = R.T (normalised * scale + center)
+            V = V @ np.asarray(spec["rotation"], np.float64)
         F = np.asarray(d["faces"], np.int64)
         uv = np.asarray(d["uv"], np.float64) if "uv" in d.files else None
     # Weld the copies that UV seams split (smooth shading across seams); UVs stay per face corner.
@@ -129,11 +134,19 @@ def _fcurves(ob) -> list:
     return list(getattr(action, "fcurves", []))
 
 
-def _camera(spec: dict, root, sc):
+def _camera(spec: dict, root, sc, rotation=None):
     pivot = bpy.data.objects.new("Turntable", None)
     sc.collection.objects.link(pivot)
-    pivot.parent = root
-    pivot.location = Vector(map(float, spec["target"]))
+    if rotation is None:
+        pivot.parent = root
+        pivot.location = Vector(map(float, spec["target"]))
+    else:  # the pipeline's y-up axes inside the file's: the turntable orbits the file's up axis
+        upright = bpy.data.objects.new("Upright", None)
+        sc.collection.objects.link(upright)
+        upright.parent = root
+        upright.matrix_basis = Matrix.Translation(Vector(map(float, spec["target"]))) @ \
+            Matrix([list(map(float, r)) for r in rotation]).transposed().to_4x4()
+        pivot.parent = upright
     cam = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
     sc.collection.objects.link(cam)
     cam.parent = pivot
@@ -183,6 +196,10 @@ def write(job: dict) -> dict:
     root = bpy.data.objects.new("WIR3D", None)
     sc.collection.objects.link(root)
     root.rotation_euler = (math.pi / 2.0, 0.0, 0.0)  # y-up (pipeline, OBJ) -> z-up (Blender)
+    rotation = job.get("rotation")
+    if rotation is not None:  # the file's axes -> y-up (R) -> z-up
+        turn = Matrix.Rotation(math.pi / 2.0, 3, "X") @ Matrix([list(map(float, r)) for r in rotation])
+        root.rotation_euler = turn.to_euler("XYZ")
     mats = {}
     for s in sorted(set(job["stages"])):
         name = job["stage_names"].get(str(s), f"stage {s}")
@@ -191,7 +208,7 @@ def write(job: dict) -> dict:
         _curve_object(i, pts, mats[s], job["bevel"], root)
     if job.get("mesh"):
         _mesh_object(job["mesh"], root)
-    _camera(job["camera"], root, sc)
+    _camera(job["camera"], root, sc, rotation)
     build_world(sc, ambient=0.35)  # camera rays see white paper, bounces a uniform ambient
     _render_settings(sc, job["camera"]["res"], 32)
     bpy.ops.wm.save_as_mainfile(filepath=job["out"], check_existing=False, compress=True)

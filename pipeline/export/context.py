@@ -4,7 +4,8 @@
 :func:`pipeline.stages.finalize.finalize`) and ``Refine`` pass one; without it
 :func:`discover_context` rebuilds it from the result folder itself (``config.toml`` and the mesh named in
 ``metrics.json`` give the cache keys of the ``clean`` / ``render_*`` stages, whose folders are used when
-they exist). Exports are in the *original* mesh coordinates: ``original = normalised * scale + center``.
+they exist). Exports are in the *original* mesh coordinates: ``original = R.T (normalised * scale + center)``
+(:meth:`pipeline.geometry.frame.Frame.to_original`; ``R`` turns the file's up axis to +Y).
 """
 
 from __future__ import annotations
@@ -13,13 +14,13 @@ import json
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import torch
 
 from ..checks import check_shape
 from ..config.schema import Config
+from ..geometry.frame import Frame
 from .curves_json import STAGE_REFINE
 
 __all__ = ["ExportContext", "discover_context", "to_original", "STAGE_COLORS", "STAGE_NAMES",
@@ -33,7 +34,7 @@ STAGE_NAMES: dict[int, str] = {1: "stage I", 2: "stage II", STAGE_REFINE: "refin
 
 @dataclass
 class ExportContext:
-    """Inputs of the exporters beyond (curves, stages, center, scale, out_dir).
+    """Inputs of the exporters beyond (curves, stages, frame, out_dir).
 
     Attributes:
         cfg: the run's config (cameras of the SVG views and the turntable, stroke width, skinning
@@ -58,11 +59,10 @@ class ExportContext:
         return Path(p) if p is not None and Path(p).is_dir() else None
 
 
-def to_original(points: torch.Tensor | np.ndarray, center: Sequence[float], scale: float) -> np.ndarray:
-    """(..., 3) normalised-frame points -> float64 original mesh coordinates."""
+def to_original(points: torch.Tensor | np.ndarray, frame: Frame) -> np.ndarray:
+    """(..., 3) normalised-frame points -> float64 original mesh coordinates (``frame.to_original``)."""
     check_shape(points, ["*", "3"], "points")
-    p = points.detach().cpu().double().numpy() if isinstance(points, torch.Tensor) else np.asarray(points, np.float64)
-    return p * float(scale) + np.asarray(center, dtype=np.float64)
+    return frame.to_original(points)
 
 
 def run_config(result_dir: Path) -> Config | None:

@@ -4,9 +4,15 @@ normalisation that maps them back to the original mesh coordinates).
 Document::
 
     {"format": "wir3d-curves", "version": 1, "frame": "normalized",
-     "normalization": {"center": [x, y, z], "scale": s},       # original = points * scale + center
+     "normalization": {"center": [x, y, z], "scale": s,
+                       "rotation": [[...] x 3]},               # only when the file's up axis was not +Y
      "curves": [{"points": [[x, y, z] x 4], "stage": 1 | 2 | "refine", ...}, ...],
      ...}                                                      # e.g. "keypoints" of a refinement
+
+The file's own coordinates of a point ``p``: ``original = R.T @ (p * scale + center)``, where ``R`` is
+``rotation`` (the proper rotation that turned the file's up axis, ``mesh.up`` / ``--up``, into +Y;
+the identity when absent, so for a y-up file ``original = p * scale + center``);
+:class:`pipeline.geometry.frame.Frame` implements it both ways.
 
 Inside the pipeline a curve's stage is a number (:data:`STAGE_REFINE` = 3 stands for ``"refine"``).
 """
@@ -21,6 +27,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 from ..errors import InputError
+from ..geometry.frame import Frame
 from ..io.atomic import atomic_write_json
 
 __all__ = ["FORMAT", "VERSION", "STAGE_REFINE", "STAGE_LABELS", "stage_label", "stage_number",
@@ -48,13 +55,13 @@ def stage_number(label: Any) -> int:
     return int(label)
 
 
-def curves_document(stage_curves: Sequence[tuple[int, torch.Tensor]], center: Sequence[float], scale: float,
-                    *, extra: dict | None = None, curve_extra: Sequence[dict] | None = None) -> dict:
+def curves_document(stage_curves: Sequence[tuple[int, torch.Tensor]], frame: Frame, *, extra: dict | None = None,
+                    curve_extra: Sequence[dict] | None = None) -> dict:
     """The ``curves.json`` document.
 
     Args:
         stage_curves: pairs (stage number, (N, 4, 3) curves in the normalised frame).
-        center, scale: the normalisation (original = points * scale + center).
+        frame: the normalisation (original = R.T (points * scale + center), :class:`Frame`).
         extra: more top-level fields (e.g. ``"keypoints"``); they may not replace the standard ones.
         curve_extra: one dict of more fields per curve, in document order (e.g. ``{"keypoint": 0}``).
     """
@@ -68,7 +75,7 @@ def curves_document(stage_curves: Sequence[tuple[int, torch.Tensor]], center: Se
         for item, more in zip(items, curve_extra):
             item.update({k: v for k, v in more.items() if k not in ("points", "stage")})
     doc = {"format": FORMAT, "version": VERSION, "frame": "normalized",
-           "normalization": {"center": [float(x) for x in center], "scale": float(scale)}, "curves": items}
+           "normalization": frame.as_dict(), "curves": items}
     for k, v in (extra or {}).items():
         if k in doc:
             raise ValueError(f"extra field '{k}' would replace a standard field of curves.json")
@@ -107,11 +114,14 @@ def read_curves_json(path: str | Path) -> tuple[torch.Tensor, np.ndarray, dict]:
         raise InputError(f"{p}: malformed {FORMAT} document ({e})") from None
     if len(center) != 3 or not (math.isfinite(scale) and scale > 0) or not np.isfinite(pts).all():
         raise InputError(f"{p}: malformed {FORMAT} document (normalization or points not finite)")
+    try:
+        Frame.from_dict(norm)
+    except (TypeError, ValueError) as e:
+        raise InputError(f"{p}: malformed {FORMAT} document (normalization: {e})") from None
     return torch.from_numpy(pts).float(), stages, doc
 
 
-def write_result(curves: torch.Tensor, stages: Sequence[int], center: Sequence[float], scale: float,
-                 out_dir: Path, context: Any = None) -> Path:
+def write_result(curves: torch.Tensor, stages: Sequence[int], frame: Frame, out_dir: Path, context: Any = None) -> Path:
     """The exporter of ``curves.json``: curves grouped by stage number, with the normalisation.
 
     ``context`` (:class:`pipeline.export.context.ExportContext`) may add top-level fields
@@ -125,5 +135,5 @@ def write_result(curves: torch.Tensor, stages: Sequence[int], center: Sequence[f
     if per_curve is not None:
         per_curve = [per_curve[i] for i in order]
     path = Path(out_dir) / "curves.json"
-    write_curves_json(path, curves_document(groups, center, scale, extra=extra, curve_extra=per_curve))
+    write_curves_json(path, curves_document(groups, frame, extra=extra, curve_extra=per_curve))
     return path

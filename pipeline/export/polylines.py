@@ -17,6 +17,7 @@ import torch
 
 from ..checks import check_shape
 from ..geometry.curves import evaluate
+from ..geometry.frame import Frame
 from ..io.atomic import atomic_write_text
 from .curves_json import stage_label
 from .context import ExportContext
@@ -27,18 +28,17 @@ __all__ = ["SAMPLES", "sample_polylines", "write_obj", "write_ply"]
 SAMPLES = 64
 
 
-def sample_polylines(curves: torch.Tensor, center: Sequence[float], scale: float, samples: int = SAMPLES
-                     ) -> np.ndarray:
+def sample_polylines(curves: torch.Tensor, frame: Frame, samples: int = SAMPLES) -> np.ndarray:
     """(N, 4, 3) normalised curves -> (N, samples, 3) float64 points in original coordinates."""
     check_shape(curves, ["N", "4", "3"], "curves")
     pts = evaluate(curves.detach().double(), int(samples)).numpy()
-    return pts * float(scale) + np.asarray(center, dtype=np.float64)
+    return frame.to_original(pts)
 
 
-def write_obj(curves: torch.Tensor, stages: Sequence[int], center: Sequence[float], scale: float,
-              out_dir: Path, context: ExportContext | None = None) -> Path:
+def write_obj(curves: torch.Tensor, stages: Sequence[int], frame: Frame, out_dir: Path,
+              context: ExportContext | None = None) -> Path:
     """Write ``curves.obj`` (polylines, ``l`` elements) into ``out_dir``."""
-    pts = sample_polylines(curves, center, scale)
+    pts = sample_polylines(curves, frame)
     n, s = pts.shape[:2]
     buf = io.StringIO()
     buf.write(f"# WIR3D curves: {n} cubic Beziers sampled at {s} points, original mesh coordinates\n")
@@ -51,10 +51,10 @@ def write_obj(curves: torch.Tensor, stages: Sequence[int], center: Sequence[floa
     return path
 
 
-def write_ply(curves: torch.Tensor, stages: Sequence[int], center: Sequence[float], scale: float,
-              out_dir: Path, context: ExportContext | None = None) -> Path:
+def write_ply(curves: torch.Tensor, stages: Sequence[int], frame: Frame, out_dir: Path,
+              context: ExportContext | None = None) -> Path:
     """Write ``curves.ply`` (ASCII: vertices with their curve index, edges between samples)."""
-    pts = sample_polylines(curves, center, scale)
+    pts = sample_polylines(curves, frame)
     n, s = pts.shape[:2]
     curve_of = np.repeat(np.arange(n), s)
     edges = np.array([(i * s + j, i * s + j + 1) for i in range(n) for j in range(s - 1)], dtype=np.int64)

@@ -17,6 +17,7 @@ import torch
 
 from ..geometry.cameras import Camera, novel_views, project
 from ..geometry.curves import evaluate
+from ..geometry.frame import Frame
 from ..io.atomic import atomic_write_text
 from ..raster import recommended_samples, stroke_width_px
 from .curves_json import stage_label
@@ -54,8 +55,8 @@ def svg_document(curves: torch.Tensor, stages: Sequence[int], cam: Camera, width
     return "\n".join(lines)
 
 
-def write_svgs(curves: torch.Tensor, stages: Sequence[int], center: Sequence[float], scale: float,
-               out_dir: Path, context: ExportContext | None = None) -> Path:
+def write_svgs(curves: torch.Tensor, stages: Sequence[int], frame: Frame, out_dir: Path,
+               context: ExportContext | None = None) -> Path:
     """Write ``svg/<view>.svg`` for every novel view of the run's config; returns the ``svg`` folder."""
     cfg = context.config if context is not None else None
     radius = cfg.views.radius if cfg else 2.2

@@ -16,6 +16,7 @@ import torch
 from PIL import Image, ImageSequence
 
 from ..errors import OutputError
+from ..geometry.frame import Frame
 from ..io.atomic import atomic_write_bytes
 from .context import ExportContext
 
@@ -65,8 +66,8 @@ def write_mp4(path: str | Path, frames: Sequence[np.ndarray], fps: float) -> Non
         atomic_write_bytes(path, out.read_bytes())
 
 
-def write_turntable_mp4(curves: torch.Tensor, stages: Sequence[int], center: Sequence[float], scale: float,
-                        out_dir: Path, context: ExportContext | None = None) -> Path | None:
+def write_turntable_mp4(curves: torch.Tensor, stages: Sequence[int], frame: Frame, out_dir: Path,
+                        context: ExportContext | None = None) -> Path | None:
     """The exporter: ``turntable.mp4`` from the ``turntable.gif`` already in ``out_dir`` (None without one)."""
     gif = Path(out_dir) / "turntable.gif"
     if not gif.is_file():

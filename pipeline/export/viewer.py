@@ -29,6 +29,7 @@ import torch
 
 from ..checks import check_shape
 from ..errors import warn
+from ..geometry.frame import Frame
 from ..io.atomic import atomic_write_text
 from .context import STAGE_COLORS, STAGE_NAMES, ExportContext
 
@@ -56,8 +57,8 @@ def _texture_url(path: Path) -> str:
     return "data:image/jpeg;base64," + base64.b64encode(buf.getvalue()).decode()
 
 
-def viewer_data(curves: torch.Tensor, stages: Sequence[int], center: Sequence[float], scale: float,
-                context: ExportContext | None = None, title: str = "") -> dict:
+def viewer_data(curves: torch.Tensor, stages: Sequence[int], frame: Frame, context: ExportContext | None = None,
+                title: str = "") -> dict:
     """The page's data (see the module docstring); the mesh and skin only when the context has the
     cleaned mesh."""
     from ..apps.deform import Skinning
@@ -69,7 +70,7 @@ def viewer_data(curves: torch.Tensor, stages: Sequence[int], center: Sequence[fl
     c = curves.detach().double().numpy()
     data: dict = {
         "version": 1, "title": title,
-        "normalization": {"center": [float(x) for x in center], "scale": float(scale)},
+        "normalization": frame.as_dict(),
         "curves": c.tolist(), "stages": [int(s) for s in stages],
         "stage_names": {str(k): v for k, v in STAGE_NAMES.items()},
         "colors": {str(k): v for k, v in STAGE_COLORS.items()},
@@ -114,10 +115,10 @@ def viewer_html(data: dict) -> str:
     return re.sub("|".join(parts), lambda m: parts[m.group(0)], TEMPLATE.read_text(encoding="utf-8"))
 
 
-def write_viewer(curves: torch.Tensor, stages: Sequence[int], center: Sequence[float], scale: float,
-                 out_dir: Path, context: ExportContext | None = None) -> Path:
+def write_viewer(curves: torch.Tensor, stages: Sequence[int], frame: Frame, out_dir: Path,
+                 context: ExportContext | None = None) -> Path:
     """The exporter: ``viewer.html`` in ``out_dir``."""
     title = Path(out_dir).resolve().name
     path = Path(out_dir) / "viewer.html"
-    atomic_write_text(path, viewer_html(viewer_data(curves, stages, center, scale, context, title)))
+    atomic_write_text(path, viewer_html(viewer_data(curves, stages, frame, context, title)))
     return path

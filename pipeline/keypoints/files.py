@@ -15,12 +15,12 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import torch
 
 from ..errors import InputError
+from ..geometry.frame import Frame
 
 __all__ = ["load_keypoints", "read_keypoint_file", "mesh_file_vertices"]
 
@@ -96,27 +96,23 @@ def mesh_file_vertices(mesh: str | Path) -> np.ndarray:
     return np.asarray(trimesh.load(p, process=False, force="mesh").vertices, dtype=np.float64)
 
 
-def load_keypoints(path: str | Path, center: Sequence[float], scale: float, *,
-                   mesh: str | Path | None = None) -> torch.Tensor:
+def load_keypoints(path: str | Path, frame: Frame, *, mesh: str | Path | None = None) -> torch.Tensor:
     """3D keypoints from a keypoint file (see the module docstring), in the normalised frame.
 
     Args:
         path: the keypoint file.
-        center, scale: the mesh normalisation (:func:`pipeline.geometry.cameras.normalization`).
+        frame: the mesh normalisation (:class:`pipeline.geometry.frame.Frame`: the file's up axis
+            rotated to +Y, then centre and scale).
         mesh: the user's mesh file, to resolve ``{"vertices": [ids]}``. Without it such a file is only
             validated and its points are NaN.
 
     Returns:
-        (K, 3) float32 ``(p - center) / scale`` (K may be 0 for an empty list).
+        (K, 3) float32 ``frame.to_normalized(p)`` (K may be 0 for an empty list).
 
     Raises:
         InputError: an unusable file, or a vertex id the mesh does not have.
     """
     pts, ids = read_keypoint_file(path)
-    c = np.asarray(center, dtype=np.float64).reshape(3)
-    s = float(scale)
-    if not (math.isfinite(s) and s > 0):
-        raise ValueError(f"scale must be a positive number, got {scale}")
     if ids is not None:
         if mesh is None:
             return torch.full((len(ids), 3), float("nan"))
@@ -125,4 +121,4 @@ def load_keypoints(path: str | Path, center: Sequence[float], scale: float, *,
             raise InputError(f"keypoint file {path}: vertex id {int(ids.max())} is out of range: "
                              f"{Path(mesh).name} has {len(verts)} vertices")
         pts = verts[ids]
-    return torch.from_numpy((pts - c) / s).to(torch.float32)
+    return torch.from_numpy(frame.to_normalized(pts)).to(torch.float32)

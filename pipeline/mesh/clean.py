@@ -29,8 +29,11 @@ Repair (pymeshlab, counts before/after logged)
     that pymeshlab created by splitting non-manifold vertices.
 
 Frame
-    The result is in the normalised frame of :func:`pipeline.geometry.cameras.normalization` (bbox centre,
-    largest vertex norm 1); ``original = normalised * scale + center``.
+    The loaded vertices are first rotated by ``R`` = :func:`pipeline.geometry.frame.up_rotation` of ``up``
+    (the file's up axis to +Y; not applied for ``up = "y"``), before the repair, so a rotated file is
+    cleaned exactly as its y-up copy. The result is in the normalised frame of
+    :func:`pipeline.geometry.cameras.normalization` (bbox centre, largest vertex norm 1) of the rotated
+    vertices: ``original = R.T @ (normalised * scale + center)`` (:class:`pipeline.geometry.frame.Frame`).
 
 Decimation
     Meshes with more than ``decimate_above`` faces get a decimated copy (quadric edge collapse to
@@ -54,6 +57,7 @@ import numpy as np
 
 from ..errors import InputError, warn
 from ..geometry.cameras import normalization
+from ..geometry.frame import Frame, up_rotation
 from ..io.atomic import atomic_open, atomic_write_text
 from .load import META_KEY, load_mesh
 from .repair import decimate, repair
@@ -75,9 +79,10 @@ class CleanResult:
     faces: np.ndarray         # (F, 3) int64
     uv: np.ndarray | None     # (V, 2) per-vertex UVs (split at seams) or None
     texture: "PIL.Image.Image | None"
-    center: np.ndarray        # (3,) original bbox centre
-    scale: float              # original = normalised * scale + center
+    center: np.ndarray        # (3,) bbox centre of the rotated vertices
+    scale: float              # original = R.T @ (normalised * scale + center)
     meta: dict                # what goes into mesh_meta.json
+    rotation: np.ndarray | None = None  # (3, 3) R, file axes -> y-up; None = identity (up = "y")
     # render copy (decimated when faces > decimate_above, else the same arrays)
     render_vertices: np.ndarray | None = None
     render_faces: np.ndarray | None = None
@@ -88,14 +93,19 @@ class CleanResult:
     def textured(self) -> bool:
         return self.uv is not None and self.texture is not None
 
+    @property
+    def frame(self) -> Frame:
+        """The map between the file's coordinates and the normalised frame."""
+        return Frame(self.center, self.scale, self.rotation)
+
     def to_original(self, points: np.ndarray) -> np.ndarray:
         """Normalised-frame points -> original mesh coordinates."""
-        return np.asarray(points, dtype=np.float64) * self.scale + self.center
-
+        return self.frame.to_original(points)
 
 
 def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 25000,
-               merge_tolerance: float = 1e-6, log: Callable[[str], None] | None = None) -> CleanResult:
+               merge_tolerance: float = 1e-6, up: str = "y", log: Callable[[str], None] | None = None
+               ) -> CleanResult:
     """Load, validate, repair, normalise and (for rendering) decimate a mesh file.
 
     Args:
@@ -104,6 +114,7 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
         decimate_target: face count of that copy.
         merge_tolerance: untextured meshes merge vertices closer than this fraction of the bbox
             diagonal (0 disables; exact duplicates are always welded).
+        up: the file's up axis (``x y z -x -y -z``), rotated to +Y before everything else.
         log: called with one human-readable line per step.
 
     Raises:
@@ -117,6 +128,7 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
         if log is not None:
             log(msg)
 
+    rotation = up_rotation(up)
     mesh = load_mesh(path)
     info = mesh.metadata[META_KEY]
     t_load = time.perf_counter() - t0
@@ -126,6 +138,9 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
     for n in info["notes"]:
         say(n)
     V = np.asarray(mesh.vertices, dtype=np.float64)
+    if rotation is not None:  # a signed permutation of the axes: exact
+        V = V @ rotation.T
+        say(f"up axis {up}: rotated to +y")
     F = np.asarray(mesh.faces, dtype=np.int64)
     uv = texture = None
     if info["textured"]:
@@ -164,13 +179,15 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
         "counts_after": after,
         "repairs": repairs,
         "notes": list(info["notes"]),
-        "normalization": {"center": [float(c) for c in center], "scale": float(scale)},
+        "normalization": Frame(center, scale, rotation).as_dict(),
+        "up": up,
+        "rotation": (np.eye(3) if rotation is None else rotation).tolist(),
         "textured": texture is not None,
         "texture_size": list(texture.size) if texture is not None else None,
         "render_mesh": {"vertices": int(len(rV)), "faces": int(len(rF)), "decimated": decimated,
                         "textured": ruv is not None},
         "parameters": {"decimate_above": decimate_above, "decimate_target": decimate_target,
-                       "merge_tolerance": merge_tolerance},
+                       "merge_tolerance": merge_tolerance, "up": up},
         "warnings": warnings,
     }
     if uv is not None:
@@ -185,7 +202,7 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
         f"{after['components']} components in {total:.2f} s")
     return CleanResult(vertices=Vn, faces=F, uv=uv, texture=texture, center=np.asarray(center),
                        scale=float(scale), meta=meta, render_vertices=rV, render_faces=rF,
-                       render_uv=ruv, warnings=warnings)
+                       render_uv=ruv, warnings=warnings, rotation=rotation)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -226,9 +243,9 @@ def _jsonable(x):
 def write_clean_mesh(result: CleanResult, out_dir: Path) -> dict:
     """Write the stage outputs into ``out_dir`` (atomic per file).
 
-    Files: ``mesh.npz`` (vertices, faces, uv if any, center, scale), ``mesh.obj`` (+ ``mesh.mtl``
-    and ``texture.png`` when textured), ``render_mesh.npz`` (same keys; decimated copy or the same
-    content) and ``mesh_meta.json``. Returns ``{key: Path}``.
+    Files: ``mesh.npz`` (vertices, faces, uv if any, center, scale, rotation unless up = y), ``mesh.obj``
+    (+ ``mesh.mtl`` and ``texture.png`` when textured), ``render_mesh.npz`` (same keys; decimated copy or the
+    same content) and ``mesh_meta.json``. Returns ``{key: Path}``.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -239,6 +256,8 @@ def write_clean_mesh(result: CleanResult, out_dir: Path) -> dict:
                   "center": np.asarray(result.center, np.float64), "scale": np.float64(result.scale)}
         if uv is not None:
             arrays["uv"] = np.asarray(uv, np.float64)
+        if result.rotation is not None:
+            arrays["rotation"] = np.asarray(result.rotation, np.float64)
         p = out_dir / name
         with atomic_open(p, "wb") as fh:
             np.savez(fh, **arrays)

@@ -119,13 +119,14 @@ def _keypoint_section(keypoints: str | Path | None, curves, stages, norm: dict, 
                       sigma: float, notes: list[str]) -> str:
     if not keypoints:
         return ""
+    from ..geometry.frame import Frame
     from ..keypoints.files import load_keypoints
     from ..keypoints.maps import keypoint_weight_maps, project_keypoints
 
     if train is None:
         notes.append("keypoint overlay left out: the cached training renders were not found")
         return ""
-    kp = load_keypoints(keypoints, norm.get("center", [0, 0, 0]), norm.get("scale", 1.0))
+    kp = load_keypoints(keypoints, Frame.from_dict({"center": [0, 0, 0], "scale": 1.0, **norm}))
     import torch
 
     cams, ids = _views(train, (0, len(_json(train / "cameras.json").get("cameras", [])) // 3, 7))

@@ -18,7 +18,7 @@ def run(ctx: StageContext) -> dict:
 
     m = ctx.cfg.mesh
     res = clean_mesh(ctx.mesh, decimate_above=m.decimate_above, decimate_target=m.decimate_target,
-                     merge_tolerance=m.merge_tolerance, log=ctx.log)
+                     merge_tolerance=m.merge_tolerance, up=m.up, log=ctx.log)
     paths = write_clean_mesh(res, ctx.out)
     meta_path = ctx.out / "mesh_meta.json"
     meta = json.loads(meta_path.read_text())

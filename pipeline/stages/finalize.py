@@ -8,6 +8,7 @@ from pathlib import Path
 
 from ..config.schema import Config
 from ..errors import print_warning
+from ..geometry.frame import Frame
 from ..io.atomic import atomic_write_bytes, atomic_write_json, atomic_write_text
 from .optimize import read_stage_output
 from .polish import final_curves_stage
@@ -40,7 +41,7 @@ def finalize(cfg: Config, folders: dict[str, Path], out: Path, run_started: floa
     from ..export import export_result
 
     meta = _json(folders["clean"] / "mesh_meta.json")
-    norm = meta["normalization"]
+    frame = Frame.from_dict(meta["normalization"])
     curves, stages = read_stage_output(folders[final_curves_stage(cfg)])
     metrics = _json(folders["eval"] / "metrics.json")
     s1 = _json(folders["stage1"] / "stage.json")
@@ -95,5 +96,5 @@ def finalize(cfg: Config, folders: dict[str, Path], out: Path, run_started: floa
     if sheet.is_file():
         atomic_write_bytes(out / "contact_sheet.png", sheet.read_bytes())
     atomic_write_json(out / "metrics.json", metrics)
-    export_result(curves, stages, norm["center"], norm["scale"], out, cfg=cfg, folders=folders)
+    export_result(curves, stages, frame, out, cfg=cfg, folders=folders)
     return metrics

@@ -22,6 +22,7 @@ import torch
 
 from ..config.schema import Config
 from ..errors import warn
+from ..geometry.frame import Frame
 from ..io.atomic import atomic_write_json
 from .clean import load_clean_mesh
 from .registry import Stage, StageContext
@@ -118,8 +119,7 @@ def run(ctx: StageContext) -> dict:
     res = cluster_keypoints(feats, seen, k.count, restarts=k.kmeans_restarts, seed=cfg.run.seed)
     ids = res["vertex_ids"]
     kp = np.asarray(V, dtype=np.float64)[ids]
-    norm = meta["normalization"]
-    original = kp * float(norm["scale"]) + np.asarray(norm["center"], dtype=np.float64)
+    original = Frame.from_dict(meta["normalization"]).to_original(kp)
     doc = {"source": "detected", "feature_kind": kind, "count": len(ids), "points": original.tolist(),
            "normalized": kp.tolist(), "vertex_ids": ids, "cluster_sizes": res["cluster_sizes"],
            "seen_vertices": int(seen.sum()), "vertices": int(len(V)), "views": len(renders.cameras),

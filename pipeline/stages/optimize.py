@@ -18,6 +18,7 @@ import torch
 from ..config.schema import Config, StageConfig
 from ..errors import warn
 from ..evidence.outlines import outline_curves
+from ..geometry.frame import Frame
 from ..io.atomic import atomic_write_json
 from .clean import load_clean_mesh
 from .registry import Stage, StageContext, Timings
@@ -184,16 +185,15 @@ def stage_keypoints(ctx: StageContext, meta: dict) -> tuple[torch.Tensor | None,
 
     from .keypoints import KEYPOINTS_FILE, OVERLAY_FILE, read_keypoints
 
-    norm = meta["normalization"]
+    frame = Frame.from_dict(meta["normalization"])
     det = ctx.inputs.get("keypoints")
     if ctx.keypoints:
         from ..keypoints.files import load_keypoints
 
-        kp = load_keypoints(ctx.keypoints, norm["center"], norm["scale"], mesh=ctx.mesh or None)
+        kp = load_keypoints(ctx.keypoints, frame, mesh=ctx.mesh or None)
         pts = kp.double().numpy()
         doc = {"source": "file", "file": str(ctx.keypoints), "feature_kind": "file", "count": int(len(kp)),
-               "normalized": pts.tolist(),
-               "points": (pts * float(norm["scale"]) + torch.tensor(norm["center"]).double().numpy()).tolist()}
+               "normalized": pts.tolist(), "points": frame.to_original(pts).tolist()}
         atomic_write_json(ctx.out / KEYPOINTS_FILE, doc)
         if len(kp):
             from ..keypoints.detect import overlay_picture

@@ -36,6 +36,7 @@ export function run(THREE, data) {
   scene.add(cam);
 
   const center = data.normalization.center, scale = data.normalization.scale;
+  const rot = data.normalization.rotation || null;  // R: the file's axes -> y-up; original = R^T (p scale + center)
   const S = data.deform.samples_per_curve;
   const B = bernstein(S);
   const N = data.curves.length;
@@ -158,7 +159,8 @@ export function run(THREE, data) {
     polys[c].geometry.setFromPoints(curves[c].map((q) => new THREE.Vector3(...q)));
     edits.push({ curve: c, control_point: j, position: toOriginal(p) });
   }
-  const toOriginal = (p) => [0, 1, 2].map((a) => p[a] * scale + center[a]);
+  const unrotate = (q) => (rot ? [0, 1, 2].map((a) => rot[0][a] * q[0] + rot[1][a] * q[1] + rot[2][a] * q[2]) : q);
+  const toOriginal = (p) => unrotate([0, 1, 2].map((a) => p[a] * scale + center[a]));
 
   // ---- camera: orbit around the origin in the pipeline's convention (elev, azim, radius) ------------
   const num = (k, d) => (params.has(k) && isFinite(+params.get(k)) ? +params.get(k) : d);
@@ -313,8 +315,12 @@ export function run(THREE, data) {
     controlPoint: (c, j, frame = 'original') => (frame === 'original' ? toOriginal(curves[c][j]) : curves[c][j].slice()),
     vertices(frame = 'original') {
       if (!curV) return [];
+      if (frame !== 'original') return Array.from(curV);
       const out = new Array(curV.length);
-      for (let i = 0; i < curV.length; i++) out[i] = frame === 'original' ? curV[i] * scale + center[i % 3] : curV[i];
+      for (let i = 0; i < curV.length; i += 3) {
+        const o = toOriginal([curV[i], curV[i + 1], curV[i + 2]]);
+        out[i] = o[0]; out[i + 1] = o[1]; out[i + 2] = o[2];
+      }
       return out;
     },
     edits: () => edits.map((e) => ({ ...e })),
