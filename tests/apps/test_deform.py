@@ -11,6 +11,7 @@ from pipeline.apps.deform import Skinning, curve_basis, write_deformed_obj
 from pipeline.apps.edits import Edit, apply_edits, load_edits, parse_edits
 from pipeline.apps.settings import DeformConfig
 from pipeline.errors import InputError
+from pipeline.geometry.frame import Frame
 
 
 def _sphere(radius: float = 0.8, subdivisions: int = 3):
@@ -55,7 +56,7 @@ def test_moving_every_curve_by_one_vector_moves_every_vertex_by_it():
     m = np.eye(4)
     m[:3, 3] = offset * scale
     edits = [Edit(curve=i, matrix=tuple(map(tuple, m))) for i in range(len(C))]
-    assert np.allclose(skin.deform(apply_edits(C, edits, center, scale)), V + offset, atol=1e-12)
+    assert np.allclose(skin.deform(apply_edits(C, edits, Frame(center, scale))), V + offset, atol=1e-12)
 
 
 def test_an_edit_of_one_curve_leaves_far_vertices_where_they_were():
@@ -90,7 +91,7 @@ def test_matrix_and_position_edits_in_original_coordinates():
     a = np.deg2rad(30)
     R = np.array([[np.cos(a), 0, np.sin(a), 1.0], [0, 1, 0, 0.5], [-np.sin(a), 0, np.cos(a), 0.0], [0, 0, 0, 1]])
     out = apply_edits(C, [Edit(curve=1, matrix=tuple(map(tuple, R))),
-                          Edit(curve=0, control_point=2, position=(7.0, 0.0, 1.0))], center, scale)
+                          Edit(curve=0, control_point=2, position=(7.0, 0.0, 1.0))], Frame(center, scale))
     orig1 = C[1] * scale + center
     assert np.allclose(out[1] * scale + center, orig1 @ R[:3, :3].T + R[:3, 3])
     assert np.allclose(out[0, 2] * scale + center, [7.0, 0.0, 1.0])

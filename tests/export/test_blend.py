@@ -14,6 +14,7 @@ from pipeline.export import ExportContext
 from pipeline.export.blend import control_points, read_blend, write_blend
 from pipeline.export.curves_json import STAGE_REFINE
 from pipeline.geometry.cameras import make_camera
+from pipeline.geometry.frame import Frame
 
 CENTER, SCALE = np.array([0.5, -1.0, 2.0]), 2.5
 
@@ -29,7 +30,7 @@ def test_blend_holds_the_curves_mesh_camera_and_turntable(tmp_path, clean_folder
     cfg.eval.turntable_views, cfg.eval.turntable_elev = 8, 20.0
     curves = sphere_curves(5)
     stages = [1, 1, 2, 2, STAGE_REFINE]
-    path = write_blend(curves, stages, CENTER, SCALE, tmp_path, ExportContext(cfg=cfg, folders={"clean": clean_folder}))
+    path = write_blend(curves, stages, Frame(CENTER, SCALE), tmp_path, ExportContext(cfg=cfg, folders={"clean": clean_folder}))
     png = tmp_path / "frame.png"
     doc = read_blend(path, render={"png": str(png), "frame": 1, "res": 96, "samples": 4})
 

@@ -10,13 +10,14 @@ from pipeline.errors import UserError
 from pipeline.export.curves_json import curves_document, read_curves_json, write_curves_json
 from pipeline.export.turntable import write_turntable_gif
 from pipeline.render.curves import render_curves
+from pipeline.geometry.frame import Frame
 
 
 def test_curves_json_roundtrip_and_original_frame(tmp_path):
     g = torch.Generator().manual_seed(0)
     a, b = torch.randn(3, 4, 3, generator=g), torch.randn(2, 4, 3, generator=g)
     center, scale = [1.0, -2.0, 0.5], 3.0
-    doc = curves_document([(1, a), (2, b)], center, scale)
+    doc = curves_document([(1, a), (2, b)], Frame(center, scale))
     write_curves_json(tmp_path / "curves.json", doc)
     raw = json.loads((tmp_path / "curves.json").read_text())
     assert raw["format"] == "wir3d-curves" and raw["version"] == 1 and raw["frame"] == "normalized"

@@ -18,8 +18,10 @@ from pipeline.export.turntable import write_turntable_gif
 from pipeline.export.video import write_turntable_mp4
 from pipeline.geometry.cameras import novel_views, project
 from pipeline.raster import stroke_width_px
+from pipeline.geometry.frame import Frame
 
 CENTER, SCALE = [1.0, -2.0, 0.5], 3.0
+FRAME = Frame(CENTER, SCALE)
 
 
 def _curves(n: int = 3, seed: int = 0) -> torch.Tensor:
@@ -32,8 +34,8 @@ def test_obj_polylines_read_back(tmp_path):
     import trimesh
 
     c = _curves()
-    path = write_obj(c, [1, 2, 2], CENTER, SCALE, tmp_path)
-    expected = sample_polylines(c, CENTER, SCALE)
+    path = write_obj(c, [1, 2, 2], FRAME, tmp_path)
+    expected = sample_polylines(c, FRAME)
     cloud = trimesh.load(path, process=False)
     assert np.allclose(cloud.vertices, expected.reshape(-1, 3), atol=1e-6)
     lines = [[int(i) - 1 for i in ln.split()[1:]] for ln in path.read_text().splitlines() if ln.startswith("l ")]
@@ -47,10 +49,10 @@ def test_ply_edges_read_back_with_trimesh(tmp_path):
     import trimesh
 
     c = _curves(4, seed=1)
-    path = write_ply(c, [1, 1, 2, STAGE_REFINE], CENTER, SCALE, tmp_path)
+    path = write_ply(c, [1, 1, 2, STAGE_REFINE], FRAME, tmp_path)
     p = trimesh.load(path, process=False)
     assert isinstance(p, trimesh.path.Path3D)
-    expected = sample_polylines(c, CENTER, SCALE).reshape(-1, 3)
+    expected = sample_polylines(c, FRAME).reshape(-1, 3)
     assert np.allclose(p.vertices, expected, atol=1e-6)
     edges = np.concatenate([e.nodes for e in p.entities])
     assert len(edges) == 4 * (SAMPLES - 1)
@@ -62,7 +64,7 @@ def test_svg_one_path_per_curve_per_novel_view(tmp_path):
     cfg = Config()
     cfg.eval.res = 256
     c = _curves(3, seed=2) * 0.6
-    folder = write_svgs(c, [1, 2, STAGE_REFINE], CENTER, SCALE, tmp_path, ExportContext(cfg=cfg))
+    folder = write_svgs(c, [1, 2, STAGE_REFINE], FRAME, tmp_path, ExportContext(cfg=cfg))
     files = sorted(folder.glob("*.svg"))
     cams = novel_views(cfg.views.radius, cfg.views.fov_deg, 256)
     assert len(files) == len(cams) == 24
@@ -89,7 +91,7 @@ def test_turntable_mp4_has_the_gif_frames(tmp_path):
     for i in range(7):  # frames must differ: the GIF writer merges identical consecutive frames
         ink[i, :, 2:6, 2 + 4 * i:5 + 4 * i] = 1.0
     write_turntable_gif(tmp_path / "turntable.gif", ink, torch.ones(7, 3, 40, 40))
-    path = write_turntable_mp4(_curves(), [1, 1, 2], CENTER, SCALE, tmp_path)
+    path = write_turntable_mp4(_curves(), [1, 1, 2], FRAME, tmp_path)
     reader = imageio.get_reader(str(path), format="FFMPEG")
     try:
         assert reader.count_frames() == 7
@@ -102,7 +104,7 @@ def test_turntable_mp4_has_the_gif_frames(tmp_path):
 
 def test_curves_json_refine_stage_and_extra_fields(tmp_path):
     a, b = _curves(2), _curves(1, seed=3)
-    doc = curves_document([(1, a), (STAGE_REFINE, b)], CENTER, SCALE, extra={"keypoints": {"points": [[0, 0, 0]]}},
+    doc = curves_document([(1, a), (STAGE_REFINE, b)], FRAME, extra={"keypoints": {"points": [[0, 0, 0]]}},
                           curve_extra=[{}, {}, {"keypoint": 0}])
     write_curves_json(tmp_path / "curves.json", doc)
     raw = json.loads((tmp_path / "curves.json").read_text())
@@ -111,7 +113,7 @@ def test_curves_json_refine_stage_and_extra_fields(tmp_path):
     curves, stages, _ = read_curves_json(tmp_path / "curves.json")
     assert stages.tolist() == [1, 1, STAGE_REFINE] and torch.allclose(curves, torch.cat([a, b]), atol=1e-6)
     with pytest.raises(ValueError, match="replace a standard field"):
-        curves_document([(1, a)], CENTER, SCALE, extra={"curves": []})
+        curves_document([(1, a)], FRAME, extra={"curves": []})
 
 
 def test_export_result_writes_curves_json_last(tmp_path, monkeypatch):
@@ -121,7 +123,7 @@ def test_export_result_writes_curves_json_last(tmp_path, monkeypatch):
             order.append(_name)
             return None
         monkeypatch.setitem(EXPORTERS, name, record)
-    export_result(_curves(), [1, 1, 2], CENTER, SCALE, tmp_path, context=ExportContext())
+    export_result(_curves(), [1, 1, 2], FRAME, tmp_path, context=ExportContext())
     assert order[-1] == "curves.json" and sorted(order) == sorted(EXPORTERS)
     with pytest.raises(ValueError, match="unknown export format"):
-        export_result(_curves(), [1, 1, 2], CENTER, SCALE, tmp_path, ["curves.xyz"], context=ExportContext())
+        export_result(_curves(), [1, 1, 2], FRAME, tmp_path, ["curves.xyz"], context=ExportContext())

@@ -15,12 +15,13 @@ from pipeline.apps.settings import DeformConfig
 from pipeline.export import ExportContext
 from pipeline.export.context import STAGE_COLORS
 from pipeline.export.viewer import write_viewer
+from pipeline.geometry.frame import Frame
 
 CENTER, SCALE = [0.5, -1.0, 2.0], 2.5
 
 
 def _viewer(tmp_path, clean):
-    return write_viewer(sphere_curves(6), [1, 1, 1, 2, 2, 2], CENTER, SCALE, tmp_path,
+    return write_viewer(sphere_curves(6), [1, 1, 1, 2, 2, 2], Frame(CENTER, SCALE), tmp_path,
                         ExportContext(folders={"clean": clean}))
 
 

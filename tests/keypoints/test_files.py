@@ -11,6 +11,7 @@ import torch
 
 from pipeline.errors import InputError
 from pipeline.keypoints.files import load_keypoints, mesh_file_vertices, read_keypoint_file
+from pipeline.geometry.frame import Frame
 
 OBJ = "# a tetrahedron\nv 0 0 0\nv 2 0 0\nvt 0 0\nv 0 2 0\nv 0 0 2 0.5 0.5 0.5\nf 1 2 3\nf 1 2 4\nf 1 3 4\nf 2 3 4\n"
 
@@ -24,14 +25,14 @@ def test_json_list_npy_and_vertex_ids_give_the_same_points(tmp_path):
     (tmp_path / "c.json").write_text(json.dumps({"vertices": [1, 3]}))
     want = (torch.tensor(pts) - 1.0) / 2.0
     for name in ("a.json", "b.npy", "c.json"):
-        kp = load_keypoints(tmp_path / name, center=(1.0, 1.0, 1.0), scale=2.0, mesh=mesh)
+        kp = load_keypoints(tmp_path / name, Frame((1.0, 1.0, 1.0), 2.0), mesh=mesh)
         assert kp.dtype == torch.float32 and torch.allclose(kp, want), name
     assert np.allclose(mesh_file_vertices(mesh), [[0, 0, 0], [2, 0, 0], [0, 2, 0], [0, 0, 2]])
     # without the mesh a vertex-id file is validated only
-    assert torch.isnan(load_keypoints(tmp_path / "c.json", center=(0, 0, 0), scale=1.0)).all()
+    assert torch.isnan(load_keypoints(tmp_path / "c.json", Frame((0, 0, 0), 1.0))).all()
     assert read_keypoint_file(tmp_path / "c.json")[1].tolist() == [1, 3]
     np.save(tmp_path / "i.npy", np.arange(6, dtype=np.int32).reshape(2, 3))
-    assert load_keypoints(tmp_path / "i.npy", (0, 0, 0), 1.0).shape == (2, 3)
+    assert load_keypoints(tmp_path / "i.npy", Frame((0, 0, 0), 1.0)).shape == (2, 3)
 
 
 def test_vertex_ids_of_another_format_follow_the_file_order(tmp_path):
@@ -39,7 +40,7 @@ def test_vertex_ids_of_another_format_follow_the_file_order(tmp_path):
 
     m = trimesh.creation.box()
     m.export(tmp_path / "box.ply")
-    kp = load_keypoints(_w(tmp_path / "k.json", json.dumps({"vertices": [0, 7]})), (0, 0, 0), 1.0, mesh=tmp_path / "box.ply")
+    kp = load_keypoints(_w(tmp_path / "k.json", json.dumps({"vertices": [0, 7]})), Frame((0, 0, 0), 1.0), mesh=tmp_path / "box.ply")
     assert np.allclose(kp.numpy(), np.asarray(m.vertices)[[0, 7]])
 
 
@@ -72,6 +73,6 @@ def test_bad_files_are_one_input_error_line(tmp_path, name, content, needle):
     else:
         f.write_text(content)
     with pytest.raises(InputError) as e:
-        load_keypoints(f, center=(0, 0, 0), scale=1.0, mesh=mesh)
+        load_keypoints(f, Frame((0, 0, 0), 1.0), mesh=mesh)
     msg = str(e.value)
     assert needle in msg and "\n" not in msg and str(f) in msg

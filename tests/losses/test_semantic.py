@@ -16,6 +16,7 @@ from pipeline.keypoints.files import load_keypoints
 from pipeline.keypoints.maps import keypoint_weight_maps, project_keypoints
 from pipeline.losses.augment import _CORNERS, _INWARD, aug_grid, sample_aug_params, warp
 from pipeline.losses.semantic import SemanticLoss, layer_weight_maps
+from pipeline.geometry.frame import Frame
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +77,7 @@ def _stroke_target(res: int) -> torch.Tensor:
 def test_load_keypoints_normalises(tmp_path):
     f = tmp_path / "kp.json"
     f.write_text(json.dumps([[1, 2, 3], [4.0, 5.0, 6.0]]))
-    kp = load_keypoints(f, center=(1.0, 1.0, 1.0), scale=2.0)
+    kp = load_keypoints(f, Frame((1.0, 1.0, 1.0), 2.0))
     assert kp.dtype == torch.float32 and kp.shape == (2, 3)
     assert torch.allclose(kp, torch.tensor([[0.0, 0.5, 1.0], [1.5, 2.0, 2.5]]))
 
@@ -95,7 +96,7 @@ def test_load_keypoints_errors(tmp_path, content, needle):
     if content is not None:
         f.write_text(content)
     with pytest.raises(UserError) as e:
-        load_keypoints(f, center=(0, 0, 0), scale=1.0)
+        load_keypoints(f, Frame((0, 0, 0), 1.0))
     msg = str(e.value)
     assert needle in msg and "\n" not in msg and str(f) in msg
 
