@@ -85,3 +85,23 @@ def _one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+def up_pair(folder: Path, up: str = "z", detail: float = 0.3) -> tuple[Path, Path]:
+    """The untextured procedural toy (y-up) and the same mesh stored with ``up`` as its up axis (every vertex
+    turned by ``R.T``, exactly: a signed permutation of the coordinates): ``(folder/y/toy.obj, folder/<up>/toy.obj)``."""
+    import numpy as np
+
+    from pipeline.geometry.frame import up_rotation
+    from pipeline.mesh.procedural import toy_parts, write_obj
+
+    vs, fs, n = [], [], 0
+    for part in toy_parts(detail):
+        V, F, _ = part.mesh()
+        vs.append(V)
+        fs.append(F + n)
+        n += len(V)
+    V, F = np.concatenate(vs), np.concatenate(fs)
+    y = write_obj(folder / "y" / "toy.obj", V, [(None, F, None)])
+    rotated = write_obj(folder / up.replace("-", "minus_") / "toy.obj", V @ up_rotation(up), [(None, F, None)])
+    return y, rotated
