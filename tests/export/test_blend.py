@@ -51,3 +51,20 @@ def test_blend_holds_the_curves_mesh_camera_and_turntable(tmp_path, clean_folder
         assert np.allclose(cam["location"], _z_up(eye), atol=1e-4 * SCALE), (cam, azim)
     img = np.asarray(Image.open(png).convert("RGB")).astype(int)
     assert img.shape == (96, 96, 3) and img.std() > 5          # something was rendered, not a blank frame
+
+
+@pytest.mark.slow
+def test_blend_of_a_z_up_file_keeps_its_coordinates_and_orbits_its_up_axis(tmp_path, clean_folder):  # noqa: F811
+    cfg = Config()
+    cfg.eval.turntable_views, cfg.eval.turntable_elev = 8, 20.0
+    frame = Frame.for_up(CENTER, SCALE, "z")
+    curves = sphere_curves(3)
+    doc = read_blend(write_blend(curves, [1, 2, 2], frame, tmp_path, ExportContext(cfg=cfg, folders={"clean": clean_folder})))
+    # the curve objects hold the file's own (z-up) coordinates, and a z-up file needs no turn in z-up Blender
+    assert np.allclose(control_points(doc), frame.to_original(curves), atol=1e-5 * SCALE)
+    assert np.allclose(doc["root_rotation"], [0.0, 0.0, 0.0], atol=1e-6)
+    for cam in doc["camera"]:  # the turntable orbits the file's up axis (+z): the pipeline's views, in file coordinates
+        eye = make_camera(20.0, 360.0 * (cam["frame"] - 1) / 8, cfg.views.radius).eye
+        assert np.allclose(cam["location"], frame.to_original(eye), atol=1e-4 * SCALE), cam
+    heights = [cam["location"][2] for cam in doc["camera"]]
+    assert heights[0] == pytest.approx(heights[1], abs=1e-4 * SCALE)

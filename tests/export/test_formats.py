@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from pipeline.config.schema import Config
+from pipeline.errors import InputError
 from pipeline.export import EXPORTERS, ExportContext, export_result
 from pipeline.export.curves_json import STAGE_REFINE, curves_document, read_curves_json, write_curves_json
 from pipeline.export.polylines import SAMPLES, sample_polylines, write_obj, write_ply
@@ -127,3 +128,23 @@ def test_export_result_writes_curves_json_last(tmp_path, monkeypatch):
     assert order[-1] == "curves.json" and sorted(order) == sorted(EXPORTERS)
     with pytest.raises(ValueError, match="unknown export format"):
         export_result(_curves(), [1, 1, 2], FRAME, tmp_path, ["curves.xyz"], context=ExportContext())
+
+
+def test_exports_of_a_rotated_file_are_in_its_own_coordinates(tmp_path):
+    """A z-up file (``mesh.up = z``): curves.obj / .ply points and curves.json's map are the file's coordinates."""
+    frame = Frame.for_up(CENTER, SCALE, "z")
+    c = _curves()
+    y_up = sample_polylines(c, FRAME)                       # the same curves of the y-up frame
+    pts = sample_polylines(c, frame)
+    assert np.allclose(pts[..., [0, 2, 1]] * [1, 1, -1], y_up, atol=1e-12)   # original = R.T y-up: (x, y, z) -> (x, -z, y)
+    obj = write_obj(c, [1, 2, 2], frame, tmp_path)
+    v = np.array([[float(x) for x in ln.split()[1:]] for ln in obj.read_text().splitlines() if ln.startswith("v ")])
+    assert np.allclose(v, pts.reshape(-1, 3), atol=1e-6)
+    write_curves_json(tmp_path / "curves.json", curves_document([(1, c)], frame))
+    back, _, doc = read_curves_json(tmp_path / "curves.json")
+    assert doc["normalization"]["rotation"] == [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]
+    assert np.allclose(Frame.from_dict(doc["normalization"]).to_original(back), frame.to_original(c), atol=1e-6)
+    doc["normalization"]["rotation"] = [[1, 0, 0], [0, 1, 0], [0, 0, -1]]   # a mirror is no rotation
+    write_curves_json(tmp_path / "bad.json", doc)
+    with pytest.raises(InputError, match="proper 3x3 rotation"):
+        read_curves_json(tmp_path / "bad.json")

@@ -20,8 +20,8 @@ from pipeline.geometry.frame import Frame
 CENTER, SCALE = [0.5, -1.0, 2.0], 2.5
 
 
-def _viewer(tmp_path, clean):
-    return write_viewer(sphere_curves(6), [1, 1, 1, 2, 2, 2], Frame(CENTER, SCALE), tmp_path,
+def _viewer(tmp_path, clean, frame: Frame = Frame(CENTER, SCALE)):
+    return write_viewer(sphere_curves(6), [1, 1, 1, 2, 2, 2], frame, tmp_path,
                         ExportContext(folders={"clean": clean}))
 
 
@@ -51,8 +51,10 @@ def test_viewer_screenshot_shows_the_curves(tmp_path, clean_folder):  # noqa: F8
 
 
 @pytest.mark.slow
-def test_viewer_drag_deforms_like_python(tmp_path, clean_folder):  # noqa: F811
-    page = _viewer(tmp_path, clean_folder)
+@pytest.mark.parametrize("up", ["y", "z"])  # z: the page maps its edits back through the up-axis rotation
+def test_viewer_drag_deforms_like_python(tmp_path, clean_folder, up):  # noqa: F811
+    frame = Frame.for_up(CENTER, SCALE, up)
+    page = _viewer(tmp_path, clean_folder, frame)
     r = chromium(["--window-size=640,480", "--virtual-time-budget=8000", "--dump-dom",
                   page.as_uri() + "#test=drag&curve=1&cp=2&dx=45&dy=-35"], tmp_path / "profile")
     out = page_test_output(r.stdout)
@@ -62,13 +64,14 @@ def test_viewer_drag_deforms_like_python(tmp_path, clean_folder):  # noqa: F811
     data = page_data(page.read_text())
     V = np.frombuffer(base64.b64decode(data["mesh"]["vertices"]), "<f4").reshape(-1, 3).astype(np.float64)
     curves = np.asarray(data["curves"], dtype=np.float64)
+    assert np.abs(before - frame.to_original(curves[1, 2])).max() < 1e-9   # the page's file coordinates
     d = data["deform"]
     skin = Skinning.build(V, curves, DeformConfig(tau=d["tau"], top_k=d["top_k"], samples_per_curve=d["samples_per_curve"]))
     edited = curves.copy()
-    edited[1, 2] = (after - np.asarray(CENTER)) / SCALE             # the same edit: {curve 1, control_point 2, after}
-    expected = skin.deform(edited) * SCALE + np.asarray(CENTER)
+    edited[1, 2] = frame.to_normalized(after)                       # the same edit: {curve 1, control_point 2, after}
+    expected = frame.to_original(skin.deform(edited))
     got = np.asarray(out["vertices"]).reshape(-1, 3)
     assert got.shape == expected.shape == (642, 3)
     assert np.abs(got - expected).max() < 1e-4
-    moved = np.linalg.norm(expected - (V * SCALE + np.asarray(CENTER)), axis=1)
+    moved = np.linalg.norm(expected - frame.to_original(V), axis=1)
     assert (moved > 1e-3).sum() > 5                                 # the mesh did follow the curve

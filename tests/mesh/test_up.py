@@ -52,3 +52,22 @@ def test_y_up_records_no_rotation(tmp_path):
     assert meta["up"] == "y" and "rotation" not in meta["normalization"]
     with np.load(tmp_path / "out" / "mesh.npz") as d:
         assert "rotation" not in d.files
+
+
+def test_a_keypoint_in_file_coordinates_lands_on_the_normalised_point(tmp_path):
+    """``--keypoints`` files are in the file's own (here z-up) coordinates, points and vertex ids alike."""
+    from pipeline.keypoints.files import load_keypoints
+
+    y_file, rotated = up_pair(tmp_path, "z")
+    ref, got = clean_mesh(y_file), clean_mesh(rotated, up="z")
+    file_v = np.asarray(load_mesh(rotated).vertices, np.float64)
+    ids = [0, 17, 101]
+    (tmp_path / "points.json").write_text(json.dumps(file_v[ids].tolist()))
+    (tmp_path / "ids.json").write_text(json.dumps({"vertices": ids}))
+    y_v = np.asarray(load_mesh(y_file).vertices, np.float64)[ids]           # the same points of the y-up copy
+    expected = (y_v - ref.center) / ref.scale                               # ... in its normalised frame
+    for name in ("points.json", "ids.json"):
+        kp = load_keypoints(tmp_path / name, got.frame, mesh=rotated).double().numpy()
+        assert np.abs(kp - expected).max() < 1e-6, name                     # float32 keypoints
+        # each lands on a vertex of the cleaned mesh (they are vertices of the file)
+        assert np.linalg.norm(got.vertices[None] - kp[:, None], axis=2).min(axis=1).max() < 1e-6
