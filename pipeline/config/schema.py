@@ -8,6 +8,7 @@ paper's settings where the paper states one; the ``cpu`` preset lists its deviat
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 from dataclasses import dataclass, field
 from typing import Any, Iterator
@@ -378,10 +379,7 @@ class Config:
 
     def get(self, dotted: str) -> Any:
         """The value of a dotted key such as ``"stage2.lr"``."""
-        obj: Any = self
-        for part in dotted.split("."):
-            obj = getattr(obj, part)
-        return obj
+        return functools.reduce(getattr, dotted.split("."), self)
 
 
 def all_keys(obj: Any = None, prefix: str = "") -> Iterator[str]:
