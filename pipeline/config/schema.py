@@ -8,6 +8,7 @@ paper's settings where the paper states one; the ``cpu`` preset lists its deviat
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 from dataclasses import dataclass, field
 from typing import Any, Iterator
@@ -32,6 +33,8 @@ class MeshConfig:
     """faces of that render copy"""
     merge_tolerance: float = 1e-6
     """vertices closer than this (relative to the bounding-box diagonal) are merged"""
+    up: str = "y"
+    """the file's up axis (x, y, z, -x, -y, -z; `--up`): rotated to +Y before normalising, so views orbit it"""
 
 
 @dataclass
@@ -376,10 +379,7 @@ class Config:
 
     def get(self, dotted: str) -> Any:
         """The value of a dotted key such as ``"stage2.lr"``."""
-        obj: Any = self
-        for part in dotted.split("."):
-            obj = getattr(obj, part)
-        return obj
+        return functools.reduce(getattr, dotted.split("."), self)
 
 
 def all_keys(obj: Any = None, prefix: str = "") -> Iterator[str]:
