@@ -32,6 +32,12 @@ Frame
     The result is in the normalised frame of :func:`pipeline.geometry.cameras.normalization` (bbox centre,
     largest vertex norm 1); ``original = normalised * scale + center``.
 
+Hidden interiors (``remove_interior``)
+    Faces that no viewpoint outside the mesh sees (seats inside a CAD car, the buried ends of interpenetrating
+    parts) are removed, with the vertices no face uses any more (UVs follow), before the render copy is made:
+    the Freestyle targets would draw them. Ray casts ignore normals, so thin parts, sheets and open shapes
+    whose inside shows (a cup, a vase) keep every face (:mod:`pipeline.mesh.interior`).
+
 Decimation
     Meshes with more than ``decimate_above`` faces get a decimated copy (quadric edge collapse to
     ``decimate_target`` faces) for rendering only; textured meshes use the texture-aware variant
@@ -55,6 +61,7 @@ import numpy as np
 from ..errors import InputError, warn
 from ..geometry.cameras import normalization
 from ..io.atomic import atomic_open, atomic_write_text
+from .interior import MIN_AREA_FRACTION, find_hidden_faces
 from .load import META_KEY, load_mesh
 from .repair import decimate, repair
 from .topology import topology_stats, welded_faces
@@ -95,7 +102,8 @@ class CleanResult:
 
 
 def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 25000,
-               merge_tolerance: float = 1e-6, log: Callable[[str], None] | None = None) -> CleanResult:
+               merge_tolerance: float = 1e-6, remove_interior: bool = True,
+               log: Callable[[str], None] | None = None) -> CleanResult:
     """Load, validate, repair, normalise and (for rendering) decimate a mesh file.
 
     Args:
@@ -104,6 +112,7 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
         decimate_target: face count of that copy.
         merge_tolerance: untextured meshes merge vertices closer than this fraction of the bbox
             diagonal (0 disables; exact duplicates are always welded).
+        remove_interior: remove the faces no outside viewpoint sees (and the vertices left unused).
         log: called with one human-readable line per step.
 
     Raises:
@@ -141,6 +150,19 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
         raise InputError(f"no faces left after cleanup (all degenerate or duplicated) in {path}")
     t_repair = time.perf_counter() - t1
 
+    t3 = time.perf_counter()
+    interior = None
+    if remove_interior:
+        V, F, uv, interior = _remove_hidden(V, F, uv)
+        if interior["faces_removed"]:
+            say(f"removed {interior['faces_removed']} hidden interior faces "
+                f"({100 * interior['area_fraction']:.1f} % of the area) in {interior['seconds']:.2f} s")
+            msg = (f"{path.name}: removed {interior['faces_removed']} interior faces that no outside viewpoint "
+                   f"sees ({100 * interior['area_fraction']:.1f} % of the surface area; mesh.remove_interior = "
+                   f"true); renders, optimisation and metrics use the mesh without them")
+            warn(msg)
+            warnings.append(msg)
+    t_interior = time.perf_counter() - t3
     center, scale = normalization(V)
     Vn = (V - center) / scale
     after = topology_stats(len(Vn), F)
@@ -169,8 +191,9 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
         "texture_size": list(texture.size) if texture is not None else None,
         "render_mesh": {"vertices": int(len(rV)), "faces": int(len(rF)), "decimated": decimated,
                         "textured": ruv is not None},
+        "interior": interior,
         "parameters": {"decimate_above": decimate_above, "decimate_target": decimate_target,
-                       "merge_tolerance": merge_tolerance},
+                       "merge_tolerance": merge_tolerance, "remove_interior": remove_interior},
         "warnings": warnings,
     }
     if uv is not None:
@@ -179,13 +202,33 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
     total = time.perf_counter() - t0
     meta["seconds"] = round(total, 3)
     meta["timings"] = {"load": round(t_load, 3), "repair": round(t_repair, 3),
-                       "decimate": round(t_dec, 3)}
+                       "interior": round(t_interior, 3), "decimate": round(t_dec, 3)}
     say(f"cleaned: {after['vertices']} vertices, {after['faces']} faces, "
         f"{after['boundary_edges']} boundary edges, {after['non_manifold_edges']} non-manifold edges, "
         f"{after['components']} components in {total:.2f} s")
     return CleanResult(vertices=Vn, faces=F, uv=uv, texture=texture, center=np.asarray(center),
                        scale=float(scale), meta=meta, render_vertices=rV, render_faces=rF,
                        render_uv=ruv, warnings=warnings)
+
+
+def _remove_hidden(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, dict]:
+    """Drop the hidden faces and the vertices (and UVs) no face uses any more; returns the notes too."""
+    res = find_hidden_faces(V, F)
+    notes = {"faces_removed": int(res.hidden.sum()), "area_fraction": round(res.area_fraction, 6),
+             "seconds": round(res.seconds, 3), "rays": res.rays, "levels": res.levels}
+    if res.area_fraction < MIN_AREA_FRACTION or res.hidden.all():
+        notes["faces_removed"], notes["area_fraction"] = 0, 0.0
+        if res.hidden.any():
+            notes["hidden_kept"] = {"faces": int(res.hidden.sum()), "area_fraction": round(res.area_fraction, 6),
+                                    "reason": f"below {MIN_AREA_FRACTION:g} of the area"}
+        return V, F, uv, notes
+    F = F[~res.hidden]
+    used = np.zeros(len(V), dtype=bool)
+    used[F] = True
+    remap = np.cumsum(used) - 1
+    notes["vertices_removed"] = int(len(V) - used.sum())
+    return V[used], remap[F], (uv[used] if uv is not None else None), notes
 
 
 # ----------------------------------------------------------------------------------------------
