@@ -24,8 +24,10 @@ __all__ = ["MeshConfig", "ViewsConfig", "RenderConfig", "EvidenceConfig", "Stage
 
 @dataclass
 class MeshConfig:
-    """CleanMesh: repair with pymeshlab, normalise, a decimated copy for rendering."""
+    """CleanMesh: repair with pymeshlab, remove hidden interiors, normalise, a decimated copy for rendering."""
 
+    remove_interior: bool = True
+    """remove the faces no viewpoint outside the mesh sees (seats inside a CAD car, buried ends of parts)"""
     decimate_above: int = 30000
     """faces; larger meshes get a decimated copy for rendering (the optimisation uses the full mesh)"""
     decimate_target: int = 25000

@@ -7,12 +7,13 @@ parts, single-sided sheets, the inside of an open cup or vase).
 
 The test runs in levels of growing cost, each on the faces no earlier level found visible: the centroid
 along 64 directions, then 7 points per face (centroid, near each corner, near each edge's midpoint, all
-inset) along 512 directions, then 45 points (a barycentric lattice reaching
-into the corners and along the edges) along 2048 directions. Directions are
-Fibonacci-sphere points taken in bit-reversed order (every prefix is spread over the sphere) and cast in
-chunks, so a face leaves the test at the first ray that escapes: ordinary faces cost a few rays, only hidden
-faces (and narrow crevices) pay for the dense levels. A ray budget bounds the work on huge meshes with large
-interiors: the later levels then use fewer directions or are skipped. Deterministic: no random numbers.
+inset) along 512 directions, then 45 points (a barycentric lattice reaching into the corners and along the
+edges) along 512 directions. The last level runs only on hidden faces that share a vertex with a visible one
+(a face seen only near an edge or a corner touches a face seen there), flooding on from each face it finds
+visible. Directions are Fibonacci-sphere points in bit-reversed order (every prefix is spread over the
+sphere), cast in chunks, so a face leaves the test at the first ray that escapes: ordinary faces cost a few
+rays, only hidden faces (and narrow crevices) pay for the dense levels. A ray budget bounds the work on huge
+meshes with large interiors: the later levels then use fewer directions or are skipped. Deterministic: no random numbers.
 
 :data:`MIN_AREA_FRACTION`: a mesh whose hidden faces are less than 0.2 % of its area keeps them all. Closed
 ordinary meshes hold a few such faces where the surface folds through itself (cow 0.03 %, camel 0.01 %,
@@ -32,7 +33,7 @@ from ..checks import check_shape
 __all__ = ["InteriorResult", "find_hidden_faces", "fibonacci_directions", "MIN_AREA_FRACTION", "RAY_BUDGET"]
 
 #: (sample set, number of directions) per level; see the module docstring
-_LEVELS = (("centroid", 64), ("seven", 512), ("lattice", 2048))
+_LEVELS = (("centroid", 64), ("seven", 512), ("lattice", 512))
 #: rays one ``test_occlusions`` call casts at most (96 MB of float32 rays)
 _CHUNK_RAYS = 4_000_000
 #: rays the whole test casts at most (about 30 s on two cores): later levels get a prefix of their directions
@@ -52,7 +53,7 @@ class InteriorResult:
     hidden: np.ndarray        # (F,) bool: True = no outside viewpoint sees the face
     area_fraction: float      # share of the surface area that is hidden, in [0, 1]
     rays: int                 # rays cast
-    levels: list              # [sample set, points per face, directions] of each level run
+    levels: list              # [sample set, directions, faces tried] of each level (round) run
     seconds: float
 
 
@@ -82,6 +83,22 @@ def _barycentric(kind: str) -> np.ndarray:
     m = 8  # lattice i + j + k = m with its corners and edges (45 points), inset 2 % toward the centroid
     w = np.asarray([(i, j, m - i - j) for i in range(m + 1) for j in range(m + 1 - i)], dtype=np.float64) / m
     return 0.98 * w + 0.02 / 3.0
+
+
+def _incidence(v: np.ndarray, f: np.ndarray):
+    """(F, W) sparse face-vertex incidence, vertices welded by position (seams and split parts touch)."""
+    from scipy.sparse import csr_matrix
+
+    _, weld = np.unique(v, axis=0, return_inverse=True)
+    cols = weld.reshape(-1)[f].reshape(-1)
+    rows = np.repeat(np.arange(len(f)), 3)
+    return csr_matrix((np.ones(len(rows), dtype=np.float32), (rows, cols)), shape=(len(f), int(cols.max()) + 1))
+
+
+def _touching(incidence, mask: np.ndarray) -> np.ndarray:
+    """(F,) bool: faces sharing a vertex with a face of ``mask``."""
+    at_vertex = incidence.T @ mask.astype(np.float32)
+    return (incidence @ at_vertex) > 0
 
 
 def find_hidden_faces(vertices: np.ndarray, faces: np.ndarray, *, ray_budget: int = RAY_BUDGET,
@@ -117,30 +134,56 @@ def find_hidden_faces(vertices: np.ndarray, faces: np.ndarray, *, ray_budget: in
 
     visible = np.zeros(len(f), dtype=bool)
     rays, levels = 0, []
-    for i, (kind, n_dirs) in enumerate(_LEVELS):
-        todo = np.flatnonzero(~visible)
-        if len(todo) == 0:
-            break
-        w = _barycentric(kind)                                          # (S, 3)
-        if i > 0:  # the budget shortens a later level (a prefix of its spread-out directions) or skips it
-            n_dirs = min(n_dirs, (ray_budget - rays) // (len(todo) * len(w)))
-            if n_dirs < _MIN_DIRECTIONS:
-                break
-        levels.append([kind, len(w), int(n_dirs)])
+
+    def cast(todo: np.ndarray, kind: str, n_dirs: int) -> np.ndarray:
+        """The faces of ``todo`` that some ray of this level leaves from (chunks of 4, 8, 16, ... directions:
+        most faces leave after the first ones)."""
+        nonlocal rays
+        w = _barycentric(kind)                                                   # (S, 3)
         pts = np.einsum("sk,fkd->fsd", w, (tri[todo] - origin) / diag).astype(np.float32)  # (T, S, 3)
-        dirs = fibonacci_directions(_LEVELS[i][1])[:n_dirs].astype(np.float32)
-        start, step = 0, 4  # chunks of 4, 8, 16, ... directions: most faces leave after the first ones
-        while start < n_dirs and len(todo):
-            k = int(max(1, min(step, n_dirs - start, _CHUNK_RAYS // (len(todo) * len(w)))))
-            o = np.broadcast_to(pts[:, :, None, :], (len(todo), len(w), k, 3))
+        dirs = fibonacci_directions(n_dirs).astype(np.float32)
+        seen_all = np.zeros(len(todo), dtype=bool)
+        left = np.arange(len(todo))
+        start, step = 0, 4
+        while start < len(dirs) and len(left):
+            k = int(max(1, min(step, len(dirs) - start, _CHUNK_RAYS // (len(left) * len(w)))))
+            o = np.broadcast_to(pts[left][:, :, None, :], (len(left), len(w), k, 3))
             r = np.concatenate([o, np.broadcast_to(dirs[start:start + k], o.shape)], axis=-1)
             occluded = scene.test_occlusions(o3d.core.Tensor(np.ascontiguousarray(r.reshape(-1, 6))),
                                              tnear=_TNEAR, nthreads=threads).numpy()
             rays += occluded.size
-            seen = ~occluded.reshape(len(todo), -1).all(axis=1)
-            visible[todo[seen]] = True
-            todo, pts = todo[~seen], pts[~seen]
+            seen = ~occluded.reshape(len(left), -1).all(axis=1)
+            seen_all[left[seen]] = True
+            left = left[~seen]
             start, step = start + k, 2 * step
+        return seen_all
+
+    def affordable(n_faces: int, kind: str, n_dirs: int) -> int:
+        d = min(n_dirs, (ray_budget - rays) // max(1, n_faces * len(_barycentric(kind))))
+        return int(d) if d >= _MIN_DIRECTIONS else 0
+
+    (k1, d1), (k2, d2), (k3, d3) = _LEVELS
+    todo = np.arange(len(f))
+    visible[todo[cast(todo, k1, d1)]] = True
+    levels.append([k1, d1, len(todo)])
+    todo = np.flatnonzero(~visible)
+    if len(todo) and (d := affordable(len(todo), k2, d2)):
+        visible[todo[cast(todo, k2, d)]] = True
+        levels.append([k2, d, len(todo)])
+        # the dense level floods from the visible faces: a face seen only near its edges or corners touches a
+        # face seen there too, so only hidden faces sharing a vertex (by position) with a visible one are tried
+        incidence = _incidence(v, f)
+        tried = np.zeros(len(f), dtype=bool)
+        newly = visible.copy()
+        while True:
+            front = np.flatnonzero(~visible & ~tried & _touching(incidence, newly))
+            if len(front) == 0 or not (d := affordable(len(front), k3, d3)):
+                break
+            tried[front] = True
+            newly = np.zeros(len(f), dtype=bool)
+            newly[front[cast(front, k3, d)]] = True
+            visible |= newly
+            levels.append([k3, d, len(front)])
     hidden = ~visible
     total = float(area.sum())
     frac = float(area[hidden].sum() / total) if total > 0 else 0.0

@@ -1,4 +1,5 @@
-"""CleanMesh: load, validate, repair, normalise, decimate a render copy; writes ``mesh.npz`` & co."""
+"""CleanMesh: load, validate, repair, remove hidden interiors, normalise, decimate a render copy; writes
+``mesh.npz`` & co."""
 
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ def run(ctx: StageContext) -> dict:
 
     m = ctx.cfg.mesh
     res = clean_mesh(ctx.mesh, decimate_above=m.decimate_above, decimate_target=m.decimate_target,
-                     merge_tolerance=m.merge_tolerance, log=ctx.log)
+                     merge_tolerance=m.merge_tolerance, remove_interior=m.remove_interior, log=ctx.log)
     paths = write_clean_mesh(res, ctx.out)
     meta_path = ctx.out / "mesh_meta.json"
     meta = json.loads(meta_path.read_text())
@@ -34,4 +35,4 @@ def load_clean_mesh(clean_dir: Path) -> tuple[np.ndarray, np.ndarray, dict]:
 
 
 STAGE = Stage(name="clean", task="CleanMesh", title="clean mesh", inputs=(), claims=("mesh.*",),
-              externals=("mesh",), version=2, run=run)
+              externals=("mesh",), version=3, run=run)
