@@ -488,6 +488,8 @@ def test_untextured_decimation_geometry():
 # --- the shared benchmark set (or its procedural stand-ins) -------------------------------------------
 
 #: what each mesh is known for (README of the shared set); the counts are derived from the file
+#: the shared meshes with faces no outside viewpoint sees (parts buried in parts, suzanne's eye backs)
+HAS_INTERIOR = ("chair", "suzanne", "cesium_milk_truck")
 MUST_REPAIR = {"chair": ("duplicate_faces", "non_manifold_edges"), "bunny": ("unreferenced",),
                "teapot": ("duplicates",), "camel": ("duplicates",), "beetle": ("non_manifold_edges",)}
 
@@ -508,7 +510,9 @@ def test_every_shared_mesh_cleans(name):
     textured = name in TEXTURED
     assert r.meta["textured"] == textured
     assert r.meta["counts_before"]["faces"] == exp["faces_in"]
-    assert a["faces"] == exp["faces"], exp            # every face kept but degenerate / duplicate ones
+    removed = (r.meta["interior"] or {}).get("faces_removed", 0)
+    assert a["faces"] + removed == exp["faces"], exp  # every face kept but degenerate, duplicate, hidden ones
+    assert removed == 0 or name in HAS_INTERIOR, (name, r.meta["interior"])
     for key in MUST_REPAIR.get(name, ()):
         assert exp[key] > 0, (name, key, exp)          # the file has what the mesh is known for
     reps = " | ".join(r.meta["repairs"])
