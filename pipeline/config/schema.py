@@ -14,26 +14,12 @@ from typing import Any, Iterator
 
 from ..errors import ConfigError
 from ..models.modes import MODES as ENCODER_MODES
-from .sections import KeypointsConfig, SdfConfig
+from .sections import KeypointsConfig, MeshConfig, SdfConfig
 from .toml import dump_toml
 from .validation import validate
 
 __all__ = ["MeshConfig", "ViewsConfig", "RenderConfig", "EvidenceConfig", "StageConfig", "EvalConfig", "RunConfig", "Config",
            "SdfConfig", "KeypointsConfig", "validate", "ENCODER_MODES", "field_docs", "all_keys"]
-
-
-@dataclass
-class MeshConfig:
-    """CleanMesh: repair with pymeshlab, remove hidden interiors, normalise, a decimated copy for rendering."""
-
-    remove_interior: bool = True
-    """remove the faces no viewpoint outside the mesh sees (seats inside a CAD car, buried ends of parts)"""
-    decimate_above: int = 30000
-    """faces; larger meshes get a decimated copy for rendering (the optimisation uses the full mesh)"""
-    decimate_target: int = 25000
-    """faces of that render copy"""
-    merge_tolerance: float = 1e-6
-    """vertices closer than this (relative to the bounding-box diagonal) are merged"""
 
 
 @dataclass

@@ -1,11 +1,25 @@
-"""The config sections of the GPU path: ``[sdf]`` (FitSDF, the neural SDF) and ``[keypoints]``
-(DetectKeypoints), re-exported by :mod:`pipeline.config.schema` (kept apart so the schema stays small)."""
+"""Config sections kept apart so the schema stays small, re-exported by :mod:`pipeline.config.schema`: ``[mesh]``
+(CleanMesh) and those of the GPU path, ``[sdf]`` (FitSDF, the neural SDF) and ``[keypoints]`` (DetectKeypoints)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-__all__ = ["SdfConfig", "KeypointsConfig", "validate_sections"]
+__all__ = ["MeshConfig", "SdfConfig", "KeypointsConfig", "validate_sections"]
+
+
+@dataclass
+class MeshConfig:
+    """CleanMesh: repair with pymeshlab, remove hidden interiors, normalise, a decimated copy for rendering."""
+
+    remove_interior: bool = True
+    """remove the faces no viewpoint outside the mesh sees (seats inside a CAD car, buried ends of parts)"""
+    decimate_above: int = 30000
+    """faces; larger meshes get a decimated copy for rendering (the optimisation uses the full mesh)"""
+    decimate_target: int = 25000
+    """faces of that render copy"""
+    merge_tolerance: float = 1e-6
+    """vertices closer than this (relative to the bounding-box diagonal) are merged"""
 
 
 @dataclass

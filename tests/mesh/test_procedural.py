@@ -30,7 +30,7 @@ def test_demo_files_load_textured_without_a_warning(demo, capsys):
     assert sorted(p.name for p in demo.iterdir()) == ["demo.mtl", "demo.obj", "demo.png"]
     capsys.readouterr()
     with collect_warnings() as seen:
-        r = clean_mesh(demo / "demo.obj")
+        r = clean_mesh(demo / "demo.obj", remove_interior=False)
     assert r.meta["textured"] and r.meta["warnings"] == [] and seen.messages == []
     assert "wir3d: warning" not in capsys.readouterr().err
     assert r.texture.size == Image.open(demo / "demo.png").size == (1024, 1024)
@@ -41,6 +41,22 @@ def test_demo_files_load_textured_without_a_warning(demo, capsys):
     welded = r.meta["counts_after_welded_by_position"]
     assert welded["boundary_edges"] == 0 and welded["non_manifold_edges"] == 0 and welded["components"] == 10
     assert r.meta["counts_after"]["vertices"] > welded["vertices"]
+
+
+def test_demo_parts_lose_their_buried_ends(demo, capsys):
+    """The toy's parts are pushed into each other (legs, head, ears into the body): the faces buried inside
+    another part are the hidden interior, removed with one warning; every part keeps its visible faces."""
+    capsys.readouterr()
+    full = clean_mesh(demo / "demo.obj", remove_interior=False)
+    with collect_warnings() as seen:
+        r = clean_mesh(demo / "demo.obj")
+    it = r.meta["interior"]
+    assert len(seen.messages) == 1 and f"removed {it['faces_removed']} interior faces" in seen.messages[0]
+    assert capsys.readouterr().err.count("wir3d: warning:") == 1
+    assert 0 < it["faces_removed"] < 0.2 * len(full.faces) and 0.01 < it["area_fraction"] < 0.2
+    assert len(r.faces) == len(full.faces) - it["faces_removed"]
+    assert r.meta["counts_after"]["components"] == full.meta["counts_after"]["components"]  # no part vanishes
+    assert r.uv.shape == (len(r.vertices), 2)
 
 
 def test_demo_texture_has_regions_for_the_edges(demo):
