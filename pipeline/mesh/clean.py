@@ -8,8 +8,12 @@ Loading
       drops unreferenced vertices, splits vertices by normal index (a flat-shaded OBJ becomes a
       triangle soup), and crashes or drops faces on bad indices, so neither the "as stored" counts
       nor the validation could be trusted through it. Polygons are fan-triangulated; ``vt``
-      indices are kept; the ``mtllib``/``usemtl``/``map_Kd`` chain is resolved by hand and the
-      image opened with PIL.
+      indices are kept; the ``mtllib``/``usemtl``/``Kd``/``map_Kd`` chain is resolved by hand and the
+      images opened with PIL.
+    * Appearance (``pipeline.mesh.appearance``): one texture image covering every face is kept as it is;
+      several images or colour-only materials become one atlas (``texture.png``) with UVs remapped into
+      their tiles; per-vertex colours (``colors``, multiplied with the texture) come from PLY / OBJ / glTF
+      vertex or face colours. ``mesh_meta.json``'s ``appearance`` records what was found.
     * PLY / OFF / STL / GLB / GLTF go through ``trimesh.load(process=False)``; a Scene is baked
       (transforms applied) and concatenated; textures come from ``material.baseColorTexture``
       (glTF) or ``material.image``.
@@ -22,7 +26,7 @@ Repair (pymeshlab, counts before/after logged)
     the opposite-winding copies of double-sided meshes) -> repair non-manifold edges (remove
     faces) and vertices (split), repeated until clean -> remove unreferenced vertices.
 
-    Textured meshes carry per-vertex UVs (vertices split at UV seams). Welding by position would
+    Textured and coloured meshes carry per-vertex UVs and colours (vertices split at seams). Welding by position would
     merge the two sides of a seam and lose UVs, so for them welding is done in numpy on the pair
     (position, UV) and the tolerance merge is skipped. The original vertex index rides through
     pymeshlab in the per-vertex quality, so UVs are looked up exactly afterwards, also for vertices
@@ -74,7 +78,7 @@ class CleanResult:
     vertices: np.ndarray      # (V, 3) float64
     faces: np.ndarray         # (F, 3) int64
     uv: np.ndarray | None     # (V, 2) per-vertex UVs (split at seams) or None
-    texture: "PIL.Image.Image | None"
+    texture: "PIL.Image.Image | None"   # the texture image or atlas (pipeline.mesh.appearance)
     center: np.ndarray        # (3,) original bbox centre
     scale: float              # original = normalised * scale + center
     meta: dict                # what goes into mesh_meta.json
@@ -83,6 +87,8 @@ class CleanResult:
     render_faces: np.ndarray | None = None
     render_uv: np.ndarray | None = None
     warnings: list[str] = field(default_factory=list)
+    colors: np.ndarray | None = None          # (V, 3) per-vertex colours in [0, 1] (sRGB) or None
+    render_colors: np.ndarray | None = None   # the render copy's (rV, 3) colours or None
 
     @property
     def textured(self) -> bool:
@@ -131,12 +137,14 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
     if info["textured"]:
         uv = np.asarray(mesh.visual.uv, dtype=np.float64)
         texture = mesh.visual.material.image
+    colors = info.get("colors")
+    colors = None if colors is None else np.asarray(colors, dtype=np.float64)
     before = dict(info["stats"])
     say(f"loaded {before['vertices']} vertices, {before['faces']} faces"
         + (f", texture {texture.size[0]}x{texture.size[1]}" if texture is not None else ""))
 
     t1 = time.perf_counter()
-    V, F, uv, repairs = repair(V, F, uv, merge_tolerance, say)
+    V, F, uv, colors, repairs = repair(V, F, uv, merge_tolerance, say, colors=colors)
     if len(F) == 0:
         raise InputError(f"no faces left after cleanup (all degenerate or duplicated) in {path}")
     t_repair = time.perf_counter() - t1
@@ -146,10 +154,10 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
     after = topology_stats(len(Vn), F)
 
     t2 = time.perf_counter()
-    rV, rF, ruv = Vn, F, uv
+    rV, rF, ruv, rcol = Vn, F, uv, colors
     decimated = False
     if decimate_above is not None and len(F) > decimate_above:
-        rV, rF, ruv, w = decimate(Vn, F, uv, decimate_target, say)
+        rV, rF, ruv, rcol, w = decimate(Vn, F, uv, decimate_target, say, colors=colors)
         if w:
             warnings.append(w)
         decimated = True
@@ -168,12 +176,13 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
         "textured": texture is not None,
         "texture_size": list(texture.size) if texture is not None else None,
         "render_mesh": {"vertices": int(len(rV)), "faces": int(len(rF)), "decimated": decimated,
-                        "textured": ruv is not None},
+                        "textured": ruv is not None, **({"colors": True} if rcol is not None else {})},
         "parameters": {"decimate_above": decimate_above, "decimate_target": decimate_target,
                        "merge_tolerance": merge_tolerance},
         "warnings": warnings,
     }
-    if uv is not None:
+    meta["appearance"] = info.get("appearance")
+    if uv is not None or colors is not None:
         nw, fw = welded_faces(Vn, F)
         meta["counts_after_welded_by_position"] = topology_stats(nw, fw)
     total = time.perf_counter() - t0
@@ -185,21 +194,25 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
         f"{after['components']} components in {total:.2f} s")
     return CleanResult(vertices=Vn, faces=F, uv=uv, texture=texture, center=np.asarray(center),
                        scale=float(scale), meta=meta, render_vertices=rV, render_faces=rF,
-                       render_uv=ruv, warnings=warnings)
+                       render_uv=ruv, warnings=warnings, colors=colors, render_colors=rcol)
 
 
 # ----------------------------------------------------------------------------------------------
 # writing
 # ----------------------------------------------------------------------------------------------
 
-def _obj_text(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, mtl: str | None) -> str:
+def _obj_text(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, mtl: str | None,
+              colors: np.ndarray | None = None) -> str:
     import io
 
     buf = io.StringIO()
     buf.write("# WIR3D cleaned mesh, normalised frame (y-up, unit sphere)\n")
     if mtl:
         buf.write(f"mtllib {mtl}\nusemtl material0\n")
-    np.savetxt(buf, V, fmt="v %.9g %.9g %.9g")
+    if colors is not None:  # 'v x y z r g b'
+        np.savetxt(buf, np.c_[V, colors], fmt="v %.9g %.9g %.9g %.6g %.6g %.6g")
+    else:
+        np.savetxt(buf, V, fmt="v %.9g %.9g %.9g")
     if uv is not None:
         np.savetxt(buf, uv, fmt="vt %.9g %.9g")
         f1 = F + 1
@@ -226,29 +239,33 @@ def _jsonable(x):
 def write_clean_mesh(result: CleanResult, out_dir: Path) -> dict:
     """Write the stage outputs into ``out_dir`` (atomic per file).
 
-    Files: ``mesh.npz`` (vertices, faces, uv if any, center, scale), ``mesh.obj`` (+ ``mesh.mtl``
-    and ``texture.png`` when textured), ``render_mesh.npz`` (same keys; decimated copy or the same
-    content) and ``mesh_meta.json``. Returns ``{key: Path}``.
+    Files: ``mesh.npz`` (vertices, faces, uv and colors if any, center, scale), ``mesh.obj`` (+ ``mesh.mtl``
+    and ``texture.png``, the texture or atlas, when textured; ``v x y z r g b`` when coloured),
+    ``render_mesh.npz`` (same keys; decimated copy or the same content) and ``mesh_meta.json``.
+    Returns ``{key: Path}``.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
 
-    def npz(name: str, V, F, uv) -> Path:
+    def npz(name: str, V, F, uv, colors) -> Path:
         arrays = {"vertices": np.asarray(V, np.float64), "faces": np.asarray(F, np.int64),
                   "center": np.asarray(result.center, np.float64), "scale": np.float64(result.scale)}
         if uv is not None:
             arrays["uv"] = np.asarray(uv, np.float64)
+        if colors is not None:
+            arrays["colors"] = np.asarray(colors, np.float64)
         p = out_dir / name
         with atomic_open(p, "wb") as fh:
             np.savez(fh, **arrays)
         return p
 
-    paths["mesh_npz"] = npz("mesh.npz", result.vertices, result.faces, result.uv)
+    paths["mesh_npz"] = npz("mesh.npz", result.vertices, result.faces, result.uv, result.colors)
     rV = result.render_vertices if result.render_vertices is not None else result.vertices
     rF = result.render_faces if result.render_faces is not None else result.faces
     ruv = result.render_uv if result.render_vertices is not None else result.uv
-    paths["render_mesh_npz"] = npz("render_mesh.npz", rV, rF, ruv)
+    rcol = result.render_colors if result.render_vertices is not None else result.colors
+    paths["render_mesh_npz"] = npz("render_mesh.npz", rV, rF, ruv, rcol)
 
     textured = result.uv is not None and result.texture is not None
     if textured:
@@ -260,7 +277,7 @@ def write_clean_mesh(result: CleanResult, out_dir: Path) -> dict:
         paths["texture"], paths["mesh_mtl"] = tex, mtl
     obj = out_dir / "mesh.obj"
     text = _obj_text(result.vertices, result.faces, result.uv if textured else None,
-                     "mesh.mtl" if textured else None)
+                     "mesh.mtl" if textured else None, result.colors)
     atomic_write_text(obj, text)
     paths["mesh_obj"] = obj
 

@@ -1,26 +1,26 @@
 """The OBJ reader (our own: trimesh's drops unreferenced vertices, splits by normal index and crashes on
-bad indices), the MTL chain (``mtllib`` / ``usemtl`` / ``map_Kd``) and the side files an OBJ refers to.
+bad indices), the MTL chain (``mtllib`` / ``usemtl`` / ``Kd`` / ``map_Kd``) and the side files an OBJ refers to.
 
-Polygons are fan-triangulated; ``vt`` indices are kept; the texture image is opened with PIL. A missing
-MTL or texture file is a warning (the mesh loads untextured), never silent.
+Polygons are fan-triangulated; ``vt`` indices are kept; ``v x y z r g b`` colours are read; texture images
+are opened with PIL (paths written Windows-style or in another case are found). One image on every face
+stays as it is; several materials become an atlas (``pipeline.mesh.appearance``). A missing MTL or texture
+file is a warning (that material falls back to its Kd colour or grey), never silent.
 """
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import trimesh
 
 from ..errors import InputError
+from .appearance import META_KEY, Material, build_appearance, none_info, with_appearance
 from .topology import topology_stats
 
-__all__ = ["META_KEY", "obj_side_files", "load_obj"]
-
-#: key under ``Trimesh.metadata`` where the loaders leave what they found
-META_KEY = "wir3d_load"
+__all__ = ["META_KEY", "obj_side_files", "load_obj", "resolve_texture"]
 
 
 _OBJ_KNOWN = {"vn", "vp", "o", "g", "s", "l", "p", "cstype", "deg", "bmat", "step", "curv", "curv2",
@@ -31,6 +31,7 @@ _OBJ_KNOWN = {"vn", "vp", "o", "g", "s", "l", "p", "cstype", "deg", "bmat", "ste
 @dataclass
 class _RawObj:
     v: np.ndarray               # (Nv, 3)
+    v_color: np.ndarray | None  # (Nv, 3) 'v x y z r g b' colours in [0, 1] (white where a line has none)
     vt: np.ndarray | None       # (Nt, 2)
     tri_v: np.ndarray           # (F, 3) 0-based vertex indices
     tri_t: np.ndarray           # (F, 3) 0-based vt indices, -1 where the corner has none
@@ -64,6 +65,7 @@ def _read_obj(path: Path) -> _RawObj:
     text = text.replace("\\\r\n", " ").replace("\\\n", " ")
 
     v: list[tuple[float, float, float]] = []
+    v_col: dict[int, tuple[float, float, float]] = {}
     vt: list[tuple[float, float]] = []
     tri_v: list[tuple[int, int, int]] = []
     tri_t: list[tuple[int, int, int]] = []
@@ -82,6 +84,8 @@ def _read_obj(path: Path) -> _RawObj:
         key = parts[0]
         try:
             if key == "v":
+                if len(parts) >= 7:  # 'v x y z r g b' ('v x y z w' has a weight, no colour)
+                    v_col[len(v)] = (float(parts[4]), float(parts[5]), float(parts[6]))
                 v.append((float(parts[1]), float(parts[2]), float(parts[3])))
             elif key == "vt":
                 vt.append((float(parts[1]), float(parts[2]) if len(parts) > 2 else 0.0))
@@ -148,14 +152,92 @@ def _read_obj(path: Path) -> _RawObj:
         i = int(np.flatnonzero(bad_t)[0])
         raise InputError(f"face on line {lines[i]} references a texture coordinate outside "
                         f"1..{len(vt)} in {path}")
-    return _RawObj(v=V, vt=np.asarray(vt, dtype=np.float64).reshape(-1, 2) if vt else None,
+    v_color = None
+    if v_col:
+        given = np.asarray(list(v_col.values()), np.float64)
+        if np.nanmax(given) > 1.0:  # written as 0..255
+            given = given / 255.0
+        v_color = np.ones((len(V), 3))
+        v_color[np.fromiter(v_col.keys(), np.int64)] = np.clip(np.nan_to_num(given, nan=1.0), 0.0, 1.0)
+    return _RawObj(v=V, v_color=v_color, vt=np.asarray(vt, dtype=np.float64).reshape(-1, 2) if vt else None,
                    tri_v=Fv, tri_t=Ft, tri_mtl=np.asarray(tri_mtl, dtype=np.int64),
                    mtl_names=mtl_names, mtllibs=mtllibs, n_polygons=n_poly, n_short_faces=n_short)
 
 
-def _parse_mtl_file(mtl_path: Path) -> dict[str, str | None]:
-    """material name -> texture file named by its map_Kd (None if it has none)."""
-    mats: dict[str, str | None] = {}
+#: MTL map options and how many arguments each takes (-o / -s / -t take 1 to 3 numbers)
+_MAP_OPTIONS = {"-blendu": 1, "-blendv": 1, "-bm": 1, "-boost": 1, "-cc": 1, "-clamp": 1, "-imfchan": 1,
+                "-mm": 2, "-texres": 1, "-type": 1, "-o": 3, "-s": 3, "-t": 3}
+
+
+def _map_file(rest: str) -> str:
+    """The file name of an MTL ``map_Kd`` statement, its options (``-s 1 1 1``, ``-bm 0.5``) skipped."""
+    toks = rest.split()
+    i = 0
+    while i < len(toks) and toks[i].lower() in _MAP_OPTIONS:
+        n = _MAP_OPTIONS[toks[i].lower()]
+        i += 1
+        for _ in range(n):
+            if i < len(toks) - 1 and (n != 3 or _is_number(toks[i])):
+                i += 1
+    return " ".join(toks[i:]) if i < len(toks) else rest.strip()
+
+
+def _is_number(tok: str) -> bool:
+    try:
+        float(tok)
+    except ValueError:
+        return False
+    return True
+
+
+def _case_insensitive(base: Path, rel: str) -> Path | None:
+    p = base
+    for part in [q for q in rel.split("/") if q and q != "."]:
+        if part == "..":
+            p = p.parent
+            continue
+        if (p / part).exists():
+            p = p / part
+            continue
+        try:
+            hit = [c for c in p.iterdir() if c.name.lower() == part.lower()]
+        except OSError:
+            return None
+        if not hit:
+            return None
+        p = hit[0]
+    return p if p.is_file() else None
+
+
+def resolve_texture(base: Path, ref: str) -> Path | None:
+    """The image an MTL map names, relative to the MTL's folder ``base``: as written; with Windows separators
+    (``.\\tex.jpg``, ``textures\\\\a.png``, ``C:\\models\\a.png``) read as folders; case-insensitively; by
+    its file name alone beside the MTL. None if no such file."""
+    ref = ref.strip().strip('"')
+    if not ref:
+        return None
+    if (base / ref).is_file():
+        return base / ref
+    norm = re.sub(r"[\\/]+", "/", ref)
+    if re.match(r"^[A-Za-z]:/", norm):
+        norm = norm[3:]
+    for cand in (norm, norm.lstrip("/")):
+        hit = (base / cand) if (base / cand).is_file() else _case_insensitive(base, cand)
+        if hit is not None:
+            return hit
+    name = norm.rsplit("/", 1)[-1]
+    return (base / name) if (base / name).is_file() else _case_insensitive(base, name)
+
+
+@dataclass
+class _MtlEntry:
+    kd: tuple[float, float, float] | None = None
+    map_kd: str | None = None     # the file name as written
+
+
+def _parse_mtl_file(mtl_path: Path) -> dict[str, _MtlEntry]:
+    """material name -> its Kd colour and the texture file its map_Kd names (None where absent)."""
+    mats: dict[str, _MtlEntry] = {}
     cur = None
     for line in mtl_path.read_text(errors="replace").splitlines():
         parts = line.split()
@@ -163,13 +245,20 @@ def _parse_mtl_file(mtl_path: Path) -> dict[str, str | None]:
             continue
         k = parts[0].lower()
         if k == "newmtl":
-            cur = line.strip()[6:].strip()
-            mats[cur] = None
-        elif k == "map_kd" and cur is not None:
+            cur = mats.setdefault(line.strip()[6:].strip(), _MtlEntry())
+        elif cur is None:
+            continue
+        elif k == "map_kd":
             rest = line.strip()[6:].strip()
-            # options like "-s 1 1 1 tex.png": the whole rest if it is a file, else the last token
-            cand = rest if (mtl_path.parent / rest).is_file() else rest.split()[-1]
-            mats[cur] = cand
+            cur.map_kd = rest if resolve_texture(mtl_path.parent, rest) is not None else _map_file(rest)
+        elif k == "kd" and len(parts) >= 2 and parts[1].lower() != "spectral":
+            try:
+                vals = [float(x) for x in parts[1:4]]
+            except ValueError:
+                continue
+            vals = (vals * 3)[:3] if len(vals) == 1 else vals
+            if len(vals) == 3 and all(np.isfinite(vals)):
+                cur.kd = tuple(float(min(max(x, 0.0), 1.0)) for x in vals)
     return mats
 
 
@@ -191,7 +280,10 @@ def obj_side_files(path: str | Path) -> list[Path]:
             if not lp.is_file():
                 continue
             out.append(lp)
-            out += [lp.parent / t for t in _parse_mtl_file(lp).values() if t and (lp.parent / t).is_file()]
+            for e in _parse_mtl_file(lp).values():
+                tp = resolve_texture(lp.parent, e.map_kd) if e.map_kd else None
+                if tp is not None:
+                    out.append(tp)
     return out
 
 
@@ -205,14 +297,10 @@ def _open_image(path: Path):
     return img
 
 
-def load_obj(path: Path) -> trimesh.Trimesh:
-    raw = _read_obj(path)
-    warnings: list[str] = []
-    notes: list[str] = []
+def _materials(raw: _RawObj, path: Path, warnings: list[str]) -> list[Material]:
+    """The OBJ's materials (index = ``raw.tri_mtl``) with their Kd colours and opened images."""
     base = path.parent
-
-    # materials -> texture file
-    mat_tex: dict[str, str | None] = {}
+    defs: dict[str, tuple[Path, _MtlEntry]] = {}
     libs_found = False
     libs: list[str] = []
     for lib in raw.mtllibs:  # "mtllib a.mtl b.mtl" names several files
@@ -224,48 +312,49 @@ def load_obj(path: Path) -> trimesh.Trimesh:
                             "loading untextured")
             continue
         libs_found = True
-        mat_tex.update(_parse_mtl_file(lp))
-    used = sorted(set(raw.tri_mtl.tolist()))
-    used_names = [raw.mtl_names[i] for i in used if i >= 0]
-    images: dict[str, Any] = {}
-    for name in used_names:
-        if name not in mat_tex:
-            if libs_found:
+        defs.update({k: (lp.parent, e) for k, e in _parse_mtl_file(lp).items()})
+    used = set(raw.tri_mtl.tolist())
+    out = []
+    for i, name in enumerate(raw.mtl_names):
+        if name not in defs:
+            if libs_found and i in used:
                 warnings.append(f"material '{name}' is not defined in the material library")
+            out.append(Material(name))
             continue
-        tex = mat_tex[name]
-        if tex is None:
-            continue
-        tp = base / tex
-        if not tp.is_file():
-            warnings.append(f"texture image '{tex}' of material '{name}' not found; loading untextured")
-            continue
-        try:
-            images[name] = _open_image(tp)
-        except Exception as exc:  # corrupt image: geometry is still fine
-            warnings.append(f"texture image '{tex}' could not be read ({exc}); loading untextured")
+        mdir, e = defs[name]
+        img = file = None
+        if e.map_kd and i in used:
+            fallback = "its Kd colour" if e.kd is not None else "grey"
+            tp = resolve_texture(mdir, e.map_kd)
+            if tp is None:
+                warnings.append(f"texture image '{e.map_kd}' of material '{name}' not found; "
+                                f"the material uses {fallback}")
+            else:
+                try:
+                    img, file = _open_image(tp), str(tp.relative_to(base)) if tp.is_relative_to(base) else tp.name
+                except Exception as exc:  # corrupt image: geometry is still fine
+                    warnings.append(f"texture image '{e.map_kd}' could not be read ({exc}); "
+                                    f"the material uses {fallback}")
+        out.append(Material(name, image=img, color=e.kd, image_file=file, multiply=False))
+    return out
 
+
+def load_obj(path: Path) -> trimesh.Trimesh:
+    raw = _read_obj(path)
+    warnings: list[str] = []
+    notes: list[str] = []
+    mats = _materials(raw, path, warnings)
+    with_image = [i for i, m in enumerate(mats) if m.image is not None and (raw.tri_mtl == i).any()]
+    with_color = [i for i, m in enumerate(mats) if m.color is not None and (raw.tri_mtl == i).any()]
     has_uv = raw.vt is not None and len(raw.tri_t) > 0 and bool((raw.tri_t >= 0).all())
-    textured = False
-    if images:
-        tex_idx = [raw.mtl_names.index(n) for n in images]
-        all_one = len(images) == 1 and bool((raw.tri_mtl == tex_idx[0]).all())
-        if all_one and has_uv:
-            textured = True
-        elif len(images) > 1:
-            warnings.append(f"{len(images)} textured materials ({', '.join(sorted(images))}): "
-                            "texture dropped, geometry kept")
-        elif not all_one:
-            warnings.append("only part of the faces use the textured material: texture dropped, "
-                            "geometry kept")
-        else:
-            warnings.append("textured material but faces without UVs: texture dropped")
-    elif raw.vt is not None:
-        notes.append("the file has UVs but no usable texture image: UVs ignored")
+    # one image on every face, with UVs, nothing else: the texture as it always was (byte for byte)
+    single = (len(with_image) == 1 and bool((raw.tri_mtl == with_image[0]).all()) and has_uv
+              and raw.v_color is None)
+    plain = not with_image and not with_color and raw.v_color is None
 
     V, F = raw.v, raw.tri_v
-    uv = None
-    if textured:
+    uv = image = colors = None
+    if single:
         # per-vertex UVs: one vertex per distinct (v, vt) pair (split at seams)
         nt = len(raw.vt)
         keys = (F * nt + raw.tri_t).ravel()
@@ -275,6 +364,27 @@ def load_obj(path: Path) -> trimesh.Trimesh:
         V = np.concatenate([V[vid], V[unused]])
         uv = np.concatenate([raw.vt[tid], np.zeros((len(unused), 2))])
         F = inv.reshape(-1, 3).astype(np.int64)
+        image = mats[with_image[0]].image
+        appearance = {"kind": "texture", "materials": [
+            {"name": mats[with_image[0]].name, "color": list(mats[with_image[0]].color or []) or None,
+             "image": mats[with_image[0]].image_file, "image_size": list(image.size), "faces": len(F),
+             "uses": "image"}], "atlas_size": None, "texture_size": list(image.size), "vertex_colors": False}
+    elif plain:
+        if raw.vt is not None:
+            notes.append("the file has UVs but no usable texture image: UVs ignored")
+        appearance = none_info()
+    else:
+        corner_uv = None
+        if raw.vt is not None and len(raw.tri_t):
+            t = np.where(raw.tri_t >= 0, raw.tri_t, 0)
+            corner_uv = np.where((raw.tri_t >= 0)[..., None], raw.vt[t], np.nan)
+        V, F, app = build_appearance(V, F, raw.tri_mtl, mats, corner_uv=corner_uv,
+                                     vertex_colors=raw.v_color)
+        uv, image, colors, appearance = app.uv, app.image, app.colors, app.info
+        notes += appearance.pop("notes", [])
+        for m in appearance["materials"]:
+            if m["uses"] == "image+color":
+                notes.append(f"material '{m['name']}': faces without UVs use its colour")
 
     stats = topology_stats(len(raw.v), raw.tri_v)
     stats["polygons"] = raw.n_polygons
@@ -283,14 +393,5 @@ def load_obj(path: Path) -> trimesh.Trimesh:
         warnings.append(f"dropped {raw.n_short_faces} face lines with fewer than 3 vertices")
     if raw.n_polygons != len(raw.tri_v):
         notes.append(f"triangulated {raw.n_polygons} polygons into {len(raw.tri_v)} triangles")
-
-    if textured:
-        visual = trimesh.visual.TextureVisuals(uv=uv, image=next(iter(images.values())))
-        mesh = trimesh.Trimesh(vertices=V, faces=F, visual=visual, process=False, validate=False)
-    else:
-        mesh = trimesh.Trimesh(vertices=V, faces=F, process=False, validate=False)
-    mesh.metadata[META_KEY] = {"format": "obj", "stats": stats, "warnings": warnings, "notes": notes,
-                               "textured": textured}
-    return mesh
-
-
+    return with_appearance(V, F, uv, image, colors, {
+        "format": "obj", "stats": stats, "warnings": warnings, "notes": notes, "appearance": appearance})

@@ -5,9 +5,9 @@ Repair: remove unreferenced vertices -> weld duplicate vertices -> merge vertice
 opposite-winding copies of double-sided meshes) -> repair non-manifold edges and vertices (split),
 repeated until clean -> remove unreferenced vertices -> one coherent winding per connected part.
 
-Textured meshes carry per-vertex UVs (vertices split at UV seams). Welding by position would merge the
-two sides of a seam and lose UVs, so for them welding is done in numpy on the pair (position, UV) and the
-tolerance merge is skipped. The original vertex index rides through pymeshlab in the per-vertex quality,
+Textured and coloured meshes carry per-vertex UVs / colours (vertices split at UV or colour seams). Welding
+by position would merge the two sides of a seam and lose them, so for them welding is done in numpy on
+(position, UV, colour) and the tolerance merge is skipped. The original vertex index rides through pymeshlab in the per-vertex quality,
 so UVs are looked up exactly afterwards, also for vertices that pymeshlab created by splitting.
 
 Decimation: quadric edge collapse to ``target`` faces, texture-aware on wedge UVs for textured meshes.
@@ -33,7 +33,10 @@ _NON_MANIFOLD_EDGE_METHOD = "Split Vertices"
 
 
 def repair(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, merge_tolerance: float,
-            say: Callable[[str], None]) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, list[str]]:
+            say: Callable[[str], None], colors: np.ndarray | None = None
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None, list[str]]:
+    """Repair (V, 3) / (F, 3) with per-vertex ``uv`` (V, 2) and ``colors`` (V, 3) carried along (either may be
+    None); returns (V2, F2, uv2, colors2, repairs)."""
     import pymeshlab as ml
 
     repairs: list[str] = []
@@ -43,20 +46,22 @@ def repair(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, merge_tolerance:
         say(msg)
 
     src0 = np.arange(len(V))
-    if uv is not None:
-        # weld only vertices equal in position AND uv; seams stay split
-        key = np.concatenate([V, uv], axis=1)
+    split = uv is not None or colors is not None
+    if split:
+        # weld only vertices equal in position AND uv / colour; seams stay split
+        what = " and ".join(n for n, a in (("UV", uv), ("colour", colors)) if a is not None)
+        key = np.concatenate([V] + [a for a in (uv, colors) if a is not None], axis=1)
         _, first, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
         inv = inv.reshape(-1)
         n_merged = len(V) - len(first)
         if n_merged:
-            record(f"merged {n_merged} duplicate vertices (same position and UV)")
+            record(f"merged {n_merged} duplicate vertices (same position and {what})")
         used = np.zeros(len(first), bool)
         used[inv[F]] = True
         n_seam = int(used.sum() - len(np.unique(V[first][used], axis=0)))
         if n_seam:
-            record(f"textured: skipped welding by position and the tolerance merge, keeping "
-                   f"{n_seam} UV-seam vertices split")
+            record(f"{'textured' if uv is not None else 'coloured'}: skipped welding by position and the "
+                   f"tolerance merge, keeping {n_seam} {what}-seam vertices split")
         V, F, src0 = V[first], inv[F], first
 
     ms = ml.MeshSet()
@@ -77,7 +82,7 @@ def repair(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, merge_tolerance:
     dv, _ = run("meshing_remove_unreferenced_vertices")
     if dv:
         record(f"removed {dv} unreferenced vertices")
-    if uv is None:
+    if not split:
         dv, df = run("meshing_remove_duplicate_vertices")
         if dv:
             record(f"merged {dv} duplicate vertices (same position)"
@@ -121,10 +126,9 @@ def repair(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, merge_tolerance:
     if n_flipped:
         record(f"flipped {n_flipped} faces to one winding per connected part (outward where closed)")
     src = np.rint(m.vertex_scalar_array()).astype(np.int64)
-    uv2 = None
-    if uv is not None:
-        uv2 = uv[src0[src]]
-    return V2, F2, uv2, repairs
+    uv2 = uv[src0[src]] if uv is not None else None
+    colors2 = colors[src0[src]] if colors is not None else None
+    return V2, F2, uv2, colors2, repairs
 
 
 def orient_coherently(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, int]:
@@ -143,9 +147,20 @@ def orient_coherently(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, int]:
 
 
 def decimate(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, target: int,
-              say: Callable[[str], None]) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, str | None]:
-    """Quadric edge collapse to ``target`` faces; returns (V, F, uv, warning)."""
+              say: Callable[[str], None], colors: np.ndarray | None = None
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None, str | None]:
+    """Quadric edge collapse to ``target`` faces; returns (V, F, uv, colors, warning). Per-vertex ``colors``
+    (V, 3) ride as pymeshlab vertex colours (a collapse keeps one end's colour)."""
     import pymeshlab as ml
+
+    vc = {} if colors is None else {"v_color_matrix": np.ascontiguousarray(
+        np.c_[np.asarray(colors, np.float64)[:, :3], np.ones(len(V))])}
+
+    def colors_of(m, idx=None):
+        if colors is None:
+            return None
+        c = np.array(m.vertex_color_matrix(), dtype=np.float64)[:, :3]
+        return c if idx is None else c[idx]
 
     common = dict(targetfacenum=int(target), qualitythr=0.3, preserveboundary=True, boundaryweight=1.0,
                   preservenormal=True, optimalplacement=True, planarquadric=True)
@@ -154,7 +169,7 @@ def decimate(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, target: int,
         try:
             ms = ml.MeshSet()
             ms.add_mesh(ml.Mesh(vertex_matrix=V, face_matrix=F.astype(np.int32),
-                                v_tex_coords_matrix=np.ascontiguousarray(uv, dtype=np.float64)))
+                                v_tex_coords_matrix=np.ascontiguousarray(uv, dtype=np.float64), **vc))
             ms.compute_texcoord_transfer_vertex_to_wedge()
             ms.meshing_decimation_quadric_edge_collapse_with_texture(extratcoordw=1.0, **common)
             ms.meshing_remove_unreferenced_vertices()
@@ -164,16 +179,17 @@ def decimate(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, target: int,
             W = np.array(m.wedge_tex_coord_matrix(), dtype=np.float64).reshape(-1, 3, 2)
             rows = np.concatenate([Fd.reshape(-1, 1).astype(np.float64), W.reshape(-1, 2)], axis=1)
             urows, inv = np.unique(rows, axis=0, return_inverse=True)
-            return Vd[urows[:, 0].astype(np.int64)], inv.reshape(-1, 3).astype(np.int64), urows[:, 1:], None
+            idx = urows[:, 0].astype(np.int64)
+            return Vd[idx], inv.reshape(-1, 3).astype(np.int64), urows[:, 1:], colors_of(m, idx), None
         except Exception as exc:  # fall back to geometry only
             warning = f"texture-aware decimation failed ({exc}); render mesh decimated untextured"
             warn(warning)
     ms = ml.MeshSet()
-    ms.add_mesh(ml.Mesh(vertex_matrix=V, face_matrix=F.astype(np.int32)))
+    ms.add_mesh(ml.Mesh(vertex_matrix=V, face_matrix=F.astype(np.int32), **vc))
     ms.meshing_decimation_quadric_edge_collapse(preservetopology=False, autoclean=True, **common)
     ms.meshing_remove_unreferenced_vertices()
     m = ms.current_mesh()
     return (np.array(m.vertex_matrix(), dtype=np.float64), np.array(m.face_matrix(), dtype=np.int64),
-            None, warning)
+            None, colors_of(m), warning)
 
 
