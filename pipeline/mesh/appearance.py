@@ -5,7 +5,7 @@ per-vertex colours.
   face keeps that image untouched (kind ``texture``). Anything more (several images, colour-only materials,
   faces without UVs beside textured ones) becomes an **atlas**: every distinct image a tile (times its glTF
   ``baseColorFactor``), every colour-only material (MTL ``Kd``, glTF ``baseColorFactor``) a small solid tile,
-  faces of no known colour a grey tile; UVs are remapped into their tile (vertices split where a corner's
+  faces of no known colour a grey tile (white when the file has vertex colours); UVs are remapped into their tile (vertices split where a corner's
   tile UV differs).
 * ``colors`` (V, 3) float in [0, 1], sRGB-encoded like image pixels (PLY ``red green blue``, OBJ
   ``v x y z r g b``, glTF ``COLOR_0``, PLY face colours): multiplied with the image in the render (white
@@ -116,6 +116,7 @@ def _rgb(img: "PIL.Image.Image") -> np.ndarray:
 def _material_record(m: Material, faces: int, uses: str) -> dict:
     return {"name": m.name, "color": None if m.color is None else [round(float(c), 6) for c in m.color],
             "image": m.image_file if m.image_file else ("embedded" if m.image is not None else None),
+            # (an image named but unusable: "image" holds its name, "image_size" is None)
             "image_size": list(m.image.size) if m.image is not None else None, "faces": int(faces),
             "uses": uses}
 
@@ -125,11 +126,11 @@ def none_info() -> dict:
     return {"kind": "none", "materials": [], "atlas_size": None, "texture_size": None, "vertex_colors": False}
 
 
-def _tile_of(m: Material | None, textured: bool) -> tuple[str, Any]:
+def _tile_of(m: Material | None, textured: bool, blank: float) -> tuple[str, Any]:
     if m is not None and textured:
         factor = m.color if (m.multiply and m.color is not None) else (1.0, 1.0, 1.0)
         return "image", (image_key(m.image), tuple(round(float(c), 6) for c in factor))
-    color = m.color if (m is not None and m.color is not None) else (GREY,) * 3
+    color = m.color if (m is not None and m.color is not None) else (blank,) * 3
     return "color", tuple(round(float(c), 6) for c in color)
 
 
@@ -205,7 +206,7 @@ def build_appearance(V: np.ndarray, F: np.ndarray, face_mat: np.ndarray, materia
         uses = "image" if n_tex == int(sel.sum()) and n_tex else ("image+color" if n_tex else
                                                                 ("color" if m.color is not None else "grey"))
         records.append(_material_record(m, int(sel.sum()), uses))
-    info: dict[str, Any] = {"materials": records, "atlas_size": None, "texture_size": None,
+    info: dict[str, Any] = {"kind": None, "materials": records, "atlas_size": None, "texture_size": None,
                             "vertex_colors": any_vc, "notes": []}
     if not textured_face.any() and not colored_mat:
         if not any_vc:
@@ -227,7 +228,7 @@ def build_appearance(V: np.ndarray, F: np.ndarray, face_mat: np.ndarray, materia
                 sel = (face_mat == mi) & (textured_face == tex)
                 if not sel.any():
                     continue
-                key = _tile_of(m, tex)
+                key = _tile_of(m, tex, 1.0 if any_vc else GREY)  # no colour: white under vertex colours
                 if key[0] == "image":
                     images.setdefault(key[1][0], m.image)
                 face_tile[sel] = index.setdefault(key, len(index))

@@ -322,7 +322,7 @@ def _materials(raw: _RawObj, path: Path, warnings: list[str]) -> list[Material]:
             out.append(Material(name))
             continue
         mdir, e = defs[name]
-        img = file = None
+        img, file = None, e.map_kd
         if e.map_kd and i in used:
             fallback = "its Kd colour" if e.kd is not None else "grey"
             tp = resolve_texture(mdir, e.map_kd)

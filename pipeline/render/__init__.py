@@ -12,6 +12,7 @@ Output folder layout (``out_dir``)::
     surface/0000.png ...     RGB, textured or grey, lit, white background, no lines
     depth/0000.npy ...       float32 (res, res) planar depth along the view axis, inf = no surface
     freestyle_visible/0000.png ...  (only when asked for) like freestyle/, hidden lines always off
+    albedo/0000.png ...      (only when asked for) RGB, the unlit base colour, white background
     cameras.json             cameras, settings, kinds, Blender version
     contact_sheet.png        a few views, Freestyle | surface side by side
     render.log               the worker's stdout / stderr
@@ -42,7 +43,8 @@ KINDS = ("freestyle", "surface", "depth")
 # Every kind a job may ask for: the defaults plus "freestyle_visible", the same Freestyle lines
 # (edge types, width, samples) with hidden lines off whatever RenderSettings.hidden_lines says, so one
 # job writes both the hidden-line targets and the visible-only lines (3D line evidence).
-ALL_KINDS = KINDS + ("freestyle_visible",)
+# "albedo": the unlit base colour (texture x per-vertex colours, or grey) on white, one ray per pixel centre.
+ALL_KINDS = KINDS + ("freestyle_visible", "albedo")
 # Freestyle edge types (RenderSettings.edge_types); each maps to the lineset flag ``select_<name>``.
 EDGE_TYPES = ("silhouette", "border", "crease", "contour", "external_contour", "suggestive_contour",
               "ridge_valley", "material_boundary", "edge_mark")
@@ -137,14 +139,15 @@ def render_views(mesh_npz: str | Path, cameras: list[Camera], out_dir: str | Pat
 
     Args:
         mesh_npz: ``.npz`` with ``vertices`` (V, 3) in the normalised y-up frame, ``faces`` (F, 3)
-            and optionally per-vertex ``uv`` (V, 2). Coincident vertices (trimesh splits them at UV
-            seams) are welded in Blender, the UVs kept per face corner.
+            and optionally per-vertex ``uv`` (V, 2) and ``colors`` (V, 3) in [0, 1] (sRGB-encoded,
+            multiplied into the base colour). Coincident vertices (split at UV or colour seams) are welded
+            in Blender, the UVs and colours kept per face corner.
         cameras: views (:class:`pipeline.cameras.Camera`); rendered at ``settings.res``.
         out_dir: output folder (created); see the module docstring for its layout.
         settings: render parameters.
         texture: PNG/JPEG texture for the surface views (needs ``uv`` in the npz), or None for grey.
-        kinds: which of ``freestyle``, ``surface``, ``depth`` (the default) and
-            ``freestyle_visible`` (see :data:`ALL_KINDS`) to render, in this order.
+        kinds: which of ``freestyle``, ``surface``, ``depth`` (the default), ``freestyle_visible`` and
+            ``albedo`` (see :data:`ALL_KINDS`) to render, in this order.
         threads: Cycles threads (0 = all cores).
         timeout_s: kill the worker after this many seconds (None = no limit).
         progress: called as ``progress(done, total)`` after each written image, with

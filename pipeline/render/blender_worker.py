@@ -14,7 +14,11 @@ Job file (JSON)::
 
 ``kinds`` may also hold ``"freestyle_visible"``: the same Freestyle lines (same edge types, width and
 samples) with hidden lines off whatever ``settings.hidden_lines`` says, so one job can write both the
-hidden-line targets and the visible-only lines (3D line evidence, visible-line metrics).
+hidden-line targets and the visible-only lines (3D line evidence, visible-line metrics); and ``"albedo"``:
+the unlit base colour (texture x per-corner colours, or grey) on white, no shading.
+
+The mesh npz may hold ``uv`` (V, 2) (with the job's ``texture``) and ``colors`` (V, 3) in [0, 1],
+sRGB-encoded: a per-corner Color Attribute multiplied into the base colour.
 
 One scene holds the mesh, a camera and a sun light parented to the camera; each pass only moves the
 camera. The passes run kind-major (all Freestyle views, then all surface views, then all depth views)
@@ -48,6 +52,7 @@ EDGE_TYPES = {name: f"select_{name}" for name in _EDGE_TYPE_NAMES}
 SUN_STRENGTH = 2.2
 SUN_FROM_DEG = (45.0, 40.0)   # direction the light comes from: degrees above and to the left of the view axis
 AMBIENT = 0.20                 # world radiance seen by shading rays (camera rays see pure white)
+COLOR_ATTRIBUTE = "Col"        # the per-corner colours of a mesh npz's ``colors``
 
 
 def log(msg: str) -> None:
@@ -77,8 +82,11 @@ def build_mesh_object(mesh_npz: str, texture: str | None, grey: float):
         vertices = np.asarray(data["vertices"], dtype=np.float64)
         faces = np.asarray(data["faces"], dtype=np.int64)
         uv = np.asarray(data["uv"], dtype=np.float64) if "uv" in data.files else None
+        colors = np.asarray(data["colors"], dtype=np.float64) if "colors" in data.files else None
     if uv is not None and uv.shape != (len(vertices), 2):
         raise ValueError(f"uv must be per-vertex (V, 2) = {(len(vertices), 2)}, got {uv.shape}")
+    if colors is not None and colors.shape != (len(vertices), 3):
+        raise ValueError(f"colors must be per-vertex (V, 3) = {(len(vertices), 3)}, got {colors.shape}")
     if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
         raise ValueError(f"bad mesh arrays: vertices {vertices.shape}, faces {faces.shape}")
     if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
@@ -93,6 +101,13 @@ def build_mesh_object(mesh_npz: str, texture: str | None, grey: float):
         # Blender loops of a from_pydata triangle mesh are in face order, three per face.
         layer = me.uv_layers.new(name="UVMap")
         layer.data.foreach_set("uv", uv[faces[kept]].astype(np.float32).ravel())
+    if colors is not None:
+        # per corner (the welded vertices may carry different colours on each side of a seam); the
+        # colours are sRGB-encoded like texture pixels
+        col = me.color_attributes.new(name=COLOR_ATTRIBUTE, type="FLOAT_COLOR", domain="CORNER")
+        rgba = np.concatenate([np.clip(colors[faces[kept]], 0.0, 1.0),
+                               np.ones((int(kept.sum()), 3, 1))], axis=-1)
+        col.data.foreach_set("color_srgb", rgba.astype(np.float32).ravel())
     me.polygons.foreach_set("use_smooth", np.ones(len(me.polygons), dtype=bool))
     me.validate(clean_customdata=False)  # drops duplicate faces (with their UVs) if any
     me.update()
@@ -104,17 +119,46 @@ def build_mesh_object(mesh_npz: str, texture: str | None, grey: float):
     bsdf = next(n for n in nt.nodes if n.type == "BSDF_PRINCIPLED")
     bsdf.inputs["Roughness"].default_value = 0.7
     bsdf.inputs["Specular IOR Level"].default_value = 0.2
+    if texture is not None and uv is None:
+        raise ValueError("a texture was given but the mesh npz has no 'uv' array")
+    base = base_color(nt, texture, colors is not None)
+    # the unlit base colour for the "albedo" kind (configure_pass links it to the output for that pass)
+    em = nt.nodes.new("ShaderNodeEmission")
+    em.inputs["Strength"].default_value = 1.0
+    if base is not None:
+        nt.links.new(base, bsdf.inputs["Base Color"])
+        nt.links.new(base, em.inputs["Color"])
+    else:
+        bsdf.inputs["Base Color"].default_value = (grey, grey, grey, 1.0)
+        em.inputs["Color"].default_value = (grey, grey, grey, 1.0)
+    me.materials.append(mat)
+    return ob, len(me.vertices), len(me.polygons)
+
+
+def base_color(nt, texture: str | None, colored: bool):
+    """The output socket of the surface's base colour in node tree ``nt``: the texture (white without one)
+    times the Color Attribute ``COLOR_ATTRIBUTE`` when ``colored``; None without either (a constant grey)."""
+    out = None
     if texture is not None:
-        if uv is None:
-            raise ValueError("a texture was given but the mesh npz has no 'uv' array")
         tex = nt.nodes.new("ShaderNodeTexImage")
         tex.image = bpy.data.images.load(texture)
         tex.interpolation = "Linear"
-        nt.links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
-    else:
-        bsdf.inputs["Base Color"].default_value = (grey, grey, grey, 1.0)
-    me.materials.append(mat)
-    return ob, len(me.vertices), len(me.polygons)
+        out = tex.outputs["Color"]
+    if colored:
+        attr = nt.nodes.new("ShaderNodeVertexColor")
+        attr.layer_name = COLOR_ATTRIBUTE
+        mix = nt.nodes.new("ShaderNodeMix")
+        mix.data_type = "RGBA"
+        mix.blend_type = "MULTIPLY"
+        mix.clamp_result = True
+        mix.inputs["Factor"].default_value = 1.0
+        if out is not None:
+            nt.links.new(out, mix.inputs[6])                                # A (colour)
+        else:
+            mix.inputs[6].default_value = (1.0, 1.0, 1.0, 1.0)
+        nt.links.new(attr.outputs["Color"], mix.inputs[7])                  # B (colour)
+        out = mix.outputs[2]                                                # Result (colour)
+    return out
 
 
 def build_world(sc, ambient: float = AMBIENT):
@@ -313,9 +357,18 @@ def _png_output(sc, color_mode: str) -> None:
     r.image_settings.color_depth = "8"
 
 
+def _surface_shader(ob, unlit: bool) -> None:
+    """Link the material's Principled BSDF (lit) or its Emission of the base colour (unlit) to its output."""
+    nt = ob.active_material.node_tree
+    out = next(n for n in nt.nodes if n.type == "OUTPUT_MATERIAL")
+    src = next(n for n in nt.nodes if n.type == ("EMISSION" if unlit else "BSDF_PRINCIPLED"))
+    nt.links.new(src.outputs[0], out.inputs["Surface"])
+
+
 def configure_pass(sc, ob, kind: str, s: dict, comp) -> None:
     r, c = sc.render, sc.cycles
     vl = sc.view_layers[0]
+    _surface_shader(ob, unlit=kind == "albedo")
     if kind in ("freestyle", "freestyle_visible"):
         # The two line passes differ only in the lineset's visibility selection: "freestyle" follows
         # settings.hidden_lines, "freestyle_visible" keeps only the lines Freestyle finds visible.
@@ -348,6 +401,18 @@ def configure_pass(sc, ob, kind: str, s: dict, comp) -> None:
         c.transmission_bounces = 0
         c.volume_bounces = 0
         c.filter_width = 1.5
+        _png_output(sc, "RGB")
+    elif kind == "albedo":
+        # The unlit base colour: an emission of texture x colours, seen by camera rays only (no bounces),
+        # one ray through each pixel centre (no anti-aliasing: every pixel is exactly one surface colour),
+        # the Standard view transform (emission 1.0 -> 255): the texture's own pixel values.
+        r.use_freestyle = False
+        vl.use_freestyle = False
+        ob.visible_camera = True
+        vl.samples = 0
+        c.samples = 1
+        c.max_bounces = 0
+        c.filter_width = 0.01
         _png_output(sc, "RGB")
     elif kind == "depth":
         # One sample through a (nearly) zero-width pixel filter: Cycles averages the Z pass over the

@@ -71,7 +71,7 @@ def finalize(cfg: Config, folders: dict[str, Path], out: Path, run_started: floa
                                               "n_curves_stage", "init")},
                    "select": chosen.get("select"),
                    "polish": {k: v for k, v in (polished.get("polish") or {}).items() if k != "checks"} or None},
-        "mesh": {k: meta.get(k) for k in ("source", "textured") if k in meta},
+        "mesh": {k: meta.get(k) for k in ("source", "textured", "appearance") if k in meta},
     })
     last = s2 if not s2.get("encoder_info", {}).get("skipped") else s1
     for k in ("device", "sdf_backend", "sdf_kind", "sdf_fit_error"):
