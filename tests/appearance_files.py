@@ -91,3 +91,61 @@ def obj_scene(folder: Path) -> tuple[Path, list]:
     probes += [((1.0, -0.3), RED), ((1.0, -0.7), BLUE)]
     (folder / "scene.obj").write_text("\n".join(lines) + "\n")
     return folder / "scene.obj", probes
+
+
+def ply_scene(folder: Path) -> tuple[Path, list]:
+    """An ASCII PLY with ``red green blue`` uchar vertex properties: a red quad and a blue one (a colour
+    seam: the two share an edge's positions)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    VA, _, FA = quad(-0.4, 0.0)
+    VB, _, FB = quad(0.4, 0.0)
+    V = np.r_[VA, VB]
+    F = np.r_[FA, FB + 4]
+    C = [RED] * 4 + [BLUE] * 4
+    head = ["ply", "format ascii 1.0", f"element vertex {len(V)}", "property float x", "property float y",
+            "property float z", "property uchar red", "property uchar green", "property uchar blue",
+            f"element face {len(F)}", "property list uchar int vertex_indices", "end_header"]
+    body = ["%g %g %g %d %d %d" % (*p, *c) for p, c in zip(V, C)] + ["3 %d %d %d" % tuple(f) for f in F]
+    p = folder / "colors.ply"
+    p.write_text("\n".join(head + body) + "\n")
+    return p, [((-0.5, 0.0), RED), ((0.5, 0.0), BLUE)]
+
+
+def glb_scene(folder: Path) -> tuple[Path, list]:
+    """A GLB of four primitives and materials: a texture; a texture x baseColorFactor; a baseColorFactor
+    without texture (no UVs); vertex colours (COLOR_0)."""
+    import trimesh
+    from trimesh.visual.material import PBRMaterial
+
+    folder.mkdir(parents=True, exist_ok=True)
+    scene = trimesh.Scene()
+
+    def part(cx, cy, visual, name):
+        V, UV, F = quad(cx, cy)
+        m = trimesh.Trimesh(V, F, process=False)
+        m.visual = visual(UV)
+        scene.add_geometry(m, node_name=name, geom_name=name)
+
+    part(-0.5, 0.5, lambda uv: trimesh.visual.TextureVisuals(
+        uv=uv, material=PBRMaterial(name="tex", baseColorTexture=halves(RED, GREEN))), "tex")
+    white_grey = halves((255, 255, 255), (128, 128, 128), vertical=True)
+    part(0.5, 0.5, lambda uv: trimesh.visual.TextureVisuals(
+        uv=uv, material=PBRMaterial(name="tinted", baseColorTexture=white_grey,
+                                    baseColorFactor=[0, 255, 0, 255])), "tinted")
+    part(-0.5, -0.5, lambda uv: trimesh.visual.TextureVisuals(
+        material=PBRMaterial(name="plain", baseColorFactor=[255, 0, 255, 255])), "plain")
+    part(0.5, -0.5, lambda uv: trimesh.visual.ColorVisuals(vertex_colors=np.tile([0, 255, 255, 255], (4, 1))),
+         "painted")
+    p = folder / "scene.glb"
+    scene.export(p)
+    return p, [((-0.7, 0.5), RED), ((-0.3, 0.5), GREEN), ((0.5, 0.7), GREEN), ((0.5, 0.3), (0, 128, 0)),
+               ((-0.5, -0.5), MAGENTA), ((0.5, -0.5), CYAN)]
+
+
+def grey_sphere(folder: Path) -> Path:
+    """A sphere without any appearance (OBJ, positions and faces only)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    V, F = sphere(0.0, 0.0, 1.0)
+    p = folder / "grey.obj"
+    p.write_text("".join("v %g %g %g\n" % tuple(v) for v in V) + "".join("f %d %d %d\n" % tuple(f + 1) for f in F))
+    return p
