@@ -256,9 +256,9 @@ def test_glb_texture_kept_and_dropped(tmp_path):
                        transform=trimesh.transformations.translation_matrix([2, 0, 0]))
     p2 = tmp_path / "two.glb"
     scene.export(p2)
-    r2 = clean_mesh(p2)
-    assert not r2.meta["textured"] and r2.uv is None
-    assert any("texture dropped" in w for w in r2.meta["warnings"])
+    r2 = clean_mesh(p2)   # two images: one atlas, each part's UVs in its tile (tests/mesh/test_appearance.py)
+    assert r2.meta["textured"] and r2.meta["appearance"]["kind"] == "atlas" and r2.meta["warnings"] == []
+    assert r2.uv is not None and r2.meta["appearance"]["tiles"] == 2
     assert r2.meta["counts_after"]["faces"] == 96
 
 
@@ -312,7 +312,8 @@ def test_missing_mtl_and_missing_texture(capsys, tmp_path):
     capsys.readouterr()
     with collect_warnings() as seen:
         r = clean_mesh(tmp_path / "t.obj")
-    assert not r.meta["textured"]
+    assert r.meta["appearance"]["kind"] == "material_colors"          # the material keeps its Kd (white)
+    assert r.meta["appearance"]["materials"][0]["color"] == [1.0, 1.0, 1.0]
     assert any("skin.png" in w for w in r.meta["warnings"])
     assert any("skin.png" in w for w in seen.messages)          # recorded for metrics.json ...
     err = [line for line in capsys.readouterr().err.splitlines() if "skin.png" in line]
