@@ -41,15 +41,32 @@ def _rgba(hex_color: str) -> tuple[float, float, float, float]:
     return tuple(_linear(int(h[i:i + 2], 16) / 255.0) for i in (0, 2, 4)) + (1.0,)
 
 
-def _material(name: str, color, roughness: float = 0.5, image=None):
+def _material(name: str, color, roughness: float = 0.5, image=None, color_attribute: str | None = None):
+    """A Principled material: ``image`` (or the plain ``color``; white under a colour attribute) times the
+    per-corner colour attribute ``color_attribute`` when given."""
     mat = bpy.data.materials.new(name)
     nt = mat.node_tree
     bsdf = next(n for n in nt.nodes if n.type == "BSDF_PRINCIPLED")
     bsdf.inputs["Roughness"].default_value = roughness
+    out = None
     if image is not None:
         tex = nt.nodes.new("ShaderNodeTexImage")
         tex.image = image
-        nt.links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
+        out = tex.outputs["Color"]
+    if color_attribute is not None:
+        attr = nt.nodes.new("ShaderNodeVertexColor")
+        attr.layer_name = color_attribute
+        mix = nt.nodes.new("ShaderNodeMix")
+        mix.data_type, mix.blend_type = "RGBA", "MULTIPLY"
+        mix.inputs["Factor"].default_value = 1.0
+        if out is not None:
+            nt.links.new(out, mix.inputs[6])                      # A (colour)
+        else:
+            mix.inputs[6].default_value = (1.0, 1.0, 1.0, 1.0)
+        nt.links.new(attr.outputs["Color"], mix.inputs[7])        # B (colour)
+        out = mix.outputs[2]                                      # Result (colour)
+    if out is not None:
+        nt.links.new(out, bsdf.inputs["Base Color"])
     else:
         bsdf.inputs["Base Color"].default_value = color
     return mat
@@ -60,6 +77,7 @@ def _mesh_object(spec: dict, root):
         V = np.asarray(d["vertices"], np.float64) * float(spec["scale"]) + np.asarray(spec["center"], np.float64)
         F = np.asarray(d["faces"], np.int64)
         uv = np.asarray(d["uv"], np.float64) if "uv" in d.files else None
+        colors = np.asarray(d["colors"], np.float64) if "colors" in d.files else None
     # Weld the copies that UV seams split (smooth shading across seams); UVs stay per face corner.
     uniq, inv = np.unique(V, axis=0, return_inverse=True)
     Fw = inv.reshape(-1)[F]
@@ -73,13 +91,18 @@ def _mesh_object(spec: dict, root):
         if spec.get("texture"):
             image = bpy.data.images.load(spec["texture"])
             image.pack()
+    if colors is not None:  # per corner, sRGB-encoded (mesh.npz "colors")
+        col = me.color_attributes.new(name="Col", type="FLOAT_COLOR", domain="CORNER")
+        rgba = np.concatenate([np.clip(colors[F[keep]], 0, 1), np.ones((int(keep.sum()), 3, 1))], axis=-1)
+        col.data.foreach_set("color_srgb", rgba.astype(np.float32).ravel())
     me.polygons.foreach_set("use_smooth", np.ones(len(me.polygons), dtype=bool))
     me.validate(clean_customdata=False)
     me.update()
     ob = bpy.data.objects.new("Shape", me)
     bpy.context.scene.collection.objects.link(ob)
     ob.parent = root
-    me.materials.append(_material("Surface", (0.7, 0.7, 0.7, 1.0), 0.7, image))
+    me.materials.append(_material("Surface", (0.7, 0.7, 0.7, 1.0), 0.7, image,
+                                  "Col" if colors is not None else None))
     return ob
 
 

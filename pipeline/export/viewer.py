@@ -30,6 +30,7 @@ import torch
 from ..checks import check_shape
 from ..errors import warn
 from ..io.atomic import atomic_write_text
+from ..mesh.appearance import srgb_decode
 from .context import STAGE_COLORS, STAGE_NAMES, ExportContext
 
 __all__ = ["THREE_JS", "viewer_data", "viewer_html", "write_viewer"]
@@ -88,10 +89,14 @@ def viewer_data(curves: torch.Tensor, stages: Sequence[int], center: Sequence[fl
         V = np.asarray(d["vertices"], np.float32)
         F = np.asarray(d["faces"], np.uint32)
         uv = np.asarray(d["uv"], np.float32) if "uv" in d.files else None
+        colors = np.asarray(d["colors"], np.float64) if "colors" in d.files else None
     tex = clean / "texture.png"
     data["mesh"] = {"vertices": _b64(V.ravel(), "float32"), "faces": _b64(F.ravel(), "uint32"),
                     "uv": _b64(uv.ravel(), "float32") if uv is not None else None,
                     "texture": _texture_url(tex) if uv is not None and tex.is_file() else None,
+                    # per-vertex colours (sRGB in the npz), linear as three.js's vertex colours are
+                    "colors": _b64(srgb_decode(colors).astype(np.float32).ravel(), "float32")
+                    if colors is not None else None,
                     "n_vertices": int(len(V)), "n_faces": int(len(F))}
     if len(c):
         skin = Skinning.build(V.astype(np.float64), c, st)

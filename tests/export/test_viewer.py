@@ -71,3 +71,16 @@ def test_viewer_drag_deforms_like_python(tmp_path, clean_folder):  # noqa: F811
     assert np.abs(got - expected).max() < 1e-4
     moved = np.linalg.norm(expected - (V * SCALE + np.asarray(CENTER)), axis=1)
     assert (moved > 1e-3).sum() > 5                                 # the mesh did follow the curve
+
+
+def test_viewer_data_carries_vertex_colours(clean_folder):  # noqa: F811
+    from pipeline.export.viewer import viewer_data
+    from pipeline.mesh.appearance import srgb_decode
+
+    with np.load(clean_folder / "render_mesh.npz") as d:
+        arrays = dict(d)
+    colors = np.where(arrays["vertices"][:, 1:2] > 0, [[1.0, 0.0, 0.0]], [[0.2, 0.4, 1.0]])
+    np.savez(clean_folder / "render_mesh.npz", **arrays, colors=colors)
+    data = viewer_data(sphere_curves(2), [1, 2], CENTER, SCALE, ExportContext(folders={"clean": clean_folder}))
+    got = np.frombuffer(base64.b64decode(data["mesh"]["colors"]), "<f4").reshape(-1, 3)
+    assert np.allclose(got, srgb_decode(colors), atol=1e-6)   # linear, as three.js's vertex colours

@@ -109,8 +109,11 @@ export function run(THREE, data) {
     geo.setAttribute('position', new THREE.BufferAttribute(new Float32Array(v32), 3));
     geo.setIndex(new THREE.BufferAttribute(faces, 1));
     if (uv) geo.setAttribute('uv', new THREE.BufferAttribute(uv, 2));
+    const colors = decode(data.mesh.colors, Float32Array);
+    if (colors) geo.setAttribute('color', new THREE.BufferAttribute(colors, 3));
     geo.computeVertexNormals();
-    const mat = new THREE.MeshStandardMaterial({ color: 0xd8d8d8, roughness: 0.85, metalness: 0.0,
+    const mat = new THREE.MeshStandardMaterial({ color: colors ? 0xffffff : 0xd8d8d8, roughness: 0.85, metalness: 0.0,
+                                                 vertexColors: !!colors,
                                                  polygonOffset: true, polygonOffsetFactor: 1, polygonOffsetUnits: 1,
                                                  side: THREE.DoubleSide });
     if (data.mesh.texture && uv) {
