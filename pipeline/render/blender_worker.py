@@ -4,7 +4,8 @@ Run as ``python -m pipeline.render.blender_worker job.json`` (the parent,
 :func:`pipeline.render.render_views`, starts it through a bootstrap that imports ``bpy`` before
 anything else). It imports ``bpy`` first and never imports pymeshlab (their embree libraries clash,
 see notes/environment.md section 5), torch or the rest of ``pipeline``: everything it needs comes in
-the job file (it only reads the edge-type names from the import-light ``pipeline.render``).
+the job file (it only reads the edge-type names from the import-light ``pipeline.render``, and builds the
+mesh with :mod:`pipeline.render.blender_surface`, bpy and numpy only).
 
 Job file (JSON)::
 
@@ -43,6 +44,7 @@ import numpy as np
 from mathutils import Matrix, Vector
 
 from pipeline.render import EDGE_TYPES as _EDGE_TYPE_NAMES  # stdlib-only module, no torch / bpy
+from pipeline.render.blender_surface import build_mesh_object, surface_shader  # bpy + numpy only
 
 # Edge-type names accepted in RenderSettings.edge_types -> Freestyle lineset flag.
 EDGE_TYPES = {name: f"select_{name}" for name in _EDGE_TYPE_NAMES}
@@ -52,7 +54,6 @@ EDGE_TYPES = {name: f"select_{name}" for name in _EDGE_TYPE_NAMES}
 SUN_STRENGTH = 2.2
 SUN_FROM_DEG = (45.0, 40.0)   # direction the light comes from: degrees above and to the left of the view axis
 AMBIENT = 0.20                 # world radiance seen by shading rays (camera rays see pure white)
-COLOR_ATTRIBUTE = "Col"        # the per-corner colours of a mesh npz's ``colors``
 
 
 def log(msg: str) -> None:
@@ -60,106 +61,8 @@ def log(msg: str) -> None:
 
 
 # ----------------------------------------------------------------------------------------------
-# Scene construction
+# Scene construction (the mesh and its material: pipeline.render.blender_surface)
 # ----------------------------------------------------------------------------------------------
-
-def weld(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Merge vertices with identical positions (trimesh splits them at UV seams).
-
-    Welded, smooth shading has continuous normals across the seams (split copies would each
-    average only the faces on their side: a faint shading seam). Freestyle merges coincident vertices
-    itself, so the line drawings are the same either way (checked on spot). Returns ``(unique_vertices, welded_faces, kept)`` where ``kept`` is a boolean mask of the
-    input faces that are still triangles after welding (the UVs are read through it).
-    """
-    uniq, inverse = np.unique(vertices, axis=0, return_inverse=True)
-    f = inverse.reshape(-1)[faces]
-    kept = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
-    return uniq, f[kept], kept
-
-
-def build_mesh_object(mesh_npz: str, texture: str | None, grey: float):
-    with np.load(mesh_npz) as data:
-        vertices = np.asarray(data["vertices"], dtype=np.float64)
-        faces = np.asarray(data["faces"], dtype=np.int64)
-        uv = np.asarray(data["uv"], dtype=np.float64) if "uv" in data.files else None
-        colors = np.asarray(data["colors"], dtype=np.float64) if "colors" in data.files else None
-    if uv is not None and uv.shape != (len(vertices), 2):
-        raise ValueError(f"uv must be per-vertex (V, 2) = {(len(vertices), 2)}, got {uv.shape}")
-    if colors is not None and colors.shape != (len(vertices), 3):
-        raise ValueError(f"colors must be per-vertex (V, 3) = {(len(vertices), 3)}, got {colors.shape}")
-    if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
-        raise ValueError(f"bad mesh arrays: vertices {vertices.shape}, faces {faces.shape}")
-    if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
-        raise ValueError("face indices out of range")
-    verts_w, faces_w, kept = weld(vertices, faces)
-
-    me = bpy.data.meshes.new("Shape")
-    # The mesh is given in the project's y-up world frame as is: the camera matrices come from
-    # pipeline.cameras in the same frame, so no axis conversion is needed anywhere.
-    me.from_pydata(verts_w.tolist(), [], faces_w.tolist())
-    if uv is not None:
-        # Blender loops of a from_pydata triangle mesh are in face order, three per face.
-        layer = me.uv_layers.new(name="UVMap")
-        layer.data.foreach_set("uv", uv[faces[kept]].astype(np.float32).ravel())
-    if colors is not None:
-        # per corner (the welded vertices may carry different colours on each side of a seam); the
-        # colours are sRGB-encoded like texture pixels
-        col = me.color_attributes.new(name=COLOR_ATTRIBUTE, type="FLOAT_COLOR", domain="CORNER")
-        rgba = np.concatenate([np.clip(colors[faces[kept]], 0.0, 1.0),
-                               np.ones((int(kept.sum()), 3, 1))], axis=-1)
-        col.data.foreach_set("color_srgb", rgba.astype(np.float32).ravel())
-    me.polygons.foreach_set("use_smooth", np.ones(len(me.polygons), dtype=bool))
-    me.validate(clean_customdata=False)  # drops duplicate faces (with their UVs) if any
-    me.update()
-    ob = bpy.data.objects.new("Shape", me)
-    bpy.context.scene.collection.objects.link(ob)
-
-    mat = bpy.data.materials.new("Surface")
-    nt = mat.node_tree
-    bsdf = next(n for n in nt.nodes if n.type == "BSDF_PRINCIPLED")
-    bsdf.inputs["Roughness"].default_value = 0.7
-    bsdf.inputs["Specular IOR Level"].default_value = 0.2
-    if texture is not None and uv is None:
-        raise ValueError("a texture was given but the mesh npz has no 'uv' array")
-    base = base_color(nt, texture, colors is not None)
-    # the unlit base colour for the "albedo" kind (configure_pass links it to the output for that pass)
-    em = nt.nodes.new("ShaderNodeEmission")
-    em.inputs["Strength"].default_value = 1.0
-    if base is not None:
-        nt.links.new(base, bsdf.inputs["Base Color"])
-        nt.links.new(base, em.inputs["Color"])
-    else:
-        bsdf.inputs["Base Color"].default_value = (grey, grey, grey, 1.0)
-        em.inputs["Color"].default_value = (grey, grey, grey, 1.0)
-    me.materials.append(mat)
-    return ob, len(me.vertices), len(me.polygons)
-
-
-def base_color(nt, texture: str | None, colored: bool):
-    """The output socket of the surface's base colour in node tree ``nt``: the texture (white without one)
-    times the Color Attribute ``COLOR_ATTRIBUTE`` when ``colored``; None without either (a constant grey)."""
-    out = None
-    if texture is not None:
-        tex = nt.nodes.new("ShaderNodeTexImage")
-        tex.image = bpy.data.images.load(texture)
-        tex.interpolation = "Linear"
-        out = tex.outputs["Color"]
-    if colored:
-        attr = nt.nodes.new("ShaderNodeVertexColor")
-        attr.layer_name = COLOR_ATTRIBUTE
-        mix = nt.nodes.new("ShaderNodeMix")
-        mix.data_type = "RGBA"
-        mix.blend_type = "MULTIPLY"
-        mix.clamp_result = True
-        mix.inputs["Factor"].default_value = 1.0
-        if out is not None:
-            nt.links.new(out, mix.inputs[6])                                # A (colour)
-        else:
-            mix.inputs[6].default_value = (1.0, 1.0, 1.0, 1.0)
-        nt.links.new(attr.outputs["Color"], mix.inputs[7])                  # B (colour)
-        out = mix.outputs[2]                                                # Result (colour)
-    return out
-
 
 def build_world(sc, ambient: float = AMBIENT):
     """Camera rays see pure white; every other ray sees a dim uniform ``ambient`` (also used by the .blend export)."""
@@ -357,18 +260,10 @@ def _png_output(sc, color_mode: str) -> None:
     r.image_settings.color_depth = "8"
 
 
-def _surface_shader(ob, unlit: bool) -> None:
-    """Link the material's Principled BSDF (lit) or its Emission of the base colour (unlit) to its output."""
-    nt = ob.active_material.node_tree
-    out = next(n for n in nt.nodes if n.type == "OUTPUT_MATERIAL")
-    src = next(n for n in nt.nodes if n.type == ("EMISSION" if unlit else "BSDF_PRINCIPLED"))
-    nt.links.new(src.outputs[0], out.inputs["Surface"])
-
-
 def configure_pass(sc, ob, kind: str, s: dict, comp) -> None:
     r, c = sc.render, sc.cycles
     vl = sc.view_layers[0]
-    _surface_shader(ob, unlit=kind == "albedo")
+    surface_shader(ob, unlit=kind == "albedo")
     if kind in ("freestyle", "freestyle_visible"):
         # The two line passes differ only in the lineset's visibility selection: "freestyle" follows
         # settings.hidden_lines, "freestyle_visible" keeps only the lines Freestyle finds visible.
