@@ -4,7 +4,8 @@ Run as ``python -m pipeline.render.blender_worker job.json`` (the parent,
 :func:`pipeline.render.render_views`, starts it through a bootstrap that imports ``bpy`` before
 anything else). It imports ``bpy`` first and never imports pymeshlab (their embree libraries clash,
 see notes/environment.md section 5), torch or the rest of ``pipeline``: everything it needs comes in
-the job file (it only reads the edge-type names from the import-light ``pipeline.render``).
+the job file (it only reads the edge-type names from the import-light ``pipeline.render``, and builds the
+mesh with :mod:`pipeline.render.blender_surface`, bpy and numpy only).
 
 Job file (JSON)::
 
@@ -14,7 +15,11 @@ Job file (JSON)::
 
 ``kinds`` may also hold ``"freestyle_visible"``: the same Freestyle lines (same edge types, width and
 samples) with hidden lines off whatever ``settings.hidden_lines`` says, so one job can write both the
-hidden-line targets and the visible-only lines (3D line evidence, visible-line metrics).
+hidden-line targets and the visible-only lines (3D line evidence, visible-line metrics); and ``"albedo"``:
+the unlit base colour (texture x per-corner colours, or grey) on white, no shading.
+
+The mesh npz may hold ``uv`` (V, 2) (with the job's ``texture``) and ``colors`` (V, 3) in [0, 1],
+sRGB-encoded: a per-corner Color Attribute multiplied into the base colour.
 
 One scene holds the mesh, a camera and a sun light parented to the camera; each pass only moves the
 camera. The passes run kind-major (all Freestyle views, then all surface views, then all depth views)
@@ -39,6 +44,7 @@ import numpy as np
 from mathutils import Matrix, Vector
 
 from pipeline.render import EDGE_TYPES as _EDGE_TYPE_NAMES  # stdlib-only module, no torch / bpy
+from pipeline.render.blender_surface import build_mesh_object, surface_shader  # bpy + numpy only
 
 # Edge-type names accepted in RenderSettings.edge_types -> Freestyle lineset flag.
 EDGE_TYPES = {name: f"select_{name}" for name in _EDGE_TYPE_NAMES}
@@ -55,67 +61,8 @@ def log(msg: str) -> None:
 
 
 # ----------------------------------------------------------------------------------------------
-# Scene construction
+# Scene construction (the mesh and its material: pipeline.render.blender_surface)
 # ----------------------------------------------------------------------------------------------
-
-def weld(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Merge vertices with identical positions (trimesh splits them at UV seams).
-
-    Welded, smooth shading has continuous normals across the seams (split copies would each
-    average only the faces on their side: a faint shading seam). Freestyle merges coincident vertices
-    itself, so the line drawings are the same either way (checked on spot). Returns ``(unique_vertices, welded_faces, kept)`` where ``kept`` is a boolean mask of the
-    input faces that are still triangles after welding (the UVs are read through it).
-    """
-    uniq, inverse = np.unique(vertices, axis=0, return_inverse=True)
-    f = inverse.reshape(-1)[faces]
-    kept = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
-    return uniq, f[kept], kept
-
-
-def build_mesh_object(mesh_npz: str, texture: str | None, grey: float):
-    with np.load(mesh_npz) as data:
-        vertices = np.asarray(data["vertices"], dtype=np.float64)
-        faces = np.asarray(data["faces"], dtype=np.int64)
-        uv = np.asarray(data["uv"], dtype=np.float64) if "uv" in data.files else None
-    if uv is not None and uv.shape != (len(vertices), 2):
-        raise ValueError(f"uv must be per-vertex (V, 2) = {(len(vertices), 2)}, got {uv.shape}")
-    if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
-        raise ValueError(f"bad mesh arrays: vertices {vertices.shape}, faces {faces.shape}")
-    if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
-        raise ValueError("face indices out of range")
-    verts_w, faces_w, kept = weld(vertices, faces)
-
-    me = bpy.data.meshes.new("Shape")
-    # The mesh is given in the project's y-up world frame as is: the camera matrices come from
-    # pipeline.cameras in the same frame, so no axis conversion is needed anywhere.
-    me.from_pydata(verts_w.tolist(), [], faces_w.tolist())
-    if uv is not None:
-        # Blender loops of a from_pydata triangle mesh are in face order, three per face.
-        layer = me.uv_layers.new(name="UVMap")
-        layer.data.foreach_set("uv", uv[faces[kept]].astype(np.float32).ravel())
-    me.polygons.foreach_set("use_smooth", np.ones(len(me.polygons), dtype=bool))
-    me.validate(clean_customdata=False)  # drops duplicate faces (with their UVs) if any
-    me.update()
-    ob = bpy.data.objects.new("Shape", me)
-    bpy.context.scene.collection.objects.link(ob)
-
-    mat = bpy.data.materials.new("Surface")
-    nt = mat.node_tree
-    bsdf = next(n for n in nt.nodes if n.type == "BSDF_PRINCIPLED")
-    bsdf.inputs["Roughness"].default_value = 0.7
-    bsdf.inputs["Specular IOR Level"].default_value = 0.2
-    if texture is not None:
-        if uv is None:
-            raise ValueError("a texture was given but the mesh npz has no 'uv' array")
-        tex = nt.nodes.new("ShaderNodeTexImage")
-        tex.image = bpy.data.images.load(texture)
-        tex.interpolation = "Linear"
-        nt.links.new(tex.outputs["Color"], bsdf.inputs["Base Color"])
-    else:
-        bsdf.inputs["Base Color"].default_value = (grey, grey, grey, 1.0)
-    me.materials.append(mat)
-    return ob, len(me.vertices), len(me.polygons)
-
 
 def build_world(sc, ambient: float = AMBIENT):
     """Camera rays see pure white; every other ray sees a dim uniform ``ambient`` (also used by the .blend export)."""
@@ -316,6 +263,7 @@ def _png_output(sc, color_mode: str) -> None:
 def configure_pass(sc, ob, kind: str, s: dict, comp) -> None:
     r, c = sc.render, sc.cycles
     vl = sc.view_layers[0]
+    surface_shader(ob, unlit=kind == "albedo")
     if kind in ("freestyle", "freestyle_visible"):
         # The two line passes differ only in the lineset's visibility selection: "freestyle" follows
         # settings.hidden_lines, "freestyle_visible" keeps only the lines Freestyle finds visible.
@@ -348,6 +296,18 @@ def configure_pass(sc, ob, kind: str, s: dict, comp) -> None:
         c.transmission_bounces = 0
         c.volume_bounces = 0
         c.filter_width = 1.5
+        _png_output(sc, "RGB")
+    elif kind == "albedo":
+        # The unlit base colour: an emission of texture x colours, seen by camera rays only (no bounces),
+        # one ray through each pixel centre (no anti-aliasing: every pixel is exactly one surface colour),
+        # the Standard view transform (emission 1.0 -> 255): the texture's own pixel values.
+        r.use_freestyle = False
+        vl.use_freestyle = False
+        ob.visible_camera = True
+        vl.samples = 0
+        c.samples = 1
+        c.max_bounces = 0
+        c.filter_width = 0.01
         _png_output(sc, "RGB")
     elif kind == "depth":
         # One sample through a (nearly) zero-width pixel filter: Cycles averages the Z pass over the
