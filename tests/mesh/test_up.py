@@ -16,13 +16,13 @@ from pipeline.mesh.load import load_mesh
 @pytest.mark.parametrize("up", ["z", "-z", "x", "-x", "-y"])
 def test_clean_of_a_rotated_file_is_the_clean_of_its_y_up_copy(tmp_path, up):
     y_file, rotated = up_pair(tmp_path, up)
-    ref = clean_mesh(y_file)
-    got = clean_mesh(rotated, up=up)
+    ref = clean_mesh(y_file, remove_interior=False)   # the toy's buried part ends stay: every file vertex is kept
+    got = clean_mesh(rotated, up=up, remove_interior=False)
     assert np.abs(got.vertices - ref.vertices).max() <= 1e-9
     assert np.array_equal(got.faces, ref.faces)
     assert np.abs(got.center - ref.center).max() <= 1e-9 and abs(got.scale - ref.scale) <= 1e-9
     # without the rotation the file would lie on its side: the frames really differ
-    assert np.abs(clean_mesh(rotated).vertices - ref.vertices).max() > 0.1
+    assert np.abs(clean_mesh(rotated, remove_interior=False).vertices - ref.vertices).max() > 0.1
     # normalised -> the file's own coordinates: every cleaned vertex is a vertex of the file (welding merged copies)
     file_v = np.unique(np.asarray(load_mesh(rotated).vertices, np.float64), axis=0)
     back = got.to_original(got.vertices)
