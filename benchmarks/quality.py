@@ -27,7 +27,7 @@ VARIANTS: dict[str, tuple[str, str]] = {
                      "stage1.w_length=1 stage2.w_length=1 stage1.min_length=0.2 stage2.min_length=0.2 "
                      "stage1.w_coverage=0 stage2.w_coverage=0 stage2.select_swaps=0 stage2.polish_steps=0"),
     "new": ("cpu", ""),
-    "iters2000": ("cpu", "stages.iterations=2000"),
+    "iters2000": ("cpu", "stage2.iterations=2000"),
     "previous": ("cpu", "stage2.polish_steps=0"),
     "select": ("cpu", "stage2.select_lams=[0.0,2.0,5.0,10.0,20.0]"),
     "cover": ("cover", ""),

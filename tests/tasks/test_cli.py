@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -145,7 +146,8 @@ def _files_mtimes(folder: Path) -> dict[str, float]:
 @pytest.mark.slow
 def test_kill_during_stage1_then_resume_gives_identical_curves(tmp_path, spot_path):
     args = ["--mesh", str(spot_path), "--preset", "smoke",
-            "--set", "stage1.iterations=600 stage1.checkpoint_every=25 stage2.iterations=20 eval.turntable_views=4"]
+            "--set", "stage1.iterations=600 stage1.checkpoint_every=25 stage2.iterations=20 eval.turntable_views=4 "
+                     "eval.novel_views=false"]
     cache = tmp_path / "cache"
     env = dict(os.environ, WIR3D_CACHE=str(cache))
     proc = subprocess.Popen(LUIGI + args + ["--out", str(tmp_path / "a")], cwd=REPO, env=env,
@@ -170,6 +172,10 @@ def test_kill_during_stage1_then_resume_gives_identical_curves(tmp_path, spot_pa
     assert _files_mtimes(renders) == before, "renders were recomputed"
     stage = json.loads(next(cache.glob("*/stage1-*/stage.json")).read_text())
     assert stage["resumed_from"] > 0
+    # the reference runs stage I and everything after it uninterrupted, from the same (copied) renders
+    for folder in cache.glob("*/*"):
+        if folder.is_dir() and folder.name.split("-")[0] in ("clean", "render_train", "evidence", "keypoints"):
+            shutil.copytree(folder, tmp_path / "cache2" / folder.parent.name / folder.name)
     r = run_cli(args + ["--out", str(tmp_path / "b")], tmp_path / "cache2")
     assert r.returncode == 0, r.stderr[-3000:]
     a, b = _read_curves(tmp_path / "a" / "curves.json"), _read_curves(tmp_path / "b" / "curves.json")
@@ -213,7 +219,8 @@ def test_missing_mtl_is_one_warning_line_and_in_metrics(tmp_path):
 
 @pytest.mark.slow
 def test_kill_during_renders_leaves_no_temporaries_after_rerun(tmp_path, spot_path):
-    args = ["--mesh", str(spot_path), "--preset", "smoke", "--set", "stage1.iterations=10 stage2.iterations=10"]
+    args = ["--mesh", str(spot_path), "--preset", "smoke", "--set",
+            "stage1.iterations=10 stage2.iterations=10 eval.novel_views=false"]
     cache = tmp_path / "cache"
     env = dict(os.environ, WIR3D_CACHE=str(cache))
     proc = subprocess.Popen(LUIGI + args + ["--out", str(tmp_path / "a")], cwd=REPO, env=env,
