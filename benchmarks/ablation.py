@@ -118,13 +118,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--merge", nargs="+", help="write the table from these JSON files of earlier runs instead")
     a = ap.parse_args(argv)
     rows, cmds = merged_rows(a.merge) if a.merge else ([], [])
-    for mesh in [] if a.merge else a.meshes:
-        for variant, over in [("default", "")] + [(c, COMPONENTS[c][1]) for c in a.components]:
-            row, cmd = run(mesh, variant, over, Path(a.out), a.preset)
-            rows.append(row)
-            cmds.append(cmd)
-            write(REPO / a.table, rows, summarize(rows, a.components), cmds, a.meshes)
-            print(" ".join(f"{k}={row.get(k)}" for k in ["mesh", "variant", "line_f", "coverage", "seconds"]), flush=True)
+    # component by component over all meshes (the defaults first): a cut-short run still has whole components
+    jobs = [(m, "default", "") for m in a.meshes] + [(m, c, COMPONENTS[c][1]) for c in a.components for m in a.meshes]
+    for mesh, variant, over in [] if a.merge else jobs:
+        row, cmd = run(mesh, variant, over, Path(a.out), a.preset)
+        rows.append(row)
+        cmds.append(cmd)
+        write(REPO / a.table, rows, summarize(rows, a.components), cmds, a.meshes)
+        print(" ".join(f"{k}={row.get(k)}" for k in ["mesh", "variant", "line_f", "coverage", "seconds"]), flush=True)
     write(REPO / a.table, rows, summarize(rows, a.components), cmds, sorted({r["mesh"] for r in rows}))
     return 0 if all(r["ok"] for r in rows) else 1
 
