@@ -59,8 +59,10 @@ def test_cpu_sets_at_most_40_keys_and_stages_sets_both():
     data.pop("inherit")
     assert len(_keys(data)) <= 40
     cfg = load_config("cpu")
-    for name, value in data["stages"].items():
-        assert cfg.get(f"stage1.{name}") == cfg.get(f"stage2.{name}") == value
+    for name, value in data["stages"].items():  # both stages, unless a stage's own section sets the key
+        for stage in ("stage1", "stage2"):
+            assert cfg.get(f"{stage}.{name}") == data.get(stage, {}).get(name, value)
+    assert cfg.stage1.iterations == data["stages"]["iterations"] != cfg.stage2.iterations  # [stage2] wins
     assert load_config("cpu").stage1.w_chamfer == 0.0 != load_config("cpu").stage2.w_chamfer  # [stage1] wins
     over = load_config("cpu", {"stages.w_fold": 0.0})
     assert over.stage1.w_fold == over.stage2.w_fold == 0.0
