@@ -1,7 +1,9 @@
 """Target images of the optimisation, read from a render folder (see ``pipeline.render``).
 
 A render folder holds ``cameras.json``, ``freestyle/NNNN.png`` (black lines on white), ``surface/NNNN.png``
-(RGB, white background) and ``depth/NNNN.npy`` (planar depth, inf = background).
+(RGB, white background), ``depth/NNNN.npy`` (planar depth, inf = background) and, for a mesh with an appearance,
+``albedo/NNNN.png`` (the unlit base colour, white background). :func:`texture_lines` finds the texture's
+lines in albedo renders (metrics.md "Texture").
 """
 
 from __future__ import annotations
@@ -17,7 +19,12 @@ from PIL import Image
 from ..geometry.cameras import Camera
 
 __all__ = ["RenderSet", "load_render_set", "load_cameras", "load_line_ink", "load_depth", "load_surface", "canny_ink",
-           "stage2_line_targets"]
+           "stage2_line_targets", "texture_lines", "TEXTURE_SIGMA_PX", "TEXTURE_LOW", "TEXTURE_HIGH",
+           "TEXTURE_INSET_PX"]
+
+#: texture lines of metrics.md ("Texture"): Canny sigma (px), hysteresis thresholds on [0, 1] values, and how far
+#: inside the silhouette (px) a line pixel must lie
+TEXTURE_SIGMA_PX, TEXTURE_LOW, TEXTURE_HIGH, TEXTURE_INSET_PX = 2.0, 0.04, 0.1, 2.0
 
 
 @dataclass
@@ -30,6 +37,7 @@ class RenderSet:
         freestyle_visible: (V, 1, R, R) ink of the visible lines only (hidden lines off) or None.
         surface: (V, 3, R, R) RGB in [0, 1] or None.
         depth: (V, R, R) planar depth (inf = background) or None.
+        albedo: (V, 3, R, R) RGB in [0, 1], the unlit base colour (white background), or None.
     """
 
     cameras: list[Camera]
@@ -37,6 +45,7 @@ class RenderSet:
     surface: torch.Tensor | None
     depth: torch.Tensor | None
     freestyle_visible: torch.Tensor | None = None
+    albedo: torch.Tensor | None = None
 
     @property
     def res(self) -> int:
@@ -77,9 +86,9 @@ def load_depth(folder: str | Path) -> np.ndarray:
     return np.stack([np.load(p) for p in _names(Path(folder), "depth", "npy")]).astype(np.float32)
 
 
-def load_surface(folder: str | Path) -> np.ndarray:
-    """Surface renders (V, 3, R, R) float32 RGB in [0, 1]."""
-    paths = _names(Path(folder), "surface", "png")
+def load_surface(folder: str | Path, kind: str = "surface") -> np.ndarray:
+    """Surface (or ``kind="albedo"``) renders (V, 3, R, R) float32 RGB in [0, 1]."""
+    paths = _names(Path(folder), kind, "png")
     rgb = np.stack([np.asarray(Image.open(p).convert("RGB"), dtype=np.float32) for p in paths])
     return (rgb / 255.0).transpose(0, 3, 1, 2).copy()
 
@@ -93,7 +102,8 @@ def load_render_set(folder: str | Path) -> RenderSet:
         if (folder / "freestyle_visible").is_dir() else None
     sf = torch.from_numpy(load_surface(folder)) if (folder / "surface").is_dir() else None
     dp = torch.from_numpy(load_depth(folder)) if (folder / "depth").is_dir() else None
-    return RenderSet(cams, fs, sf, dp, fv)
+    ab = torch.from_numpy(load_surface(folder, "albedo")) if (folder / "albedo").is_dir() else None
+    return RenderSet(cams, fs, sf, dp, fv, ab)
 
 
 def canny_ink(rgb: torch.Tensor, *, sigma: float = 1.5, low: float = 0.05, high: float = 0.15) -> torch.Tensor:
@@ -124,3 +134,41 @@ def stage2_line_targets(renders: RenderSet, *, sigma: float = 1.5, low: float = 
     if renders.freestyle is None:
         return edges
     return torch.maximum(renders.freestyle, edges)
+
+
+def texture_lines(albedo: np.ndarray, mask: np.ndarray, *, sigma: float = TEXTURE_SIGMA_PX, low: float = TEXTURE_LOW,
+                  high: float = TEXTURE_HIGH, inset_px: float = TEXTURE_INSET_PX) -> np.ndarray:
+    """The texture lines of albedo renders (metrics.md "Texture"; its values are the defaults).
+
+    The union of the Canny edges of the luminance and of each RGB channel, smoothed over the visible surface only
+    (skimage's masked Canny: the white background does not bleed in), kept where the surface is visible and more
+    than ``inset_px`` px inside its outline (the silhouette is a line of the geometry, not of the texture).
+
+    Args:
+        albedo: (V, R, R, 3) float RGB in [0, 1] (numpy or torch), the unlit base colour.
+        mask: (V, R, R) bool, the visible surface (finite depth).
+        sigma: Canny Gaussian sigma in pixels. low, high: hysteresis thresholds on [0, 1] values.
+        inset_px: lines closer than this (Euclidean px, from outside pixels) to the outline are dropped.
+
+    Returns:
+        (V, R, R) bool, True on texture-line pixels.
+    """
+    from scipy.ndimage import distance_transform_edt
+    from skimage.feature import canny
+
+    from ..checks import check_shape
+
+    a = np.asarray(albedo.detach().cpu().numpy() if hasattr(albedo, "detach") else albedo, dtype=np.float64)
+    m = np.asarray(mask.detach().cpu().numpy() if hasattr(mask, "detach") else mask).astype(bool)
+    check_shape(a, ["V", "R", "R", "3"], "albedo")
+    check_shape(m, [str(d) for d in a.shape[:3]], "mask")
+    lum = 0.299 * a[..., 0] + 0.587 * a[..., 1] + 0.114 * a[..., 2]
+    out = np.zeros(m.shape, dtype=bool)
+    for v in range(len(a)):
+        if not m[v].any():
+            continue
+        inside = distance_transform_edt(np.pad(m[v], 1))[1:-1, 1:-1] > inset_px  # the image border is outside
+        for img in (lum[v], a[v, ..., 0], a[v, ..., 1], a[v, ..., 2]):
+            out[v] |= canny(img, sigma=sigma, low_threshold=low, high_threshold=high, mask=m[v])
+        out[v] &= inside
+    return out

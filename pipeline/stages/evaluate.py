@@ -19,10 +19,47 @@ def _inputs(cfg: Config) -> tuple[str, ...]:
     return ("clean", final_curves_stage(cfg), "render_turntable") + (("render_novel",) if cfg.eval.novel_views else ())
 
 
-def line_metrics(cfg: Config, scene, curves, novel, ink) -> dict:
-    """Line precision / recall / F (hidden-line, visible and detail targets) and the tangle statistics of
-    metrics.md on the novel views; ``ink`` (V, 1, R, R) is the curve render of those views, ``scene`` the
-    cleaned mesh's :func:`pipeline.geometry.distance.raycasting_scene` (for the visible lines)."""
+def texture_line_metrics(novel, visible_inks: list, textured: bool) -> dict:
+    """``line_*_texture`` and ``line_*_all`` of metrics.md ("Texture") from the curves' visible ink (V of (R, R)):
+    against the texture lines of the novel views' albedo renders (inside their finite depth); without an
+    appearance the ``_texture`` values are null and ``_all`` is ``_visible`` (no texture lines)."""
+    from ..evaluate.lines import line_scores
+    from ..evaluate.texture import NO_APPEARANCE, texture_line_scores
+    from ..render.targets import texture_lines
+
+    fv = list(novel.freestyle_visible[:, 0].numpy())
+    if textured and novel.albedo is not None and novel.depth is not None:
+        lines = texture_lines(novel.albedo.permute(0, 2, 3, 1).numpy(), np.isfinite(novel.depth.numpy()))
+        out = texture_line_scores(visible_inks, lines, fv)
+        if out["line_recall_texture"] is None:
+            out["texture_lines_note"] = "no texture line in any novel view (one uniform colour?)"
+        return out
+    vis = line_scores(visible_inks, fv, taus=(4.0,), suffix="_all")
+    note = NO_APPEARANCE if not textured else "the novel views have no albedo / depth renders"
+    return {"line_precision_texture": None, "line_recall_texture": None, **vis, "texture_lines_note": note}
+
+
+def texture_recall_metrics(clean_dir, curves) -> dict:
+    """``texture_recall`` of metrics.md (on the surface, independent of renders), the number of texture edge
+    points it counts, and ``texture_note`` where it is null."""
+    from ..evaluate.texture import NO_APPEARANCE, clean_appearance, texture_edge_points, texture_recall
+    from .render import has_appearance
+
+    if not has_appearance(clean_dir):
+        return {"texture_recall": None, "texture_note": NO_APPEARANCE}
+    V, F, uv, image, colors = clean_appearance(clean_dir)
+    pts = texture_edge_points(V, F, uv, image, colors)
+    out = {"texture_recall": texture_recall(pts, curves.double()), "texture_edge_points": int(len(pts))}
+    if out["texture_recall"] is None:
+        out["texture_note"] = "no colour edge found on the surface (one uniform colour)"
+    return out
+
+
+def line_metrics(cfg: Config, scene, curves, novel, ink, textured: bool = False) -> dict:
+    """Line precision / recall / F (hidden-line, visible, detail, texture and visible + texture targets) and the
+    tangle statistics of metrics.md on the novel views; ``ink`` (V, 1, R, R) is the curve render of those views,
+    ``scene`` the cleaned mesh's :func:`pipeline.geometry.distance.raycasting_scene` (for the visible lines),
+    ``textured``: the mesh has an appearance (the texture lines)."""
     from ..evaluate.lines import line_scores, render_visible_curves, tangle_stats
     from ..geometry.cameras import project
     from ..geometry.curves import evaluate
@@ -34,9 +71,9 @@ def line_metrics(cfg: Config, scene, curves, novel, ink) -> dict:
     out.update(line_scores(curve_inks, list(novel.freestyle[:, 0].numpy())))
     if novel.freestyle_visible is not None:
         pts = evaluate(curves.float(), recommended_samples(novel.res))
-        vis = render_visible_curves(pts, novel.cameras, scene, cfg.render.line_width_at_512)
-        out.update(line_scores(list(vis[:, 0].numpy()), list(novel.freestyle_visible[:, 0].numpy()),
-                               suffix="_visible"))
+        vis = list(render_visible_curves(pts, novel.cameras, scene, cfg.render.line_width_at_512)[:, 0].numpy())
+        out.update(line_scores(vis, list(novel.freestyle_visible[:, 0].numpy()), suffix="_visible"))
+        out.update(texture_line_metrics(novel, vis, textured))
     if novel.surface is not None:
         r = cfg.render
         edges = canny_ink(novel.surface, sigma=r.canny_sigma, low=r.canny_low, high=r.canny_high)
@@ -55,6 +92,7 @@ def run(ctx: StageContext) -> dict:
     from ..geometry.distance import raycasting_scene
     from ..render.curves import render_curves
     from ..render.targets import load_render_set
+    from .render import has_appearance
 
     cfg = ctx.cfg
     t = Timings()
@@ -81,11 +119,13 @@ def run(ctx: StageContext) -> dict:
             m["line_chamfer"] = float(mean_line_chamfer(list(ink[:, 0].numpy()), list(novel.freestyle[:, 0].numpy())))
             m["line_chamfer_views"] = len(novel.cameras)
             m["line_chamfer_res"] = novel.res
-            m.update(line_metrics(cfg, scene, curves, novel, ink))
+            m.update(line_metrics(cfg, scene, curves, novel, ink, has_appearance(ctx.inputs["clean"])))
         if novel.surface is not None:  # perceptual metrics are defined at 224^2
             with t("perceptual"):
                 ink224 = render_curves(curves, [c.with_res(224) for c in novel.cameras], width_at_512=width)
                 m.update(perceptual_metrics(ink224, resize224(novel.surface), weights_dir=cfg.run.weights_dir or None))
+    with t("texture"):
+        m.update(texture_recall_metrics(ctx.inputs["clean"], curves))
     with t("turntable"):
         write_turntable(ctx.out / "turntable.gif", curves, load_render_set(ctx.inputs["render_turntable"]), scene,
                         width_at_512=width, hidden=cfg.eval.turntable_hidden)
@@ -96,4 +136,4 @@ def run(ctx: StageContext) -> dict:
 STAGE = Stage(name="eval", task="Evaluate", title="evaluate", inputs=_inputs,
               claims=("eval.*", "render.line_width_at_512", "render.hidden_lines", "run.weights_dir",
                       "render.canny_sigma", "render.canny_low", "render.canny_high"),
-              externals=(), version=4, run=run)
+              externals=(), version=5, run=run)

@@ -1,7 +1,10 @@
 """RenderViews: Blender renders of the cleaned mesh's render copy for one set of views.
 
 ``render_train`` (Freestyle, surface, depth at the training views), ``render_novel`` (the 24 evaluation
-views of metrics.md: Freestyle and surface), ``render_turntable`` (surface renders for the GIF).
+views of metrics.md: Freestyle and surface), ``render_turntable`` (surface renders for the GIF). For a mesh with
+an appearance (:func:`has_appearance`) the training and novel views also render ``albedo`` (the unlit base
+colour: the texture lines of metrics.md), the novel views ``depth`` too (its visible-surface mask); a mesh
+without one renders exactly the kinds it always did.
 """
 
 from __future__ import annotations
@@ -14,7 +17,8 @@ from ..geometry.cameras import Camera, make_camera, novel_views, view_grid
 from ..io.atomic import atomic_write_json
 from .registry import Stage, StageContext
 
-__all__ = ["TRAIN", "NOVEL", "TURNTABLE", "training_cameras", "novel_cameras", "turntable_cameras"]
+__all__ = ["TRAIN", "NOVEL", "TURNTABLE", "training_cameras", "novel_cameras", "turntable_cameras", "has_appearance",
+           "train_kinds", "novel_kinds"]
 
 #: what a Freestyle / surface render depends on (the Canny settings shape stage-II targets only)
 RENDER_CLAIMS = ("render.hidden_lines", "render.line_width_at_512", "render.crease_angle_deg",
@@ -34,6 +38,30 @@ def turntable_cameras(cfg: Config) -> list[Camera]:
     n = cfg.eval.turntable_views
     return [make_camera(cfg.eval.turntable_elev, 360.0 * i / n, cfg.views.radius, cfg.views.fov_deg,
                         cfg.eval.turntable_res) for i in range(n)]
+
+
+def has_appearance(clean_dir: Path) -> bool:
+    """Whether the cleaned mesh in ``clean_dir`` has a colour of its own: a ``texture.png`` (one texture or an
+    atlas) or per-vertex ``colors`` in its render copy."""
+    import numpy as np
+
+    if (clean_dir / "texture.png").is_file():
+        return True
+    with np.load(clean_dir / "render_mesh.npz") as d:
+        return "colors" in d.files
+
+
+def train_kinds(clean_dir: Path) -> tuple[str, ...]:
+    """The training views' kinds; ``freestyle_visible``: the visible lines the line-evidence stage lifts to 3D."""
+    base = ("freestyle", "surface", "depth", "freestyle_visible")
+    return base + (("albedo",) if has_appearance(clean_dir) else ())
+
+
+def novel_kinds(clean_dir: Path) -> tuple[str, ...]:
+    """The novel views' kinds: surface (LPIPS / CLIP^img, the detail targets), freestyle_visible (the visible-line
+    metrics); with an appearance albedo and depth (the texture lines and their visible-surface mask)."""
+    base = ("freestyle", "surface", "freestyle_visible")
+    return base + (("albedo", "depth") if has_appearance(clean_dir) else ())
 
 
 def render(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, kinds: tuple[str, ...],
@@ -61,16 +89,18 @@ def render(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, k
     return info
 
 
-def _runner(cameras, kinds: tuple[str, ...], samples=lambda cfg: 0):
+def _runner(cameras, kinds, samples=lambda cfg: 0):
+    """The run function of a render stage; ``kinds`` is a tuple or a function of the clean folder."""
     def run(ctx: StageContext) -> dict:
         cams = cameras(ctx.cfg)
+        k = kinds(ctx.inputs["clean"]) if callable(kinds) else kinds
         bar = _ProgressBar(ctx, len(cams))
-        info = render(ctx.inputs["clean"], cams, ctx.cfg, ctx.out, kinds, threads=ctx.cores, progress=bar,
+        info = render(ctx.inputs["clean"], cams, ctx.cfg, ctx.out, k, threads=ctx.cores, progress=bar,
                       surface_samples=samples(ctx.cfg))
         bar.close()
         timings = {"setup": round(float(info.get("setup_s") or 0.0), 3),
                    **{k: round(v, 3) for k, v in info["kind_seconds"].items()}}
-        return {"views": len(cams), "kinds": list(kinds), "seconds": info.get("seconds"), "timings": timings}
+        return {"views": len(cams), "kinds": list(k), "seconds": info.get("seconds"), "timings": timings}
     return run
 
 
@@ -94,14 +124,13 @@ class _ProgressBar:
         self.bar.close()
 
 
+# version 3: the albedo kind for a mesh with an appearance (the kinds follow the clean folder, keyed by its key)
 TRAIN = Stage(name="render_train", task="RenderTrain", title="render training views", inputs=("clean",),
-              claims=RENDER_CLAIMS + ("views.*",), externals=(), version=2,
-              # freestyle_visible: the visible lines only, lifted to 3D by the line-evidence stage
-              run=_runner(training_cameras, ("freestyle", "surface", "depth", "freestyle_visible")))
+              claims=RENDER_CLAIMS + ("views.*",), externals=(), version=3,
+              run=_runner(training_cameras, train_kinds))
 NOVEL = Stage(name="render_novel", task="RenderNovel", title="render novel views", inputs=("clean",),
-              claims=RENDER_CLAIMS + ("views.radius", "views.fov_deg", "eval.res"), externals=(), version=2,
-              # surface: LPIPS / CLIP^img and the detail targets; freestyle_visible: the visible-line metrics
-              run=_runner(novel_cameras, ("freestyle", "surface", "freestyle_visible")))
+              claims=RENDER_CLAIMS + ("views.radius", "views.fov_deg", "eval.res"), externals=(), version=3,
+              run=_runner(novel_cameras, novel_kinds))
 TURNTABLE = Stage(name="render_turntable", task="RenderTurntable", title="render turntable", inputs=("clean",),
                   claims=RENDER_CLAIMS + ("views.radius", "views.fov_deg", "eval.turntable_views",
                                           "eval.turntable_res", "eval.turntable_elev", "eval.turntable_samples"),
