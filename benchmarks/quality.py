@@ -38,7 +38,7 @@ VARIANTS: dict[str, tuple[str, str]] = {
 
 COLUMNS = ["line_precision", "line_recall", "line_f", "line_precision_2px", "line_recall_2px",
            "line_precision_visible", "line_recall_visible", "line_f_visible", "line_precision_detail",
-           "line_recall_detail", "loop_rate", "turning", "crossings", "coverage", "precision", "line_chamfer",
+           "line_recall_detail", "line_recall_texture", "line_f_all", "texture_recall", "loop_rate", "turning", "crossings", "coverage", "precision", "line_chamfer",
            "n_curves", "naive_points"]
 
 

@@ -63,6 +63,15 @@ class RenderConfig:
     """Canny low hysteresis threshold on the [0, 1] grey image gradient"""
     canny_high: float = 0.2
     """Canny high hysteresis threshold"""
+    texture_sigma: float = 2.0
+    """Gaussian sigma (pixels) of the texture lines of the training views' albedo renders (the metrics always use
+    metrics.md's 2 px)"""
+    texture_low: float = 0.04
+    """texture lines: Canny low hysteresis threshold on the [0, 1] albedo (metrics: 0.04)"""
+    texture_high: float = 0.1
+    """texture lines: Canny high hysteresis threshold (metrics: 0.1)"""
+    texture_inset_px: float = 2.0
+    """texture lines are kept more than this many pixels inside the silhouette (metrics: 2 px)"""
     device: str = "auto"
     """auto | cpu | cuda: Cycles on the GPU (OptiX, else CUDA) when Blender finds one (auto, cuda: a warning
     and the CPU without one) or always on the CPU"""

@@ -32,6 +32,10 @@ def validate(cfg: Config) -> None:
     need(16 <= cfg.eval.res <= 2048, "eval.res must be in [16, 2048]")
     need(0 <= cfg.eval.turntable_hidden <= 1, f"eval.turntable_hidden must be in [0, 1], got {cfg.eval.turntable_hidden}")
     need(cfg.eval.turntable_samples >= 0, f"eval.turntable_samples must be >= 0 (0 = render.surface_samples), got {cfg.eval.turntable_samples}")
+    r = cfg.render
+    need(r.texture_sigma > 0 and 0 <= r.texture_low <= r.texture_high and r.texture_inset_px >= 0,
+         f"render.texture_sigma must be > 0, 0 <= texture_low <= texture_high and texture_inset_px >= 0, got "
+         f"{r.texture_sigma}, {r.texture_low}, {r.texture_high}, {r.texture_inset_px}")
     need(cfg.mesh.decimate_target >= 100, "mesh.decimate_target must be >= 100")
     need(cfg.mesh.up in UP_AXES,
          f"mesh.up (--up, the file's up axis) must be one of {', '.join(UP_AXES)}, got '{cfg.mesh.up}'")

@@ -41,6 +41,7 @@ figure img { width: 100%; border: 1px solid #ddd; image-rendering: auto; backgro
 .warn li { color: #9a6700; } pre { background: #f5f5f7; padding: 10px; overflow: auto; font-size: 12px; }
 .pair { display: grid; grid-template-columns: 1fr 1fr 1fr; gap: 4px; }
 .pair2 { display: grid; grid-template-columns: 1fr 1fr; gap: 4px; }
+.pair.five { grid-template-columns: repeat(5, 1fr); } .row1 { grid-template-columns: 1fr; }
 a { color: #0b57d0; } .muted { color: #777; }
 """
 

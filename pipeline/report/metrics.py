@@ -56,6 +56,17 @@ METRICS: tuple[Metric, ...] = (
     Metric("line_chamfer", "lower", "Line Chamfer",
            "symmetric chamfer in pixels between curve ink and Freestyle ink, mean over the 24 novel views"),
     *_line_metrics(),
+    Metric("line_precision_texture", "", "Texture",
+           "share of the visible curve ink within 4 px of a texture line (Canny of the novel views' albedo "
+           "renders inside the surface; reported, not judged alone; null without an appearance)"),
+    Metric("line_recall_texture", "higher", "Texture",
+           "share of the texture-line pixels of the novel views within 4 px of the visible curve ink"),
+    *(Metric(f"line_{w}_all", "higher", "Texture",
+             f"line {n} at τ = 4 px against the visible-line Freestyle ∪ the texture lines (= _visible without an "
+             "appearance)") for w, n in (("precision", "precision"), ("recall", "recall"), ("f", "F"))),
+    Metric("texture_recall", "higher", "Texture",
+           "share of the surface's colour-edge points (texture-image Canny through the UVs, vertex / material "
+           "colour borders; one per 0.005 voxel) within 0.02 of the curves (null without an appearance)"),
     Metric("loop_rate", "lower", "Tangle statistics",
            "share of (curve, novel view) pairs whose projected polyline crosses itself"),
     Metric("turning", "lower", "Tangle statistics",
@@ -73,7 +84,7 @@ METRICS: tuple[Metric, ...] = (
 BY_KEY: dict[str, Metric] = {m.key: m for m in METRICS}
 
 #: metrics.json keys that are numbers but not metrics of the result
-_NOT_METRICS = {"seed", "line_chamfer_views", "line_chamfer_res"}
+_NOT_METRICS = {"seed", "line_chamfer_views", "line_chamfer_res", "texture_edge_points"}
 
 #: stage names in pipeline order (wall-time columns); unknown stages follow, sorted
 STAGE_ORDER = ("clean", "render_train", "render_novel", "render_turntable", "evidence", "keypoints", "sdf", "stage1",

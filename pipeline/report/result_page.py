@@ -1,6 +1,7 @@
 """``report.html`` of one result folder: what a user looks at first.
 
-Sections: novel views (surface render, Freestyle target, the curves: stage I black, stage II red), stage I
+Sections: novel views (surface render, Freestyle target, the curves: stage I black, stage II red; for a mesh with
+an appearance also the albedo render and its texture lines, :func:`pipeline.render.targets.texture_lines`), stage I
 alone against stage I + II, the turntable, the keypoint overlay (when a keypoint file is given), the
 training targets, the metrics with their definitions, warnings, encoder and device, wall time per stage and
 the resolved config. The images come from the result folder and from the cached stage folders behind it
@@ -79,6 +80,19 @@ def _inks(curves, stages: np.ndarray, cams: list, width: float) -> tuple[np.ndar
     return out[0], out[1]
 
 
+def _texture_pair(novel: Path, i: int) -> list[str]:
+    """The albedo render of novel view ``i`` and its texture lines (metrics.md "Texture"), or [] without one."""
+    from ..render.targets import texture_lines
+
+    alb, dp = _png(novel, "albedo", i, "RGB"), novel / "depth" / f"{i:04d}.npy"
+    if alb is None or not dp.is_file():
+        return []
+    lines = texture_lines(alb[None], np.isfinite(np.load(dp))[None])[0]
+    return [img(png_uri(alb), f"albedo {i}", "albedo (unlit base colour)"),
+            img(png_uri(ink_to_rgb((lines.astype(np.float32), _BLACK))), f"texture lines {i}",
+                f"texture lines ({int(lines.sum())} px)")]
+
+
 def _novel_section(curves, stages, novel: Path | None, width: float, notes: list[str]) -> tuple[str, str]:
     """(novel-view grid, stage comparison) HTML."""
     if novel is None:
@@ -87,7 +101,7 @@ def _novel_section(curves, stages, novel: Path | None, width: float, notes: list
         return "<p class=muted>No novel-view renders in the cache.</p>", ""
     cams, ids = _views(novel, NOVEL_VIEWS)
     ink1, ink2 = _inks(curves, stages, cams, width)
-    cells = []
+    cells, textured = [], False
     for k, (cam, i) in enumerate(zip(cams, ids)):
         where = f"view {i}: elev {cam.elev:g}°, azim {cam.azim:g}°"
         surf, fs = _png(novel, "surface", i, "RGB"), _png(novel, "freestyle", i, "L")
@@ -98,8 +112,10 @@ def _novel_section(curves, stages, novel: Path | None, width: float, notes: list
             row.append(img(png_uri(fs), f"target {i}", "Freestyle target"))
         row.append(img(png_uri(ink_to_rgb((ink1[k], _BLACK), (ink2[k], RED))), f"curves {i}",
                        "curves (stage I black, stage II red)"))
-        cells.append(f'<div class="pair">{"".join(row)}</div>')
-    grid = f'<div class="grid row2">{"".join(cells)}</div>'
+        tex = _texture_pair(novel, i)
+        textured = textured or bool(tex)
+        cells.append(f'<div class="pair{" five" if tex else ""}">{"".join(row + tex)}</div>')
+    grid = f'<div class="grid {"row1" if textured else "row2"}">{"".join(cells)}</div>'
     cams, ids = _views(novel, STAGE_VIEWS)
     ink1, ink2 = _inks(curves, stages, cams, width)
     n1, n2 = int((stages == 1).sum()), int((stages == 2).sum())
@@ -162,7 +178,8 @@ def _metrics_section(m: dict) -> str:
         rows.append([name, fmt(number(v), k) if v is not None else "null", arrow])
     defs = "".join(f'<tr id="{d.anchor}"><td><code>{esc(d.key)}</code></td><td>{esc(d.section)}</td>'
                    f"<td>{esc(d.definition)}</td></tr>" for d in METRICS if d.key in keys)
-    note = f"<p class=muted>{esc(m['perceptual_note'])}</p>" if m.get("perceptual_note") else ""
+    note = "".join(f"<p class=muted>{esc(m[k])}</p>" for k in ("perceptual_note", "texture_note", "texture_lines_note")
+                   if m.get(k) and (k != "texture_lines_note" or m.get(k) != m.get("texture_note")))
     return (table(["metric", "value", "better"], rows, num_cols=[1]) + note
             + "<h2 id=definitions>Metric definitions</h2><p>Binding text: <code>shared/notes/metrics.md</code>. "
             + f"{esc(LINE_NOTE)}</p>"

@@ -28,7 +28,7 @@ STATUSES = ("ok", "rejected", "failed", "pending")
 
 #: the metrics of the short table in summary.md and index.html (every metric is in summary.csv)
 KEY_COLUMNS = ("coverage", "precision", "line_chamfer", "line_precision", "line_recall", "line_f",
-               "line_f_visible", "loop_rate", "turning", "n_curves")
+               "line_f_visible", "line_f_all", "texture_recall", "loop_rate", "turning", "n_curves")
 
 
 def _json(p: Path) -> dict:
