@@ -77,7 +77,8 @@ def _image_edges(image: np.ndarray, covered: np.ndarray) -> np.ndarray:
     out = np.zeros((H, W), dtype=bool)
     for ch in (lum, image[..., 0], image[..., 1], image[..., 2]):
         out |= canny(ch, sigma=sigma, low_threshold=EDGE_LOW, high_threshold=EDGE_HIGH, mask=covered)
-    return out & (distance_transform_edt(np.pad(covered, 1))[1:-1, 1:-1] >= CHART_MARGIN)
+    # (distance between texel centres: > 3 leaves at least 3 whole texels between an edge texel and the border)
+    return out & (distance_transform_edt(np.pad(covered, 1))[1:-1, 1:-1] > CHART_MARGIN)
 
 
 def _barycentric(p: np.ndarray, tri: np.ndarray) -> np.ndarray:

@@ -27,7 +27,7 @@ def _png(path: Path, a: np.ndarray) -> None:
     Image.fromarray((np.clip(a, 0, 1) * 255).astype(np.uint8)).save(path)
 
 
-def _render_folder(folder: Path, cams: list[Camera], depth: bool) -> None:
+def _render_folder(folder: Path, cams: list[Camera], depth: bool, albedo: bool = False) -> None:
     folder.mkdir(parents=True)
     (folder / "cameras.json").write_text(json.dumps({"cameras": [c.to_dict() for c in cams]}))
     yy, xx = np.mgrid[0:RES, 0:RES] / RES
@@ -36,17 +36,22 @@ def _render_folder(folder: Path, cams: list[Camera], depth: bool) -> None:
         _png(folder / "surface" / f"{i:04d}.png", np.where(disc[..., None], [0.7, 0.5, 0.4], 1.0))
         ring = np.abs(np.sqrt((xx - 0.5) ** 2 + (yy - 0.5) ** 2) - 0.346) < 0.02
         _png(folder / "freestyle" / f"{i:04d}.png", 1.0 - ring)
-        if depth:
+        if albedo:  # two colours split at the middle row: one texture line per view
+            _png(folder / "albedo" / f"{i:04d}.png",
+                 np.where(disc[..., None], np.where(yy[..., None] < 0.5, [0.9, 0.2, 0.1], [0.1, 0.3, 0.9]), 1.0))
+        if depth or albedo:
             (folder / "depth").mkdir(exist_ok=True)
             np.save(folder / "depth" / f"{i:04d}.npy", np.where(disc, 2.0, np.inf).astype(np.float32))
 
 
-def make_result(root: Path, name: str = "toy", metrics: dict | None = None) -> tuple[Path, Path]:
-    """(result folder, cache root). The cache holds eval -> render_novel and render_train folders."""
+def make_result(root: Path, name: str = "toy", metrics: dict | None = None, textured: bool = False
+                ) -> tuple[Path, Path]:
+    """(result folder, cache root). The cache holds eval -> render_novel and render_train folders; ``textured``:
+    the novel views also hold albedo and depth renders (a mesh with an appearance)."""
     cache = root / "cache" / "hash0"
     if not (cache / "eval-ev1").is_dir():  # one cache serves every result made under root
         novel = [Camera(e, a, res=RES) for e in (5.0, 20.0) for a in range(15, 360, 30)]
-        _render_folder(cache / "render_novel-nov1", novel, depth=False)
+        _render_folder(cache / "render_novel-nov1", novel, depth=False, albedo=textured)
         _render_folder(cache / "render_train-trn1", [Camera(10.0, a, res=RES) for a in range(0, 360, 40)], depth=True)
         (cache / "eval-ev1").mkdir()
         (cache / "eval-ev1" / "stage_info.json").write_text(json.dumps(
