@@ -264,6 +264,7 @@ def configure_pass(sc, ob, kind: str, s: dict, comp) -> None:
     r, c = sc.render, sc.cycles
     vl = sc.view_layers[0]
     surface_shader(ob, unlit=kind == "albedo")
+    r.film_transparent = kind == "albedo"   # the albedo's alpha is its surface mask
     if kind in ("freestyle", "freestyle_visible"):
         # The two line passes differ only in the lineset's visibility selection: "freestyle" follows
         # settings.hidden_lines, "freestyle_visible" keeps only the lines Freestyle finds visible.
@@ -300,7 +301,9 @@ def configure_pass(sc, ob, kind: str, s: dict, comp) -> None:
     elif kind == "albedo":
         # The unlit base colour: an emission of texture x colours, seen by camera rays only (no bounces),
         # one ray through each pixel centre (no anti-aliasing: every pixel is exactly one surface colour),
-        # the Standard view transform (emission 1.0 -> 255): the texture's own pixel values.
+        # the Standard view transform (emission 1.0 -> 255): the texture's own pixel values. Saved as RGBA with
+        # a transparent background: alpha 255 exactly where a camera ray hits the surface (the visible-surface mask
+        # of the texture lines, so no depth pass is needed beside it); loaders composite it onto white.
         r.use_freestyle = False
         vl.use_freestyle = False
         ob.visible_camera = True
@@ -308,7 +311,7 @@ def configure_pass(sc, ob, kind: str, s: dict, comp) -> None:
         c.samples = 1
         c.max_bounces = 0
         c.filter_width = 0.01
-        _png_output(sc, "RGB")
+        _png_output(sc, "RGBA")
     elif kind == "depth":
         # One sample through a (nearly) zero-width pixel filter: Cycles averages the Z pass over the
         # samples of a pixel (misses count as 0), so anti-aliasing would corrupt edge depths. One

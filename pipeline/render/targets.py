@@ -38,6 +38,7 @@ class RenderSet:
         surface: (V, 3, R, R) RGB in [0, 1] or None.
         depth: (V, R, R) planar depth (inf = background) or None.
         albedo: (V, 3, R, R) RGB in [0, 1], the unlit base colour (white background), or None.
+        albedo_mask: (V, R, R) bool, where the albedo render sees the surface (its alpha), or None.
     """
 
     cameras: list[Camera]
@@ -46,6 +47,7 @@ class RenderSet:
     depth: torch.Tensor | None
     freestyle_visible: torch.Tensor | None = None
     albedo: torch.Tensor | None = None
+    albedo_mask: torch.Tensor | None = None
 
     @property
     def res(self) -> int:
@@ -86,8 +88,23 @@ def load_depth(folder: str | Path) -> np.ndarray:
     return np.stack([np.load(p) for p in _names(Path(folder), "depth", "npy")]).astype(np.float32)
 
 
+def read_albedo(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """One albedo render (RGBA PNG, transparent background): (R, R, 3) float32 RGB in [0, 1] on white and its
+    (R, R) bool surface mask (alpha > 0.5)."""
+    rgba = np.asarray(Image.open(path).convert("RGBA"), dtype=np.float32) / 255.0
+    a = rgba[..., 3:]
+    return (rgba[..., :3] * a + (1.0 - a)).astype(np.float32), rgba[..., 3] > 0.5
+
+
+def load_albedo(folder: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Albedo renders: (V, 3, R, R) float32 RGB in [0, 1] on white and the (V, R, R) bool surface masks."""
+    pairs = [read_albedo(p) for p in _names(Path(folder), "albedo", "png")]
+    rgb = np.stack([p[0] for p in pairs]).transpose(0, 3, 1, 2).copy()
+    return rgb, np.stack([p[1] for p in pairs])
+
+
 def load_surface(folder: str | Path, kind: str = "surface") -> np.ndarray:
-    """Surface (or ``kind="albedo"``) renders (V, 3, R, R) float32 RGB in [0, 1]."""
+    """Surface renders (V, 3, R, R) float32 RGB in [0, 1]."""
     paths = _names(Path(folder), kind, "png")
     rgb = np.stack([np.asarray(Image.open(p).convert("RGB"), dtype=np.float32) for p in paths])
     return (rgb / 255.0).transpose(0, 3, 1, 2).copy()
@@ -102,8 +119,11 @@ def load_render_set(folder: str | Path) -> RenderSet:
         if (folder / "freestyle_visible").is_dir() else None
     sf = torch.from_numpy(load_surface(folder)) if (folder / "surface").is_dir() else None
     dp = torch.from_numpy(load_depth(folder)) if (folder / "depth").is_dir() else None
-    ab = torch.from_numpy(load_surface(folder, "albedo")) if (folder / "albedo").is_dir() else None
-    return RenderSet(cams, fs, sf, dp, fv, ab)
+    ab = am = None
+    if (folder / "albedo").is_dir():
+        rgb, mask = load_albedo(folder)
+        ab, am = torch.from_numpy(rgb), torch.from_numpy(mask)
+    return RenderSet(cams, fs, sf, dp, fv, ab, am)
 
 
 def canny_ink(rgb: torch.Tensor, *, sigma: float = 1.5, low: float = 0.05, high: float = 0.15) -> torch.Tensor:

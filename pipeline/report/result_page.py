@@ -82,12 +82,13 @@ def _inks(curves, stages: np.ndarray, cams: list, width: float) -> tuple[np.ndar
 
 def _texture_pair(novel: Path, i: int) -> list[str]:
     """The albedo render of novel view ``i`` and its texture lines (metrics.md "Texture"), or [] without one."""
-    from ..render.targets import texture_lines
+    from ..render.targets import read_albedo, texture_lines
 
-    alb, dp = _png(novel, "albedo", i, "RGB"), novel / "depth" / f"{i:04d}.npy"
-    if alb is None or not dp.is_file():
+    p = novel / "albedo" / f"{i:04d}.png"
+    if not p.is_file():
         return []
-    lines = texture_lines(alb[None], np.isfinite(np.load(dp))[None])[0]
+    alb, mask = read_albedo(p)
+    lines = texture_lines(alb[None], mask[None])[0]
     return [img(png_uri(alb), f"albedo {i}", "albedo (unlit base colour)"),
             img(png_uri(ink_to_rgb((lines.astype(np.float32), _BLACK))), f"texture lines {i}",
                 f"texture lines ({int(lines.sum())} px)")]

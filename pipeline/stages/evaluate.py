@@ -21,21 +21,21 @@ def _inputs(cfg: Config) -> tuple[str, ...]:
 
 def texture_line_metrics(novel, visible_inks: list, textured: bool) -> dict:
     """``line_*_texture`` and ``line_*_all`` of metrics.md ("Texture") from the curves' visible ink (V of (R, R)):
-    against the texture lines of the novel views' albedo renders (inside their finite depth); without an
+    against the texture lines of the novel views' albedo renders (inside their surface masks); without an
     appearance the ``_texture`` values are null and ``_all`` is ``_visible`` (no texture lines)."""
     from ..evaluate.lines import line_scores
     from ..evaluate.texture import NO_APPEARANCE, texture_line_scores
     from ..render.targets import texture_lines
 
     fv = list(novel.freestyle_visible[:, 0].numpy())
-    if textured and novel.albedo is not None and novel.depth is not None:
-        lines = texture_lines(novel.albedo.permute(0, 2, 3, 1).numpy(), np.isfinite(novel.depth.numpy()))
+    if textured and novel.albedo is not None and novel.albedo_mask is not None:
+        lines = texture_lines(novel.albedo.permute(0, 2, 3, 1).numpy(), novel.albedo_mask.numpy())
         out = texture_line_scores(visible_inks, lines, fv)
         if out["line_recall_texture"] is None:
             out["texture_lines_note"] = "no texture line in any novel view (one uniform colour?)"
         return out
     vis = line_scores(visible_inks, fv, taus=(4.0,), suffix="_all")
-    note = NO_APPEARANCE if not textured else "the novel views have no albedo / depth renders"
+    note = NO_APPEARANCE if not textured else "the novel views have no albedo renders"
     return {"line_precision_texture": None, "line_recall_texture": None, **vis, "texture_lines_note": note}
 
 

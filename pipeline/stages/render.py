@@ -3,7 +3,7 @@
 ``render_train`` (Freestyle, surface, depth at the training views), ``render_novel`` (the 24 evaluation
 views of metrics.md: Freestyle and surface), ``render_turntable`` (surface renders for the GIF). For a mesh with
 an appearance (:func:`has_appearance`) the training and novel views also render ``albedo`` (the unlit base
-colour: the texture lines of metrics.md), the novel views ``depth`` too (its visible-surface mask); a mesh
+colour: the texture lines of metrics.md), its alpha the visible-surface mask; a mesh
 without one renders exactly the kinds it always did.
 """
 
@@ -59,9 +59,9 @@ def train_kinds(clean_dir: Path) -> tuple[str, ...]:
 
 def novel_kinds(clean_dir: Path) -> tuple[str, ...]:
     """The novel views' kinds: surface (LPIPS / CLIP^img, the detail targets), freestyle_visible (the visible-line
-    metrics); with an appearance albedo and depth (the texture lines and their visible-surface mask)."""
+    metrics); with an appearance albedo (the texture lines; its alpha is their visible-surface mask)."""
     base = ("freestyle", "surface", "freestyle_visible")
-    return base + (("albedo", "depth") if has_appearance(clean_dir) else ())
+    return base + (("albedo",) if has_appearance(clean_dir) else ())
 
 
 def render(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, kinds: tuple[str, ...],
@@ -124,12 +124,13 @@ class _ProgressBar:
         self.bar.close()
 
 
-# version 3: the albedo kind for a mesh with an appearance (the kinds follow the clean folder, keyed by its key)
+# version 4: the albedo kind (RGBA: its alpha is the surface mask) for a mesh with an appearance (the kinds follow
+# the clean folder, keyed by its key)
 TRAIN = Stage(name="render_train", task="RenderTrain", title="render training views", inputs=("clean",),
-              claims=RENDER_CLAIMS + ("views.*",), externals=(), version=3,
+              claims=RENDER_CLAIMS + ("views.*",), externals=(), version=4,
               run=_runner(training_cameras, train_kinds))
 NOVEL = Stage(name="render_novel", task="RenderNovel", title="render novel views", inputs=("clean",),
-              claims=RENDER_CLAIMS + ("views.radius", "views.fov_deg", "eval.res"), externals=(), version=3,
+              claims=RENDER_CLAIMS + ("views.radius", "views.fov_deg", "eval.res"), externals=(), version=4,
               run=_runner(novel_cameras, novel_kinds))
 TURNTABLE = Stage(name="render_turntable", task="RenderTurntable", title="render turntable", inputs=("clean",),
                   claims=RENDER_CLAIMS + ("views.radius", "views.fov_deg", "eval.turntable_views",

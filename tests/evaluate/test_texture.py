@@ -106,7 +106,8 @@ def _novel(albedo: bool) -> RenderSet:
     alb[:, :, 16:, 8:24] = torch.tensor([0.1, 0.3, 0.9])[:, None, None]
     depth = torch.full((2, 32, 32), float("inf"))
     depth[:, 4:28, 8:24] = 2.0
-    return RenderSet(cams, fv, None, depth if albedo else None, fv, alb if albedo else None)
+    return RenderSet(cams, fv, None, depth if albedo else None, fv, alb if albedo else None,
+                     torch.isfinite(depth) if albedo else None)
 
 
 def test_eval_texture_keys_are_null_with_a_reason_without_an_appearance(tmp_path):

@@ -14,6 +14,7 @@ import appearance_files as af
 from pipeline.geometry.cameras import make_camera, project
 from pipeline.mesh.clean import clean_mesh, write_clean_mesh
 from pipeline.render import RenderSettings, render_views
+from pipeline.render.targets import read_albedo
 
 RES = 96
 CAM = make_camera(0.0, 90.0, res=RES)   # on +z, looking at the quads (x right, y up)
@@ -26,8 +27,10 @@ def _render(folder, path):
     render_views(folder / "clean" / "render_mesh.npz", [CAM], folder / "render",
                  settings=RenderSettings(res=RES, surface_samples=4), texture=tex if tex.is_file() else None,
                  kinds=("surface", "albedo"), threads=1, timeout_s=120)
-    img = {k: np.asarray(Image.open(folder / "render" / k / "0000.png").convert("RGB"), dtype=np.int64)
-           for k in ("surface", "albedo")}
+    img = {"surface": np.asarray(Image.open(folder / "render" / "surface" / "0000.png").convert("RGB"), dtype=np.int64)}
+    rgb, mask = read_albedo(folder / "render" / "albedo" / "0000.png")   # RGBA: alpha = the surface
+    img["albedo"] = np.rint(rgb * 255).astype(np.int64)
+    img["albedo_mask"] = mask
     return r, img
 
 

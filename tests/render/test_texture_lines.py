@@ -49,7 +49,8 @@ def _render(tmp_path, coloured: bool):
     render_views(npz, CAMS, tmp_path / "r", settings=RenderSettings(res=RES), kinds=("albedo", "depth"),
                  threads=1, timeout_s=120)
     r = load_render_set(tmp_path / "r")
-    mask = np.isfinite(r.depth.numpy())
+    mask = r.albedo_mask.numpy()
+    assert np.array_equal(mask, np.isfinite(r.depth.numpy()))   # the albedo's alpha is the visible surface
     return texture_lines(r.albedo.permute(0, 2, 3, 1).numpy(), mask), mask
 
 

@@ -36,10 +36,10 @@ def _render_folder(folder: Path, cams: list[Camera], depth: bool, albedo: bool =
         _png(folder / "surface" / f"{i:04d}.png", np.where(disc[..., None], [0.7, 0.5, 0.4], 1.0))
         ring = np.abs(np.sqrt((xx - 0.5) ** 2 + (yy - 0.5) ** 2) - 0.346) < 0.02
         _png(folder / "freestyle" / f"{i:04d}.png", 1.0 - ring)
-        if albedo:  # two colours split at the middle row: one texture line per view
-            _png(folder / "albedo" / f"{i:04d}.png",
-                 np.where(disc[..., None], np.where(yy[..., None] < 0.5, [0.9, 0.2, 0.1], [0.1, 0.3, 0.9]), 1.0))
-        if depth or albedo:
+        if albedo:  # two colours split at the middle row (one texture line per view); RGBA, alpha = the disc
+            rgb = np.where(yy[..., None] < 0.5, [0.9, 0.2, 0.1], [0.1, 0.3, 0.9])
+            _png(folder / "albedo" / f"{i:04d}.png", np.concatenate([rgb * disc[..., None], disc[..., None]], axis=2))
+        if depth:
             (folder / "depth").mkdir(exist_ok=True)
             np.save(folder / "depth" / f"{i:04d}.npy", np.where(disc, 2.0, np.inf).astype(np.float32))
 
