@@ -85,6 +85,6 @@ def test_viewer_data_carries_vertex_colours(clean_folder):  # noqa: F811
         arrays = dict(d)
     colors = np.where(arrays["vertices"][:, 1:2] > 0, [[1.0, 0.0, 0.0]], [[0.2, 0.4, 1.0]])
     np.savez(clean_folder / "render_mesh.npz", **arrays, colors=colors)
-    data = viewer_data(sphere_curves(2), [1, 2], CENTER, SCALE, ExportContext(folders={"clean": clean_folder}))
+    data = viewer_data(sphere_curves(2), [1, 2], Frame(CENTER, SCALE), ExportContext(folders={"clean": clean_folder}))
     got = np.frombuffer(base64.b64decode(data["mesh"]["colors"]), "<f4").reshape(-1, 3)
     assert np.allclose(got, srgb_decode(colors), atol=1e-6)   # linear, as three.js's vertex colours
