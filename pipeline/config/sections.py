@@ -18,6 +18,12 @@ class MeshConfig:
     """faces; larger meshes get a decimated copy for rendering (the optimisation uses the full mesh)"""
     decimate_target: int = 25000
     """faces of that render copy"""
+    work_faces: int = 300000
+    """faces; larger meshes (scans) also get a decimated work copy (``work_mesh.npz``): keypoint detection
+    and the mesh contours work on it, the render copy is decimated from it; the optimisation's distances and
+    the metrics' surface sampling keep the full mesh. Meshes at or below it take exactly the old path"""
+    work_target: int = 100000
+    """faces of that work copy (vertex clustering to about 3x, then quadric edge collapse)"""
     merge_tolerance: float = 1e-6
     """vertices closer than this (relative to the bounding-box diagonal) are merged"""
     up: str = "y"

@@ -1,4 +1,5 @@
-"""The CleanMesh work: load, validate, repair (pymeshlab), normalise, decimate a render copy, write.
+"""The CleanMesh work: load, validate, repair (pymeshlab), normalise, decimate a render copy (and, for scans, a work
+copy), write.
 
 ``clean_mesh(path)`` is the whole stage (the luigi task ``CleanMesh`` just calls it and
 :func:`write_clean_mesh`).
@@ -50,6 +51,15 @@ Decimation
     ``decimate_target`` faces) for rendering only; textured meshes use the texture-aware variant
     on wedge UVs. The full-resolution cleaned mesh stays the geometric reference.
 
+Work copy (scans)
+    Meshes with more than ``work_faces`` faces (default 300k, above every shared mesh) also get a work copy of
+    ``work_target`` faces (:func:`pipeline.mesh.repair.work_copy`: vertex clustering, then quadric collapse),
+    written as ``work_mesh.npz``; keypoint detection and the mesh contours work on it
+    (:func:`pipeline.stages.clean.load_work_mesh`, keypoints mapped back to the nearest full-mesh vertex), and
+    the render copy is decimated from it rather than from the full mesh. The repair, the interior removal, the
+    optimisation's distances and the metrics' surface sampling keep the full mesh. At or below ``work_faces``
+    nothing is made and every stage takes exactly the old path.
+
 pymeshlab is imported lazily inside functions: importing it before ``bpy`` breaks ``bpy``.
 """
 
@@ -71,7 +81,7 @@ from ..geometry.frame import Frame, up_rotation
 from ..io.atomic import atomic_open, atomic_write_text
 from .interior import MIN_AREA_FRACTION, find_hidden_faces
 from .load import META_KEY, load_mesh
-from .repair import decimate, repair
+from .repair import decimate, repair, work_copy
 from .topology import topology_stats, welded_faces
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -101,6 +111,11 @@ class CleanResult:
     warnings: list[str] = field(default_factory=list)
     colors: np.ndarray | None = None          # (V, 3) per-vertex colours in [0, 1] (sRGB) or None
     render_colors: np.ndarray | None = None   # the render copy's (rV, 3) colours or None
+    # work copy (only when faces > work_faces): (wV, 3), (wF, 3), (wV, 2) | None, (wV, 3) | None
+    work_vertices: np.ndarray | None = None
+    work_triangles: np.ndarray | None = None
+    work_uv: np.ndarray | None = None
+    work_colors: np.ndarray | None = None
 
     @property
     def textured(self) -> bool:
@@ -118,6 +133,7 @@ class CleanResult:
 
 def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 25000,
                merge_tolerance: float = 1e-6, up: str = "y", remove_interior: bool = True,
+               work_faces: int | None = 300000, work_target: int = 100000,
                log: Callable[[str], None] | None = None) -> CleanResult:
     """Load, validate, repair, normalise and (for rendering) decimate a mesh file.
 
@@ -129,6 +145,8 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
             diagonal (0 disables; exact duplicates are always welded).
         up: the file's up axis (``x y z -x -y -z``), rotated to +Y before everything else.
         remove_interior: remove the faces no outside viewpoint sees (and the vertices left unused).
+        work_faces: faces above which a decimated work copy of ``work_target`` faces is made (None: never).
+        work_target: face count of that copy.
         log: called with one human-readable line per step.
 
     Raises:
@@ -189,13 +207,30 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
     Vn = (V - center) / scale
     after = topology_stats(len(Vn), F)
 
+    t4 = time.perf_counter()
+    work = None  # (wV, wF, wuv, wcol) above work_faces
+    if work_faces is not None and len(F) > work_faces:
+        *work, w = work_copy(Vn, F, uv, work_target, say, colors=colors)
+        if w:
+            warnings.append(w)
+        say(f"work copy: {len(work[1])} faces")
+        msg = (f"{path.name} has {len(F)} faces: keypoints and mesh contours use a decimated work copy of "
+               f"{len(work[1])} faces (mesh.work_faces = {work_faces}); distances and metrics use the full mesh")
+        warn(msg)
+        warnings.append(msg)
+    t_work = time.perf_counter() - t4
+
     t2 = time.perf_counter()
     rV, rF, ruv, rcol = Vn, F, uv, colors
     decimated = False
     if decimate_above is not None and len(F) > decimate_above:
-        rV, rF, ruv, rcol, w = decimate(Vn, F, uv, decimate_target, say, colors=colors)
-        if w:
-            warnings.append(w)
+        src = (Vn, F, uv, colors) if work is None else work  # scans: from the work copy (much faster)
+        if len(src[1]) > decimate_target:
+            rV, rF, ruv, rcol, w = decimate(src[0], src[1], src[2], decimate_target, say, colors=src[3])
+            if w:
+                warnings.append(w)
+        else:
+            rV, rF, ruv, rcol = src
         decimated = True
         warn(f"{path.name} has {len(F)} faces: Blender renders use a decimated copy of {len(rF)} faces "
              f"(mesh.decimate_above = {decimate_above}); the optimisation and metrics use the full mesh")
@@ -217,9 +252,13 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
                         "textured": ruv is not None, **({"colors": True} if rcol is not None else {})},
         "interior": interior,
         "parameters": {"decimate_above": decimate_above, "decimate_target": decimate_target,
+                       **({} if work is None else {"work_faces": work_faces, "work_target": work_target}),
                        "merge_tolerance": merge_tolerance, "up": up, "remove_interior": remove_interior},
         "warnings": warnings,
     }
+    if work is not None:
+        meta["work_mesh"] = {"vertices": int(len(work[0])), "faces": int(len(work[1])),
+                             "textured": work[2] is not None, **({"colors": True} if work[3] is not None else {})}
     meta["appearance"] = info.get("appearance")
     if uv is not None or colors is not None:
         nw, fw = welded_faces(Vn, F)
@@ -227,13 +266,16 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
     total = time.perf_counter() - t0
     meta["seconds"] = round(total, 3)
     meta["timings"] = {"load": round(t_load, 3), "repair": round(t_repair, 3),
-                       "interior": round(t_interior, 3), "decimate": round(t_dec, 3)}
+                       "interior": round(t_interior, 3), "decimate": round(t_dec, 3),
+                       **({} if work is None else {"work_copy": round(t_work, 3)})}
     say(f"cleaned: {after['vertices']} vertices, {after['faces']} faces, "
         f"{after['boundary_edges']} boundary edges, {after['non_manifold_edges']} non-manifold edges, "
         f"{after['components']} components in {total:.2f} s")
     return CleanResult(vertices=Vn, faces=F, uv=uv, texture=texture, center=np.asarray(center),
                        scale=float(scale), meta=meta, render_vertices=rV, render_faces=rF,
-                       render_uv=ruv, warnings=warnings, rotation=rotation, colors=colors, render_colors=rcol)
+                       render_uv=ruv, warnings=warnings, rotation=rotation, colors=colors, render_colors=rcol,
+                       **({} if work is None else dict(zip(("work_vertices", "work_triangles", "work_uv",
+                                                             "work_colors"), work))))
 
 
 def _remove_hidden(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, colors: np.ndarray | None = None
@@ -301,7 +343,8 @@ def write_clean_mesh(result: CleanResult, out_dir: Path) -> dict:
 
     Files: ``mesh.npz`` (vertices, faces, uv and colors if any, center, scale, rotation unless up = y),
     ``mesh.obj`` (+ ``mesh.mtl`` and ``texture.png``, the texture or atlas, when textured; ``v x y z r g b``
-    when coloured), ``render_mesh.npz`` (same keys; decimated copy or the same content) and
+    when coloured), ``render_mesh.npz`` (same keys; decimated copy or the same content), ``work_mesh.npz``
+    (same keys; only above ``work_faces``) and
     ``mesh_meta.json``. Returns ``{key: Path}``.
     """
     out_dir = Path(out_dir)
@@ -328,6 +371,9 @@ def write_clean_mesh(result: CleanResult, out_dir: Path) -> dict:
     ruv = result.render_uv if result.render_vertices is not None else result.uv
     rcol = result.render_colors if result.render_vertices is not None else result.colors
     paths["render_mesh_npz"] = npz("render_mesh.npz", rV, rF, ruv, rcol)
+    if result.work_vertices is not None:
+        paths["work_mesh_npz"] = npz("work_mesh.npz", result.work_vertices, result.work_triangles, result.work_uv,
+                                     result.work_colors)
 
     textured = result.uv is not None and result.texture is not None
     if textured:

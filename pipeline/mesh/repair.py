@@ -11,6 +11,8 @@ by position would merge the two sides of a seam and lose them, so for them weldi
 so UVs are looked up exactly afterwards, also for vertices that pymeshlab created by splitting.
 
 Decimation: quadric edge collapse to ``target`` faces, texture-aware on wedge UVs for textured meshes.
+Work copy of a scan-sized mesh (:func:`work_copy`): open3d vertex clustering to about 3x the target first (linear
+time; the quadric collapse of 1.9 M faces alone took ~70 s), then the same quadric collapse.
 pymeshlab is imported lazily inside functions: importing it before ``bpy`` breaks ``bpy``.
 """
 
@@ -23,7 +25,10 @@ import numpy as np
 from ..errors import warn
 from .topology import topology_stats
 
-__all__ = ["repair", "decimate"]
+__all__ = ["repair", "decimate", "work_copy", "CLUSTER_FACTOR"]
+
+#: the vertex clustering of :func:`work_copy` aims at this many times the target faces
+CLUSTER_FACTOR = 3.0
 
 
 #: pymeshlab's "Split Vertices" detaches the faces around a non-manifold edge and keeps every
@@ -193,3 +198,32 @@ def decimate(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, target: int,
             None, colors_of(m), warning)
 
 
+
+
+def work_copy(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, target: int, say: Callable[[str], None],
+              colors: np.ndarray | None = None
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None, str | None]:
+    """A decimated copy of (V, 3) / (F, 3) with about ``target`` faces; returns (V, F, uv, colors, warning).
+
+    Untextured, uncoloured meshes above ``CLUSTER_FACTOR`` x ``target`` faces are first vertex-clustered
+    (open3d; cell = sqrt(2 area / (CLUSTER_FACTOR target)), a vertex per occupied cell, null and duplicate
+    faces removed), then :func:`decimate` collapses to ``target``. Textured or coloured meshes go straight to
+    :func:`decimate` (the texture-aware collapse keeps their UVs and colours)."""
+    V = np.asarray(V, np.float64)
+    F = np.asarray(F, np.int64)
+    if uv is None and colors is None and len(F) > CLUSTER_FACTOR * target:
+        import open3d as o3d
+
+        tri = V[F]
+        area = 0.5 * float(np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
+        del tri
+        cell = float(np.sqrt(2.0 * area / (CLUSTER_FACTOR * target)))
+        m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(V), o3d.utility.Vector3iVector(F.astype(np.int32)))
+        m = m.simplify_vertex_clustering(voxel_size=cell)
+        m.remove_degenerate_triangles()
+        m.remove_duplicated_triangles()
+        m.remove_unreferenced_vertices()
+        Vc, Fc = np.asarray(m.vertices, np.float64), np.asarray(m.triangles, np.int64)
+        say(f"work copy: vertex clustering (cell {cell:.4g}) {len(F)} -> {len(Fc)} faces")
+        V, F = Vc, Fc
+    return decimate(V, F, uv, target, say, colors=colors)

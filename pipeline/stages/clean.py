@@ -11,7 +11,9 @@ import numpy as np
 from ..io.atomic import atomic_write_json
 from .registry import Stage, StageContext
 
-__all__ = ["STAGE", "load_clean_mesh"]
+__all__ = ["STAGE", "load_clean_mesh", "load_work_mesh", "work_mesh_file", "WORK_MESH"]
+
+WORK_MESH = "work_mesh.npz"
 
 
 def run(ctx: StageContext) -> dict:
@@ -19,7 +21,8 @@ def run(ctx: StageContext) -> dict:
 
     m = ctx.cfg.mesh
     res = clean_mesh(ctx.mesh, decimate_above=m.decimate_above, decimate_target=m.decimate_target,
-                     merge_tolerance=m.merge_tolerance, up=m.up, remove_interior=m.remove_interior, log=ctx.log)
+                     merge_tolerance=m.merge_tolerance, up=m.up, remove_interior=m.remove_interior,
+                     work_faces=m.work_faces, work_target=m.work_target, log=ctx.log)
     paths = write_clean_mesh(res, ctx.out)
     meta_path = ctx.out / "mesh_meta.json"
     meta = json.loads(meta_path.read_text())
@@ -32,6 +35,20 @@ def load_clean_mesh(clean_dir: Path) -> tuple[np.ndarray, np.ndarray, dict]:
     d = np.load(clean_dir / "mesh.npz")
     meta = json.loads((clean_dir / "mesh_meta.json").read_text())
     return d["vertices"], d["faces"], meta
+
+
+def work_mesh_file(clean_dir: Path) -> Path:
+    """``work_mesh.npz`` where CleanMesh made a work copy (faces > ``mesh.work_faces``), else ``mesh.npz``."""
+    w = Path(clean_dir) / WORK_MESH
+    return w if w.is_file() else Path(clean_dir) / "mesh.npz"
+
+
+def load_work_mesh(clean_dir: Path) -> tuple[np.ndarray, np.ndarray, bool]:
+    """(V, 3) vertices and (F, 3) faces of the mesh the approximate stages work on (keypoints, mesh contours):
+    the decimated work copy above ``mesh.work_faces``, else the full cleaned mesh; and whether it is the copy."""
+    f = work_mesh_file(clean_dir)
+    with np.load(f) as d:
+        return d["vertices"], d["faces"], f.name == WORK_MESH
 
 
 STAGE = Stage(name="clean", task="CleanMesh", title="clean mesh", inputs=(), claims=("mesh.*",),

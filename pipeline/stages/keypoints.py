@@ -5,6 +5,8 @@ are encoded with ``keypoints.clip_model`` (RN50x16), the spatial map ``keypoints
 back-projected to the vertices each view sees and averaged over views. Without CLIP (``lines``, or ``auto``
 falling back): per-vertex geometric and appearance features (:mod:`pipeline.keypoints.features`). Then
 KMeans with k = ``keypoints.count`` and the vertex nearest each centre (:mod:`pipeline.keypoints.detect`).
+Scans above ``mesh.work_faces`` are worked on CleanMesh's decimated work copy (``work_mesh.npz``); each keypoint
+is then moved to the nearest vertex of the full mesh, so ``vertex_ids`` and the points always refer to it.
 
 Writes ``keypoints.json`` (normalised and original coordinates, vertex ids, cluster sizes, feature kind)
 and ``keypoints.png`` (the keypoints on a few training renders). A ``--keypoints`` file replaces the
@@ -24,10 +26,11 @@ from ..config.schema import Config
 from ..errors import warn
 from ..geometry.frame import Frame
 from ..io.atomic import atomic_write_json
-from .clean import load_clean_mesh
+from .clean import load_clean_mesh, load_work_mesh, work_mesh_file
 from .registry import Stage, StageContext
 
-__all__ = ["STAGE", "KEYPOINTS_FILE", "OVERLAY_FILE", "read_keypoints", "planned_features", "evenly", "ring_views"]
+__all__ = ["STAGE", "KEYPOINTS_FILE", "OVERLAY_FILE", "read_keypoints", "planned_features", "evenly", "ring_views",
+           "to_full_vertices"]
 
 KEYPOINTS_FILE = "keypoints.json"
 OVERLAY_FILE = "keypoints.png"
@@ -87,7 +90,7 @@ def _geometric(ctx: StageContext, V, F) -> tuple[torch.Tensor, str]:
 
     clean = ctx.inputs["clean"]
     uv = texture = ev = None
-    with np.load(clean / "mesh.npz") as d:
+    with np.load(work_mesh_file(clean)) as d:
         if "uv" in d.files and (clean / "texture.png").is_file():
             from PIL import Image
 
@@ -107,7 +110,7 @@ def run(ctx: StageContext) -> dict:
 
     cfg, k = ctx.cfg, ctx.cfg.keypoints
     t0 = time.perf_counter()
-    V, F, meta = load_clean_mesh(ctx.inputs["clean"])
+    V, F, on_work = load_work_mesh(ctx.inputs["clean"])  # the work copy of a scan, else the full mesh
     renders = load_render_set(ctx.inputs["render_train"])
     device = resolve_device(cfg.run.device)
     p, vis = vertex_visibility(V, renders.cameras, renders.depth, k.depth_tol)
@@ -119,12 +122,19 @@ def run(ctx: StageContext) -> dict:
     res = cluster_keypoints(feats, seen, k.count, restarts=k.kmeans_restarts, seed=cfg.run.seed)
     ids = res["vertex_ids"]
     kp = np.asarray(V, dtype=np.float64)[ids]
+    n_work = len(V)
+    if on_work:  # back to the full mesh: its nearest vertex
+        V, _, meta = load_clean_mesh(ctx.inputs["clean"])
+        ids, kp = to_full_vertices(kp, V)
+    else:
+        meta = json.loads((ctx.inputs["clean"] / "mesh_meta.json").read_text())
     original = Frame.from_dict(meta["normalization"]).to_original(kp)
     doc = {"source": "detected", "feature_kind": kind, "count": len(ids), "points": original.tolist(),
            "normalized": kp.tolist(), "vertex_ids": ids, "cluster_sizes": res["cluster_sizes"],
            "seen_vertices": int(seen.sum()), "vertices": int(len(V)), "views": len(renders.cameras),
            "feature_dim": res["feature_dim"], "pca_dim": res["pca_dim"], "device": device_label(device),
-           "feature_seconds": round(t_feat, 3), "seconds": round(time.perf_counter() - t0, 3)}
+           "feature_seconds": round(t_feat, 3), "seconds": round(time.perf_counter() - t0, 3),
+           **({"work_vertices": n_work} if on_work else {})}
     if len(ids) < k.count:
         warn(f"only {len(ids)} keypoints: the training views see {int(seen.sum())} vertices (keypoints.count = {k.count})")
     atomic_write_json(ctx.out / KEYPOINTS_FILE, doc)
@@ -133,6 +143,16 @@ def run(ctx: StageContext) -> dict:
                         ctx.out / OVERLAY_FILE, views=ring_views(renders.cameras, k.overlay_views),
                         depth_tol=k.depth_tol)
     return {k_: doc[k_] for k_ in ("feature_kind", "count", "seen_vertices", "seconds")}
+
+
+def to_full_vertices(points: np.ndarray, vertices: np.ndarray) -> tuple[list[int], np.ndarray]:
+    """The nearest of ``vertices`` (V, 3) to each of ``points`` (K, 3): ``(vertex ids [K], their positions (K, 3))``."""
+    from scipy.spatial import cKDTree
+
+    v = np.asarray(vertices, dtype=np.float64)
+    _, idx = cKDTree(v).query(np.asarray(points, dtype=np.float64), k=1)
+    idx = np.atleast_1d(idx).astype(np.int64)
+    return [int(i) for i in idx], v[idx]
 
 
 def read_keypoints(folder: Path | None) -> dict:

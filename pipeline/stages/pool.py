@@ -3,7 +3,7 @@ the optimisation (it needs only the training renders and the evidence); writes `
 
 The candidates, by source (:func:`raw_candidates`): the lifted outlines of every azimuth of
 the middle ring, up to 400 stable-evidence chains and, with ``select_mesh_contours``, up to 400 pieces of the mesh's
-contour generators for the training eyes; with each candidate its mean turning and loop rate on the training views
+contour generators for the training eyes (on a scan's work copy above ``mesh.work_faces``); with each candidate its mean turning and loop rate on the training views
 (:func:`pipeline.optimize.select.curve_tangle`). SelectCurves adds the chords through the parts of the surface the
 optimised curves cover worst, which only it can make. In the graph only where SelectCurves is.
 """
@@ -17,7 +17,7 @@ import torch
 
 from ..config.schema import Config, StageConfig
 from ..evidence.outlines import outline_curves
-from .clean import load_clean_mesh
+from .clean import load_work_mesh
 from .registry import Stage, StageContext, Timings
 
 __all__ = ["STAGE", "POOL_FILE", "raw_candidates", "read_pool", "shortest_joining"]
@@ -34,7 +34,7 @@ def run(ctx: StageContext) -> dict:
     cfg = ctx.cfg
     timings = Timings()
     with timings("load"):
-        V, F, _ = load_clean_mesh(ctx.inputs["clean"])
+        V, F, _ = load_work_mesh(ctx.inputs["clean"])  # the contours: a scan's work copy (mesh.work_faces)
         renders = load_render_set(ctx.inputs["render_train"])
         ev = read_evidence(ctx.inputs["evidence"] / "evidence.npz")
     with timings("candidates"):
