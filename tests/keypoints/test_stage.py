@@ -135,3 +135,42 @@ def test_fit_sdf_and_detect_keypoints_sit_upstream_of_stage2():
     assert changed({"render.device": "cpu"}) == set() and changed({"run.device": "cpu"}) == set()
     assert changed({}, dict(ext, device="cuda")) == {"sdf", "keypoints"} | after
     assert changed({}, dict(ext, encoder_keypoints="clip")) == {"keypoints"} | after - {"stage1"}
+
+
+def test_keypoints_on_the_work_copy_are_full_mesh_vertices(tmp_path):
+    """A scan above ``mesh.work_faces``: the keypoints are found on the work copy, then moved to full-mesh vertices."""
+    import open3d as o3d
+
+    from pipeline.geometry.distance import raycasting_scene
+    from pipeline.mesh.clean import clean_mesh, write_clean_mesh
+
+    V0, F0, *_ = two_colour_sphere(subdivisions=4)  # 5120 faces
+    mesh = tmp_path / "sphere.obj"
+    mesh.write_text("".join(f"v {x:.9f} {y:.9f} {z:.9f}\n" for x, y, z in V0)
+                    + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in F0))
+    r = clean_mesh(mesh, decimate_above=10 ** 9, remove_interior=False, work_faces=2000, work_target=800)
+    clean = tmp_path / "clean"
+    write_clean_mesh(r, clean)
+    cams = view_grid(2, 4, (0.0, 40.0), 2.2, 60.0, 48)
+    rgb, depth = raycast_views(r.vertices, r.faces, np.zeros((len(r.vertices), 2)), np.full((4, 4, 3), 0.7), cams)
+    rt = tmp_path / "render_train"
+    (rt / "surface").mkdir(parents=True)
+    (rt / "depth").mkdir()
+    (rt / "cameras.json").write_text(json.dumps({"cameras": [c.to_dict() for c in cams]}))
+    for i in range(len(cams)):
+        Image.fromarray((rgb[i].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)).save(rt / "surface" / f"{i:04d}.png")
+        np.save(rt / "depth" / f"{i:04d}.npy", depth[i].numpy())
+    out = tmp_path / "keypoints"
+    out.mkdir()
+    cfg = load_config("smoke", {"run.device": "cpu", "keypoints.count": 6, "keypoints.kmeans_restarts": 2})
+    STAGE.run(StageContext(cfg=cfg, out=out, inputs={"clean": clean, "render_train": rt}))
+    doc = read_keypoints(out)
+    assert doc["count"] == 6 and doc["vertices"] == len(r.vertices) and doc["work_vertices"] == len(r.work_vertices)
+    kp = np.asarray(doc["normalized"])
+    assert np.array_equal(kp, r.vertices[doc["vertex_ids"]])  # full-mesh vertices ...
+
+    def dist(V, F):
+        return raycasting_scene(V, F).compute_distance(o3d.core.Tensor(kp.astype(np.float32))).numpy().max()
+
+    assert dist(r.vertices, r.faces) < 1e-5  # ... hence on the full surface, and next to the work copy's
+    assert dist(r.work_vertices, r.work_triangles) < 0.02
