@@ -303,6 +303,14 @@ def _remove_hidden(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, colors: 
 # writing
 # ----------------------------------------------------------------------------------------------
 
+def _rows(buf, rows: np.ndarray, fmt: str, chunk: int = 65536) -> None:
+    """``np.savetxt(buf, rows, fmt=fmt)``, the same text, one ``%`` per chunk of rows instead of per row."""
+    rows = np.asarray(rows)
+    for i in range(0, len(rows), chunk):
+        part = rows[i:i + chunk]
+        buf.write(((fmt + "\n") * len(part)) % tuple(part.ravel().tolist()))
+
+
 def _obj_text(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, mtl: str | None,
               colors: np.ndarray | None = None) -> str:
     import io
@@ -312,15 +320,15 @@ def _obj_text(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, mtl: str | No
     if mtl:
         buf.write(f"mtllib {mtl}\nusemtl material0\n")
     if colors is not None:  # 'v x y z r g b'
-        np.savetxt(buf, np.c_[V, colors], fmt="v %.9g %.9g %.9g %.6g %.6g %.6g")
+        _rows(buf, np.c_[V, colors], "v %.9g %.9g %.9g %.6g %.6g %.6g")
     else:
-        np.savetxt(buf, V, fmt="v %.9g %.9g %.9g")
+        _rows(buf, V, "v %.9g %.9g %.9g")
     if uv is not None:
-        np.savetxt(buf, uv, fmt="vt %.9g %.9g")
+        _rows(buf, uv, "vt %.9g %.9g")
         f1 = F + 1
-        np.savetxt(buf, np.repeat(f1, 2, axis=1), fmt="f %d/%d %d/%d %d/%d")
+        _rows(buf, np.repeat(f1, 2, axis=1), "f %d/%d %d/%d %d/%d")
     else:
-        np.savetxt(buf, F + 1, fmt="f %d %d %d")
+        _rows(buf, F + 1, "f %d %d %d")
     return buf.getvalue()
 
 

@@ -52,12 +52,50 @@ def _obj_index(tok: str, n_sofar: int) -> int:
     raise ValueError("index 0")
 
 
+_FLOAT_CHARS = b"0123456789+-.eE \n"
+_INT_CHARS = b"0123456789 \n"
+
+
+def _read_plain_obj(data: bytes) -> tuple[np.ndarray, np.ndarray, list[int]] | None:
+    """The fast path of a plain triangle OBJ (scans): only ``v x y z`` / ``f a b c`` lines (positive indices, no
+    slashes), comments and blank lines, ASCII. Returns (V (Nv, 3), faces (F, 3) 0-based, face line numbers), the
+    same arrays the line-by-line reader makes, or None for anything else (that reader then handles the file)."""
+    if not data.isascii() or any(c in data for c in (b"\\", b"\x0b", b"\x0c", b"\x1c", b"\x1d", b"\x1e")):
+        return None
+    import warnings
+
+    lines = data.splitlines()  # = str.splitlines() for ASCII without the separators above
+    kind = np.array([ln[:2] for ln in lines], dtype="S2")
+    is_v, is_f = kind == b"v ", kind == b"f "
+    vl = [ln[2:] for ln, k in zip(lines, is_v) if k]
+    fl = [ln[2:] for ln, k in zip(lines, is_f) if k]
+    rest = np.flatnonzero(~(is_v | is_f))
+    if any(lines[i][:1] != b"#" and lines[i].strip() for i in rest):
+        return None
+    if not vl or not fl or any(len(x.split()) != 3 for x in vl) or any(len(x.split()) != 3 for x in fl):
+        return None
+    vb, fb = b"\n".join(vl), b"\n".join(fl)
+    if vb.translate(None, _FLOAT_CHARS) or fb.translate(None, _INT_CHARS):
+        return None  # nan, inf, hex, '1_000', '-1', 'a/b': the general reader
+    with warnings.catch_warnings():  # a token it cannot read ends the array early: the counts below catch it
+        warnings.simplefilter("ignore")
+        V = np.fromstring(vb, dtype=np.float64, sep=" ")  # correctly rounded, like float()
+        Fv = np.fromstring(fb, dtype=np.int64, sep=" ")
+    if len(V) != 3 * len(vl) or len(Fv) != 3 * len(fl) or Fv.min() < 1:
+        return None
+    return V.reshape(-1, 3), Fv.reshape(-1, 3) - 1, (np.flatnonzero(is_f) + 1).tolist()
+
+
 def _read_obj(path: Path) -> _RawObj:
     data = path.read_bytes()
     if not data.strip():
         raise InputError(f"mesh file is empty: {path}")
     if b"\x00" in data:
         raise InputError(f"not a text OBJ file (binary data): {path}")
+    plain = _read_plain_obj(data)
+    if plain is not None:
+        return _checked(path, plain[0], None, [], plain[1], np.full_like(plain[1], -1), np.full(len(plain[1]), -1),
+                        plain[2], [], [], len(plain[1]), 0)
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError:
@@ -131,10 +169,15 @@ def _read_obj(path: Path) -> _RawObj:
         raise InputError(f"mesh has no vertices: {path}")
     if not tri_v:
         raise InputError(f"mesh has no faces (only {len(v)} vertices: a point cloud or line set?): {path}")
+    return _checked(path, np.asarray(v, dtype=np.float64), v_col, vt, np.asarray(tri_v, dtype=np.int64),
+                    np.asarray(tri_t, dtype=np.int64), np.asarray(tri_mtl, dtype=np.int64), face_line, mtl_names,
+                    mtllibs, n_poly, n_short)
 
-    V = np.asarray(v, dtype=np.float64)
-    Fv = np.asarray(tri_v, dtype=np.int64)
-    Ft = np.asarray(tri_t, dtype=np.int64)
+
+def _checked(path: Path, V: np.ndarray, v_col: dict | None, vt: list, Fv: np.ndarray, Ft: np.ndarray,
+             tri_mtl: np.ndarray, face_line: list[int], mtl_names: list[str], mtllibs: list[str], n_poly: int,
+             n_short: int) -> _RawObj:
+    """The checks of the parsed arrays (finite coordinates, indices in range) and the _RawObj."""
     lines = np.asarray(face_line)
     bad = ~np.isfinite(V).all(axis=1)
     if bad.any():
@@ -160,7 +203,7 @@ def _read_obj(path: Path) -> _RawObj:
         v_color = np.ones((len(V), 3))
         v_color[np.fromiter(v_col.keys(), np.int64)] = np.clip(np.nan_to_num(given, nan=1.0), 0.0, 1.0)
     return _RawObj(v=V, v_color=v_color, vt=np.asarray(vt, dtype=np.float64).reshape(-1, 2) if vt else None,
-                   tri_v=Fv, tri_t=Ft, tri_mtl=np.asarray(tri_mtl, dtype=np.int64),
+                   tri_v=Fv, tri_t=Ft, tri_mtl=tri_mtl,
                    mtl_names=mtl_names, mtllibs=mtllibs, n_polygons=n_poly, n_short_faces=n_short)
 
 
