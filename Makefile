@@ -12,7 +12,7 @@ PYTEST_ARGS ?=
 DEMO_DIR := results/demo-mesh
 
 .DEFAULT_GOAL := help
-.PHONY: help setup demo test test-fast abstract batch compare report bench gpu-check clean-cache
+.PHONY: help setup demo test test-fast abstract batch compare report bench bench-large gpu-check clean-cache
 
 ## help: list the targets (the default goal)
 help:
@@ -72,6 +72,10 @@ bench:
 	$(BIN)/python -m benchmarks.losses
 	$(BIN)/python -m benchmarks.deform
 	$(BIN)/python -m benchmarks.profile $(MESH) --preset $(PRESET)
+
+## bench-large: a scan-sized mesh (armadillo subdivided to 1.87 M faces) end to end with smoke and cpu: stage seconds, wall, peak memory (~15 min)
+bench-large:
+	$(BIN)/python -m benchmarks.large
 
 ## gpu-check: on a CUDA machine: the CUDA tests (tests/cuda) and the GPU benchmark (benchmarks/results/gpu.json), under 8 minutes
 gpu-check:
