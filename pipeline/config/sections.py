@@ -10,7 +10,8 @@ __all__ = ["MeshConfig", "SdfConfig", "KeypointsConfig", "validate_sections"]
 
 @dataclass
 class MeshConfig:
-    """CleanMesh: repair with pymeshlab, remove hidden interiors, normalise, a decimated copy for rendering."""
+    """CleanMesh: repair with pymeshlab, remove hidden interiors, normalise, a decimated copy for rendering (and
+    for scans a decimated work copy)."""
 
     remove_interior: bool = True
     """remove the faces no viewpoint outside the mesh sees (seats inside a CAD car, buried ends of parts)"""
