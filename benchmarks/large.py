@@ -33,7 +33,12 @@ import numpy as np
 from benchmarks.profile import REPO, RESULTS, SHARED, read_profile, stage_folders, table
 
 WORK = Path(os.environ.get("WIR3D_LARGE_DIR", "/tmp/wir3d-large"))
-BASE_FACES = 29_000  # armadillo, roughly: --faces picks the passes from it
+BASE_FACES = 29_170  # armadillo's faces: --faces picks the passes from it
+
+
+def subdivisions_for(faces: int) -> int:
+    """The fewest subdivide passes (x4 faces each) that take armadillo to at least ``faces`` faces."""
+    return max(0, math.ceil(math.log(max(faces, 1) / BASE_FACES, 4)))
 
 
 def build_mesh(subdivisions: int) -> Path:
@@ -119,8 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-run", action="store_true", help="only re-read the stage folders of the last run")
     ap.add_argument("--note", default="", help="a line for the .md (e.g. the machine's load)")
     a = ap.parse_args(argv)
-    subs = a.subdivisions if a.subdivisions is not None else (
-        3 if a.faces is None else max(0, math.ceil(math.log(max(a.faces, 1) / BASE_FACES, 4))))
+    subs = a.subdivisions if a.subdivisions is not None else 3 if a.faces is None else subdivisions_for(a.faces)
     mesh = build_mesh(subs)
     RESULTS.mkdir(parents=True, exist_ok=True)
     for preset in a.preset or ["smoke", "cpu"]:
