@@ -34,7 +34,8 @@ def validate(cfg: Config) -> None:
     need(cfg.eval.turntable_samples >= 0, f"eval.turntable_samples must be >= 0 (0 = render.surface_samples), got {cfg.eval.turntable_samples}")
     need(cfg.mesh.decimate_target >= 100, "mesh.decimate_target must be >= 100")
     need(100 <= cfg.mesh.work_target <= cfg.mesh.work_faces,
-         f"mesh.work_target must be in [100, mesh.work_faces], got {cfg.mesh.work_target} (work_faces {cfg.mesh.work_faces})")
+         f"mesh.work_target must be in [100, mesh.work_faces], got {cfg.mesh.work_target} "
+         f"(work_faces {cfg.mesh.work_faces})")
     need(cfg.mesh.up in UP_AXES,
          f"mesh.up (--up, the file's up axis) must be one of {', '.join(UP_AXES)}, got '{cfg.mesh.up}'")
     for name in ("stage1", "stage2"):

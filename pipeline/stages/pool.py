@@ -3,9 +3,10 @@ the optimisation (it needs only the training renders and the evidence); writes `
 
 The candidates, by source (:func:`raw_candidates`): the lifted outlines of every azimuth of
 the middle ring, up to 400 stable-evidence chains and, with ``select_mesh_contours``, up to 400 pieces of the mesh's
-contour generators for the training eyes (on a scan's work copy above ``mesh.work_faces``); with each candidate its mean turning and loop rate on the training views
-(:func:`pipeline.optimize.select.curve_tangle`). SelectCurves adds the chords through the parts of the surface the
-optimised curves cover worst, which only it can make. In the graph only where SelectCurves is.
+contour generators for the training eyes (on a scan's work copy above ``mesh.work_faces``); with each candidate its
+mean turning and loop rate on the training views (:func:`pipeline.optimize.select.curve_tangle`). SelectCurves adds
+the chords through the parts of the surface the optimised curves cover worst, which only it can make. In the graph
+only where SelectCurves is.
 """
 
 from __future__ import annotations
