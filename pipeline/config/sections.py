@@ -24,7 +24,7 @@ class MeshConfig:
     and the mesh contours work on it, the render copy is decimated from it; the optimisation's distances and
     the metrics' surface sampling keep the full mesh. Meshes at or below it take exactly the old path"""
     work_target: int = 100000
-    """faces of that work copy (vertex clustering to about 3x, then quadric edge collapse)"""
+    """faces of that work copy (vertex clustering to about 2x, then quadric edge collapse)"""
     merge_tolerance: float = 1e-6
     """vertices closer than this (relative to the bounding-box diagonal) are merged"""
     up: str = "y"

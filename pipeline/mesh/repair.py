@@ -11,7 +11,7 @@ by position would merge the two sides of a seam and lose them, so for them weldi
 so UVs are looked up exactly afterwards, also for vertices that pymeshlab created by splitting.
 
 Decimation: quadric edge collapse to ``target`` faces, texture-aware on wedge UVs for textured meshes.
-Work copy of a scan-sized mesh (:func:`work_copy`): open3d vertex clustering to about 3x the target first (linear
+Work copy of a scan-sized mesh (:func:`work_copy`): open3d vertex clustering to about 2x the target first (linear
 time; the quadric collapse of 1.9 M faces alone took ~70 s), then the same quadric collapse.
 pymeshlab is imported lazily inside functions: importing it before ``bpy`` breaks ``bpy``.
 """
@@ -28,7 +28,7 @@ from .topology import topology_stats
 __all__ = ["repair", "decimate", "work_copy", "CLUSTER_FACTOR"]
 
 #: the vertex clustering of :func:`work_copy` aims at this many times the target faces
-CLUSTER_FACTOR = 3.0
+CLUSTER_FACTOR = 2.0
 
 
 #: pymeshlab's "Split Vertices" detaches the faces around a non-manifold edge and keeps every
