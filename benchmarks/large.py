@@ -1,6 +1,6 @@
 """A scan-sized mesh end to end: armadillo subdivided to ~1.9 M faces, each stage's seconds, wall time, peak memory.
 
-    python -m benchmarks.large [--preset smoke|cpu ...] [--subdivisions 3 | --faces N] [--no-run] [--keep-cache]
+    python -m benchmarks.large [--preset smoke|cpu ...] [--subdivisions 3 | --faces N] [--set "k=v ..."] [--no-run]
 
 Builds the mesh once, deterministically (trimesh ``subdivide`` of ``../shared/meshes/armadillo/armadillo.obj``,
 each pass x4 faces: 3 passes = 1.87 M faces, a 76 MB OBJ) under ``/tmp/wir3d-large/`` (not committed), then per
@@ -8,9 +8,10 @@ preset, one at a time, runs ``luigi --module tasks Abstract --mesh <it> --preset
 ``WIR3D_CACHE`` (``/tmp/wir3d-large/cache-<preset>``) under ``/usr/bin/time -v``. Prints the table of
 :mod:`benchmarks.profile` (every stage's ``seconds`` and ``summary.timings`` sub-steps) with the wall time and two
 peaks: ``/usr/bin/time``'s maximum resident set (the largest single process) and the largest sum of the resident
-sets of the run's process tree (sampled every 0.2 s: luigi's two workers run side by side). Writes
-``benchmarks/results/large-<preset>.json`` and ``.md``. ``--no-run`` only re-reads the folders of the last run
-(same cache; the wall and peaks come from its JSON).
+sets of the run's process tree (sampled every 0.2 s: luigi's two workers run side by side), and the run's CPU
+seconds (user + system, which a busy machine inflates far less than the wall time). Writes
+``benchmarks/results/large-<preset>.json`` and ``.md``. ``--no-run`` only re-reads the folders and the log of the
+last run (same cache; the wall time comes from its JSON). ``WIR3D_LARGE_DIR`` moves ``/tmp/wir3d-large``.
 """
 
 from __future__ import annotations
@@ -81,6 +82,20 @@ def _tree_rss_mb(pid: int) -> float:
     return total / 2**20
 
 
+def time_v(log: Path) -> dict:
+    """From a ``/usr/bin/time -v`` log: the peak resident set of the largest process (MB) and the CPU seconds (user +
+    system) of the whole run, which, unlike the wall time, hardly depends on what else the machine runs."""
+    text = log.read_text(errors="replace") if log.is_file() else ""
+
+    def num(label: str) -> float | None:
+        m = re.search(rf"{re.escape(label)}: ([\d.]+)", text)
+        return float(m.group(1)) if m else None
+
+    rss, user, system = num("Maximum resident set size (kbytes)"), num("User time (seconds)"), num("System time (seconds)")
+    return {"peak_rss_mb": None if rss is None else round(rss / 1024, 1),
+            "cpu_s": None if user is None or system is None else round(user + system, 1)}
+
+
 def run_preset(mesh: Path, preset: str, cache: Path, overrides: str) -> dict:
     """One ``Abstract`` run from an empty cache; returns wall seconds, the peaks (MB), the command and its rc."""
     shutil.rmtree(cache, ignore_errors=True)
@@ -106,11 +121,10 @@ def run_preset(mesh: Path, preset: str, cache: Path, overrides: str) -> dict:
         th.join()
     wall = time.perf_counter() - t0
     text = log.read_text(errors="replace")
-    m = re.search(r"Maximum resident set size \(kbytes\): (\d+)", text)
     if rc != 0:
         tail = [ln for ln in text.splitlines() if "wir3d: error" in ln or "Error" in ln][-1:] or ["?"]
         raise SystemExit(f"wir3d: error: {shlex.join(cmd)} failed (rc {rc}, log {log}): {tail[0]}")
-    return {"wall_s": round(wall, 1), "peak_rss_mb": round(int(m.group(1)) / 1024, 1) if m else None,
+    return {"wall_s": round(wall, 1), **time_v(log),
             "peak_tree_rss_mb": round(peak[0], 1), "command": shlex.join(cmd), "load_avg_at_end": os.getloadavg()}
 
 
@@ -134,6 +148,7 @@ def main(argv: list[str] | None = None) -> int:
             if not out.is_file():
                 raise SystemExit(f"wir3d: error: --no-run needs an earlier run's {out}")
             run = {k: v for k, v in json.loads(out.read_text()).items() if k not in ("stages", "table")}
+            run.update({k: v for k, v in time_v(cache / "run.log").items() if v is not None})
         else:
             print(f"running {preset} on {mesh.name} (cache {cache}) ...", flush=True)
             run = run_preset(mesh, preset, cache, a.overrides)
@@ -144,7 +159,9 @@ def main(argv: list[str] | None = None) -> int:
             for r in rows:
                 r["seconds"] = secs.get(r["stage"], r["seconds"])
         tab = table(rows, run.get("wall_s"), run.get("peak_rss_mb"))
-        tab += f"\n\npeak RSS of the whole process tree (sampled): {run.get('peak_tree_rss_mb')} MB"
+        tab += (f"\n\nCPU seconds of the run (user + system, all processes): {run.get('cpu_s')}; peak RSS of the whole "
+                f"process tree (sampled every 0.2 s): {run.get('peak_tree_rss_mb')} MB; load average at the end: "
+                f"{', '.join(f'{x:.1f}' for x in run.get('load_avg_at_end') or ())}")
         print(tab, flush=True)
         faces = sum(1 for ln in open(mesh) if ln.startswith("f ")) if a.no_run is False else run.get("faces")
         rec = {"mesh": mesh.name, "subdivisions": subs, "faces": faces, "preset": preset, "set": a.overrides,
