@@ -65,21 +65,23 @@ def build_mesh(subdivisions: int) -> Path:
     return out
 
 
-def _tree_rss_mb(pid: int) -> float:
+def _tree_rss(pid: int) -> list[tuple[float, str]]:
+    """(resident MB, what it runs) of every process of the tree under ``pid``."""
     import psutil
 
     try:
         p = psutil.Process(pid)
         procs = [p] + p.children(recursive=True)
     except psutil.Error:
-        return 0.0
-    total = 0
+        return []
+    out = []
     for q in procs:
         try:
-            total += q.memory_info().rss
+            cmd = " ".join(q.cmdline()[1:])
+            out.append((q.memory_info().rss / 2**20, "blender worker" if "blender" in cmd else cmd[-60:]))
         except psutil.Error:
             pass
-    return total / 2**20
+    return out
 
 
 def time_v(log: Path) -> dict:
@@ -107,12 +109,15 @@ def run_preset(mesh: Path, preset: str, cache: Path, overrides: str) -> dict:
     t0 = time.perf_counter()
     with open(log, "w") as fh:
         proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=fh, stderr=subprocess.STDOUT)
-        peak = [0.0]
+        peak: list = [0.0, []]
         stop = threading.Event()
 
         def sample() -> None:
             while not stop.wait(0.2):
-                peak[0] = max(peak[0], _tree_rss_mb(proc.pid))
+                procs = _tree_rss(proc.pid)
+                total = sum(mb for mb, _ in procs)
+                if total > peak[0]:
+                    peak[0], peak[1] = total, [(round(mb), what) for mb, what in sorted(procs, reverse=True)]
 
         th = threading.Thread(target=sample, daemon=True)
         th.start()
@@ -125,7 +130,7 @@ def run_preset(mesh: Path, preset: str, cache: Path, overrides: str) -> dict:
         tail = [ln for ln in text.splitlines() if "wir3d: error" in ln or "Error" in ln][-1:] or ["?"]
         raise SystemExit(f"wir3d: error: {shlex.join(cmd)} failed (rc {rc}, log {log}): {tail[0]}")
     return {"wall_s": round(wall, 1), **time_v(log),
-            "peak_tree_rss_mb": round(peak[0], 1), "command": shlex.join(cmd), "load_avg_at_end": os.getloadavg()}
+            "peak_tree_rss_mb": round(peak[0], 1), "peak_tree_processes": peak[1][:6], "command": shlex.join(cmd), "load_avg_at_end": os.getloadavg()}
 
 
 def main(argv: list[str] | None = None) -> int:
