@@ -93,7 +93,8 @@ def time_v(log: Path) -> dict:
         m = re.search(rf"{re.escape(label)}: ([\d.]+)", text)
         return float(m.group(1)) if m else None
 
-    rss, user, system = num("Maximum resident set size (kbytes)"), num("User time (seconds)"), num("System time (seconds)")
+    rss = num("Maximum resident set size (kbytes)")
+    user, system = num("User time (seconds)"), num("System time (seconds)")
     return {"peak_rss_mb": None if rss is None else round(rss / 1024, 1),
             "cpu_s": None if user is None or system is None else round(user + system, 1)}
 
@@ -130,7 +131,8 @@ def run_preset(mesh: Path, preset: str, cache: Path, overrides: str) -> dict:
         tail = [ln for ln in text.splitlines() if "wir3d: error" in ln or "Error" in ln][-1:] or ["?"]
         raise SystemExit(f"wir3d: error: {shlex.join(cmd)} failed (rc {rc}, log {log}): {tail[0]}")
     return {"wall_s": round(wall, 1), **time_v(log),
-            "peak_tree_rss_mb": round(peak[0], 1), "peak_tree_processes": peak[1][:6], "command": shlex.join(cmd), "load_avg_at_end": os.getloadavg()}
+            "peak_tree_rss_mb": round(peak[0], 1), "peak_tree_processes": peak[1][:6], "command": shlex.join(cmd),
+            "load_avg_at_end": os.getloadavg()}
 
 
 def main(argv: list[str] | None = None) -> int:
