@@ -37,6 +37,9 @@ def validate(cfg: Config) -> None:
          f"render.texture_sigma must be > 0, 0 <= texture_low <= texture_high and texture_inset_px >= 0, got "
          f"{r.texture_sigma}, {r.texture_low}, {r.texture_high}, {r.texture_inset_px}")
     need(cfg.mesh.decimate_target >= 100, "mesh.decimate_target must be >= 100")
+    need(100 <= cfg.mesh.work_target <= cfg.mesh.work_faces,
+         f"mesh.work_target must be in [100, mesh.work_faces], got {cfg.mesh.work_target} "
+         f"(work_faces {cfg.mesh.work_faces})")
     need(cfg.mesh.up in UP_AXES,
          f"mesh.up (--up, the file's up axis) must be one of {', '.join(UP_AXES)}, got '{cfg.mesh.up}'")
     for name in ("stage1", "stage2"):
