@@ -260,6 +260,18 @@ def _png_output(sc, color_mode: str) -> None:
     r.image_settings.color_depth = "8"
 
 
+def _one_ray_per_pixel(sc, ob) -> None:
+    """The surface seen by one camera ray through each pixel centre (no bounces, no Freestyle, no filter)."""
+    r, c, vl = sc.render, sc.cycles, sc.view_layers[0]
+    r.use_freestyle = False
+    vl.use_freestyle = False
+    ob.visible_camera = True
+    vl.samples = 0
+    c.samples = 1
+    c.max_bounces = 0
+    c.filter_width = 0.01
+
+
 def configure_pass(sc, ob, kind: str, s: dict, comp) -> None:
     r, c = sc.render, sc.cycles
     vl = sc.view_layers[0]
@@ -304,25 +316,13 @@ def configure_pass(sc, ob, kind: str, s: dict, comp) -> None:
         # the Standard view transform (emission 1.0 -> 255): the texture's own pixel values. Saved as RGBA with
         # a transparent background: alpha 255 exactly where a camera ray hits the surface (the visible-surface mask
         # of the texture lines, so no depth pass is needed beside it); loaders composite it onto white.
-        r.use_freestyle = False
-        vl.use_freestyle = False
-        ob.visible_camera = True
-        vl.samples = 0
-        c.samples = 1
-        c.max_bounces = 0
-        c.filter_width = 0.01
+        _one_ray_per_pixel(sc, ob)
         _png_output(sc, "RGBA")
     elif kind == "depth":
         # One sample through a (nearly) zero-width pixel filter: Cycles averages the Z pass over the
         # samples of a pixel (misses count as 0), so anti-aliasing would corrupt edge depths. One
         # ray through the pixel centre gives the exact depth there.
-        r.use_freestyle = False
-        vl.use_freestyle = False
-        ob.visible_camera = True
-        vl.samples = 0
-        c.samples = 1
-        c.max_bounces = 0
-        c.filter_width = 0.01
+        _one_ray_per_pixel(sc, ob)
         r.use_compositing = True
         sc.compositing_node_group = comp
     else:

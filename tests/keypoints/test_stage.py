@@ -21,6 +21,18 @@ from pipeline.stages.registry import StageContext
 CENTER, SCALE = [1.0, 2.0, 3.0], 2.0
 
 
+def _render_folder(rt, V, F, uv, tex, cams):
+    """A render_train folder of ray-cast surface renders and depth maps of the mesh (V, F) with texture ``tex``."""
+    rgb, depth = raycast_views(V, F, uv, tex, cams)
+    (rt / "surface").mkdir(parents=True)
+    (rt / "depth").mkdir()
+    (rt / "cameras.json").write_text(json.dumps({"cameras": [c.to_dict() for c in cams]}))
+    for i in range(len(cams)):
+        Image.fromarray((rgb[i].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)).save(rt / "surface" / f"{i:04d}.png")
+        np.save(rt / "depth" / f"{i:04d}.npy", depth[i].numpy())
+    return rt
+
+
 @pytest.fixture(scope="module")
 def folders(tmp_path_factory):
     root = tmp_path_factory.mktemp("kp-stage")
@@ -31,14 +43,7 @@ def folders(tmp_path_factory):
     (clean / "mesh_meta.json").write_text(json.dumps({"normalization": {"center": CENTER, "scale": SCALE}}))
     Image.fromarray((tex * 255).astype(np.uint8)).save(clean / "texture.png")
     cams = view_grid(2, 6, (0.0, 40.0), 2.2, 60.0, 64)
-    rgb, depth = raycast_views(V, F, uv, tex, cams)
-    rt = root / "render_train"
-    (rt / "surface").mkdir(parents=True)
-    (rt / "depth").mkdir()
-    (rt / "cameras.json").write_text(json.dumps({"cameras": [c.to_dict() for c in cams]}))
-    for i in range(len(cams)):
-        Image.fromarray((rgb[i].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)).save(rt / "surface" / f"{i:04d}.png")
-        np.save(rt / "depth" / f"{i:04d}.npy", depth[i].numpy())
+    rt = _render_folder(root / "render_train", V, F, uv, tex, cams)
     mesh = root / "sphere.obj"
     mesh.write_text("".join(f"v {x * SCALE + CENTER[0]} {y * SCALE + CENTER[1]} {z * SCALE + CENTER[2]}\n" for x, y, z in V))
     return {"clean": clean, "render_train": rt}, V, region, mesh
@@ -152,14 +157,8 @@ def test_keypoints_on_the_work_copy_are_full_mesh_vertices(tmp_path):
     clean = tmp_path / "clean"
     write_clean_mesh(r, clean)
     cams = view_grid(2, 4, (0.0, 40.0), 2.2, 60.0, 48)
-    rgb, depth = raycast_views(r.vertices, r.faces, np.zeros((len(r.vertices), 2)), np.full((4, 4, 3), 0.7), cams)
-    rt = tmp_path / "render_train"
-    (rt / "surface").mkdir(parents=True)
-    (rt / "depth").mkdir()
-    (rt / "cameras.json").write_text(json.dumps({"cameras": [c.to_dict() for c in cams]}))
-    for i in range(len(cams)):
-        Image.fromarray((rgb[i].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)).save(rt / "surface" / f"{i:04d}.png")
-        np.save(rt / "depth" / f"{i:04d}.npy", depth[i].numpy())
+    rt = _render_folder(tmp_path / "render_train", r.vertices, r.faces, np.zeros((len(r.vertices), 2)),
+                        np.full((4, 4, 3), 0.7), cams)
     out = tmp_path / "keypoints"
     out.mkdir()
     cfg = load_config("smoke", {"run.device": "cpu", "keypoints.count": 6, "keypoints.kmeans_restarts": 2})
