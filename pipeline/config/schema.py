@@ -85,7 +85,9 @@ class EvidenceConfig:
     radius_px: float = 1.5
     """a point is on a line of a view when a line pixel lies within this many pixels"""
     texture: bool = True
-    """also lift the Canny edges of the surface renders (texture evidence, kind 1) with the render.canny_* settings"""
+    """also lift texture edges (texture evidence, kind 1): for a mesh with an appearance the texture lines of the
+    training views' albedo renders (render.texture_* settings), else the Canny edges of the surface renders
+    (render.canny_* settings)"""
     picture_views: int = 4
     """training views drawn in evidence.png"""
 
@@ -163,6 +165,13 @@ class StageConfig:
     """moving-average window (points) along each evidence chain before its fit (0 = none)"""
     init_min_length: float = 0.05
     """shortest curve fitted to an evidence or outline chain that may start a curve (arc length, normalised units)"""
+    texture_strokes: bool = True
+    """stage II only (with init "evidence", a mesh with an appearance): some of its curves start on chains of stable
+    texture evidence, and stage II, the final choice and the polish take the training views' texture lines (albedo)
+    as targets beside the Freestyle lines; false (or a mesh without an appearance): none, the curves of before"""
+    texture_max_share: float = 0.5
+    """the texture budget of stage II: round(n_curves * min(texture_max_share, stable texture evidence points /
+    stable geometry evidence points)) of its curves start on texture evidence"""
     outline_curves: int = 0
     """with init "evidence": how many (at most n_curves) of the stage's curves start on outlines (the visible contours of a few
     key training views lifted to 3D), which stable evidence misses because a silhouette slides with the view"""

@@ -19,7 +19,7 @@ from PIL import Image
 from ..geometry.cameras import Camera
 
 __all__ = ["RenderSet", "load_render_set", "load_cameras", "load_line_ink", "load_depth", "load_surface", "canny_ink",
-           "stage2_line_targets", "texture_lines", "TEXTURE_SIGMA_PX", "TEXTURE_LOW", "TEXTURE_HIGH",
+           "stage2_line_targets", "texture_lines", "render_texture_lines", "with_texture_lines", "TEXTURE_SIGMA_PX", "TEXTURE_LOW", "TEXTURE_HIGH",
            "TEXTURE_INSET_PX"]
 
 #: texture lines of metrics.md ("Texture"): Canny sigma (px), hysteresis thresholds on [0, 1] values, and how far
@@ -172,3 +172,22 @@ def texture_lines(albedo: np.ndarray, mask: np.ndarray, *, sigma: float = TEXTUR
             out[v] |= canny(img, sigma=sigma, low_threshold=low, high_threshold=high, mask=m[v])
         out[v] &= inside
     return out
+
+
+def render_texture_lines(renders: RenderSet, r) -> np.ndarray | None:
+    """The texture lines of a render set's albedo renders with the ``render.texture_*`` settings ``r`` (a
+    :class:`pipeline.config.schema.RenderConfig`), visible surface = finite depth: (V, R, R) float32 ink (1 on a
+    texture-line pixel), or None without albedo renders (a mesh without an appearance) or depth maps."""
+    if renders.albedo is None or renders.depth is None:
+        return None
+    mask = np.isfinite(renders.depth.numpy())
+    lines = texture_lines(renders.albedo.permute(0, 2, 3, 1).numpy(), mask, sigma=r.texture_sigma,
+                          low=r.texture_low, high=r.texture_high, inset_px=r.texture_inset_px)
+    return lines.astype(np.float32)
+
+
+def with_texture_lines(lines: torch.Tensor, texture: np.ndarray | None) -> torch.Tensor:
+    """Line ink (V, 1, R, R) united (max) with texture-line ink (V, R, R); ``lines`` itself without texture."""
+    if texture is None:
+        return lines
+    return torch.maximum(lines, torch.from_numpy(np.asarray(texture, dtype=np.float32))[:, None].to(lines))

@@ -1,5 +1,5 @@
-"""LineEvidence: the visible line pixels of the training views (and the Canny edges of their surface renders)
-lifted to 3D with the depth maps, each point with a stability; writes ``evidence.npz`` and ``evidence.png``."""
+"""LineEvidence: the visible line pixels of the training views and their texture edges (a mesh with an appearance:
+the texture lines of the albedo renders; else the Canny edges of the surface renders) lifted to 3D with the depth maps, each point with a stability; writes ``evidence.npz`` and ``evidence.png``."""
 
 from __future__ import annotations
 
@@ -12,17 +12,24 @@ __all__ = ["STAGE"]
 
 def run(ctx: StageContext) -> dict:
     from ..evidence.stability import evidence_from_arrays, evidence_picture, write_evidence
-    from ..render.targets import canny_ink, load_render_set
+    from ..render.targets import canny_ink, load_render_set, render_texture_lines
 
     cfg = ctx.cfg
     renders = load_render_set(ctx.inputs["render_train"])
     if renders.freestyle_visible is None or renders.depth is None:
         raise RuntimeError("line evidence needs visible-line Freestyle renders and depth maps")
     cams, depth = renders.cameras, renders.depth.numpy()
-    canny = None
-    if cfg.evidence.texture and renders.surface is not None:
-        r = cfg.render
-        canny = canny_ink(renders.surface, sigma=r.canny_sigma, low=r.canny_low, high=r.canny_high).numpy()
+    canny, source = None, "none"
+    r = cfg.render
+    if cfg.evidence.texture:
+        # a mesh with an appearance: the texture lines of its albedo renders (not polluted by shading);
+        # otherwise the Canny edges of the lit surface renders (as before)
+        tex = render_texture_lines(renders, r)
+        if tex is not None:
+            canny, source = tex[:, None], "albedo"
+        elif renders.surface is not None:
+            canny = canny_ink(renders.surface, sigma=r.canny_sigma, low=r.canny_low, high=r.canny_high).numpy()
+            source = "surface"
     ev = evidence_from_arrays(renders.freestyle_visible.numpy(), depth, cams, canny_ink=canny,
                               radius_px=cfg.evidence.radius_px)
     write_evidence(ctx.out / "evidence.npz", ev)
@@ -32,9 +39,11 @@ def run(ctx: StageContext) -> dict:
     kind = np.asarray(ev["kind"])
     st = np.asarray(ev["stability"])
     return {"points": int(len(st)), "geometry": int((kind == 0).sum()), "texture": int((kind == 1).sum()),
-            "stable_0.5": int((st >= 0.5).sum())}
+            "stable_0.5": int((st >= 0.5).sum()), "texture_source": source,
+            "texture_stable_0.5": int(((kind == 1) & (st >= 0.5)).sum())}
 
 
 STAGE = Stage(name="evidence", task="LineEvidence", title="3D line evidence", inputs=("render_train",),
-              claims=("evidence.*", "render.canny_sigma", "render.canny_low", "render.canny_high"),
-              externals=(), version=1, run=run)
+              claims=("evidence.*", "render.canny_sigma", "render.canny_low", "render.canny_high",
+                      "render.texture_*"),
+              externals=(), version=2, run=run)

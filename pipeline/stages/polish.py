@@ -13,7 +13,7 @@ from ..io.atomic import atomic_write_json
 from .clean import load_clean_mesh
 from .optimize import read_stage_output, write_curves
 from .registry import Stage, StageContext, Timings
-from .select import optimised, select_active
+from .select import TEXTURE_CLAIMS, optimised, select_active, texture_targets
 
 __all__ = ["STAGE", "polish_active", "final_curves_stage", "CURVE_STAGES"]
 
@@ -52,7 +52,7 @@ def run(ctx: StageContext) -> dict:
     if len(curves) and renders.freestyle is not None:
         seed = cfg.run.seed + 31 * 2
         with timings("targets"):
-            targets = polish_targets(renders, V, F, width=stroke_width_px(renders.res, cfg.render.line_width_at_512),
+            targets = polish_targets(renders, V, F, texture=texture_targets(cfg, renders), width=stroke_width_px(renders.res, cfg.render.line_width_at_512),
                                      seed=seed)
         curves, record = polish(curves, targets, st, seed=seed, timings=timings)
     with timings("write"):
@@ -64,4 +64,4 @@ def run(ctx: StageContext) -> dict:
 
 
 STAGE = Stage(name="polish", task="Polish", title="final polish", inputs=_inputs,
-              claims=("stage2.polish_*", "stage2.select_swap_lam"), externals=(), version=1, run=run)
+              claims=("stage2.polish_*", "stage2.select_swap_lam") + TEXTURE_CLAIMS, externals=(), version=2, run=run)

@@ -38,9 +38,6 @@ NOT_RESULT_KEYS: dict[str, str] = {
                    "so 'auto' after weights were added recomputes",
     "run.device": "keyed as the device actually used (external device), so 'auto' on a GPU machine recomputes",
     "render.device": "Cycles renders the same image on the GPU and the CPU (same samples and seed); speed only",
-    **{f"render.texture_{k}": "the training views' texture lines: read by no stage yet (the stage that uses them "
-                              "claims them); the texture metrics use metrics.md's fixed values"
-       for k in ("sigma", "low", "high", "inset_px")},
 }
 
 #: values from outside the config a stage may depend on

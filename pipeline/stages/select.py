@@ -19,7 +19,10 @@ from .optimize import read_stage_output, write_curves
 from .pool import raw_candidates, read_pool, shortest_joining
 from .registry import Stage, StageContext, Timings
 
-__all__ = ["STAGE", "select_active", "raw_candidates", "select_final"]
+__all__ = ["STAGE", "select_active", "raw_candidates", "select_final", "target_lines", "texture_targets", "TEXTURE_CLAIMS"]
+
+#: the keys that decide whether (and with which texture lines) the final choice and the polish see the texture
+TEXTURE_CLAIMS = ("stage2.texture_strokes", "stage2.init", "stage2.enabled", "render.texture_*")
 
 
 def optimised(st: StageConfig) -> bool:
@@ -52,6 +55,23 @@ def run(ctx: StageContext) -> dict:
     atomic_write_json(ctx.out / "stage.json", summary)
     return {"n_curves_total": summary["n_curves_total"], "timings": timings,
             "sources": (record or {}).get("sources"), "swaps": len((record or {}).get("swaps", []))}
+
+
+def texture_targets(cfg: Config, renders):
+    """(V, R, R) float32 texture-line ink of the training views where stage II draws the texture
+    (:func:`pipeline.stages.optimize.texture_active`), else None."""
+    from ..render.targets import render_texture_lines
+    from .optimize import texture_active
+
+    return render_texture_lines(renders, cfg.render) if texture_active(cfg.stage2, renders) else None
+
+
+def target_lines(cfg: Config, renders) -> torch.Tensor:
+    """(V, 1, R, R) the lines the final choice scores on: the training views' Freestyle lines, united with their
+    texture lines where stage II draws the texture (:func:`texture_targets`)."""
+    from ..render.targets import with_texture_lines
+
+    return with_texture_lines(renders.freestyle, texture_targets(cfg, renders))
 
 
 def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Config, renders, ev: dict | None, V, F,
@@ -96,7 +116,8 @@ def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Confi
     pool_curves = torch.cat([curves.float(), *raw.values()])
     source = ["stage"] * len(curves) + [k for k, v in raw.items() for _ in range(len(v))]
     with t("ink_table"):
-        table = ink_table(pool_curves, renders.cameras, renders.freestyle[:, 0].numpy(), tol_px=st.coverage_floor_px,
+        table = ink_table(pool_curves, renders.cameras, target_lines(cfg, renders)[:, 0].numpy(),
+                          tol_px=st.coverage_floor_px,
                           width=stroke_width_px(renders.res, cfg.render.line_width_at_512))
     with t("distances"):
         d2 = np.concatenate([d2_own, *(surface_distances(v, surface) for v in raw.values() if len(v))])
@@ -134,4 +155,4 @@ def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Confi
 
 
 STAGE = Stage(name="select", task="SelectCurves", title="final choice", inputs=("clean", "render_train", "pool", "stage2"),
-              claims=("stage2.select_*",), externals=(), version=1, run=run)
+              claims=("stage2.select_*",) + TEXTURE_CLAIMS, externals=(), version=2, run=run)
