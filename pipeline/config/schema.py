@@ -85,9 +85,7 @@ class EvidenceConfig:
     radius_px: float = 1.5
     """a point is on a line of a view when a line pixel lies within this many pixels"""
     texture: bool = True
-    """also lift texture edges (texture evidence, kind 1): for a mesh with an appearance the texture lines of the
-    training views' albedo renders (render.texture_* settings), else the Canny edges of the surface renders
-    (render.canny_* settings)"""
+    """lift texture edges too (kind 1): the albedo's texture lines (render.texture_*), else the surface's Canny"""
     picture_views: int = 4
     """training views drawn in evidence.png"""
 
@@ -166,12 +164,10 @@ class StageConfig:
     init_min_length: float = 0.05
     """shortest curve fitted to an evidence or outline chain that may start a curve (arc length, normalised units)"""
     texture_strokes: bool = True
-    """stage II only (with init "evidence", a mesh with an appearance): some of its curves start on chains of stable
-    texture evidence, and stage II, the final choice and the polish take the training views' texture lines (albedo)
-    as targets beside the Freestyle lines; false (or a mesh without an appearance): none, the curves of before"""
+    """stage II, init "evidence", a mesh with an appearance: some curves start on stable texture evidence, and the
+    stage, final choice and polish also target the albedo's texture lines; false: the curves of before"""
     texture_max_share: float = 0.5
-    """the texture budget of stage II: round(n_curves * min(texture_max_share, stable texture evidence points /
-    stable geometry evidence points)) of its curves start on texture evidence"""
+    """texture budget: round(n_curves * min(this, stable texture / stable geometry evidence points)) curves"""
     outline_curves: int = 0
     """with init "evidence": how many (at most n_curves) of the stage's curves start on outlines (the visible contours of a few
     key training views lifted to 3D), which stable evidence misses because a silhouette slides with the view"""
