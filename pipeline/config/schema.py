@@ -85,7 +85,7 @@ class EvidenceConfig:
     radius_px: float = 1.5
     """a point is on a line of a view when a line pixel lies within this many pixels"""
     texture: bool = True
-    """lift texture edges too (kind 1): the albedo's texture lines (render.texture_*), else the surface's Canny"""
+    """lift texture edges too (kind 1): the albedo's texture lines (with stage2.texture_strokes), else the surface's Canny"""
     picture_views: int = 4
     """training views drawn in evidence.png"""
 

@@ -1,5 +1,7 @@
-"""LineEvidence: the visible line pixels of the training views and their texture edges (a mesh with an appearance:
-the texture lines of the albedo renders; else the Canny edges of the surface renders) lifted to 3D with the depth maps, each point with a stability; writes ``evidence.npz`` and ``evidence.png``."""
+"""LineEvidence: the visible line pixels of the training views and their texture edges lifted to 3D with the
+depth maps, each point with a stability; writes ``evidence.npz`` and ``evidence.png``. The texture edges (kind 1)
+of a mesh with an appearance are the texture lines of its albedo renders (with ``stage2.texture_strokes``), else
+the Canny edges of the surface renders."""
 
 from __future__ import annotations
 
@@ -22,9 +24,9 @@ def run(ctx: StageContext) -> dict:
     canny, source = None, "none"
     r = cfg.render
     if cfg.evidence.texture:
-        # a mesh with an appearance: the texture lines of its albedo renders (not polluted by shading);
-        # otherwise the Canny edges of the lit surface renders (as before)
-        tex = render_texture_lines(renders, r)
+        # a mesh with an appearance, with stage II's texture strokes on: the texture lines of its albedo renders
+        # (not polluted by shading); otherwise the Canny edges of the lit surface renders (as before)
+        tex = render_texture_lines(renders, r) if cfg.stage2.texture_strokes else None
         if tex is not None:
             canny, source = tex[:, None], "albedo"
         elif renders.surface is not None:
@@ -45,5 +47,5 @@ def run(ctx: StageContext) -> dict:
 
 STAGE = Stage(name="evidence", task="LineEvidence", title="3D line evidence", inputs=("render_train",),
               claims=("evidence.*", "render.canny_sigma", "render.canny_low", "render.canny_high",
-                      "render.texture_*"),
+                      "render.texture_*", "stage2.texture_strokes"),
               externals=(), version=2, run=run)

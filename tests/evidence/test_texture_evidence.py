@@ -60,14 +60,14 @@ def scene():
     return cams, depth, sil[:, 0]
 
 
-def _run_stage(tmp_path: Path, folder: Path) -> tuple[dict, dict]:
+def _run_stage(tmp_path: Path, folder: Path, over: dict | None = None) -> tuple[dict, dict]:
     from pipeline.config import load_config
     from pipeline.stages.evidence import STAGE
     from pipeline.stages.registry import StageContext
 
-    out = tmp_path / "ev"
+    out = tmp_path / f"ev{len(list(tmp_path.glob('ev*')))}"
     out.mkdir()
-    summary = STAGE.run(StageContext(cfg=load_config("cpu"), out=out, inputs={"render_train": folder}))
+    summary = STAGE.run(StageContext(cfg=load_config("cpu", over or {}), out=out, inputs={"render_train": folder}))
     return read_evidence(out / "evidence.npz"), summary
 
 
@@ -94,15 +94,17 @@ def test_one_colour_has_no_texture_evidence(scene, tmp_path):
     assert (ev["kind"] == 0).sum() > 300
 
 
-def test_without_albedo_the_evidence_is_the_one_of_before(scene, tmp_path):
-    """No appearance: kind 1 stays the Canny edges of the lit surface renders, byte for byte."""
+@pytest.mark.parametrize("albedo", [False, True])
+def test_without_albedo_or_texture_strokes_the_evidence_is_the_one_of_before(scene, tmp_path, albedo):
+    """No appearance, or stage2.texture_strokes off: kind 1 stays the Canny edges of the lit surface renders,
+    byte for byte."""
     from pipeline.config import load_config
     from pipeline.render.targets import canny_ink
 
     cams, depth, sil = scene
-    _alb, surf = sphere_images(cams, depth)
-    folder = write_render_folder(tmp_path / "r", cams, depth, sil, None, surf)
-    ev, summary = _run_stage(tmp_path, folder)
+    alb, surf = sphere_images(cams, depth)
+    folder = write_render_folder(tmp_path / "r", cams, depth, sil, alb if albedo else None, surf)
+    ev, summary = _run_stage(tmp_path, folder, {"stage2.texture_strokes": False} if albedo else None)
     assert summary["texture_source"] == "surface"
     r = load_config("cpu").render
     rgb = torch.from_numpy(np.stack([np.asarray(Image.open(folder / "surface" / f"{k:04d}.png"), dtype=np.float32)
