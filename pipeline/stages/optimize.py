@@ -166,8 +166,9 @@ def optimize(stage: int, ctx: StageContext) -> dict:
         inp = StageInputs(cameras=renders.cameras, loss=loss, init=init, surface_points=surf, mesh=mesh,
                           frozen=frozen, width=stroke_width_px(renders.res, cfg.render.line_width_at_512),
                           evidence=attraction, respawn_points=_respawn_pool(stage, st, ev), device=device,
-                          guard_lines=None if renders.freestyle is None else
-                          _with_texture(renders.freestyle, tex_lines)[:, 0])
+                          # the precision guard keeps to the Freestyle lines: a texture curve counts against the
+                          # coverage pull, so texture strokes take the place of strokes spread off every line
+                          guard_lines=None if renders.freestyle is None else renders.freestyle[:, 0])
         result = optimize_stage(inp, st, seed=cfg.run.seed + stage, checkpoint=ctx.checkpoint, signature=ctx.key,
                                 progress=ctx.progress, desc=f"stage {'I' * stage}")
         timings["optimize"] = round(result.seconds, 3)
@@ -251,12 +252,6 @@ def _respawn_pool(stage: int, st: StageConfig, ev: dict | None):
 
     keep = _evidence_kinds(stage, ev, st) & (np.asarray(ev["stability"]) >= st.evidence_min_stability)
     return np.asarray(ev["points"])[keep] if keep.sum() >= 16 else None
-
-
-def _with_texture(lines: torch.Tensor, texture) -> torch.Tensor:
-    from ..render.targets import with_texture_lines
-
-    return with_texture_lines(lines, texture)
 
 
 def texture_active(st: StageConfig, renders) -> bool:
@@ -416,5 +411,5 @@ STAGE2 = Stage(name="stage2", task="StageII", title="stage II", inputs=_inputs(2
                # the final choice and the polish are stages of their own (select.py, polish.py) with their keys
                claims=("stage2.*", "!stage2.select_*", "!stage2.polish_*", "render.canny_sigma", "render.canny_low",
                        "render.canny_high", "render.texture_*") + _COMMON,
-               externals=("encoder_stage2", "keypoints", "device"), version=19,
+               externals=("encoder_stage2", "keypoints", "device"), version=20,
                run=lambda ctx: optimize(2, ctx), checkpointed=True)
