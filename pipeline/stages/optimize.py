@@ -166,8 +166,8 @@ def optimize(stage: int, ctx: StageContext) -> dict:
         inp = StageInputs(cameras=renders.cameras, loss=loss, init=init, surface_points=surf, mesh=mesh,
                           frozen=frozen, width=stroke_width_px(renders.res, cfg.render.line_width_at_512),
                           evidence=attraction, respawn_points=_respawn_pool(stage, st, ev), device=device,
-                          # the precision guard keeps to the Freestyle lines: a texture curve counts against the
-                          # coverage pull, so texture strokes take the place of strokes spread off every line
+                          # the precision guard keeps to the Freestyle lines (spot: the same curves as with the
+                          # texture lines in it; the guard decides how far strokes spread off the shape's lines)
                           guard_lines=None if renders.freestyle is None else renders.freestyle[:, 0])
         result = optimize_stage(inp, st, seed=cfg.run.seed + stage, checkpoint=ctx.checkpoint, signature=ctx.key,
                                 progress=ctx.progress, desc=f"stage {'I' * stage}")
