@@ -85,7 +85,7 @@ class EvidenceConfig:
     radius_px: float = 1.5
     """a point is on a line of a view when a line pixel lies within this many pixels"""
     texture: bool = True
-    """also lift the Canny edges of the surface renders (texture evidence, kind 1) with the render.canny_* settings"""
+    """lift texture edges too (kind 1): the albedo's texture lines (with stage2.texture_strokes), else the surface's Canny"""
     picture_views: int = 4
     """training views drawn in evidence.png"""
 
@@ -163,6 +163,11 @@ class StageConfig:
     """moving-average window (points) along each evidence chain before its fit (0 = none)"""
     init_min_length: float = 0.05
     """shortest curve fitted to an evidence or outline chain that may start a curve (arc length, normalised units)"""
+    texture_strokes: bool = True
+    """stage II, init "evidence", a mesh with an appearance: some curves start on stable texture evidence, and the
+    stage, final choice and polish also target the albedo's texture lines; false: the curves of before"""
+    texture_max_share: float = 0.5
+    """texture budget: round(n_curves * min(this, stable texture / stable geometry evidence points)) curves"""
     outline_curves: int = 0
     """with init "evidence": how many (at most n_curves) of the stage's curves start on outlines (the visible contours of a few
     key training views lifted to 3D), which stable evidence misses because a silhouette slides with the view"""
