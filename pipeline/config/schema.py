@@ -163,9 +163,9 @@ class StageConfig:
     """moving-average window (points) along each evidence chain before its fit (0 = none)"""
     init_min_length: float = 0.05
     """shortest curve fitted to an evidence or outline chain that may start a curve (arc length, normalised units)"""
-    texture_strokes: bool = True
+    texture_strokes: bool = False
     """stage II, init "evidence", a mesh with an appearance: some curves start on stable texture evidence, and the
-    stage, final choice and polish also target the albedo's texture lines; false: the curves of before"""
+    stage, final choice and polish also target the albedo's texture lines (off: spot line F -0.11 for recall 0.49)"""
     texture_max_share: float = 0.5
     """texture budget: round(n_curves * min(this, stable texture / stable geometry evidence points)) curves"""
     outline_curves: int = 0

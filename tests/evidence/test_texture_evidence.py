@@ -67,7 +67,8 @@ def _run_stage(tmp_path: Path, folder: Path, over: dict | None = None) -> tuple[
 
     out = tmp_path / f"ev{len(list(tmp_path.glob('ev*')))}"
     out.mkdir()
-    summary = STAGE.run(StageContext(cfg=load_config("cpu", over or {}), out=out, inputs={"render_train": folder}))
+    over = {"stage2.texture_strokes": True, **(over or {})}   # off in the presets: on unless the test turns it off
+    summary = STAGE.run(StageContext(cfg=load_config("cpu", over), out=out, inputs={"render_train": folder}))
     return read_evidence(out / "evidence.npz"), summary
 
 

@@ -39,6 +39,7 @@ def case():
 def _cfg(**over):
     from pipeline.config import load_config
 
+    over = {"texture_strokes": True, **over}   # off in the presets (docs/method.md): on here unless a test says
     return load_config("cpu", {"views.n_azim": 8, "stage2.n_curves": 6, "stage2.outline_curves": 3,
                                "stage2.outline_views": 2, **{f"stage2.{k}": v for k, v in over.items()}})
 
