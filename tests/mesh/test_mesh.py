@@ -14,7 +14,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from conftest import TEXTURED, mesh_names
+from conftest import SHARED_MESHES, TEXTURED, mesh_names
 from conftest import shared_mesh as shared
 from pipeline.errors import UserError
 from pipeline.mesh.clean import CleanResult, clean_mesh, write_clean_mesh
@@ -278,7 +278,7 @@ def test_textured_obj_keeps_uv_seams():
     p = shared("spot")
     raw = trimesh.load(p, process=False)  # independent reference: trimesh's own OBJ reader
     size = raw.visual.material.image.size
-    r = clean_mesh(p)
+    r = clean_mesh(p, remove_interior=False)   # every UV of the file (the stand-in toy has buried part ends)
     assert r.textured and r.texture.size == size
     assert r.meta["textured"] and r.meta["texture_size"] == list(size)
     # every cleaned (position, uv) pair exists in the file
@@ -418,7 +418,7 @@ def test_decimation_and_written_files(tmp_path):
     raw = trimesh.load(shared("spot"), process=False)
     n_faces, size = len(raw.faces), raw.visual.material.image.size
     target = n_faces // 4                                # spot: 5856 -> 1464
-    r = clean_mesh(shared("spot"), decimate_above=2 * target, decimate_target=target)
+    r = clean_mesh(shared("spot"), decimate_above=2 * target, decimate_target=target, remove_interior=False)
     assert r.meta["render_mesh"]["decimated"]
     nf = r.meta["render_mesh"]["faces"]
     assert 0.93 * target <= nf <= target and len(r.render_faces) == nf
@@ -513,7 +513,8 @@ def test_every_shared_mesh_cleans(name):
     assert r.meta["counts_before"]["faces"] == exp["faces_in"]
     removed = (r.meta["interior"] or {}).get("faces_removed", 0)
     assert a["faces"] + removed == exp["faces"], exp  # every face kept but degenerate, duplicate, hidden ones
-    assert removed == 0 or name in HAS_INTERIOR, (name, r.meta["interior"])
+    stand_in = not path.resolve().is_relative_to(SHARED_MESHES)   # the procedural toys have buried part ends
+    assert removed == 0 or name in HAS_INTERIOR or stand_in, (name, r.meta["interior"])
     for key in MUST_REPAIR.get(name, ()):
         assert exp[key] > 0, (name, key, exp)          # the file has what the mesh is known for
     reps = " | ".join(r.meta["repairs"])
