@@ -9,6 +9,7 @@ OUT     ?=
 MESHES  ?= $(sort $(wildcard ../shared/meshes/*/*.obj))
 BATCH_OUT ?= results/batch-$(PRESET)
 PYTEST_ARGS ?=
+TEST_WORKERS ?= 2
 DEMO_DIR := results/demo-mesh
 
 .DEFAULT_GOAL := help
@@ -35,13 +36,13 @@ demo:
 	$(BIN)/python -m pipeline.mesh.procedural demo $(DEMO_DIR)
 	$(BIN)/luigi --module tasks Abstract --mesh $(DEMO_DIR)/demo.obj --preset $(DEMO_PRESET) --out results/demo
 
-## test: the whole suite, slow end-to-end tests included (what CI runs)
+## test: the whole suite, slow end-to-end tests included (what CI runs), a test file per core [TEST_WORKERS=2]
 test:
-	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile $(PYTEST_ARGS)
 
 ## test-fast: unit tests only
 test-fast:
-	$(BIN)/python -m pytest -q -m "not slow" $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not slow" $(PYTEST_ARGS)
 
 ## abstract: one mesh, e.g. make abstract MESH=path/to/mesh.obj PRESET=cpu [OUT=dir]
 abstract:

@@ -206,6 +206,36 @@ def render_texture_lines(renders: RenderSet, r) -> np.ndarray | None:
     return lines.astype(np.float32)
 
 
+#: the texture lines of a render set's albedo renders at the metric's settings, written beside them by the render stage
+TEXTURE_LINES_FILE = "texture_lines.npz"
+
+
+def write_metric_texture_lines(folder: str | Path) -> np.ndarray:
+    """The texture lines of a render folder's albedo renders at metrics.md's settings (:func:`texture_lines`'
+    defaults; the surface mask is the albedo's alpha), saved (bit-packed) as :data:`TEXTURE_LINES_FILE` in
+    ``folder``, so that the evaluation reads them instead of finding them again: (V, R, R) bool."""
+    from ..io.atomic import atomic_write_bytes
+
+    rgb, mask = load_albedo(folder)
+    lines = texture_lines(rgb.transpose(0, 2, 3, 1), mask)
+    import io
+
+    buf = io.BytesIO()
+    np.savez(buf, bits=np.packbits(lines, axis=-1), shape=np.asarray(lines.shape))
+    atomic_write_bytes(Path(folder) / TEXTURE_LINES_FILE, buf.getvalue())
+    return lines
+
+
+def load_metric_texture_lines(folder: str | Path) -> np.ndarray | None:
+    """(V, R, R) bool texture lines saved by :func:`write_metric_texture_lines`, or None where there are none."""
+    path = Path(folder) / TEXTURE_LINES_FILE
+    if not path.is_file():
+        return None
+    with np.load(path) as d:
+        shape = tuple(int(x) for x in d["shape"])
+        return np.unpackbits(d["bits"], axis=-1, count=shape[-1]).astype(bool).reshape(shape)
+
+
 def with_texture_lines(lines: torch.Tensor, texture: np.ndarray | None) -> torch.Tensor:
     """Line ink (V, 1, R, R) united (max) with texture-line ink (V, R, R); ``lines`` itself without texture."""
     if texture is None:

@@ -19,17 +19,19 @@ def _inputs(cfg: Config) -> tuple[str, ...]:
     return ("clean", final_curves_stage(cfg), "render_turntable") + (("render_novel",) if cfg.eval.novel_views else ())
 
 
-def texture_line_metrics(novel, visible_inks: list, textured: bool) -> dict:
+def texture_line_metrics(novel, visible_inks: list, textured: bool, lines=None) -> dict:
     """``line_*_texture`` and ``line_*_all`` of metrics.md ("Texture") from the curves' visible ink (V of (R, R)):
-    against the texture lines of the novel views' albedo renders (inside their surface masks); without an
-    appearance the ``_texture`` values are null and ``_all`` is ``_visible`` (no texture lines)."""
+    against the texture lines of the novel views' albedo renders (inside their surface masks; ``lines`` (V, R, R)
+    bool where the render stage found them already); without an appearance the ``_texture`` values are null and
+    ``_all`` is ``_visible`` (no texture lines)."""
     from ..evaluate.lines import line_scores
     from ..evaluate.texture import NO_APPEARANCE, texture_line_scores
     from ..render.targets import texture_lines
 
     fv = list(novel.freestyle_visible[:, 0].numpy())
     if textured and novel.albedo is not None and novel.albedo_mask is not None:
-        lines = texture_lines(novel.albedo.permute(0, 2, 3, 1).numpy(), novel.albedo_mask.numpy())
+        if lines is None:
+            lines = texture_lines(novel.albedo.permute(0, 2, 3, 1).numpy(), novel.albedo_mask.numpy())
         out = texture_line_scores(visible_inks, lines, fv)
         if out["line_recall_texture"] is None:
             out["texture_lines_note"] = "no texture line in any novel view (one uniform colour?)"
@@ -55,11 +57,12 @@ def texture_recall_metrics(clean_dir, curves) -> dict:
     return out
 
 
-def line_metrics(cfg: Config, scene, curves, novel, ink, textured: bool = False) -> dict:
+def line_metrics(cfg: Config, scene, curves, novel, ink, textured: bool = False, texture=None) -> dict:
     """Line precision / recall / F (hidden-line, visible, detail, texture and visible + texture targets) and the
     tangle statistics of metrics.md on the novel views; ``ink`` (V, 1, R, R) is the curve render of those views,
     ``scene`` the cleaned mesh's :func:`pipeline.geometry.distance.raycasting_scene` (for the visible lines),
-    ``textured``: the mesh has an appearance (the texture lines)."""
+    ``textured``: the mesh has an appearance (the texture lines; ``texture`` (V, R, R) bool: those lines, found
+    by the render stage)."""
     from ..evaluate.lines import line_scores, render_visible_curves, tangle_stats
     from ..geometry.cameras import project
     from ..geometry.curves import evaluate
@@ -73,7 +76,7 @@ def line_metrics(cfg: Config, scene, curves, novel, ink, textured: bool = False)
         pts = evaluate(curves.float(), recommended_samples(novel.res))
         vis = list(render_visible_curves(pts, novel.cameras, scene, cfg.render.line_width_at_512)[:, 0].numpy())
         out.update(line_scores(vis, list(novel.freestyle_visible[:, 0].numpy()), suffix="_visible"))
-        out.update(texture_line_metrics(novel, vis, textured))
+        out.update(texture_line_metrics(novel, vis, textured, texture))
     if novel.surface is not None:
         r = cfg.render
         edges = canny_ink(novel.surface, sigma=r.canny_sigma, low=r.canny_low, high=r.canny_high)
@@ -91,7 +94,7 @@ def run(ctx: StageContext) -> dict:
     from ..export.turntable import write_turntable
     from ..geometry.distance import raycasting_scene
     from ..render.curves import render_curves
-    from ..render.targets import load_render_set
+    from ..render.targets import load_metric_texture_lines, load_render_set
     from .render import has_appearance
 
     cfg = ctx.cfg
@@ -119,7 +122,8 @@ def run(ctx: StageContext) -> dict:
             m["line_chamfer"] = float(mean_line_chamfer(list(ink[:, 0].numpy()), list(novel.freestyle[:, 0].numpy())))
             m["line_chamfer_views"] = len(novel.cameras)
             m["line_chamfer_res"] = novel.res
-            m.update(line_metrics(cfg, scene, curves, novel, ink, has_appearance(ctx.inputs["clean"])))
+            m.update(line_metrics(cfg, scene, curves, novel, ink, has_appearance(ctx.inputs["clean"]),
+                                  load_metric_texture_lines(ctx.inputs["render_novel"])))
         if novel.surface is not None:  # perceptual metrics are defined at 224^2
             with t("perceptual"):
                 ink224 = render_curves(curves, [c.with_res(224) for c in novel.cameras], width_at_512=width)

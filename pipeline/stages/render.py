@@ -64,10 +64,15 @@ def novel_kinds(clean_dir: Path) -> tuple[str, ...]:
     return base + (("albedo",) if has_appearance(clean_dir) else ())
 
 
+#: at most this many Blender workers per render set (each holds the scene: about 0.3 GB)
+MAX_PROCESSES = 4
+
+
 def render(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, kinds: tuple[str, ...],
            threads: int = 0, progress=None, surface_samples: int = 0) -> dict:
     """Blender renders of the cleaned mesh's render copy for ``cameras``; writes ``render_info.json``.
-    ``surface_samples`` > 0 replaces ``render.surface_samples``."""
+    ``surface_samples`` > 0 replaces ``render.surface_samples``. With ``threads`` cores, up to
+    :data:`MAX_PROCESSES` Blender workers share the views (the same images, in less wall time)."""
     from ..raster import stroke_width_px
     from ..render import RenderSettings, render_views
 
@@ -81,7 +86,8 @@ def render(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, k
     tex = clean_dir / "texture.png"
     t0 = time.perf_counter()
     info = render_views(clean_dir / "render_mesh.npz", cameras, out_dir, settings=settings,
-                        texture=tex if tex.is_file() else None, kinds=kinds, threads=threads, progress=progress)
+                        texture=tex if tex.is_file() else None, kinds=kinds, threads=threads, progress=progress,
+                        processes=min(MAX_PROCESSES, max(1, threads)))
     info = dict(info) if isinstance(info, dict) else {}
     info["kind_seconds"] = info.get("seconds") if isinstance(info.get("seconds"), dict) else {}
     info["seconds"] = time.perf_counter() - t0
@@ -89,8 +95,10 @@ def render(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, k
     return info
 
 
-def _runner(cameras, kinds, samples=lambda cfg: 0):
-    """The run function of a render stage; ``kinds`` is a tuple or a function of the clean folder."""
+def _runner(cameras, kinds, samples=lambda cfg: 0, texture_lines: bool = False):
+    """The run function of a render stage; ``kinds`` is a tuple or a function of the clean folder; with
+    ``texture_lines`` the texture lines of the albedo renders (metrics.md's settings) are found here, beside the
+    optimisation, not in the evaluation."""
     def run(ctx: StageContext) -> dict:
         cams = cameras(ctx.cfg)
         k = kinds(ctx.inputs["clean"]) if callable(kinds) else kinds
@@ -100,6 +108,12 @@ def _runner(cameras, kinds, samples=lambda cfg: 0):
         bar.close()
         timings = {"setup": round(float(info.get("setup_s") or 0.0), 3),
                    **{k: round(v, 3) for k, v in info["kind_seconds"].items()}}
+        if texture_lines and "albedo" in k:
+            from ..render.targets import write_metric_texture_lines
+
+            t0 = time.perf_counter()
+            write_metric_texture_lines(ctx.out)
+            timings["texture_lines"] = round(time.perf_counter() - t0, 3)
         return {"views": len(cams), "kinds": list(k), "seconds": info.get("seconds"), "timings": timings}
     return run
 
@@ -129,9 +143,10 @@ class _ProgressBar:
 TRAIN = Stage(name="render_train", task="RenderTrain", title="render training views", inputs=("clean",),
               claims=RENDER_CLAIMS + ("views.*",), externals=(), version=4,
               run=_runner(training_cameras, train_kinds))
+# version 5: the texture lines of the albedo renders (texture_lines.npz) for the evaluation
 NOVEL = Stage(name="render_novel", task="RenderNovel", title="render novel views", inputs=("clean",),
-              claims=RENDER_CLAIMS + ("views.radius", "views.fov_deg", "eval.res"), externals=(), version=4,
-              run=_runner(novel_cameras, novel_kinds))
+              claims=RENDER_CLAIMS + ("views.radius", "views.fov_deg", "eval.res"), externals=(), version=5,
+              run=_runner(novel_cameras, novel_kinds, texture_lines=True))
 TURNTABLE = Stage(name="render_turntable", task="RenderTurntable", title="render turntable", inputs=("clean",),
                   claims=RENDER_CLAIMS + ("views.radius", "views.fov_deg", "eval.turntable_views",
                                           "eval.turntable_res", "eval.turntable_elev", "eval.turntable_samples"),

@@ -1,6 +1,7 @@
 """Texture lines (metrics.md "Texture"): on a two-coloured sphere rendered by the real Blender worker (albedo +
-depth) they lie on the projected colour border in every view and cover it; a grey sphere has none; and on a
-synthetic image the silhouette never becomes a texture line."""
+depth) they lie on the projected colour border in every view and cover it (and come back unchanged from the file
+the render stage saves them in); a grey sphere has none; and on a synthetic image the silhouette never becomes a
+texture line."""
 
 from __future__ import annotations
 
@@ -11,7 +12,8 @@ from scipy.ndimage import distance_transform_edt
 
 from pipeline.geometry.cameras import make_camera, project
 from pipeline.render import RenderSettings, render_views
-from pipeline.render.targets import load_render_set, texture_lines
+from pipeline.render.targets import (load_metric_texture_lines, load_render_set, texture_lines,
+                                     write_metric_texture_lines)
 
 RES = 128
 #: every side: below, level and above the equator, front and back
@@ -51,7 +53,12 @@ def _render(tmp_path, coloured: bool):
     r = load_render_set(tmp_path / "r")
     mask = r.albedo_mask.numpy()
     assert np.array_equal(mask, np.isfinite(r.depth.numpy()))   # the albedo's alpha is the visible surface
-    return texture_lines(r.albedo.permute(0, 2, 3, 1).numpy(), mask), mask
+    lines = texture_lines(r.albedo.permute(0, 2, 3, 1).numpy(), mask)
+    # what the render stage saves for the evaluation: the same lines, back from their bit-packed file
+    assert load_metric_texture_lines(tmp_path) is None
+    assert np.array_equal(write_metric_texture_lines(tmp_path / "r"), lines)
+    assert np.array_equal(load_metric_texture_lines(tmp_path / "r"), lines)
+    return lines, mask
 
 
 def _equator(cam) -> np.ndarray:

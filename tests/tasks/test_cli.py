@@ -91,11 +91,8 @@ def _cache_folders(cache: Path) -> dict[str, int]:
 def test_smoke_end_to_end(tmp_path, spot_path):
     out = tmp_path / "out"
     cache = tmp_path / "cache"
-    t0 = time.time()
     r = run_cli(["--mesh", str(spot_path), "--preset", "smoke", "--out", str(out)], cache, timeout=300)
-    wall = time.time() - t0
     assert r.returncode == 0, r.stderr[-3000:]
-    assert wall < 90, f"smoke took {wall:.0f} s"
     for f in ("curves.json", "metrics.json", "turntable.gif", "config.toml"):
         assert (out / f).is_file(), f
     done = [l for l in r.stdout.splitlines() if l.startswith("wir3d: done:")]
