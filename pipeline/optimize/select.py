@@ -8,111 +8,23 @@ precision guard protects (training-view line precision, coverage) and better on 
 also traces the precision / coverage frontier of ``benchmarks/frontier.py``; greedy selection is not
 optimal, so that frontier is what is reachable, not a proof of what is not.
 
-Functional core, numpy only: :func:`ink_table` rasterises every candidate once into sparse per-view pixel
-lists, :func:`surface_distances` gives every candidate's squared distance to the surface samples, and
+Functional core, numpy only: :func:`pipeline.optimize.ink.ink_table` rasterises every candidate once into sparse
+per-view pixel lists, :func:`surface_distances` gives every candidate's squared distance to the surface samples, and
 :func:`greedy_select` / :func:`set_scores` / :func:`choose` work on those tables.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
 import torch
 
 from ..checks import check_shape
+from .ink import InkTable, concat_tables, ink_table, table_part
 
 __all__ = ["InkTable", "ink_table", "surface_distances", "coverage_candidates", "curve_turning", "curve_loops",
            "curve_tangle", "set_scores", "greedy_select", "swap_refine", "choose"]
-
-
-@dataclass(frozen=True)
-class InkTable:
-    """Sparse ink of N candidates in V views of side ``res``.
-
-    ``cand``, ``view``, ``pix`` (M,): one entry per (candidate, view, ink pixel), ``pix`` a flat index
-    ``row * res + col``; ``on_line`` (M,) whether that pixel lies within the tolerance of a line.
-    ``hit_cand``, ``hit_view``, ``hit_pix`` (H,): the line pixels within the tolerance of each
-    candidate's ink (what it recalls). ``n_lines`` (V,): line pixels per view.
-    """
-
-    cand: np.ndarray
-    view: np.ndarray
-    pix: np.ndarray
-    on_line: np.ndarray
-    hit_cand: np.ndarray
-    hit_view: np.ndarray
-    hit_pix: np.ndarray
-    n_lines: np.ndarray
-    n: int
-    views: int
-    res: int
-
-
-def _disk(radius: float) -> list[tuple[int, int]]:
-    r = int(np.floor(radius))
-    return [(dy, dx) for dy in range(-r, r + 1) for dx in range(-r, r + 1) if dy * dy + dx * dx <= radius * radius]
-
-
-def ink_table(curves: torch.Tensor, cameras: Sequence, lines: np.ndarray, *, width: float, tol_px: float,
-              samples: int = 64, chunk: int = 16) -> InkTable:
-    """Rasterise each candidate alone into every view (the run's rasteriser and stroke width).
-
-    Args:
-        curves: (N, 4, 3) candidate control points (normalised frame).
-        cameras: V cameras of one resolution R.
-        lines: (V, R, R) line ink in [0, 1] (> 0.5 is a line), e.g. the training views' Freestyle renders.
-        width: stroke width in pixels at R; ``tol_px`` the precision / recall tolerance in pixels at R.
-        samples: points per curve for the polylines; ``chunk`` candidates are drawn per rasteriser call.
-    """
-    from ..evidence.select import line_neighbourhoods
-    from ..geometry.cameras import project
-    from ..geometry.curves import evaluate
-    from ..raster import rasterize_polylines
-
-    check_shape(curves, ["N", "4", "3"], "curves")
-    V, res = len(cameras), int(cameras[0].res)
-    check_shape(lines, [str(V), str(res), str(res)], "lines")
-    target = np.asarray(lines) > 0.5
-    near = line_neighbourhoods(target, tol_px).reshape(V, -1)
-    flat_target = target.reshape(V, -1)
-    t = torch.linspace(0.0, 1.0, samples, dtype=torch.float32)
-    cand, view, pix = [], [], []
-    pad = float(np.ceil(width)) + 2.0   # the ink of a stroke lies within width / 2 + 1 px of its polyline
-    with torch.no_grad():
-        for i in range(0, len(curves), chunk):
-            uv, _ = project(evaluate(curves[i : i + chunk].float(), t), cameras)     # (V, k, S, 2)
-            k = uv.shape[1]
-            # every (candidate, view) pair is its own canvas: one call draws the chunk's candidates apart, each
-            # in a window around its stroke (shifted by whole pixels), not on a full view
-            uv = uv.transpose(0, 1).reshape(k * V, samples, 2)
-            lo = torch.floor(uv.amin(dim=1) - pad).clamp(0.0, float(res))       # (kV, 2) window corner (x, y)
-            hi = torch.ceil(uv.amax(dim=1) + pad).clamp(0.0, float(res))
-            side = int(min(res, max(1.0, float((hi - lo).amax()))))
-            ink = rasterize_polylines((uv - lo[:, None]).reshape(k * V, 1, samples, 2), side, width)[:, 0] > 0.5
-            c, r, q = np.nonzero(ink.numpy())
-            lo_np = lo.numpy().astype(np.int64)
-            row, col = r + lo_np[c, 1], q + lo_np[c, 0]
-            inside = (row < res) & (col < res)
-            c = c[inside]
-            cand.append((i + c // V).astype(np.int64))
-            view.append((c % V).astype(np.int64))
-            pix.append((row[inside] * res + col[inside]).astype(np.int64))
-    cand_a, view_a, pix_a = (np.concatenate(x) if x else np.zeros(0, np.int64) for x in (cand, view, pix))
-    rows, cols = pix_a // res, pix_a % res
-    keys = []
-    for dy, dx in _disk(tol_px):
-        r, c = rows + dy, cols + dx
-        ok = (r >= 0) & (r < res) & (c >= 0) & (c < res)
-        q = r[ok] * res + c[ok]
-        hit = flat_target[view_a[ok], q]
-        keys.append((cand_a[ok][hit] * V + view_a[ok][hit]) * res * res + q[hit])
-    k = np.unique(np.concatenate(keys)) if keys else np.zeros(0, np.int64)
-    per = V * res * res
-    return InkTable(cand=cand_a, view=view_a, pix=pix_a, on_line=near[view_a, pix_a],
-                    hit_cand=k // per, hit_view=(k % per) // (res * res), hit_pix=k % (res * res),
-                    n_lines=flat_target.sum(1).astype(np.float64), n=len(curves), views=V, res=res)
 
 
 def surface_distances(curves: torch.Tensor, surface: np.ndarray, samples: int = 64) -> np.ndarray:

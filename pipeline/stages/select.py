@@ -16,13 +16,12 @@ from ..config.schema import Config, StageConfig
 from ..io.atomic import atomic_write_json
 from .clean import load_clean_mesh
 from .optimize import read_stage_output, write_curves
-from .pool import raw_candidates, read_pool, shortest_joining
+from .pool import (TEXTURE_CLAIMS, pool_ink_table, raw_candidates, read_pool, shortest_joining, target_lines,
+                   texture_targets)
 from .registry import Stage, StageContext, Timings
 
 __all__ = ["STAGE", "select_active", "raw_candidates", "select_final", "target_lines", "texture_targets", "TEXTURE_CLAIMS"]
 
-#: the keys that decide whether (and with which texture lines) the final choice and the polish see the texture
-TEXTURE_CLAIMS = ("stage2.texture_strokes", "stage2.init", "stage2.enabled", "render.texture_*")
 
 
 def optimised(st: StageConfig) -> bool:
@@ -57,25 +56,8 @@ def run(ctx: StageContext) -> dict:
             "sources": (record or {}).get("sources"), "swaps": len((record or {}).get("swaps", []))}
 
 
-def texture_targets(cfg: Config, renders):
-    """(V, R, R) float32 texture-line ink of the training views where stage II draws the texture
-    (:func:`pipeline.stages.optimize.texture_active`), else None."""
-    from ..render.targets import render_texture_lines
-    from .optimize import texture_active
-
-    return render_texture_lines(renders, cfg.render) if texture_active(cfg.stage2, renders) else None
-
-
-def target_lines(cfg: Config, renders) -> torch.Tensor:
-    """(V, 1, R, R) the lines the final choice scores on: the training views' Freestyle lines, united with their
-    texture lines where stage II draws the texture (:func:`texture_targets`)."""
-    from ..render.targets import with_texture_lines
-
-    return with_texture_lines(renders.freestyle, texture_targets(cfg, renders))
-
-
 def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Config, renders, ev: dict | None, V, F,
-                 timings: Timings | None = None, pool: tuple[dict, dict] | None = None
+                 timings: Timings | None = None, pool: tuple | None = None
                  ) -> tuple[torch.Tensor, list[int], dict]:
     """The final curves, chosen from the pool of ``curves`` (N, 4, 3; ``stages`` their labels) and the
     :func:`raw_candidates` (outlines, stable-evidence chains, with ``select_chords`` chords through the parts
@@ -87,13 +69,14 @@ def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Confi
     ``select_max_loops`` of the views or, with the length prior on, are shorter than its ``min_length``.
     Returns the kept curves (stage I first), their labels (``stage`` for a raw candidate) and the record of
     the choice; ``timings`` gets the seconds of its steps. ``pool``: the candidates that do not depend on
-    ``curves`` and their tangle, made beforehand (:func:`pipeline.stages.pool.read_pool`; ``ev`` is then unused):
-    the same choice as without it."""
+    ``curves``, their tangle and their ink table, made beforehand (:func:`pipeline.stages.pool.read_pool`; ``ev``
+    is then unused): the same choice as without it."""
     import numpy as np
 
     from ..geometry.curves import lengths
     from ..geometry.sampling import sample_surface
-    from ..optimize.select import choose, curve_tangle, ink_table, surface_distances
+    from ..optimize.ink import concat_tables, ink_table, table_part
+    from ..optimize.select import choose, curve_tangle, surface_distances
     from ..raster import stroke_width_px
 
     st: StageConfig = cfg.stage1 if stage == 1 else cfg.stage2
@@ -116,9 +99,19 @@ def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Confi
     pool_curves = torch.cat([curves.float(), *raw.values()])
     source = ["stage"] * len(curves) + [k for k, v in raw.items() for _ in range(len(v))]
     with t("ink_table"):
-        table = ink_table(pool_curves, renders.cameras, target_lines(cfg, renders)[:, 0].numpy(),
-                          tol_px=st.coverage_floor_px,
-                          width=stroke_width_px(renders.res, cfg.render.line_width_at_512))
+        if pool is None:
+            table = ink_table(pool_curves, renders.cameras, target_lines(cfg, renders)[:, 0].numpy(),
+                              tol_px=st.coverage_floor_px,
+                              width=stroke_width_px(renders.res, cfg.render.line_width_at_512))
+        else:  # the pool's candidates were drawn by the pool stage: only the optimised curves and the chords here
+            parts, at = [pool_ink_table(cfg, renders, curves.float())], 0
+            for k, v in raw.items():
+                if k in extra:
+                    parts.append(pool_ink_table(cfg, renders, v))
+                else:
+                    parts.append(table_part(pool[2], at, at + len(v)))
+                    at += len(v)
+            table = concat_tables(parts)
     with t("distances"):
         d2 = np.concatenate([d2_own, *(surface_distances(v, surface) for v in raw.values() if len(v))])
     with t("tangle"):

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.optimize.select import (choose, coverage_candidates, curve_turning, greedy_select, ink_table, set_scores,
+from pipeline.optimize.ink import concat_tables, ink_table, table_part
+from pipeline.optimize.select import (choose, coverage_candidates, curve_turning, greedy_select, set_scores,
                                       surface_distances)
 from pipeline.evaluate.lines import line_scores
 from pipeline.geometry.cameras import make_camera, project
@@ -323,3 +324,32 @@ def test_the_ink_table_holds_each_candidates_full_view_render():
             got = np.sort(table.pix[(table.cand == i) & (table.view == v)])
             assert np.array_equal(got, np.flatnonzero(full[v])), (i, v)
     assert table.pix.size > 0
+
+
+def test_the_tables_of_parts_join_into_the_table_of_the_whole():
+    """The pool's ink table is made apart from the optimised curves' (CandidatePool beside stage II): the tables
+    of consecutive parts, joined, are exactly the table of all the candidates, whatever the rasteriser's chunks;
+    and a part cut out of a table is the table of those candidates alone."""
+    cams = [make_camera(e, a, 2.2, 60.0, 96) for e, a in ((10, 0), (40, 120), (-20, 250))]
+    g = torch.Generator().manual_seed(5)
+    curves = (torch.rand(23, 4, 3, generator=g) - 0.5) * 1.4
+    t = torch.linspace(0, 1, 64)
+    uv, _ = project(evaluate(curves[::4], t), cams)                  # some candidates lie on lines, most do not
+    lines = (rasterize_polylines(uv.reshape(3, 1, -1, 2), 96, stroke_width_px(96))[:, 0] > 0.5).numpy().astype(np.float32)
+    kw = {"width": stroke_width_px(96), "tol_px": 1.5}
+    whole = ink_table(curves, cams, lines, **kw)
+    cuts = [0, 7, 8, 23]
+    parts = [ink_table(curves[a:b], cams, lines, chunk=3, **kw) for a, b in zip(cuts[:-1], cuts[1:])]
+    joined = concat_tables(parts)
+    fields = ("cand", "view", "pix", "on_line", "hit_cand", "hit_view", "hit_pix", "n_lines")
+    assert joined.n == whole.n and whole.hit_cand.size > 0
+    for f in fields:
+        assert np.array_equal(getattr(joined, f), getattr(whole, f)), f
+        assert getattr(joined, f).dtype == getattr(whole, f).dtype, f
+    for (a, b), part in zip(zip(cuts[:-1], cuts[1:]), parts):
+        cut = table_part(whole, a, b)
+        assert cut.n == part.n
+        for f in fields:
+            assert np.array_equal(getattr(cut, f), getattr(part, f)), (a, f)
+    with pytest.raises(ValueError):
+        concat_tables([])

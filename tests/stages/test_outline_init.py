@@ -173,24 +173,19 @@ def test_final_choice_takes_the_mesh_contour_generators_of_the_training_eyes():
 
 
 def test_the_candidate_pool_stage_gives_the_same_choice(tmp_path):
-    """The pool made beforehand by the CandidatePool stage (outlines, evidence chains, mesh contours and their
-    tangle, written to pool.npz) and the chords made by the choice itself give the same choice as the pool made
-    in one piece."""
+    """The pool made beforehand by the CandidatePool stage (outlines, evidence chains, mesh contours, their
+    tangle and ink table, written to pool.npz) and the chords made by the choice itself give the same choice as
+    the pool made in one piece."""
     from pipeline.config import load_config
-    from pipeline.optimize.select import curve_tangle
-    from pipeline.stages.pool import POOL_FILE, read_pool
+    from pipeline.stages.pool import POOL_FILE, pool_arrays, read_pool
     from pipeline.stages.select import raw_candidates, select_final
 
     cams, r, ev, V, F, curves = _sphere_case()
     cfg = load_config("cpu", {"views.n_azim": 8, "stage2.select_swaps": 20, "stage2.select_chords": True})
     raw = raw_candidates(cfg, 2, r, ev, mesh=(V, F))
-    arrays = {"sources": np.array(list(raw))}
-    for k, v in raw.items():
-        t, lp = curve_tangle(v, r.cameras)
-        arrays.update({k: v.numpy(), f"{k}_turning": t, f"{k}_loops": lp})
-    np.savez(tmp_path / POOL_FILE, **arrays)
+    np.savez(tmp_path / POOL_FILE, **pool_arrays(cfg, r, raw))
     pool = read_pool(tmp_path)
-    assert list(pool[0]) == ["outline", "evidence", "mesh"]
+    assert list(pool[0]) == ["outline", "evidence", "mesh"] and pool[2].n == sum(len(v) for v in raw.values())
     whole = select_final(curves, [2] * 6, 2, cfg, r, ev, V, F)
     made = select_final(curves, [2] * 6, 2, cfg, r, None, V, F, pool=pool)
     assert torch.equal(whole[0], made[0]) and whole[1] == made[1]
