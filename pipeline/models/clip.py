@@ -27,6 +27,7 @@ Weights
 
 from __future__ import annotations
 
+import functools
 import os
 import urllib.parse
 import warnings
@@ -71,9 +72,26 @@ def _import_clip():
 
 
 
+@functools.lru_cache(maxsize=1)
+def clip_models() -> dict[str, str]:
+    """clip-anytorch's table of OpenAI checkpoints (model name -> URL), read from its source without importing it:
+    ``import clip`` takes about 3 s (torchvision), and every run asks for a checkpoint's file name at start-up."""
+    import ast
+    import importlib.util
+
+    try:
+        spec = importlib.util.find_spec("clip")
+        src = Path(list(spec.submodule_search_locations)[0]) / "clip.py"
+        for node in ast.parse(src.read_text()).body:
+            if isinstance(node, ast.Assign) and any(getattr(t, "id", None) == "_MODELS" for t in node.targets):
+                return dict(ast.literal_eval(node.value))
+    except Exception:  # an unexpected layout: the library itself says
+        pass
+    return dict(_import_clip().clip._MODELS)
+
+
 def _clip_url(model_name: str) -> str:
-    clip = _import_clip()
-    models = clip.clip._MODELS
+    models = clip_models()
     if model_name not in models:
         raise ConfigError(f"unknown CLIP model '{model_name}' (available: {', '.join(models)})")
     return models[model_name]

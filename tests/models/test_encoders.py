@@ -54,6 +54,14 @@ def test_checkpoint_file_names():
     assert checkpoint_filename("ViT-L/14") == "ViT-L-14.pt"
 
 
+def test_the_checkpoint_table_read_from_the_source_is_the_librarys():
+    import clip
+
+    from pipeline.models.clip import clip_models
+
+    assert clip_models() == clip.clip._MODELS and "RN50x16" in clip_models()
+
+
 @pytest.fixture(scope="module")
 def torchscript_rn50(tmp_path_factory):
     """A random RN50 saved the way OpenAI ships CLIP: a TorchScript archive (``torch.jit.trace`` of the whole
