@@ -44,7 +44,8 @@ Hidden interiors (``remove_interior``)
     Faces that no viewpoint outside the mesh sees (seats inside a CAD car, the buried ends of interpenetrating
     parts) are removed, with the vertices no face uses any more (UVs follow), before the render copy is made:
     the Freestyle targets would draw them. Ray casts ignore normals, so thin parts, sheets and open shapes
-    whose inside shows (a cup, a vase) keep every face (:mod:`pipeline.mesh.interior`).
+    whose inside shows (a cup, a vase) keep every face (:mod:`pipeline.mesh.interior`). One closed component
+    (a scan, a sculpture) has no inside to hide and skips the ray casts.
 
 Decimation
     Meshes with more than ``decimate_above`` faces get a decimated copy (quadric edge collapse to
@@ -192,7 +193,12 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
 
     t3 = time.perf_counter()
     interior = None
-    if remove_interior:
+    topo = topology_stats(len(V), F)
+    if remove_interior and _one_closed_surface(topo if uv is None and colors is None
+                                               else topology_stats(*welded_faces(V, F))):  # seams split vertices
+        interior = {"faces_removed": 0, "area_fraction": 0.0, "seconds": 0.0,
+                    "skipped": "one closed component: nothing lies inside it"}
+    elif remove_interior:
         V, F, uv, colors, interior = _remove_hidden(V, F, uv, colors)
         if interior["faces_removed"]:
             say(f"removed {interior['faces_removed']} hidden interior faces "
@@ -205,7 +211,7 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
     t_interior = time.perf_counter() - t3
     center, scale = normalization(V)
     Vn = (V - center) / scale
-    after = topology_stats(len(Vn), F)
+    after = topo if not (interior or {}).get("faces_removed") else topology_stats(len(Vn), F)
 
     t4 = time.perf_counter()
     work = None  # (wV, wF, wuv, wcol) above work_faces
@@ -276,6 +282,12 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
                        render_uv=ruv, warnings=warnings, rotation=rotation, colors=colors, render_colors=rcol,
                        **({} if work is None else dict(zip(("work_vertices", "work_triangles", "work_uv",
                                                              "work_colors"), work))))
+
+
+def _one_closed_surface(topo: dict) -> bool:
+    """One connected component, every edge between exactly two faces: the surface of one solid, so no face lies
+    inside another part (a fold through itself hides a few faces, which the removal would keep anyway)."""
+    return topo.get("components") == 1 and topo.get("boundary_edges") == 0 and topo.get("non_manifold_edges") == 0
 
 
 def _remove_hidden(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, colors: np.ndarray | None = None

@@ -51,5 +51,6 @@ def load_work_mesh(clean_dir: Path) -> tuple[np.ndarray, np.ndarray, bool]:
         return d["vertices"], d["faces"], f.name == WORK_MESH
 
 
+# version 4: one closed component skips the interior search (mesh_meta.json says so)
 STAGE = Stage(name="clean", task="CleanMesh", title="clean mesh", inputs=(), claims=("mesh.*",),
-              externals=("mesh",), version=3, run=run)
+              externals=("mesh",), version=4, run=run)

@@ -158,3 +158,22 @@ def test_clean_stage_records_the_removal_and_the_warning(tmp_path):
     info = run_stage(STAGE, StageContext(cfg=cfg_off, out=out2, inputs={}, mesh=str(path)), {})
     assert json.loads((out2 / "mesh_meta.json").read_text())["counts_after"]["faces"] == 24
     assert info["warnings"] == []
+
+
+def test_one_closed_surface_skips_the_ray_casts(tmp_path, monkeypatch):
+    """A scan or a sculpture (one closed component) has no inside: it keeps every face without a ray cast, while
+    two closed boxes (one inside the other) are still searched."""
+    import trimesh
+
+    import pipeline.mesh.clean as clean
+
+    calls = []
+    real = clean.find_hidden_faces
+    monkeypatch.setattr(clean, "find_hidden_faces", lambda V, F: calls.append(len(F)) or real(V, F))
+    ball = trimesh.creation.icosphere(subdivisions=3)
+    path = write_obj(tmp_path / "ball.obj", ball.vertices, [(None, ball.faces, None)])
+    r = clean_mesh(path)
+    assert calls == [] and len(r.faces) == len(ball.faces)
+    assert r.meta["interior"]["faces_removed"] == 0 and "closed" in r.meta["interior"]["skipped"]
+    boxes, _ = _write_box_in_box(tmp_path)
+    assert len(clean_mesh(boxes).faces) == 12 and calls == [24]
