@@ -411,9 +411,9 @@ def load_clip_encoder(model_name: str, *, weights_dir: str | os.PathLike | None 
     ``~/.cache/clip``; if it is absent and downloads are possible, ``clip.load`` downloads it there.
     Raises :class:`WeightsError` (one line naming the file) when it is absent offline or unreadable.
     """
-    clip = _import_clip()
     fname = checkpoint_filename(model_name)
-    path = require_clip_weights(model_name, weights_dir=weights_dir, download=download)
+    path = require_clip_weights(model_name, weights_dir=weights_dir, download=download)  # before the 3 s import
+    clip = _import_clip()
     target = _weights_dir(weights_dir)
     try:
         with warnings.catch_warnings():

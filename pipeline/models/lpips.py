@@ -18,9 +18,14 @@ __all__ = ["LPIPS_MODES", "build_lpips"]
 LPIPS_MODES = ("vgg", "alex", "vgg-random", "alex-random")
 
 
+#: torchvision's ImageNet backbones of LPIPS (``VGG16_Weights.IMAGENET1K_V1`` / ``AlexNet_Weights.IMAGENET1K_V1``; a
+#: test checks them against torchvision): known here so that a run without them need not import torchvision (1-2 s)
+BACKBONE_URLS = {"vgg": "https://download.pytorch.org/models/vgg16-397923af.pth",
+                 "alex": "https://download.pytorch.org/models/alexnet-owt-7be5be79.pth"}
+
+
 def _backbone_url(net: str) -> str:
-    from torchvision import models as tvm
-    return (tvm.VGG16_Weights.IMAGENET1K_V1 if net == "vgg" else tvm.AlexNet_Weights.IMAGENET1K_V1).url
+    return BACKBONE_URLS[net]
 
 
 def build_lpips(mode: str, *, weights_dir: str | os.PathLike | None = None,
@@ -41,10 +46,8 @@ def build_lpips(mode: str, *, weights_dir: str | os.PathLike | None = None,
     random_init = mode.endswith("-random")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        import lpips
-        from torchvision import models as tvm
         ref = None
-        if not random_init:  # find / fetch the backbone before building anything
+        if not random_init:  # find / fetch the backbone before building (or importing) anything
             url = _backbone_url(net)
             fname = os.path.basename(urllib.parse.urlparse(url).path)
             hub = Path(torch.hub.get_dir()) / "checkpoints"
@@ -56,6 +59,8 @@ def build_lpips(mode: str, *, weights_dir: str | os.PathLike | None = None,
                     f"{' or '.join(str(d) for d in dirs)}; download {url} on a machine with network "
                     f"and copy it into {dirs[0]} (or point config run.weights_dir / ${ENV_WEIGHTS} "
                     f"to its folder)")
+            from torchvision import models as tvm
+
             try:
                 if path is None:
                     target = user_dir(weights_dir) or hub
@@ -71,6 +76,8 @@ def build_lpips(mode: str, *, weights_dir: str | os.PathLike | None = None,
                 raise WeightsError(f"could not load the LPIPS-{net} backbone {path or fname}: "
                                 f"{type(e).__name__}: {msg}") from None
         # Random trunk first (no download); the linear heads are the ones shipped with lpips.
+        import lpips
+
         model = lpips.LPIPS(net=net, pnet_rand=True, verbose=False)
         if ref is not None:
             # lpips' slices keep torchvision's feature indices as module names.

@@ -15,7 +15,7 @@ Output folder layout (``out_dir``)::
     albedo/0000.png ...      (only when asked for) RGB, the unlit base colour, white background
     cameras.json             cameras, settings, kinds, Blender version
     contact_sheet.png        a few views, Freestyle | surface side by side
-    render.log               the worker's stdout / stderr (render-1.log, ... of further workers)
+    render.log               the worker's stdout / stderr
 """
 
 from __future__ import annotations
@@ -134,9 +134,8 @@ def _tail(path: Path, n: int = _LOG_TAIL_LINES) -> str:
 def render_views(mesh_npz: str | Path, cameras: list[Camera], out_dir: str | Path, *,
                  settings: RenderSettings, texture: str | Path | None = None,
                  kinds: tuple[str, ...] = KINDS, threads: int = 0, timeout_s: float | None = None,
-                 progress: Callable[[int, int], None] | None = None, processes: int = 1) -> dict:
-    """Render every camera of a job with Blender in worker subprocesses (``processes`` side by side, each a
-    contiguous part of the views; one on a GPU).
+                 progress: Callable[[int, int], None] | None = None) -> dict:
+    """Render every camera of a job with Blender in one worker subprocess.
 
     Args:
         mesh_npz: ``.npz`` with ``vertices`` (V, 3) in the normalised y-up frame, ``faces`` (F, 3)
@@ -149,24 +148,19 @@ def render_views(mesh_npz: str | Path, cameras: list[Camera], out_dir: str | Pat
         texture: PNG/JPEG texture for the surface views (needs ``uv`` in the npz), or None for grey.
         kinds: which of ``freestyle``, ``surface``, ``depth`` (the default), ``freestyle_visible`` and
             ``albedo`` (see :data:`ALL_KINDS`) to render, in this order.
-        threads: Cycles threads of all workers together (0 = all cores).
-        timeout_s: kill the workers after this many seconds (None = no limit).
+        threads: Cycles threads (0 = all cores).
+        timeout_s: kill the worker after this many seconds (None = no limit).
         progress: called as ``progress(done, total)`` after each written image, with
             ``total = len(cameras) * len(kinds)``.
-        processes: Blender workers (Freestyle draws its strokes on one core: two workers on two cores
-            halve a render set's wall time). The images are the same whatever the split.
 
     Returns:
         ``{"views", "kinds", "images", "seconds": {kind: wall s}, "cpu_seconds": {kind: CPU s of
-        the workers}, "per_view_s": {kind: [wall s, ...]}, "setup_s", "worker_s", "total_s",
-        "blender", "vertices", "faces", "processes"}`` (``vertices`` / ``faces`` after welding; with several
-        workers the seconds of a kind are the longest worker's).
+        the worker}, "per_view_s": {kind: [wall s, ...]}, "setup_s", "worker_s", "total_s",
+        "blender", "vertices", "faces"}`` (``vertices`` / ``faces`` after welding).
 
     Raises:
-        RuntimeError: a worker failed or timed out (the message holds the end of its log).
+        RuntimeError: the worker failed or timed out (the message holds the end of ``render.log``).
     """
-    import numpy as np
-
     t_start = time.time()
     mesh_npz = Path(mesh_npz).resolve()
     texture = None if texture is None else Path(texture).resolve()
@@ -177,56 +171,30 @@ def render_views(mesh_npz: str | Path, cameras: list[Camera], out_dir: str | Pat
     cams = [c.with_res(settings.res) for c in cameras]
     if settings.device == "auto" and not any(Path("/dev").glob("nvidia[0-9]*")):
         settings = dataclasses.replace(settings, device="cpu")  # no GPU here: no probe, the CPU render as ever
-    n_proc = 1 if settings.device != "cpu" else max(1, min(int(processes), len(cams)))
-    cores = int(threads) if threads > 0 else (os.cpu_count() or 1)
-    bounds = np.linspace(0, len(cams), n_proc + 1).round().astype(int)
-    parts = [(int(a), cams[a:b]) for a, b in zip(bounds[:-1], bounds[1:])]
+
+    job = {
+        "mesh_npz": str(mesh_npz),
+        "texture": None if texture is None else str(texture),
+        "out_dir": str(out_dir),
+        "cameras": [{"cam_to_world": c.cam_to_world().tolist(), "fov_deg": float(c.fov_deg)} for c in cams],
+        "settings": settings.to_dict(),
+        "kinds": list(kinds),
+        "threads": int(threads),
+    }
+    log_path = out_dir / "render.log"
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(REPO_ROOT)] + [p for p in [env.get("PYTHONPATH")] if p])
     env["PYTHONUNBUFFERED"] = "1"
-    deadline = None if timeout_s is None else t_start + float(timeout_s)
-    done = [0] * n_proc
-    lock = threading.Lock()
-
-    def one(w: int) -> tuple[int, dict | None, bool, Path]:
-        first, part = parts[w]
-        job = {
-            "mesh_npz": str(mesh_npz),
-            "texture": None if texture is None else str(texture),
-            "out_dir": str(out_dir),
-            "cameras": [{"cam_to_world": c.cam_to_world().tolist(), "fov_deg": float(c.fov_deg)} for c in part],
-            "settings": settings.to_dict(),
-            "kinds": list(kinds),
-            "threads": max(1, cores // n_proc) if (threads > 0 or n_proc > 1) else 0,
-            "first": first,
-        }
-
-        def report(d: int, _total: int) -> None:
-            with lock:
-                done[w] = d
-                if progress is not None:
-                    progress(sum(done), len(cams) * len(kinds))
-
-        log_path = out_dir / ("render.log" if w == 0 else f"render-{w}.log")
-        with tempfile.TemporaryDirectory(prefix="wir3d_render_") as tmp:
-            job_path = Path(tmp) / "job.json"
-            job_path.write_text(json.dumps(job))
-            cmd = [sys.executable, "-c", _BOOTSTRAP, str(job_path)]
-            return (*_run_worker(cmd, env, log_path, deadline, report), log_path)
-
-    if n_proc == 1:
-        runs = [one(0)]
-    else:
-        from concurrent.futures import ThreadPoolExecutor
-
-        with ThreadPoolExecutor(max_workers=n_proc) as pool:
-            runs = list(pool.map(one, range(n_proc)))
-    for rc, result, timed_out, log_path in runs:
-        if timed_out:
-            raise RuntimeError(f"Blender worker timed out after {timeout_s} s; end of {log_path}:\n{_tail(log_path)}")
-        if rc != 0 or result is None:
-            raise RuntimeError(f"Blender worker failed (exit code {rc}); end of {log_path}:\n{_tail(log_path)}")
-    result = _merge_results([r[1] for r in runs])
+    with tempfile.TemporaryDirectory(prefix="wir3d_render_") as tmp:
+        job_path = Path(tmp) / "job.json"
+        job_path.write_text(json.dumps(job))
+        cmd = [sys.executable, "-c", _BOOTSTRAP, str(job_path)]
+        deadline = None if timeout_s is None else t_start + float(timeout_s)
+        rc, result, timed_out = _run_worker(cmd, env, log_path, deadline, progress)
+    if timed_out:
+        raise RuntimeError(f"Blender worker timed out after {timeout_s} s; end of {log_path}:\n{_tail(log_path)}")
+    if rc != 0 or result is None:
+        raise RuntimeError(f"Blender worker failed (exit code {rc}); end of {log_path}:\n{_tail(log_path)}")
     if settings.device == "cuda" and result.get("cycles_device", "CPU") == "CPU":
         from ..errors import warn
 
@@ -241,24 +209,8 @@ def render_views(mesh_npz: str | Path, cameras: list[Camera], out_dir: str | Pat
     if "freestyle" in kinds or "surface" in kinds:
         make_contact_sheet(out_dir, len(cams), out_dir / "contact_sheet.png")
     result.update({"views": len(cams), "kinds": list(kinds), "images": len(cams) * len(kinds),
-                   "worker_s": result.pop("total_s"), "total_s": time.time() - t_start, "processes": n_proc})
+                   "worker_s": result.pop("total_s"), "total_s": time.time() - t_start})
     return result
-
-
-def _merge_results(results: list[dict]) -> dict:
-    """One result from the workers' (in view order): wall seconds of the longest worker, CPU seconds summed,
-    per-view seconds in view order."""
-    out = dict(results[0])
-    if len(results) == 1:
-        return out
-    kinds = list(out["seconds"])
-    out["seconds"] = {k: max(r["seconds"][k] for r in results) for k in kinds}
-    out["cpu_seconds"] = {k: sum(r["cpu_seconds"][k] for r in results) for k in kinds}
-    out["per_view_s"] = {k: [t for r in results for t in r["per_view_s"][k]] for k in kinds}
-    out["views"] = sum(r["views"] for r in results)
-    for k in ("setup_s", "total_s"):
-        out[k] = max(r[k] for r in results)
-    return out
 
 
 def _run_worker(cmd: list[str], env: dict, log_path: Path, deadline: float | None,

@@ -11,11 +11,7 @@ Job file (JSON)::
 
     {"mesh_npz": str, "texture": str | null, "out_dir": str,
      "cameras": [{"cam_to_world": 4x4, "fov_deg": float}, ...],
-     "settings": {RenderSettings fields}, "kinds": ["freestyle", "surface", "depth"], "threads": int,
-     "first": int}
-
-``first`` (default 0) is the index of the job's first view in its render set, which several workers may share
-(each a contiguous part of the views): the images are named by that index.
+     "settings": {RenderSettings fields}, "kinds": ["freestyle", "surface", "depth"], "threads": int}
 
 ``kinds`` may also hold ``"freestyle_visible"``: the same Freestyle lines (same edge types, width and
 samples) with hidden lines off whatever ``settings.hidden_lines`` says, so one job can write both the
@@ -350,8 +346,7 @@ def render_job(job: dict) -> dict:
     cycles_device = setup_device(sc, str(s.get("device", "cpu")))
     if "freestyle" in kinds or "freestyle_visible" in kinds:
         setup_freestyle_lines(sc, s)
-    first = int(job.get("first", 0))  # the index of this job's first view (one of several workers of a render set)
-    tmp_depth = os.path.join(out_dir, f"_depth_exr_{first}")
+    tmp_depth = os.path.join(out_dir, "_depth_exr")
     comp = None
     if "depth" in kinds:
         shutil.rmtree(tmp_depth, ignore_errors=True)
@@ -370,7 +365,7 @@ def render_job(job: dict) -> dict:
         os.makedirs(kdir, exist_ok=True)
         t_kind, c_kind = time.time(), time.process_time()
         per_view[kind] = []
-        for i, c in enumerate(cams, start=first):
+        for i, c in enumerate(cams):
             t0 = time.time()
             set_camera(cam, c["cam_to_world"], float(c["fov_deg"]))
             if kind == "depth":

@@ -64,15 +64,10 @@ def novel_kinds(clean_dir: Path) -> tuple[str, ...]:
     return base + (("albedo",) if has_appearance(clean_dir) else ())
 
 
-#: at most this many Blender workers per render set (each holds the scene: about 0.3 GB)
-MAX_PROCESSES = 4
-
-
 def render(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, kinds: tuple[str, ...],
            threads: int = 0, progress=None, surface_samples: int = 0) -> dict:
     """Blender renders of the cleaned mesh's render copy for ``cameras``; writes ``render_info.json``.
-    ``surface_samples`` > 0 replaces ``render.surface_samples``. With ``threads`` cores, up to
-    :data:`MAX_PROCESSES` Blender workers share the views (the same images, in less wall time)."""
+    ``surface_samples`` > 0 replaces ``render.surface_samples``."""
     from ..raster import stroke_width_px
     from ..render import RenderSettings, render_views
 
@@ -86,8 +81,7 @@ def render(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, k
     tex = clean_dir / "texture.png"
     t0 = time.perf_counter()
     info = render_views(clean_dir / "render_mesh.npz", cameras, out_dir, settings=settings,
-                        texture=tex if tex.is_file() else None, kinds=kinds, threads=threads, progress=progress,
-                        processes=min(MAX_PROCESSES, max(1, threads)))
+                        texture=tex if tex.is_file() else None, kinds=kinds, threads=threads, progress=progress)
     info = dict(info) if isinstance(info, dict) else {}
     info["kind_seconds"] = info.get("seconds") if isinstance(info.get("seconds"), dict) else {}
     info["seconds"] = time.perf_counter() - t0

@@ -252,6 +252,32 @@ def test_wrong_or_broken_checkpoint_is_a_user_error(ckpt_dir, tmp_path):
     assert "RN50x4.pt" in str(e.value) and "\n" not in str(e.value)
 
 
+def test_lpips_backbone_urls_are_torchvisions():
+    from torchvision import models as tvm
+
+    from pipeline.models.lpips import BACKBONE_URLS
+
+    assert BACKBONE_URLS == {"vgg": tvm.VGG16_Weights.IMAGENET1K_V1.url, "alex": tvm.AlexNet_Weights.IMAGENET1K_V1.url}
+
+
+def test_no_weights_no_heavy_import():
+    """Without weights on disk the weight-free path is taken without importing clip, lpips or torchvision (seconds
+    of every stage of every run)."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from pipeline.models.encoder import resolve_encoder; from pipeline.models.lpips import "
+            "build_lpips; from pipeline.errors import UserError\n"
+            "c = resolve_encoder('auto', 'RN101', weights_dir='/nonexistent', download=False)\n"
+            "assert c.encoder is None\n"
+            "try:\n    build_lpips('alex', weights_dir='/nonexistent', download=False)\nexcept UserError:\n    pass\n"
+            "print(sorted(m for m in ('clip', 'lpips', 'torchvision') if m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env={**__import__("os").environ,
+                       "WIR3D_WEIGHTS": "/nonexistent", "WIR3D_OFFLINE": "1"})
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip() == "[]", r.stdout
+
+
 def test_lpips_offline_errors_and_random_backbone(tmp_path):
     with pytest.raises(UserError) as e:
         build_lpips("vgg")

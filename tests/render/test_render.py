@@ -107,33 +107,13 @@ def grey_visible(spot, tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_two_workers_write_the_same_images_as_one(spot, textured, tmp_path):
-    out, calls = tmp_path / "two", []
-    settings = RenderSettings(res=RES, line_width_px=1.3, hidden_lines=True)
-    r = render_views(spot["npz"], spot["cams"], out, settings=settings, texture=spot["tex"], threads=2,
-                     processes=2, progress=lambda d, n: calls.append((d, n)), timeout_s=300)
-    n = len(VIEWS)
-    assert r["processes"] == 2 and r["views"] == n and all(len(v) == n for v in r["per_view_s"].values())
-    assert calls[-1] == (3 * n, 3 * n) and all(b == 3 * n for _, b in calls)
-    assert (out / "render.log").is_file() and (out / "render-1.log").is_file() and not list(out.glob("_depth_exr*"))
-    one = textured["out"]
-    for kind in ("freestyle", "surface"):
-        for i in range(n):
-            a = np.asarray(Image.open(one / kind / f"{i:04d}.png"))
-            b = np.asarray(Image.open(out / kind / f"{i:04d}.png"))
-            assert np.array_equal(a, b), (kind, i)
-    for i in range(n):
-        assert np.array_equal(np.load(one / "depth" / f"{i:04d}.npy"), np.load(out / "depth" / f"{i:04d}.npy"))
-
-
-@pytest.mark.slow
 def test_output_layout_and_result(spot, textured):
     out, r = textured["out"], textured["result"]
     n = len(VIEWS)
     assert sorted(p.name for p in (out / "freestyle").iterdir()) == [f"{i:04d}.png" for i in range(n)]
     assert sorted(p.name for p in (out / "surface").iterdir()) == [f"{i:04d}.png" for i in range(n)]
     assert sorted(p.name for p in (out / "depth").iterdir()) == [f"{i:04d}.npy" for i in range(n)]
-    assert not list(out.glob("_depth_exr*"))
+    assert not (out / "_depth_exr").exists()
     assert (out / "render.log").is_file() and (out / "contact_sheet.png").is_file()
     meta = json.loads((out / "cameras.json").read_text())
     assert meta["kinds"] == ["freestyle", "surface", "depth"]
