@@ -30,19 +30,22 @@ COMPONENTS: dict[str, tuple[str, str]] = {
                "stage2.select_chords=true"),
     "coverage_term": ("3D coverage term of stage II (and its guard)", "stage2.w_coverage=0"),
     "coverage_guard": ("precision guard of the coverage term", "stage2.coverage_floor=0"),
-    "clamped_chamfer": ("chamfer clamp at 8 px (stage II)", "stage2.chamfer_radius=0"),
     "outline_starts": ("stage II starts on lifted outlines", "stage2.outline_curves=0"),
     "outline_support": ("outline starts weighted by their support", "stage2.outline_support=0"),
     "evidence_starts": ("stage I starts on stable evidence chains", "stage1.init=furthest"),
     "fold_prior": ("fold prior (both stages)", "stages.w_fold=0"),
     "length_prior": ("length prior (both stages)", "stages.w_length=0"),
-    "respawn": ("respawn of dead curves (both stages)", "stages.respawn=false"),
 }
+#: components measured here and then removed from the tree (their rows stay in the tables)
+REMOVED = {"clamped_chamfer": "chamfer clamp at 8 px (stage II)",
+           "respawn": "respawn of dead curves (both stages)"}
 #: components the cpu default leaves out: their run adds them, and a gain is what adding them buys
 ADDED = {"chords"}
 COLUMNS = ["line_f", "line_precision_visible", "coverage", "loop_rate", "turning"]
-#: the removal of a component costing less than this (line F, coverage) on average is within noise
+#: the removal of a component costing less than this (line F and visible precision, coverage) on average is within
+#: noise, unless without it a mesh breaks the tangle bounds of issue 22 (loop rate, turning) that the default keeps
 NOISE_F, NOISE_COVERAGE = 0.005, 0.0003
+MAX_LOOP_RATE, MAX_TURNING = 0.02, 2.3
 
 
 def run(mesh: str, variant: str, over: str, out_root: Path, preset: str) -> tuple[dict, str]:
@@ -73,9 +76,13 @@ def summarize(rows: list[dict], components: list[str]) -> list[dict]:
         sign = -1.0 if c in ADDED else 1.0   # with the component minus without it
         d = {k: sign * sum((b[k] or 0.0) - (w[k] or 0.0) for b, w in pairs) / len(pairs) for k in COLUMNS + ["seconds"]}
         worst_f = max(-sign * ((w["line_f"] or 0.0) - (b["line_f"] or 0.0)) for b, w in pairs)
-        earns = d["line_f"] >= NOISE_F or -d["coverage"] >= NOISE_COVERAGE
+        tangled = lambda r: (r["loop_rate"] or 0.0) > MAX_LOOP_RATE or (r["turning"] or 0.0) > MAX_TURNING  # noqa: E731
+        untangles = any(tangled(w) and not tangled(b) for b, w in pairs)
+        earns = (d["line_f"] >= NOISE_F or d["line_precision_visible"] >= NOISE_F
+                 or -d["coverage"] >= NOISE_COVERAGE or untangles)
         verdict = ("earns its place: add it" if earns else "within noise: stays off") if c in ADDED else \
-            ("keep" if earns else "within noise: leaves the default")
+            (("keep (tangle bounds)" if untangles and d["line_f"] < NOISE_F else "keep") if earns
+             else "within noise: leaves the default")
         out.append({"component": c, "meshes": len(pairs), **{f"gain_{k}": v for k, v in d.items()},
                     "best_f_without": worst_f, "verdict": verdict})
     return out
@@ -91,11 +98,13 @@ def write(table: Path, rows: list[dict], summary: list[dict], cmds: list[str], m
              "listed below. A gain is the value with the component minus the value without it, averaged over the "
              f"meshes (for coverage, loop rate and turning lower is better, so a negative gain is what the component "
              f"buys); seconds: what the component costs a run from an empty cache. Rule: a removal costing less than "
-             f"{NOISE_F} line F and {NOISE_COVERAGE} coverage is within noise.", "",
+             f"{NOISE_F} line F, {NOISE_F} visible precision and {NOISE_COVERAGE} coverage is within noise, unless "
+             f"without it a mesh breaks loop rate <= {MAX_LOOP_RATE} or turning <= {MAX_TURNING}.", "",
              "| component | what it is | meshes | line F | visible P | coverage | loop rate | turning | seconds | "
              "best F change without it | verdict |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for s in summary:
-        lines.append(f"| {s['component']} | {COMPONENTS[s['component']][0]} | {s['meshes']} | "
+        what = COMPONENTS[s["component"]][0] if s["component"] in COMPONENTS else REMOVED[s["component"]]
+        lines.append(f"| {s['component']} | {what} | {s['meshes']} | "
                      + " | ".join(fmt(s[f"gain_{k}"]) for k in COLUMNS) + f" | {s['gain_seconds']:+.1f} | "
                      + f"{s['best_f_without']:+.4f} | {s['verdict']} |")
     lines += ["", "Per run:", "", "| mesh | variant | " + " | ".join(COLUMNS) + " | n_curves | stage seconds |",
@@ -111,7 +120,8 @@ def write(table: Path, rows: list[dict], summary: list[dict], cmds: list[str], m
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--meshes", nargs="+", default=QUALITY_MESHES)
-    ap.add_argument("--components", nargs="+", default=list(COMPONENTS), choices=list(COMPONENTS))
+    ap.add_argument("--components", nargs="+", default=list(COMPONENTS), choices=list(COMPONENTS) + list(REMOVED),
+                    help="with --merge, also the removed components (REMOVED) whose rows the JSON holds")
     ap.add_argument("--preset", default="cpu")
     ap.add_argument("--out", default="results/ablation")
     ap.add_argument("--table", default="benchmarks/results/ablation-cpu")

@@ -142,16 +142,15 @@ def _subset(renders, views: list[int]):
 
 
 def _stage_config(cfg: Config, st: RefineConfig, n_curves: int, n_views: int):
-    """The run's stage-II settings for the refinement: no curve is ever dropped or respawned (each new
+    """The run's stage-II settings for the refinement: no curve is ever dropped (each new
     curve keeps its keypoint), the 3D hook weight is the locality weight, the schedule fits the views."""
     s2 = cfg.stage2
     it = int(st.iterations)
-    changes = dict(enabled=True, n_curves=n_curves, iterations=it, respawn=False, prune_length=0.0,
+    changes = dict(enabled=True, n_curves=n_curves, iterations=it, prune_length=0.0,
                    prune_patience=it + 1, min_length=min(s2.min_length, st.min_length),
                    views_per_iter=min(s2.views_per_iter, n_views), n_val_views=min(s2.n_val_views, n_views),
                    val_every=max(1, min(s2.val_every, max(it // 4, 1))),
-                   checkpoint_every=max(1, min(s2.checkpoint_every, 25)), w_evidence=float(st.w_local),
-                   dedup_dist=0.0)
+                   checkpoint_every=max(1, min(s2.checkpoint_every, 25)), w_evidence=float(st.w_local))
     names = {f.name for f in fields(s2)}
     return replace(s2, **{k: v for k, v in changes.items() if k in names})
 

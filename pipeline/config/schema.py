@@ -124,8 +124,6 @@ class StageConfig:
     canny_targets: bool = False
     """line loss: the targets also hold the Canny edges of the surface renders (texture, shading); the
     default for stage II, whose curves draw the texture"""
-    chamfer_radius: float = 0.0
-    """line loss: target pixels further than this (pixels) from every curve pull no more; 0 = no clamp"""
     w_ndc: float = 1.0
     """weight of the view regulariser of eq. 7 (keeps projections inside the image)"""
     ndc_reduction: str = "sum"
@@ -259,11 +257,6 @@ class StageConfig:
     """weight of the polish's squared distance of curve samples to the surface"""
     polish_every: int = 25
     """steps between the polish's hard scorings (the guard and the set kept)"""
-    dedup_dist: float = 0.0
-    """a curve with more than half its samples within this distance of another curve draws the same line
-    twice and is treated as dead (respawned or dropped), checked at every validation; 0 = off"""
-    respawn: bool = False
-    """re-initialise dead curves where coverage is worst (True) or drop them as the authors' code does"""
     val_every: int = 500
     """steps between evaluations on the fixed validation views (best-curve selection)"""
     n_val_views: int = 16

@@ -9,15 +9,16 @@ validation: halved towards 0 while the curves' line precision on the training vi
 doubled (up to ``w_coverage_max``) while it is above and coverage misses its target, so strokes leave the
 lines for coverage only as far as precision allows.
 
-Curves whose length stays below ``prune_length`` for ``prune_patience`` iterations are *dead*. The
-authors drop them; we reuse their budget: a dead curve is re-initialised at the surface point furthest
-from all live curves (where coverage is worst), with fresh Adam moments.
+Curves whose length stays below ``prune_length`` for ``prune_patience`` iterations are *dead* and dropped,
+as the authors' code does (a stage may end with fewer curves than its budget). Re-initialising them where
+coverage was worst never fired on the eight quality meshes and left the tree (``benchmarks/results/
+ablation-cpu.md``).
 
 The result is the best curve set by the loss on a fixed set of validation views evaluated every
 ``val_every`` iterations (not the noisy single-iteration loss); with the guard, sets that meet the precision
 floor come first, scored with coverage at ``w_coverage_max``, the others without coverage. Everything runs
 on ``StageInputs.device`` (curves, projection, rasterizer, the loss, which the caller put there); the random
-numbers come from CPU generators, so a CUDA run draws the same views, samples and respawns as a CPU run. Every
+numbers come from CPU generators, so a CUDA run draws the same views and samples as a CPU run. Every
 ``checkpoint_every`` iterations the whole state (curves, Adam, RNG states, pruning counters, best-so-far)
 is written atomically (on the CPU), so a killed stage resumes where it stopped and ends with exactly the
 curves of an uninterrupted run.
@@ -35,7 +36,7 @@ import torch
 
 from ..config.schema import StageConfig
 from ..evidence.select import line_support as sample_line_support
-from ..geometry.curves import evaluate, furthest_point_seeds, lengths, random_walk_curves
+from ..geometry.curves import evaluate, lengths
 from ..geometry.cameras import Camera, project
 from ..geometry.distance import MeshDistance
 from ..losses.base import ImageLoss
@@ -56,14 +57,12 @@ class StageInputs:
         cameras: the V training cameras (one resolution R for all).
         loss: image loss holding one target per training view (ImageLoss protocol).
         init: (n, 4, 3) initial curves (optimised).
-        surface_points: (P, 3) surface samples for respawning dead curves.
+        surface_points: (P, 3) surface samples (a fixed subset of them is the coverage term's).
         mesh: exact distance to the mesh for the adherence term (None disables it).
         frozen: (M, 4, 3) curves drawn but not optimised (stage II: the stage-I curves).
         width: stroke width in pixels at resolution R.
         evidence: 3D line-evidence attraction ``evidence(samples (n, S, 3), frozen samples | None) -> scalar``
             (see :class:`pipeline.losses.evidence.EvidenceAttraction`) or None.
-        respawn_points: (Q, 3) points where dead curves may restart (default ``surface_points``; e.g. the
-            stable line evidence, so a respawned curve starts on a line still undrawn).
         device: where the optimisation runs (the loss must be there too); results come back on the CPU.
         guard_lines: (V, R, R) line ink of the training views (their Freestyle renders; > 0.5 is a line, bool
             works too), for the precision guard of the coverage term (``coverage_floor``); None: no guard.
@@ -77,7 +76,6 @@ class StageInputs:
     frozen: torch.Tensor | None = None
     width: float = 1.3
     evidence: Callable | None = None
-    respawn_points: np.ndarray | None = None
     device: torch.device | str = "cpu"
     guard_lines: torch.Tensor | np.ndarray | None = None
 
@@ -88,7 +86,6 @@ class StageResult:
     best_iter: int
     best_val: float
     iterations: int
-    respawned: int
     history: list[dict] = field(default_factory=list)
     seconds: float = 0.0
     resumed_from: int = 0
@@ -116,7 +113,6 @@ class _Stage:
         self.best_val = float("inf")
         self.best_rank = 1 << 30
         self.best_iter = -1
-        self.respawned = 0
         self.history: list[dict] = []
         self.it = 0
         self.w_cov = float(cfg.w_coverage)
@@ -247,53 +243,17 @@ class _Stage:
         _load_loss_state(loss, saved)
         return float(np.mean(vals))
 
-    # -- pruning / respawn ---------------------------------------------------------------------
+    # -- pruning -------------------------------------------------------------------------------
     def prune(self) -> None:
+        """Curves shorter than ``prune_length`` for more than ``prune_patience`` iterations are dead: dropped."""
         cfg = self.cfg
         with torch.no_grad():
             lens = lengths(self.params, 32)
         short = (lens < cfg.prune_length) & self.alive
         self.short = torch.where(short, self.short + 1, torch.zeros_like(self.short))
-        dead = torch.nonzero(self.short > cfg.prune_patience).flatten().tolist()
-        if cfg.dedup_dist > 0 and (self.it + 1) % cfg.val_every == 0:
-            dead = sorted(set(dead) | set(self.duplicates()))
-        for c in dead:
-            self.short[c] = 0
-            if not cfg.respawn:
-                self.alive[c] = False
-                continue
-            self._respawn(c)
-
-    def duplicates(self) -> list[int]:
-        """Live curves that draw a line another curve already draws: more than half of their samples lie
-        within ``dedup_dist`` of a frozen curve or of a live curve with a lower index."""
-        with torch.no_grad():
-            own = evaluate(self.params.detach(), 32)                      # (n, 32, 3)
-            ref = evaluate(self.frozen, 32) if len(self.frozen) else own[:0]
-            out = []
-            for c in torch.nonzero(self.alive).flatten().tolist():
-                earlier = own[:c][self.alive[:c]]
-                others = torch.cat([ref, earlier]).reshape(-1, 3)
-                if len(others) and (torch.cdist(own[c], others).min(dim=1).values < self.cfg.dedup_dist
-                                    ).double().mean() > 0.5:
-                    out.append(c)
-        return out
-
-    def _respawn(self, c: int) -> None:
-        keep = self.alive & (torch.arange(len(self.params), device=self.dev) != c)
-        others = torch.cat([self.frozen, self.params.detach()[keep]])
-        ex = evaluate(others.double(), 32).reshape(-1, 3).cpu().numpy() if len(others) else None
-        pool = self.inp.respawn_points if self.inp.respawn_points is not None else self.inp.surface_points
-        j = furthest_point_seeds(pool, 1, seed=self.seed + self.respawned, existing=ex)[0]
-        start = torch.as_tensor(pool[j], dtype=torch.float32)[None]
-        new = random_walk_curves(start, self.cfg.init_sigma, self.gen)[0]
-        with torch.no_grad():
-            self.params[c] = new.to(self.dev)
-        st = self.opt.state.get(self.params)
-        if st:
-            st["exp_avg"][c] = 0.0
-            st["exp_avg_sq"][c] = 0.0
-        self.respawned += 1
+        dead = self.short > cfg.prune_patience
+        self.alive &= ~dead
+        self.short[dead] = 0
 
     # -- checkpoints ---------------------------------------------------------------------------
     def state(self) -> dict:
@@ -301,7 +261,7 @@ class _Stage:
         return {"version": CKPT_VERSION, "it": self.it, "params": self.params.detach().cpu().clone(),
                 "opt": _cpu(self.opt.state_dict()), "gen": self.gen.get_state(), "short": self.short.cpu(),
                 "alive": self.alive.cpu(), "best": _cpu(self.best), "best_val": self.best_val,
-                "best_iter": self.best_iter, "respawned": self.respawned, "history": self.history,
+                "best_iter": self.best_iter, "history": self.history,
                 "w_cov": self.w_cov, "best_rank": self.best_rank,
                 "spare": None if self.spare is None else self.spare.cpu().clone(),
                 "loss_state": _loss_state(self.inp.loss), "torch_rng": torch.get_rng_state()}
@@ -315,7 +275,7 @@ class _Stage:
         self.short, self.alive = s["short"].to(self.dev), s["alive"].to(self.dev)
         self.best = tuple(t.to(self.dev) for t in s["best"])
         self.best_val, self.best_iter = float(s["best_val"]), int(s["best_iter"])
-        self.respawned, self.history = int(s["respawned"]), list(s["history"])
+        self.history = list(s["history"])
         self.w_cov, self.best_rank = float(s["w_cov"]), int(s["best_rank"])
         self.spare = None if s["spare"] is None else s["spare"].to(self.dev)
         _load_loss_state(self.inp.loss, s["loss_state"])
@@ -352,7 +312,7 @@ def optimize_stage(inp: StageInputs, cfg: StageConfig, *, seed: int, checkpoint:
     Args:
         inp: cameras, loss, initial/frozen curves, surface samples, mesh distance.
         cfg: the stage's configuration.
-        seed: seeds view order, adherence samples and respawns.
+        seed: seeds view order and adherence samples.
         checkpoint: file for resumable state (resumed if it exists and ``signature`` matches).
         signature: identifies the inputs/config a checkpoint belongs to.
         progress: called as ``progress(it, total, parts)`` every few iterations.
@@ -417,8 +377,8 @@ def optimize_stage(inp: StageInputs, cfg: StageConfig, *, seed: int, checkpoint:
         st.best_val = st.validate()
         st.best_iter = 0
     best_curves, best_alive = st.best
-    # Curves still shorter than the pruning length (dots that had no time to be respawned) are dropped.
+    # Curves still shorter than the pruning length (dots not yet dead for long enough) are dropped.
     keep = best_alive & (lengths(best_curves, 32) >= cfg.prune_length)
     return StageResult(curves=best_curves[keep].cpu().clone(), best_iter=st.best_iter, best_val=st.best_val,
-                       iterations=total_it, respawned=st.respawned, history=st.history,
+                       iterations=total_it, history=st.history,
                        seconds=time.perf_counter() - t0, resumed_from=resumed_from)

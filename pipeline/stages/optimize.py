@@ -64,8 +64,7 @@ def image_loss(stage: int, st: StageConfig, cfg: Config, renders, keypoints: tor
             targets = with_texture_lines(targets, texture)
             info["texture_targets"] = True
         loss = LineLoss(targets, levels=st.pyramid_levels, w_pyramid=st.w_pyramid, w_chamfer=st.w_chamfer,
-                        n_target_points=st.chamfer_target_points, chamfer_radius=st.chamfer_radius,
-                        seed=cfg.run.seed + stage)
+                        n_target_points=st.chamfer_target_points, seed=cfg.run.seed + stage)
         return loss.to(device), info
     from ..keypoints.maps import keypoint_weight_maps
     from ..losses.semantic import SemanticLoss
@@ -165,7 +164,7 @@ def optimize(stage: int, ctx: StageContext) -> dict:
                                                 min_stability=st.evidence_min_stability, seed=cfg.run.seed + stage)
         inp = StageInputs(cameras=renders.cameras, loss=loss, init=init, surface_points=surf, mesh=mesh,
                           frozen=frozen, width=stroke_width_px(renders.res, cfg.render.line_width_at_512),
-                          evidence=attraction, respawn_points=_respawn_pool(stage, st, ev), device=device,
+                          evidence=attraction, device=device,
                           # the precision guard keeps to the Freestyle lines (spot: the same curves as with the
                           # texture lines in it; the guard decides how far strokes spread off the shape's lines)
                           guard_lines=None if renders.freestyle is None else renders.freestyle[:, 0])
@@ -184,7 +183,7 @@ def optimize(stage: int, ctx: StageContext) -> dict:
     if result is not None:
         summary.update({"best_iter": result.best_iter, "best_val": result.best_val,
                         "iterations": result.iterations,
-                        "respawned": result.respawned, "resumed_from": result.resumed_from,
+                        "resumed_from": result.resumed_from,
                         "optimize_seconds": result.seconds, "history": result.history})
     summary["timings"] = timings
     atomic_write_json(ctx.out / "stage.json", summary)
@@ -242,16 +241,6 @@ def keypoint_curves(keypoints: torch.Tensor, per_keypoint: int, sigma: float, se
     starts = keypoints.float().repeat_interleave(int(per_keypoint), dim=0)
     gen = torch.Generator().manual_seed(int(seed) + 7919)
     return random_walk_curves(starts, sigma, gen), {"keypoints": int(len(keypoints)), "per_keypoint": int(per_keypoint)}
-
-
-def _respawn_pool(stage: int, st: StageConfig, ev: dict | None):
-    """Stable evidence points (where a respawned curve should restart) or None for the surface samples."""
-    if ev is None or st.init != "evidence":
-        return None
-    import numpy as np
-
-    keep = _evidence_kinds(stage, ev, st) & (np.asarray(ev["stability"]) >= st.evidence_min_stability)
-    return np.asarray(ev["points"])[keep] if keep.sum() >= 16 else None
 
 
 def texture_active(st: StageConfig, renders) -> bool:

@@ -82,9 +82,9 @@ def test_every_knob_is_documented_where_it_is_defined():
 
 PRESET_MEANING = {
     "paper": lambda c: c.run.encoder == "clip" and c.stage1.iterations == 20000 and c.stage1.w_length == 0
-    and not c.stage1.respawn and c.stage1.ndc_reduction == "sum" and c.views.res == 400,
+    and c.stage1.ndc_reduction == "sum" and c.views.res == 400,
     "cpu": lambda c: c.run.encoder == "auto" and c.stage1.iterations == 2000 and c.stage2.iterations == 1500 and c.stage1.views_per_iter == 4
-    and c.stage1.respawn and c.stage1.ndc_reduction == "mean" and c.stage1.w_coverage == 0
+    and c.stage1.ndc_reduction == "mean" and c.stage1.w_coverage == 0
     and c.stage2.w_coverage > 0 and c.stage2.coverage_floor > 0,
     "smoke": lambda c: c.run.encoder == "lines" and c.stage1.iterations < 200 and c.views.res <= 128,
     "quick": lambda c: c.stage1.iterations == c.stage2.iterations < 2000 and c.views.n_azim < 16 and c.eval.res == 512,

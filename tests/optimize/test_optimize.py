@@ -83,19 +83,17 @@ def test_resume_from_checkpoint_is_exact(tmp_path):
     assert other.resumed_from == 0
 
 
-def test_collapsed_curve_is_respawned_or_pruned():
+def test_collapsed_curve_is_pruned():
     cams, targets, truth, init, pts = _setup()
     init = init.clone()
     init[1] = init[1, :1].expand(4, 3)      # a dot: length 0
     loss = LineLoss(targets, levels=4)
-    cfg = _cfg(iterations=30, prune_patience=10, lr=1e-6, respawn=True)
+    cfg = _cfg(iterations=30, prune_patience=10, lr=1e-6)
     res = optimize_stage(StageInputs(cams, loss, init, pts, width=1.5), cfg, seed=0, show_bar=False)
-    assert res.respawned >= 1
-    assert len(res.curves) == 3
-    assert float(lengths(res.curves).min()) > 0.05
-    cfg = _cfg(iterations=30, prune_patience=10, lr=1e-6, respawn=False)
-    res = optimize_stage(StageInputs(cams, loss, init, pts, width=1.5), cfg, seed=0, show_bar=False)
-    assert len(res.curves) == 2 and res.respawned == 0
+    assert len(res.curves) == 2 and float(lengths(res.curves).min()) > 0.05
+    kept = optimize_stage(StageInputs(cams, loss, init, pts, width=1.5), _cfg(iterations=30, prune_patience=40,
+                          lr=1e-6), seed=0, show_bar=False)
+    assert len(kept.curves) == 2  # not dead yet at the end: a dot shorter than prune_length is dropped anyway
 
 
 def _mean_step(a: torch.Tensor, b: torch.Tensor) -> float:
