@@ -112,8 +112,6 @@ def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Confi
                     parts.append(table_part(pool[2], at, at + len(v)))
                     at += len(v)
             table = concat_tables(parts)
-    with t("distances"):
-        d2 = np.concatenate([d2_own, *(surface_distances(v, surface) for v in raw.values() if len(v))])
     with t("tangle"):
         if pool is None:
             turning, loops = curve_tangle(pool_curves, renders.cameras)
@@ -132,6 +130,12 @@ def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Confi
     shortest = shortest_joining(st)
     if shortest > 0:
         allowed &= lengths(pool_curves.double(), 32).numpy() >= shortest
+    with t("distances"):  # the candidates the choice may not take are never scored: no distances (inf)
+        d2 = np.full((len(pool_curves), len(surface)), np.inf)
+        d2[: len(curves)] = d2_own
+        take = np.flatnonzero(allowed[len(curves):]) + len(curves)
+        if len(take):
+            d2[take] = surface_distances(pool_curves[take], surface)
     with t("choose"):
         chosen, record = choose(table, d2, range(len(curves)), st.select_lams, floor=st.coverage_floor,
                                 target=st.coverage_target, turning=turning, max_turning=st.select_max_turning,
