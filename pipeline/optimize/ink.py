@@ -16,7 +16,7 @@ import torch
 
 from ..checks import check_shape
 
-__all__ = ["InkTable", "ink_table", "concat_tables", "table_part"]
+__all__ = ["InkTable", "ink_table", "concat_tables", "table_part", "table_subset"]
 
 
 @dataclass(frozen=True)
@@ -132,3 +132,14 @@ def table_part(table: InkTable, lo: int, hi: int) -> InkTable:
     part = {f: getattr(table, f)[a:b] for f in _TABLE_ENTRIES} | {f: getattr(table, f)[ha:hb] for f in _TABLE_HITS}
     part["cand"], part["hit_cand"] = part["cand"] - lo, part["hit_cand"] - lo
     return InkTable(**part, n_lines=table.n_lines, n=int(hi - lo), views=table.views, res=table.res)
+
+
+def table_subset(table: InkTable, keep: np.ndarray) -> InkTable:
+    """The table of the candidates ``keep`` (increasing indices) alone, renumbered 0 .. len(keep) - 1 in that order."""
+    keep = np.asarray(keep, dtype=np.int64)
+    new = np.full(table.n, -1, dtype=np.int64)
+    new[keep] = np.arange(len(keep))
+    e, h = new[table.cand] >= 0, new[table.hit_cand] >= 0
+    part = {f: getattr(table, f)[e] for f in _TABLE_ENTRIES} | {f: getattr(table, f)[h] for f in _TABLE_HITS}
+    part["cand"], part["hit_cand"] = new[part["cand"]], new[part["hit_cand"]]
+    return InkTable(**part, n_lines=table.n_lines, n=int(len(keep)), views=table.views, res=table.res)

@@ -75,7 +75,7 @@ def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Confi
 
     from ..geometry.curves import lengths
     from ..geometry.sampling import sample_surface
-    from ..optimize.ink import concat_tables, ink_table, table_part
+    from ..optimize.ink import concat_tables, ink_table, table_part, table_subset
     from ..optimize.select import choose, curve_tangle, surface_distances
     from ..raster import stroke_width_px
 
@@ -130,17 +130,20 @@ def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Confi
     shortest = shortest_joining(st)
     if shortest > 0:
         allowed &= lengths(pool_curves.double(), 32).numpy() >= shortest
-    with t("distances"):  # the candidates the choice may not take are never scored: no distances (inf)
-        d2 = np.full((len(pool_curves), len(surface)), np.inf)
-        d2[: len(curves)] = d2_own
-        take = np.flatnonzero(allowed[len(curves):]) + len(curves)
-        if len(take):
-            d2[take] = surface_distances(pool_curves[take], surface)
+    # the choice works on the optimised curves and the candidates it may take (a looping or too short one is never
+    # scored): the same choice as on the whole pool, on about half of it
+    keep = np.concatenate([np.arange(len(curves)), np.flatnonzero(allowed[len(curves):]) + len(curves)])
+    with t("distances"):
+        d2 = np.concatenate([d2_own, surface_distances(pool_curves[keep[len(curves):]], surface)]) \
+            if len(keep) > len(curves) else d2_own
     with t("choose"):
-        chosen, record = choose(table, d2, range(len(curves)), st.select_lams, floor=st.coverage_floor,
-                                target=st.coverage_target, turning=turning, max_turning=st.select_max_turning,
-                                allowed=allowed, swaps=st.select_swaps, swap_lam=st.select_swap_lam,
-                                swap_mu=st.select_swap_mu)
+        sub, record = choose(table_subset(table, keep), d2, range(len(curves)), st.select_lams,
+                             floor=st.coverage_floor, target=st.coverage_target, turning=turning[keep],
+                             max_turning=st.select_max_turning, allowed=allowed[keep], swaps=st.select_swaps,
+                             swap_lam=st.select_swap_lam, swap_mu=st.select_swap_mu)
+    chosen = [int(keep[i]) for i in sub]
+    for sw in record["swaps"]:
+        sw["out"], sw["in"] = int(keep[sw["out"]]), int(keep[sw["in"]])
     label = [stages[i] if i < len(curves) else stage for i in range(len(pool_curves))]
     chosen = sorted(chosen, key=lambda i: (label[i], i))
     record["sources"] = {k: sum(source[i] == k for i in chosen) for k in dict.fromkeys(source)}

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.optimize.ink import concat_tables, ink_table, table_part
+from pipeline.optimize.ink import concat_tables, ink_table, table_part, table_subset
 from pipeline.optimize.select import (choose, coverage_candidates, curve_turning, greedy_select, set_scores,
                                       surface_distances)
 from pipeline.evaluate.lines import line_scores
@@ -329,7 +329,7 @@ def test_the_ink_table_holds_each_candidates_full_view_render():
 def test_the_tables_of_parts_join_into_the_table_of_the_whole():
     """The pool's ink table is made apart from the optimised curves' (CandidatePool beside stage II): the tables
     of consecutive parts, joined, are exactly the table of all the candidates, whatever the rasteriser's chunks;
-    and a part cut out of a table is the table of those candidates alone."""
+    and a part (or any subset) cut out of a table is the table of those candidates alone."""
     cams = [make_camera(e, a, 2.2, 60.0, 96) for e, a in ((10, 0), (40, 120), (-20, 250))]
     g = torch.Generator().manual_seed(5)
     curves = (torch.rand(23, 4, 3, generator=g) - 0.5) * 1.4
@@ -351,5 +351,10 @@ def test_the_tables_of_parts_join_into_the_table_of_the_whole():
         assert cut.n == part.n
         for f in fields:
             assert np.array_equal(getattr(cut, f), getattr(part, f)), (a, f)
+    some = np.array([1, 4, 5, 11, 22])
+    alone, cut = ink_table(curves[some], cams, lines, **kw), table_subset(whole, some)
+    assert cut.n == alone.n
+    for f in fields:
+        assert np.array_equal(getattr(cut, f), getattr(alone, f)), ("subset", f)
     with pytest.raises(ValueError):
         concat_tables([])
