@@ -129,8 +129,12 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     rows, cmds = merged_rows(a.merge) if a.merge else ([], [])
     # component by component over all meshes (the defaults first): a cut-short run still has whole components
-    jobs = [(m, "default", "") for m in a.meshes] + [(m, c, COMPONENTS[c][1]) for c in a.components for m in a.meshes]
-    for mesh, variant, over in [] if a.merge else jobs:
+    gone = [c for c in a.components if c in REMOVED]
+    if gone and not a.merge:
+        ap.error(f"{', '.join(gone)}: removed from the tree; only --merge tables their earlier rows")
+    jobs = [] if a.merge else [(m, "default", "") for m in a.meshes] + [(m, c, COMPONENTS[c][1])
+                                                                        for c in a.components for m in a.meshes]
+    for mesh, variant, over in jobs:
         row, cmd = run(mesh, variant, over, Path(a.out), a.preset)
         rows.append(row)
         cmds.append(cmd)
