@@ -30,6 +30,7 @@ COMPONENTS: dict[str, tuple[str, str]] = {
                "stage2.select_chords=true"),
     "coverage_term": ("3D coverage term of stage II (and its guard)", "stage2.w_coverage=0"),
     "coverage_guard": ("precision guard of the coverage term", "stage2.coverage_floor=0"),
+    "clamped_chamfer": ("chamfer clamp at 8 px (stage II)", "stage2.chamfer_radius=0"),
     "outline_starts": ("stage II starts on lifted outlines", "stage2.outline_curves=0"),
     "outline_support": ("outline starts weighted by their support", "stage2.outline_support=0"),
     "evidence_starts": ("stage I starts on stable evidence chains", "stage1.init=furthest"),
@@ -37,8 +38,7 @@ COMPONENTS: dict[str, tuple[str, str]] = {
     "length_prior": ("length prior (both stages)", "stages.w_length=0"),
 }
 #: components measured here and then removed from the tree (their rows stay in the tables)
-REMOVED = {"clamped_chamfer": "chamfer clamp at 8 px (stage II)",
-           "respawn": "respawn of dead curves (both stages)"}
+REMOVED = {"respawn": "respawn of dead curves (both stages)"}
 #: components the cpu default leaves out: their run adds them, and a gain is what adding them buys
 ADDED = {"chords"}
 COLUMNS = ["line_f", "line_precision_visible", "coverage", "loop_rate", "turning"]

@@ -23,7 +23,7 @@ SHARED = (REPO / ".." / "shared" / "meshes").resolve()
 #: variant -> (preset, overrides); "today" is the method before the line-evidence work, by config
 VARIANTS: dict[str, tuple[str, str]] = {
     "today": ("cpu", "stage1.init=furthest stage2.init=furthest stage1.w_fold=0 stage2.w_fold=0 "
-                     "stage1.w_chamfer=1000 stage2.canny_targets=true "
+                     "stage1.w_chamfer=1000 stage2.chamfer_radius=0 stage2.canny_targets=true "
                      "stage1.w_length=1 stage2.w_length=1 stage1.min_length=0.2 stage2.min_length=0.2 "
                      "stage1.w_coverage=0 stage2.w_coverage=0 stage2.select_swaps=0 stage2.polish_steps=0"),
     "new": ("cpu", ""),

@@ -124,6 +124,8 @@ class StageConfig:
     canny_targets: bool = False
     """line loss: the targets also hold the Canny edges of the surface renders (texture, shading); the
     default for stage II, whose curves draw the texture"""
+    chamfer_radius: float = 0.0
+    """line loss: target pixels further than this (pixels) from every curve pull no more; 0 = no clamp"""
     w_ndc: float = 1.0
     """weight of the view regulariser of eq. 7 (keeps projections inside the image)"""
     ndc_reduction: str = "sum"

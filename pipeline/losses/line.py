@@ -52,13 +52,17 @@ def gaussian_pyramid(x: torch.Tensor, levels: int) -> list[torch.Tensor]:
     return out
 
 
-def _nearest(q: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
-    """For each query point ``q`` (K, 2), the index (K,) of its nearest of ``pts`` (M, 2) (no gradient)."""
+def _nearest(q: torch.Tensor, pts: torch.Tensor, radius: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """For each query point ``q`` (K, 2), the index of its nearest of ``pts`` (M, 2) (no gradient), among those
+    within ``radius`` (0 = any distance); returns (indices (K',), bool mask (K,) of the queries that have one)."""
     from scipy.spatial import cKDTree
 
     with torch.no_grad():
-        _, idx = cKDTree(pts.detach().cpu().double().numpy()).query(q.detach().cpu().double().numpy())
-    return torch.from_numpy(np.asarray(idx)).to(q.device)
+        tree = cKDTree(pts.detach().cpu().double().numpy())
+        dist, idx = tree.query(q.detach().cpu().double().numpy(),
+                               distance_upper_bound=radius if radius > 0 else np.inf)
+    near = torch.from_numpy(np.isfinite(dist)).to(q.device)
+    return torch.from_numpy(idx[np.isfinite(dist)]).to(q.device), near
 
 
 class LineLoss:
@@ -70,13 +74,17 @@ class LineLoss:
         w_pyramid: weight of the pyramid term (mean over levels of the soft Dice loss, in [0, 1]).
         w_chamfer: weight of the two chamfer terms (squared distances in units of the image side).
         n_target_points: target line pixels kept per view for the target -> curve term (fixed, seeded).
+        chamfer_radius: target -> curve pairs further apart than this many pixels pull no more (their
+            squared distance is clamped): a target line no curve is near does not drag a stroke across the
+            body onto it. 0 = no clamp (every target pixel pulls its nearest curve sample).
         seed: seeds that subsample.
     """
 
     uses_points = True
 
     def __init__(self, targets: torch.Tensor, *, levels: int = 5, w_pyramid: float = 1.0,
-                 w_chamfer: float = 1.0, n_target_points: int = 1024, seed: int = 0) -> None:
+                 w_chamfer: float = 1.0, n_target_points: int = 1024, chamfer_radius: float = 0.0,
+                 seed: int = 0) -> None:
         if targets.ndim != 4 or targets.shape[1] != 1:
             raise ValueError(f"targets must be (N, 1, H, W), got {tuple(targets.shape)}")
         from scipy.ndimage import distance_transform_edt
@@ -84,6 +92,7 @@ class LineLoss:
         self.targets = targets.float()
         self.res = targets.shape[-1]
         self.w_pyramid, self.w_chamfer = float(w_pyramid), float(w_chamfer)
+        self.chamfer_radius = float(chamfer_radius)
         self.levels = levels
         self.pyr = gaussian_pyramid(self.targets, levels)
         self.energy = [p.pow(2).sum(dim=(1, 2, 3)) for p in self.pyr]
@@ -146,9 +155,14 @@ class LineLoss:
                 if n == 0:
                     continue
                 q = self.tpts[v, :n]
-                # Nearest curve sample found without autograd (a k-d tree of the curve samples); the distance is
-                # then recomputed for the chosen pairs only, so the backward is O(K) and finite at d = 0.
-                d2 = (q - uv[b][_nearest(q, uv[b])]).pow(2).sum(-1)
+                # Nearest curve sample found without autograd (a k-d tree of the curve samples, searched only
+                # within the clamp radius: a pair further apart pulls no more); the distance is then recomputed
+                # for the chosen pairs only, so the backward is O(K) and finite at d = 0.
+                nn_idx, near = _nearest(q, uv[b], self.chamfer_radius)
+                d2 = (q[near] - uv[b][nn_idx]).pow(2).sum(-1)
+                if self.chamfer_radius > 0:
+                    d2 = d2.clamp(max=self.chamfer_radius ** 2)
+                    d2 = torch.cat([d2, d2.new_full((n - len(nn_idx),), self.chamfer_radius ** 2)])
                 t2c = t2c + d2.mean() / self.res ** 2
                 grid = (uv[b] / self.res * 2.0 - 1.0).view(1, 1, -1, 2)
                 dt = F.grid_sample(self.dt2[v : v + 1], grid, mode="bilinear", padding_mode="border",

@@ -64,7 +64,8 @@ def image_loss(stage: int, st: StageConfig, cfg: Config, renders, keypoints: tor
             targets = with_texture_lines(targets, texture)
             info["texture_targets"] = True
         loss = LineLoss(targets, levels=st.pyramid_levels, w_pyramid=st.w_pyramid, w_chamfer=st.w_chamfer,
-                        n_target_points=st.chamfer_target_points, seed=cfg.run.seed + stage)
+                        n_target_points=st.chamfer_target_points, chamfer_radius=st.chamfer_radius,
+                        seed=cfg.run.seed + stage)
         return loss.to(device), info
     from ..keypoints.maps import keypoint_weight_maps
     from ..losses.semantic import SemanticLoss

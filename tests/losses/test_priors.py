@@ -76,6 +76,24 @@ def test_evidence_below_the_threshold_is_ignored():
     assert len(att) == 0 and float(att(torch.ones(1, 4, 3))) == 0.0
 
 
+def test_clamped_chamfer_leaves_far_targets_without_pull():
+    res = 64
+    tgt = torch.zeros(1, 1, res, res)
+    tgt[0, 0, 50, 10:54] = 1.0                        # a target line far from the curve
+    uv = torch.tensor([[[10.0, 5.0], [30.0, 5.0], [54.0, 5.0]]], requires_grad=True)
+    ink = torch.zeros(1, 1, res, res)
+    grads = {}
+    for radius in (0.0, 8.0):
+        loss = LineLoss(tgt, levels=1, w_pyramid=0.0, w_chamfer=1.0, chamfer_radius=radius)
+        uv.grad = None
+        total, parts = loss(ink, torch.tensor([0]), uv)
+        total.backward()
+        grads[radius] = uv.grad.clone()
+    # descent moves the curve down (+v, gradient < 0) towards the line; the clamp removes the target -> curve
+    # part of that pull and leaves only the curve -> target term
+    assert float(grads[0.0][..., 1].sum()) < float(grads[8.0][..., 1].sum()) < 0
+
+
 def test_coverage_term_matches_brute_force_and_has_exact_gradients():
     import numpy as np
 
