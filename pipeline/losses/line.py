@@ -14,22 +14,56 @@ from __future__ import annotations
 import numpy as np
 import torch
 import torch.nn.functional as F
+from torch.autograd.function import once_differentiable
 
 __all__ = ["gaussian_pyramid", "LineLoss"]
 
 
-def _blur(x: torch.Tensor) -> torch.Tensor:
-    """Separable 5-tap binomial blur [1 4 6 4 1] / 16 with zero padding (outside = white paper).
+def _blur_down(x: torch.Tensor) -> torch.Tensor:
+    """``blur(x)[..., ::2, ::2]``: the separable 5-tap binomial blur [1 4 6 4 1] / 16 with zero padding (outside =
+    white paper), computed only where the subsampling keeps it. (B, C, H, W) -> (B, C, ceil(H/2), ceil(W/2)).
 
-    Written as shifted adds instead of conv2d: for one channel this is several times faster on the CPU,
-    forward and backward.
+    Shifted adds, not conv2d (several times faster for one channel on the CPU); the rows first, then the columns.
     """
     H, W = x.shape[-2:]
     p = F.pad(x, (2, 2, 0, 0))
-    x = (p[..., 0:W] + p[..., 4 : W + 4] + 4.0 * (p[..., 1 : W + 1] + p[..., 3 : W + 3]) + 6.0 * p[..., 2 : W + 2]) / 16.0
+    x = (p[..., 0:W:2] + p[..., 4 : W + 4 : 2] + 4.0 * (p[..., 1 : W + 1 : 2] + p[..., 3 : W + 3 : 2])
+         + 6.0 * p[..., 2 : W + 2 : 2]) / 16.0
     p = F.pad(x, (0, 0, 2, 2))
-    return (p[..., 0:H, :] + p[..., 4 : H + 4, :] + 4.0 * (p[..., 1 : H + 1, :] + p[..., 3 : H + 3, :])
-            + 6.0 * p[..., 2 : H + 2, :]) / 16.0
+    return (p[..., 0:H:2, :] + p[..., 4 : H + 4 : 2, :] + 4.0 * (p[..., 1 : H + 1 : 2, :] + p[..., 3 : H + 3 : 2, :])
+            + 6.0 * p[..., 2 : H + 2 : 2, :]) / 16.0
+
+
+def _blur_down_adjoint(g: torch.Tensor, n: int, dim: int) -> torch.Tensor:
+    """The adjoint of one pass of :func:`_blur_down` along ``dim`` (input size ``n``): the output gradient ``g``
+    spread back with the weights / 16. The taps are summed in the order autograd sums them (2, 4, 0, then 1, 3),
+    so the gradient is bitwise the one autograd computes through :func:`_blur_down` (tests check it)."""
+    q = g / 16.0
+    taps = {2: q * 6.0, 4: q, 0: q, 1: q * 4.0, 3: q * 4.0}
+    shape = list(g.shape)
+    shape[dim] = n + 4
+    acc = g.new_zeros(shape)
+    for k, c in taps.items():
+        idx = [slice(None)] * g.ndim
+        idx[dim] = slice(k, n + k, 2)
+        acc[tuple(idx)] += c
+    return acc.narrow(dim, 2, n)
+
+
+class _BlurDown(torch.autograd.Function):
+    """:func:`_blur_down` with a hand-written backward: autograd's would allocate and zero a padded image for
+    each of the ten shifted slices (a third of the pyramid loss's time)."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
+        ctx.hw = tuple(x.shape[-2:])
+        return _blur_down(x)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, g: torch.Tensor) -> torch.Tensor:
+        H, W = ctx.hw
+        return _blur_down_adjoint(_blur_down_adjoint(g, H, g.ndim - 2), W, g.ndim - 1)
 
 
 def gaussian_pyramid(x: torch.Tensor, levels: int) -> list[torch.Tensor]:
@@ -48,7 +82,7 @@ def gaussian_pyramid(x: torch.Tensor, levels: int) -> list[torch.Tensor]:
     for _ in range(levels - 1):
         if min(out[-1].shape[-2:]) < 4:
             break
-        out.append(_blur(out[-1])[..., ::2, ::2])
+        out.append(_BlurDown.apply(out[-1]))
     return out
 
 

@@ -1,3 +1,4 @@
+import pytest
 import torch
 
 from pipeline.losses.line import LineLoss, gaussian_pyramid
@@ -67,15 +68,51 @@ def test_length_prior():
     assert abs(float(length_prior(torch.tensor([0.5, 0.02]), 0.1)) - 0.04) < 1e-7
 
 
-def test_blur_equals_binomial_convolution():
+def test_blur_down_equals_binomial_convolution_subsampled():
     import torch.nn.functional as F
 
-    from pipeline.losses.line import _blur
+    from pipeline.losses.line import _blur_down
 
     x = torch.rand(2, 1, 20, 17, dtype=torch.float64)
     k = torch.tensor([1.0, 4, 6, 4, 1], dtype=torch.float64) / 16
-    ref = F.conv2d(F.pad(x, (2, 2, 2, 2)), (k[:, None] * k[None])[None, None])
-    assert torch.allclose(_blur(x), ref, atol=1e-12)
+    ref = F.conv2d(F.pad(x, (2, 2, 2, 2)), (k[:, None] * k[None])[None, None])[..., ::2, ::2]
+    assert torch.allclose(_blur_down(x), ref, atol=1e-12)
+
+
+def _full_blur_then_subsample(x: torch.Tensor) -> torch.Tensor:
+    """The pyramid step as it was first written: the blur at every pixel, then every second one kept."""
+    import torch.nn.functional as F
+
+    H, W = x.shape[-2:]
+    p = F.pad(x, (2, 2, 0, 0))
+    x = (p[..., 0:W] + p[..., 4:W + 4] + 4.0 * (p[..., 1:W + 1] + p[..., 3:W + 3]) + 6.0 * p[..., 2:W + 2]) / 16.0
+    p = F.pad(x, (0, 0, 2, 2))
+    return ((p[..., 0:H, :] + p[..., 4:H + 4, :] + 4.0 * (p[..., 1:H + 1, :] + p[..., 3:H + 3, :])
+             + 6.0 * p[..., 2:H + 2, :]) / 16.0)[..., ::2, ::2]
+
+
+@pytest.mark.parametrize("shape", [(4, 1, 224, 224), (2, 1, 37, 20), (1, 1, 5, 9)])
+def test_blur_down_backward_is_bitwise_autograd(shape):
+    """The hand-written backward gives the very bits autograd gives through the full blur (float32): the
+    speed-up changes no optimisation result."""
+    from pipeline.losses.line import _BlurDown
+
+    g = torch.Generator().manual_seed(shape[2])
+    x = torch.randn(*shape, generator=g, requires_grad=True)
+    y_ref = _full_blur_then_subsample(x)
+    w = torch.randn(y_ref.shape, generator=g)
+    (y_ref * w).sum().backward()
+    g_ref, x.grad = x.grad.clone(), None
+    y = _BlurDown.apply(x)
+    (y * w).sum().backward()
+    assert torch.equal(y, y_ref) and torch.equal(x.grad, g_ref)
+
+
+def test_blur_down_gradcheck():
+    from pipeline.losses.line import _BlurDown
+
+    x = torch.rand(2, 1, 9, 8, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(_BlurDown.apply, (x,))
 
 
 def test_line_loss_gradcheck_pyramid():
