@@ -52,6 +52,7 @@ def read_profile(folders: dict[str, Path]) -> list[dict]:
     for name, folder in folders.items():
         info = json.loads((folder / "stage_info.json").read_text()) if (folder / "stage_info.json").is_file() else {}
         rows.append({"stage": name, "seconds": info.get("seconds"), "started": info.get("started"),
+                     "peak_mb": max(info.get("peak_rss_mb") or 0.0, info.get("peak_child_rss_mb") or 0.0) or None,
                      "timings": (info.get("summary") or {}).get("timings") or {}})
     t0 = min((r["started"] for r in rows if r["started"] is not None), default=None)
     for r in rows:
@@ -60,16 +61,17 @@ def read_profile(folders: dict[str, Path]) -> list[dict]:
 
 
 def table(rows: list[dict], wall: float | None, peak_mb: float | None) -> str:
-    lines = ["| stage | start s | seconds | sub-steps (s) |", "|---|---|---|---|"]
+    lines = ["| stage | start s | seconds | peak MB | sub-steps (s) |", "|---|---|---|---|---|"]
     for r in rows:
         sub = ", ".join(f"{k} {v:.1f}" for k, v in r["timings"].items() if isinstance(v, (int, float)))
         start = "" if r["started"] is None else f"{r['started']:.1f}"
         sec = "" if r["seconds"] is None else f"{r['seconds']:.1f}"
-        lines.append(f"| {r['stage']} | {start} | {sec} | {sub} |")
+        peak = "" if not r.get("peak_mb") else f"{r['peak_mb']:.0f}"
+        lines.append(f"| {r['stage']} | {start} | {sec} | {peak} | {sub} |")
     total = sum(r["seconds"] or 0.0 for r in rows)
-    lines.append(f"| **sum of stages** | | {total:.1f} | |")
+    lines.append(f"| **sum of stages** | | {total:.1f} | | |")
     if wall is not None:
-        lines.append(f"| **wall** | | {wall:.1f} | peak RSS {peak_mb:.0f} MB |")
+        lines.append(f"| **wall** | | {wall:.1f} | {peak_mb:.0f} | peak RSS of the run's processes |")
     return "\n".join(lines)
 
 

@@ -86,6 +86,20 @@ def _threads(cfg: Config) -> int:
     return cfg.run.threads if cfg.run.threads > 0 else _cores_per_worker()
 
 
+#: modules that several stage processes import, each costing a second or more: luigi forks one process per
+#: stage, so they are imported once in the scheduling process (before the first pending stage runs) and every
+#: stage inherits them (torch._dynamo comes in with the first torch.optim.Adam: 1.4 s; open3d 0.6 s)
+WARM_MODULES = ("torch._dynamo", "open3d", "scipy.spatial", "scipy.ndimage", "skimage.feature", "trimesh")
+
+
+def warm_imports() -> None:
+    """Import :data:`WARM_MODULES` (once; no torch operation runs, so no thread pool exists before the fork)."""
+    import importlib
+
+    for name in WARM_MODULES:
+        importlib.import_module(name)
+
+
 def say(msg: str) -> None:
     """A progress line on stdout (stderr is kept for errors and warnings)."""
     print(f"wir3d: {msg}", flush=True)
@@ -136,6 +150,12 @@ class StageTask(luigi.Task):
 
     def output(self):
         return luigi.LocalTarget(str(self.folder()))
+
+    def complete(self) -> bool:
+        done = super().complete()
+        if not done:  # called by the scheduling process: there is work, and it will run in forked processes
+            warm_imports()
+        return done
 
     def __repr__(self) -> str:  # the config JSON is long; the cache key identifies it
         return f"{type(self).__name__}({Path(self.mesh).name}, {self.folder().name})"

@@ -80,15 +80,16 @@ def _inks(curves, stages: np.ndarray, cams: list, width: float) -> tuple[np.ndar
     return out[0], out[1]
 
 
-def _texture_pair(novel: Path, i: int) -> list[str]:
-    """The albedo render of novel view ``i`` and its texture lines (metrics.md "Texture"), or [] without one."""
+def _texture_pair(novel: Path, i: int, saved: np.ndarray | None) -> list[str]:
+    """The albedo render of novel view ``i`` and its texture lines (metrics.md "Texture": ``saved``, those the
+    render stage wrote, else found again), or [] without one."""
     from ..render.targets import read_albedo, texture_lines
 
     p = novel / "albedo" / f"{i:04d}.png"
     if not p.is_file():
         return []
     alb, mask = read_albedo(p)
-    lines = texture_lines(alb[None], mask[None])[0]
+    lines = saved[i] if saved is not None and i < len(saved) else texture_lines(alb[None], mask[None])[0]
     return [img(png_uri(alb), f"albedo {i}", "albedo (unlit base colour)"),
             img(png_uri(ink_to_rgb((lines.astype(np.float32), _BLACK))), f"texture lines {i}",
                 f"texture lines ({int(lines.sum())} px)")]
@@ -100,8 +101,11 @@ def _novel_section(curves, stages, novel: Path | None, width: float, notes: list
         notes.append("the cached novel-view renders were not found (cache cleared or moved), so the view grids "
                      "are missing; rerun the result's command to bring them back")
         return "<p class=muted>No novel-view renders in the cache.</p>", ""
+    from ..render.targets import load_metric_texture_lines
+
     cams, ids = _views(novel, NOVEL_VIEWS)
     ink1, ink2 = _inks(curves, stages, cams, width)
+    saved = load_metric_texture_lines(novel)
     cells, textured = [], False
     for k, (cam, i) in enumerate(zip(cams, ids)):
         where = f"view {i}: elev {cam.elev:g}°, azim {cam.azim:g}°"
@@ -113,7 +117,7 @@ def _novel_section(curves, stages, novel: Path | None, width: float, notes: list
             row.append(img(png_uri(fs), f"target {i}", "Freestyle target"))
         row.append(img(png_uri(ink_to_rgb((ink1[k], _BLACK), (ink2[k], RED))), f"curves {i}",
                        "curves (stage I black, stage II red)"))
-        tex = _texture_pair(novel, i)
+        tex = _texture_pair(novel, i, saved)
         textured = textured or bool(tex)
         cells.append(f'<div class="pair{" five" if tex else ""}">{"".join(row + tex)}</div>')
     grid = f'<div class="grid {"row1" if textured else "row2"}">{"".join(cells)}</div>'

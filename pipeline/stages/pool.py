@@ -22,8 +22,8 @@ from ..evidence.outlines import outline_curves
 from .clean import load_work_mesh
 from .registry import Stage, StageContext, Timings
 
-__all__ = ["STAGE", "POOL_FILE", "TEXTURE_CLAIMS", "pool_arrays", "pool_ink_table", "raw_candidates", "read_pool", "shortest_joining", "target_lines",
-           "texture_targets"]
+__all__ = ["STAGE", "POOL_FILE", "TEXTURE_CLAIMS", "coverage_samples", "pool_allowed", "pool_arrays", "pool_distances",
+           "pool_ink_table", "raw_candidates", "read_pool", "shortest_joining", "target_lines", "texture_targets"]
 
 POOL_FILE = "pool.npz"
 #: the keys that decide whether (and with which texture lines) the final choice and the polish see the texture
@@ -47,6 +47,11 @@ def run(ctx: StageContext) -> dict:
     with timings("candidates"):
         raw = raw_candidates(cfg, 2, renders, ev, mesh=(V, F) if cfg.stage2.select_mesh_contours else None)
     arrays = pool_arrays(cfg, renders, raw, timings)
+    with timings("distances"):  # the final choice's coverage distances of the candidates it may take
+        from .clean import load_clean_mesh
+
+        rows, d2 = pool_distances(cfg, load_clean_mesh(ctx.inputs["clean"])[:2], raw, arrays)
+        arrays.update({"d2_rows": rows, "d2": d2})
     import io
 
     buf = io.BytesIO()
@@ -72,6 +77,43 @@ def pool_arrays(cfg: Config, renders, raw: dict[str, torch.Tensor], timings: Tim
         arrays.update({f"ink_{k}": np.asarray(getattr(table, k), dtype=d) for k, d in _TABLE_DTYPES.items()})
         arrays["ink_shape"] = np.array([table.n, table.views, table.res])
     return arrays
+
+
+def coverage_samples(cfg: Config, V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """(P, 3) float64: the 20k surface samples of the full cleaned mesh (V, F) the final choice measures coverage on."""
+    from ..geometry.sampling import sample_surface
+
+    return np.asarray(sample_surface(V, F, n=20000, seed=cfg.run.seed + 7), dtype=np.float64)
+
+
+def pool_allowed(cfg: Config, curves: torch.Tensor, loops: np.ndarray) -> np.ndarray:
+    """(n,) bool: the candidates the final choice may take: looping in at most ``select_max_loops`` of the views
+    and, with the length prior on, no shorter than its ``min_length``."""
+    from ..geometry.curves import lengths
+
+    st = cfg.stage2
+    allowed = np.asarray(loops) <= st.select_max_loops
+    if shortest_joining(st) > 0 and len(curves):
+        allowed &= lengths(curves.double(), 32).numpy() >= shortest_joining(st)
+    return allowed
+
+
+def pool_distances(cfg: Config, mesh: tuple[np.ndarray, np.ndarray], raw: dict[str, torch.Tensor],
+                   arrays: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The squared coverage distances (:func:`pipeline.optimize.select.surface_distances` to
+    :func:`coverage_samples` of the full cleaned ``mesh`` (V, F)) of the pool candidates the final choice may take (:func:`pool_allowed`), made here
+    beside stage II: (n,) int64 row of each candidate in the pool's order (-1: not allowed, no row) and the
+    (rows, P) float64 distances."""
+    from ..optimize.select import surface_distances
+
+    curves = torch.cat([v.float().reshape(-1, 4, 3) for v in raw.values()])
+    loops = np.concatenate([arrays[f"{k}_loops"] for k in raw]) if raw else np.zeros(0)
+    allowed = pool_allowed(cfg, curves, loops)
+    rows = np.full(len(curves), -1, np.int64)
+    rows[allowed] = np.arange(int(allowed.sum()))
+    if not allowed.any():
+        return rows, np.zeros((0, 20000))
+    return rows, surface_distances(curves[torch.from_numpy(allowed)], coverage_samples(cfg, *mesh))
 
 
 def texture_targets(cfg: Config, renders):
@@ -138,10 +180,12 @@ def pool_ink_table(cfg: Config, renders, curves: torch.Tensor):
                      width=stroke_width_px(renders.res, cfg.render.line_width_at_512))
 
 
-def read_pool(folder: Path) -> tuple[dict[str, torch.Tensor], dict[str, tuple[np.ndarray, np.ndarray]], object]:
+def read_pool(folder: Path) -> tuple[dict[str, torch.Tensor], dict[str, tuple[np.ndarray, np.ndarray]], object,
+                                     tuple[np.ndarray, np.ndarray]]:
     """``pool.npz`` of a CandidatePool folder: the candidates (n, 4, 3) float32 by source, in the order they were
-    made, each source's (turning (n,), loop rate (n,)) and the ink table of all of them in that order
-    (:func:`pool_ink_table`, an :class:`pipeline.optimize.select.InkTable`)."""
+    made, each source's (turning (n,), loop rate (n,)), the ink table of all of them in that order
+    (:func:`pool_ink_table`, an :class:`pipeline.optimize.select.InkTable`) and their coverage distances
+    (:func:`pool_distances`: rows (n,), d2 (rows, P))."""
     from ..optimize.ink import InkTable
 
     with np.load(Path(folder) / POOL_FILE) as d:
@@ -152,19 +196,20 @@ def read_pool(folder: Path) -> tuple[dict[str, torch.Tensor], dict[str, tuple[np
         table = InkTable(**{k: d[f"ink_{k}"].astype(bool if k == "on_line" else np.float64 if k == "n_lines"
                                                      else np.int64) for k in _TABLE_DTYPES},
                          n=n, views=views, res=res)
-    return raw, tangle, table
+        dist = (d["d2_rows"], d["d2"])
+    return raw, tangle, table, dist
 
 
 def _claims() -> tuple[str, ...]:
     return ("stage2.outline_fit_tol", "stage2.outline_max_turn", "stage2.outline_smooth", "stage2.init_min_length",
             "stage2.evidence_min_stability", "stage2.select_mesh_contours", "stage2.min_length", "stage2.w_length",
-            "stage2.coverage_floor_px", "run.seed", "render.line_width_at_512") + TEXTURE_CLAIMS
+            "stage2.coverage_floor_px", "stage2.select_max_loops", "run.seed", "render.line_width_at_512") + TEXTURE_CLAIMS
 
 
 def _inputs(cfg: Config) -> tuple[str, ...]:
     return ("clean", "render_train", "evidence")
 
 
-# version 2: with the candidates' ink table
+# version 2: with the candidates' ink table; 3: and the coverage distances of those the final choice may take
 STAGE = Stage(name="pool", task="CandidatePool", title="candidate pool", inputs=_inputs, claims=_claims(),
-              externals=(), version=2, run=run)
+              externals=(), version=3, run=run)

@@ -174,6 +174,15 @@ def stage_keys(stages: dict[str, Stage], cfg: Config, externals: dict[str, str],
     return keys
 
 
+def _peak_memory() -> dict[str, float]:
+    """The peak resident memory (MB) of this process and of the largest child process it waited for (Blender):
+    under luigi, one process per stage, so these are the stage's."""
+    import resource
+
+    mb = lambda who: round(resource.getrusage(who).ru_maxrss / 1024, 1)  # noqa: E731  (KiB on Linux)
+    return {"peak_rss_mb": mb(resource.RUSAGE_SELF), "peak_child_rss_mb": mb(resource.RUSAGE_CHILDREN)}
+
+
 def run_stage(stage: Stage, ctx: StageContext, input_keys: dict[str, str]) -> dict:
     """Run ``stage`` into ``ctx.out`` and write ``stage_info.json`` (what the key was made from, the
     warnings raised, the wall time and the run function's summary)."""
@@ -184,6 +193,6 @@ def run_stage(stage: Stage, ctx: StageContext, input_keys: dict[str, str]) -> di
             "params": stage_params(stage, ctx.cfg),
             "externals": {e: ctx.externals.get(e, "") for e in stage.externals},
             "inputs": input_keys, "warnings": warnings.messages,
-            "seconds": round(time.perf_counter() - t0, 3), "summary": summary}
+            "seconds": round(time.perf_counter() - t0, 3), **_peak_memory(), "summary": summary}
     atomic_write_json(ctx.out / STAGE_INFO, info)
     return info

@@ -16,7 +16,7 @@ from ..config.schema import Config, StageConfig
 from ..io.atomic import atomic_write_json
 from .clean import load_clean_mesh
 from .optimize import read_stage_output, write_curves
-from .pool import (TEXTURE_CLAIMS, pool_ink_table, raw_candidates, read_pool, shortest_joining, target_lines,
+from .pool import (TEXTURE_CLAIMS, coverage_samples, pool_allowed, pool_ink_table, raw_candidates, read_pool, shortest_joining, target_lines,
                    texture_targets)
 from .registry import Stage, StageContext, Timings
 
@@ -74,7 +74,6 @@ def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Confi
     import numpy as np
 
     from ..geometry.curves import lengths
-    from ..geometry.sampling import sample_surface
     from ..optimize.ink import concat_tables, ink_table, table_part, table_subset
     from ..optimize.select import choose, curve_tangle, surface_distances
     from ..raster import stroke_width_px
@@ -82,7 +81,7 @@ def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Confi
     st: StageConfig = cfg.stage1 if stage == 1 else cfg.stage2
     t = timings if timings is not None else Timings()
     with t("distances"):
-        surface = np.asarray(sample_surface(V, F, n=20000, seed=cfg.run.seed + 7), dtype=np.float64)
+        surface = coverage_samples(cfg, V, F)
         d2_own = surface_distances(curves.float(), surface)
     chords = (surface, d2_own.min(axis=0)) if st.select_chords else None
     with t("pool"):
@@ -126,16 +125,23 @@ def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Confi
                 else:
                     parts_t.append(pool[1][k][0]), parts_l.append(pool[1][k][1])
             turning, loops = np.concatenate(parts_t), np.concatenate(parts_l)
-    allowed = loops <= st.select_max_loops
-    shortest = shortest_joining(st)
-    if shortest > 0:
-        allowed &= lengths(pool_curves.double(), 32).numpy() >= shortest
+    allowed = pool_allowed(cfg, pool_curves, loops) if stage == 2 else loops <= st.select_max_loops
+    if stage != 2 and shortest_joining(st) > 0:
+        allowed &= lengths(pool_curves.double(), 32).numpy() >= shortest_joining(st)
     # the choice works on the optimised curves and the candidates it may take (a looping or too short one is never
     # scored): the same choice as on the whole pool, on about half of it
     keep = np.concatenate([np.arange(len(curves)), np.flatnonzero(allowed[len(curves):]) + len(curves)])
     with t("distances"):
-        d2 = np.concatenate([d2_own, surface_distances(pool_curves[keep[len(curves):]], surface)]) \
-            if len(keep) > len(curves) else d2_own
+        rest = keep[len(curves):]
+        d2_rest = np.zeros((len(rest), len(surface)))
+        row = np.full(len(rest), -1, np.int64)
+        if pool is not None:  # the pool's candidates' distances were measured by the pool stage
+            at = _pool_order(len(curves), dict(pool[0]), raw, extra)[rest]
+            row = np.where(at >= 0, pool[3][0][np.maximum(at, 0)], -1)
+            d2_rest[row >= 0] = pool[3][1][row[row >= 0]]
+        if (row < 0).any():
+            d2_rest[row < 0] = surface_distances(pool_curves[rest[row < 0]], surface)
+        d2 = np.concatenate([d2_own, d2_rest])
     with t("choose"):
         sub, record = choose(table_subset(table, keep), d2, range(len(curves)), st.select_lams,
                              floor=st.coverage_floor, target=st.coverage_target, turning=turning[keep],
@@ -152,6 +158,20 @@ def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Confi
     for sw in record["swaps"]:
         sw["in_source"] = source[sw["in"]]
     return pool_curves[chosen], [label[i] for i in chosen], record
+
+
+def _pool_order(n_own: int, made: dict, raw: dict, extra: dict):
+    """For every curve of the final choice's pool (the ``n_own`` optimised curves, then ``raw`` by source), its
+    index in the pool stage's order (``made`` by source), or -1 for the optimised curves and the ``extra`` ones."""
+    import numpy as np
+
+    start, at = {}, 0
+    for k, v in made.items():
+        start[k], at = at, at + len(v)
+    parts = [np.full(n_own, -1, np.int64)]
+    for k, v in raw.items():
+        parts.append(np.full(len(v), -1, np.int64) if k in extra else start[k] + np.arange(len(v)))
+    return np.concatenate(parts)
 
 
 STAGE = Stage(name="select", task="SelectCurves", title="final choice", inputs=("clean", "render_train", "pool", "stage2"),

@@ -34,7 +34,8 @@ def test_profile_reads_every_stage_folder_in_the_order_the_stages_started(tmp_pa
                                   ("render_train", 100.5, 22.0, {"freestyle": 9.0, "surface": 4.0})):
         f = tmp_path / name
         f.mkdir()
-        (f / "stage_info.json").write_text(json.dumps({"seconds": sec, "started": start,
+        (f / "stage_info.json").write_text(json.dumps({"seconds": sec, "started": start, "peak_rss_mb": 700.0,
+                                                       "peak_child_rss_mb": 900.0 if name == "render_train" else 0.0,
                                                        "summary": {"timings": sub}}))
         folders[name] = f
     folders["missing"] = tmp_path / "missing"
@@ -42,8 +43,9 @@ def test_profile_reads_every_stage_folder_in_the_order_the_stages_started(tmp_pa
     assert [r["stage"] for r in rows] == ["clean", "render_train", "stage1", "missing"]
     assert rows[1]["started"] == 0.5 and rows[2]["timings"] == {"optimize": 38.0}
     text = table(rows, 70.0, 1234.0)
-    assert "| stage1 | 30.0 | 40.0 | optimize 38.0 |" in text and "| **sum of stages** | | 62.5 | |" in text
-    assert "peak RSS 1234 MB" in text
+    assert "| stage1 | 30.0 | 40.0 | 700 | optimize 38.0 |" in text and "| **sum of stages** | | 62.5 | | |" in text
+    assert "| render_train | 0.5 | 22.0 | 900 | freestyle 9.0, surface 4.0 |" in text  # Blender's peak
+    assert "| **wall** | | 70.0 | 1234 |" in text
 
 
 def test_every_ablation_removal_is_a_valid_override_that_changes_the_default():

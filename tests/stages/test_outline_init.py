@@ -177,13 +177,16 @@ def test_the_candidate_pool_stage_gives_the_same_choice(tmp_path):
     tangle and ink table, written to pool.npz) and the chords made by the choice itself give the same choice as
     the pool made in one piece."""
     from pipeline.config import load_config
-    from pipeline.stages.pool import POOL_FILE, pool_arrays, read_pool
+    from pipeline.stages.pool import POOL_FILE, pool_arrays, pool_distances, read_pool
     from pipeline.stages.select import raw_candidates, select_final
 
     cams, r, ev, V, F, curves = _sphere_case()
     cfg = load_config("cpu", {"views.n_azim": 8, "stage2.select_swaps": 20, "stage2.select_chords": True})
     raw = raw_candidates(cfg, 2, r, ev, mesh=(V, F))
-    np.savez(tmp_path / POOL_FILE, **pool_arrays(cfg, r, raw))
+    arrays = pool_arrays(cfg, r, raw)
+    rows, d2 = pool_distances(cfg, (V, F), raw, arrays)
+    assert 0 < len(d2) < len(rows) and (rows >= 0).sum() == len(d2)  # only the candidates the choice may take
+    np.savez(tmp_path / POOL_FILE, **arrays, d2_rows=rows, d2=d2)
     pool = read_pool(tmp_path)
     assert list(pool[0]) == ["outline", "evidence", "mesh"] and pool[2].n == sum(len(v) for v in raw.values())
     whole = select_final(curves, [2] * 6, 2, cfg, r, ev, V, F)
