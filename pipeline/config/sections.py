@@ -23,8 +23,9 @@ class MeshConfig:
     """faces; larger meshes (scans) also get a decimated work copy (``work_mesh.npz``): keypoint detection
     and the mesh contours work on it, the render copy is decimated from it; the optimisation's distances and
     the metrics' surface sampling keep the full mesh. Meshes at or below it take exactly the old path"""
-    work_target: int = 100000
-    """faces of that work copy (vertex clustering to about 2x, then quadric edge collapse)"""
+    work_target: int = 25000
+    """faces of that work copy (vertex clustering to about 2x, then quadric edge collapse): at ``decimate_target``
+    it is also the render copy (1.9 M faces: 1.8 s, against 7.5 s for a 100k copy and a render copy from it)"""
     merge_tolerance: float = 1e-6
     """vertices closer than this (relative to the bounding-box diagonal) are merged"""
     up: str = "y"

@@ -1,7 +1,7 @@
 """``curves.blend``: a Blender 5 file of the result, made with bpy in its own process.
 
 One Bézier curve object per curve (bevelled into a tube; one material per stage: stage I, stage II,
-refine), the cleaned mesh with its UVs and packed texture, a camera and a turntable animation (the
+refine), the cleaned mesh (a scan's work copy above ``mesh.work_faces``) with its UVs and packed texture, a camera and a turntable animation (the
 camera orbits once around the up axis over the run's ``eval.turntable_views`` frames at
 ``eval.turntable_elev``), all in original mesh coordinates under an empty that turns the file's up axis
 (y, or ``mesh.up``) into Blender's z-up. The scene is described in :mod:`pipeline.export.blend_worker`,
@@ -66,8 +66,11 @@ def blend_job(curves: torch.Tensor, stages: Sequence[int], frame: Frame, out_pat
     clean = context.folder("clean") if context is not None else None
     mesh = None
     if clean is not None and (clean / "mesh.npz").is_file():
+        from ..stages.clean import work_mesh_file
+
         tex = clean / "texture.png"
-        mesh = {"npz": str(clean / "mesh.npz"), **frame.as_dict(), "texture": str(tex) if tex.is_file() else None}
+        # a scan's work copy (above mesh.work_faces), not its millions of faces: a reference a .blend opens quickly
+        mesh = {"npz": str(work_mesh_file(clean)), **frame.as_dict(), "texture": str(tex) if tex.is_file() else None}
     elif context is not None:
         warn("curves.blend: the cleaned mesh is not in the cache; the file holds the curves only")
     views = cfg.views if cfg else None

@@ -52,38 +52,79 @@ def _obj_index(tok: str, n_sofar: int) -> int:
     raise ValueError("index 0")
 
 
-_FLOAT_CHARS = b"0123456789+-.eE \n"
-_INT_CHARS = b"0123456789 \n"
+_FLOAT_CHARS = b"0123456789+-.eE \t\n"
+_INT_CHARS = b"0123456789 \t\n"
+
+
+def _byte_table(chars: bytes) -> np.ndarray:
+    t = np.zeros(256, bool)
+    t[np.frombuffer(chars, np.uint8)] = True
+    return t
+
+
+_FLOAT_OK, _INT_OK, _BLANK = _byte_table(_FLOAT_CHARS), _byte_table(_INT_CHARS), _byte_table(b" \t\n")
+
+
+def _line_bytes(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray, lines: np.ndarray) -> bytes:
+    """The bytes of ``lines`` from their third character to their line end (inclusive), one after the other."""
+    edge = np.zeros(len(buf) + 1, np.int8)
+    edge[starts[lines] + 2] += 1
+    edge[ends[lines] + 1] -= 1
+    return buf[np.cumsum(edge[:-1], dtype=np.int8).view(bool)].tobytes()
 
 
 def _read_plain_obj(data: bytes) -> tuple[np.ndarray, np.ndarray, list[int]] | None:
     """The fast path of a plain triangle OBJ (scans): only ``v x y z`` / ``f a b c`` lines (positive indices, no
     slashes), comments and blank lines, ASCII. Returns (V (Nv, 3), faces (F, 3) 0-based, face line numbers), the
-    same arrays the line-by-line reader makes, or None for anything else (that reader then handles the file)."""
+    same arrays the line-by-line reader makes, or None for anything else (that reader then handles the file).
+
+    Vectorised over the bytes (no Python object per line: 1.9 M faces in about a second): line ends, the first two
+    characters of each line, the lines' token counts and the characters of their numbers are checked with numpy."""
     if not data.isascii() or any(c in data for c in (b"\\", b"\x0b", b"\x0c", b"\x1c", b"\x1d", b"\x1e")):
         return None
     import warnings
 
-    lines = data.splitlines()  # = str.splitlines() for ASCII without the separators above
-    kind = np.array([ln[:2] for ln in lines], dtype="S2")
-    is_v, is_f = kind == b"v ", kind == b"f "
-    vl = [ln[2:] for ln, k in zip(lines, is_v) if k]
-    fl = [ln[2:] for ln, k in zip(lines, is_f) if k]
-    rest = np.flatnonzero(~(is_v | is_f))
-    if any(lines[i][:1] != b"#" and lines[i].strip() for i in rest):
+    data = data.replace(b"\r\n", b"\n")
+    if b"\r" in data:
+        return None  # old Mac line ends
+    if not data.endswith(b"\n"):
+        data += b"\n"
+    buf = np.frombuffer(data, np.uint8)
+    ends = np.flatnonzero(buf == 10)  # one line per '\n' (= bytes.splitlines() here)
+    starts = np.empty_like(ends)
+    starts[0], starts[1:] = 0, ends[:-1] + 1
+    b0 = buf[starts]                                   # '\n' for an empty line
+    b1 = buf[np.minimum(starts + 1, len(buf) - 1)].copy()
+    b1[ends - starts < 2] = 10
+    is_v, is_f = (b0 == ord("v")) & (b1 == ord(" ")), (b0 == ord("f")) & (b1 == ord(" "))
+    if not is_v.any() or not is_f.any():
         return None
-    if not vl or not fl or any(len(x.split()) != 3 for x in vl) or any(len(x.split()) != 3 for x in fl):
+    for i in np.flatnonzero(~(is_v | is_f)):  # comments and blank lines only (a handful in a scan)
+        line = data[starts[i]:ends[i]]
+        if line[:1] != b"#" and line.strip():
+            return None
+    # the characters after "v " / "f ": those of numbers (nan, inf, hex, '1_000', '-1', 'a/b': the general reader)
+    for ok, kind in ((_FLOAT_OK, is_v), (_INT_OK, is_f)):
+        bad = np.flatnonzero(~ok[buf])
+        line = np.searchsorted(ends, bad)
+        if (kind[line] & (bad - starts[line] >= 2)).any():
+            return None
+    # three numbers on every v / f line: four tokens with the "v" / "f"
+    word = ~_BLANK[buf]
+    first = np.flatnonzero(word[1:] & ~word[:-1]) + 1
+    if word[0]:
+        first = np.concatenate([[0], first])
+    tokens = np.bincount(np.searchsorted(ends, first), minlength=len(ends))
+    if (tokens[is_v] != 4).any() or (tokens[is_f] != 4).any():
         return None
-    vb, fb = b"\n".join(vl), b"\n".join(fl)
-    if vb.translate(None, _FLOAT_CHARS) or fb.translate(None, _INT_CHARS):
-        return None  # nan, inf, hex, '1_000', '-1', 'a/b': the general reader
+    vl, fl = np.flatnonzero(is_v), np.flatnonzero(is_f)
     with warnings.catch_warnings():  # a token it cannot read ends the array early: the counts below catch it
         warnings.simplefilter("ignore")
-        V = np.fromstring(vb, dtype=np.float64, sep=" ")  # correctly rounded, like float()
-        Fv = np.fromstring(fb, dtype=np.int64, sep=" ")
+        V = np.fromstring(_line_bytes(buf, starts, ends, vl), dtype=np.float64, sep=" ")  # correctly rounded
+        Fv = np.fromstring(_line_bytes(buf, starts, ends, fl), dtype=np.int64, sep=" ")
     if len(V) != 3 * len(vl) or len(Fv) != 3 * len(fl) or Fv.min() < 1:
         return None
-    return V.reshape(-1, 3), Fv.reshape(-1, 3) - 1, (np.flatnonzero(is_f) + 1).tolist()
+    return V.reshape(-1, 3), Fv.reshape(-1, 3) - 1, (fl + 1).tolist()
 
 
 def _read_obj(path: Path) -> _RawObj:

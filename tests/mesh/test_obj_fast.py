@@ -20,9 +20,17 @@ def _general(path):
         obj._read_plain_obj = orig
 
 
-def test_the_fast_path_reads_a_plain_file_as_the_general_reader(tmp_path):
+@pytest.mark.parametrize("text", [
+    PLAIN,
+    PLAIN.replace("\n", "\r\n"),                       # Windows line ends
+    PLAIN.rstrip("\n"),                                 # no line end after the last face
+    PLAIN.replace("v 1.5 0 0", "v  1.5\t0   0 "),       # runs of spaces, a tab, a trailing space
+    PLAIN.replace("\n\n", "\n   \n\n"),              # blank lines with spaces in them
+    "#\n" + PLAIN + "# the end\n\n",
+])
+def test_the_fast_path_reads_a_plain_file_as_the_general_reader(tmp_path, text):
     p = tmp_path / "plain.obj"
-    p.write_text(PLAIN)
+    p.write_bytes(text.encode())
     assert obj._read_plain_obj(p.read_bytes()) is not None
     a, b = obj._read_obj(p), _general(p)
     for k in a.__dataclass_fields__:
@@ -38,6 +46,11 @@ def test_the_fast_path_reads_a_plain_file_as_the_general_reader(tmp_path):
     PLAIN + "usemtl red\n",
     PLAIN.replace("v 1.5", "v nan"),
     PLAIN + "  v 1 2 3\n",
+    PLAIN + "v 1 2\n",                # two coordinates
+    PLAIN + "f 1 2\n",                # two corners
+    PLAIN + "f 1 2 3 # a comment\n",
+    PLAIN.replace("\n", "\r"),       # old Mac line ends
+    PLAIN + "vn 0 0 1\n",
 ])
 def test_anything_else_takes_the_general_reader(text):
     assert obj._read_plain_obj(text.encode()) is None
