@@ -7,8 +7,9 @@ each pass x4 faces: 3 passes = 1.87 M faces, a 76 MB OBJ) under ``/tmp/wir3d-lar
 preset, one at a time, runs ``luigi --module tasks Abstract --mesh <it> --preset <preset>`` from an empty
 ``WIR3D_CACHE`` (``/tmp/wir3d-large/cache-<preset>``) under ``/usr/bin/time -v``. Prints the table of
 :mod:`benchmarks.profile` (every stage's ``seconds`` and ``summary.timings`` sub-steps) with the wall time and two
-peaks: ``/usr/bin/time``'s maximum resident set (the largest single process) and the largest sum of the resident
-sets of the run's process tree (sampled every 0.2 s: luigi's two workers run side by side), and the run's CPU
+peaks: ``/usr/bin/time``'s maximum resident set (the largest single process) and the largest sum of the proportional
+set sizes of the run's process tree (PSS: a page shared by forked processes counts once, split between them; sampled
+every 0.2 s: luigi's two workers run side by side), and the run's CPU
 seconds (user + system, which a busy machine inflates far less than the wall time). Writes
 ``benchmarks/results/large-<preset>.json`` and ``.md``. ``--no-run`` only re-reads the folders and the log of the
 last run (same cache; the wall time comes from its JSON). ``WIR3D_LARGE_DIR`` moves ``/tmp/wir3d-large``.
@@ -65,8 +66,9 @@ def build_mesh(subdivisions: int) -> Path:
     return out
 
 
-def _tree_rss(pid: int) -> list[tuple[float, str]]:
-    """(resident MB, what it runs) of every process of the tree under ``pid``."""
+def _tree_pss(pid: int) -> list[tuple[float, str]]:
+    """(proportional set size MB, what it runs) of every process of the tree under ``pid`` (the stage processes
+    luigi forks share the scheduling process's pages: their resident sets would count them once per process)."""
     import psutil
 
     try:
@@ -78,7 +80,7 @@ def _tree_rss(pid: int) -> list[tuple[float, str]]:
     for q in procs:
         try:
             cmd = " ".join(q.cmdline()[1:])
-            out.append((q.memory_info().rss / 2**20, "blender worker" if "blender" in cmd else cmd[-60:]))
+            out.append((q.memory_full_info().pss / 2**20, "blender worker" if "blender" in cmd else cmd[-60:]))
         except psutil.Error:
             pass
     return out
@@ -115,7 +117,7 @@ def run_preset(mesh: Path, preset: str, cache: Path, overrides: str) -> dict:
 
         def sample() -> None:
             while not stop.wait(0.2):
-                procs = _tree_rss(proc.pid)
+                procs = _tree_pss(proc.pid)
                 total = sum(mb for mb, _ in procs)
                 if total > peak[0]:
                     peak[0], peak[1] = total, [(round(mb), what) for mb, what in sorted(procs, reverse=True)]
@@ -131,7 +133,7 @@ def run_preset(mesh: Path, preset: str, cache: Path, overrides: str) -> dict:
         tail = [ln for ln in text.splitlines() if "wir3d: error" in ln or "Error" in ln][-1:] or ["?"]
         raise SystemExit(f"wir3d: error: {shlex.join(cmd)} failed (rc {rc}, log {log}): {tail[0]}")
     return {"wall_s": round(wall, 1), **time_v(log),
-            "peak_tree_rss_mb": round(peak[0], 1), "peak_tree_processes": peak[1][:6], "command": shlex.join(cmd),
+            "peak_tree_pss_mb": round(peak[0], 1), "peak_tree_processes": peak[1][:6], "command": shlex.join(cmd),
             "load_avg_at_end": os.getloadavg()}
 
 
@@ -166,8 +168,8 @@ def main(argv: list[str] | None = None) -> int:
             for r in rows:
                 r["seconds"] = secs.get(r["stage"], r["seconds"])
         tab = table(rows, run.get("wall_s"), run.get("peak_rss_mb"))
-        tab += (f"\n\nCPU seconds of the run (user + system, all processes): {run.get('cpu_s')}; peak RSS of the whole "
-                f"process tree (sampled every 0.2 s): {run.get('peak_tree_rss_mb')} MB; load average at the end: "
+        tab += (f"\n\nCPU seconds of the run (user + system, all processes): {run.get('cpu_s')}; peak memory of the whole "
+                f"process tree (PSS, sampled every 0.2 s): {run.get('peak_tree_pss_mb')} MB; load average at the end: "
                 f"{', '.join(f'{x:.1f}' for x in run.get('load_avg_at_end') or ())}")
         print(tab, flush=True)
         faces = sum(1 for ln in open(mesh) if ln.startswith("f ")) if a.no_run is False else run.get("faces")
