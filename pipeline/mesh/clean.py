@@ -134,7 +134,7 @@ class CleanResult:
 
 def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 25000,
                merge_tolerance: float = 1e-6, up: str = "y", remove_interior: bool = True,
-               work_faces: int | None = 300000, work_target: int = 100000,
+               work_faces: int | None = 300000, work_target: int = 25000,
                log: Callable[[str], None] | None = None) -> CleanResult:
     """Load, validate, repair, normalise and (for rendering) decimate a mesh file.
 

@@ -195,7 +195,9 @@ def _load_trimesh(path: Path) -> trimesh.Trimesh:
 def _check_geometry(mesh: trimesh.Trimesh, path: Path) -> None:
     V = np.asarray(mesh.vertices)
     F = np.asarray(mesh.faces)
-    used = V[np.unique(F)]
+    mask = np.zeros(len(V), bool)
+    mask[F.ravel()] = True
+    used = V[mask]
     ext = used.max(axis=0) - used.min(axis=0)
     diag = float(np.linalg.norm(ext))
     if not diag > 0:

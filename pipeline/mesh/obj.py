@@ -423,6 +423,16 @@ def _materials(raw: _RawObj, path: Path, warnings: list[str]) -> list[Material]:
     return out
 
 
+def duplicate_rows(a: np.ndarray) -> int:
+    """How many rows of ``a`` (N, D) repeat an earlier one: ``len(a) - len(np.unique(a, axis=0))``, by a lexsort
+    (np.unique's row sort takes a second for a scan's million vertices); non-finite values take np.unique."""
+    a = np.asarray(a)
+    if len(a) < 2 or (a.dtype.kind == "f" and not np.isfinite(a).all()):
+        return int(len(a) - len(np.unique(a, axis=0))) if len(a) else 0
+    s = a[np.lexsort(a.T[::-1])]
+    return int((s[1:] == s[:-1]).all(axis=1).sum())
+
+
 def load_obj(path: Path) -> trimesh.Trimesh:
     raw = _read_obj(path)
     warnings: list[str] = []
@@ -472,7 +482,7 @@ def load_obj(path: Path) -> trimesh.Trimesh:
 
     stats = topology_stats(len(raw.v), raw.tri_v)
     stats["polygons"] = raw.n_polygons
-    stats["duplicate_positions"] = int(len(raw.v) - len(np.unique(raw.v, axis=0)))
+    stats["duplicate_positions"] = duplicate_rows(raw.v)
     if raw.n_short_faces:
         warnings.append(f"dropped {raw.n_short_faces} face lines with fewer than 3 vertices")
     if raw.n_polygons != len(raw.tri_v):
