@@ -44,7 +44,9 @@ def _bernstein(t: np.ndarray) -> np.ndarray:
     same float64 operations in the same order, so the same values, without a tensor round trip per call)."""
     t = np.asarray(t, dtype=np.float64)
     s = 1.0 - t
-    return np.stack([s * s * s, 3.0 * s * s * t, 3.0 * s * t * t, t * t * t], axis=-1)
+    out = np.empty(t.shape + (4,))
+    out[..., 0], out[..., 1], out[..., 2], out[..., 3] = s * s * s, 3.0 * s * s * t, 3.0 * s * t * t, t * t * t
+    return out
 
 
 def bezier_points(ctrl: np.ndarray, t: np.ndarray | int) -> np.ndarray:
@@ -98,7 +100,7 @@ def fit_bezier(points: np.ndarray, *, iters: int = 50, tol: float = 1e-6, return
             d1 = 3.0 * np.diff(ctrl, axis=0)                 # (3, 3) control points of B'
             d2 = 2.0 * np.diff(d1, axis=0)                   # (2, 3) of B''
             s = 1.0 - t
-            q = _bernstein(t) @ ctrl
+            q = B @ ctrl
             q1 = np.stack([s * s, 2 * s * t, t * t], axis=1) @ d1
             q2 = np.stack([s, t], axis=1) @ d2
             num = ((q - x) * q1).sum(1)
