@@ -34,7 +34,11 @@ VARIANTS: dict[str, tuple[str, str]] = {
     "naive": ("naive_contours", ""),
     "one_stage": ("no_stage1", "stage2.w_adherence=0"),
     "3doodle": ("3doodle", ""),
+    "interior": ("cpu", "mesh.remove_interior=false"),
 }
+
+#: the shared meshes whose file is not Y-up (../shared/meshes/README.md): run with ``--up`` so the views orbit upright
+UP = {"horse": "z", "airplane": "z"}
 
 COLUMNS = ["line_precision", "line_recall", "line_f", "line_precision_2px", "line_recall_2px",
            "line_precision_visible", "line_recall_visible", "line_f_visible", "line_precision_detail",
@@ -50,7 +54,7 @@ def mesh_path(name: str) -> Path:
 def command(mesh: Path, variant: str, out: Path) -> list[str]:
     preset, over = VARIANTS[variant]
     cmd = [".venv/bin/luigi", "--module", "tasks", "Abstract", "--mesh", str(mesh), "--preset", preset,
-           "--out", str(out)]
+           "--out", str(out)] + ([f"--up={UP[mesh.stem]}"] if mesh.stem in UP else [])
     return cmd + (["--set", over] if over else [])
 
 
@@ -151,8 +155,8 @@ def main(argv: list[str] | None = None) -> int:
                 row.update({k: m.get(k) for k in COLUMNS})
                 row["stage_seconds"] = m.get("seconds")
                 row["stages_s"] = round(sum(v for v in (m.get("seconds") or {}).values() if v), 1)
-                if v == "new" and not a.no_gallery:
-                    gallery(REPO / out, REPO / "docs" / "gallery" / f"{Path(name).stem}.png")
+                if v in ("new", "interior") and not a.no_gallery:  # the chair with its hidden interior: "before"
+                    gallery(REPO / out, REPO / "docs" / "gallery" / f"{Path(name).stem}{'' if v == 'new' else '-interior'}.png")
             else:
                 row["error"] = (r.stderr.strip().splitlines() or ["?"])[-1]
             rows.append(row)
