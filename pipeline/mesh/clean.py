@@ -117,6 +117,8 @@ class CleanResult:
     work_triangles: np.ndarray | None = None
     work_uv: np.ndarray | None = None
     work_colors: np.ndarray | None = None
+    # (M, 2) vertex pairs of the edges the interior removal opened (kept faces that met removed ones) or None
+    cut_edges: np.ndarray | None = None
 
     @property
     def textured(self) -> bool:
@@ -192,14 +194,14 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
     t_repair = time.perf_counter() - t1
 
     t3 = time.perf_counter()
-    interior = None
+    interior = cut = None
     topo = topology_stats(len(V), F)
     if remove_interior and _one_closed_surface(topo if uv is None and colors is None
                                                else topology_stats(*welded_faces(V, F))):  # seams split vertices
         interior = {"faces_removed": 0, "area_fraction": 0.0, "seconds": 0.0,
                     "skipped": "one closed component: nothing lies inside it"}
     elif remove_interior:
-        V, F, uv, colors, interior = _remove_hidden(V, F, uv, colors)
+        V, F, uv, colors, interior, cut = _remove_hidden(V, F, uv, colors)
         if interior["faces_removed"]:
             say(f"removed {interior['faces_removed']} hidden interior faces "
                 f"({100 * interior['area_fraction']:.1f} % of the area) in {interior['seconds']:.2f} s")
@@ -280,6 +282,7 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
     return CleanResult(vertices=Vn, faces=F, uv=uv, texture=texture, center=np.asarray(center),
                        scale=float(scale), meta=meta, render_vertices=rV, render_faces=rF,
                        render_uv=ruv, warnings=warnings, rotation=rotation, colors=colors, render_colors=rcol,
+                       cut_edges=cut,
                        **({} if work is None else dict(zip(("work_vertices", "work_triangles", "work_uv",
                                                              "work_colors"), work))))
 
@@ -291,9 +294,10 @@ def _one_closed_surface(topo: dict) -> bool:
 
 
 def _remove_hidden(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, colors: np.ndarray | None = None
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None, dict]:
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None, dict, np.ndarray | None]:
     """Drop the hidden faces and the vertices (with their UVs and colours) no face uses any more; returns the
-    notes too."""
+    notes too, and the (M, 2) vertex pairs (new indices) of the edges the removal opened: kept faces' edges that a
+    removed face shared (the renders leave them out of the line drawings: they lie inside the other parts)."""
     res = find_hidden_faces(V, F)
     notes = {"faces_removed": int(res.hidden.sum()), "area_fraction": round(res.area_fraction, 6),
              "seconds": round(res.seconds, 3), "rays": res.rays, "levels": res.levels}
@@ -302,13 +306,23 @@ def _remove_hidden(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, colors: 
         if res.hidden.any():
             notes["hidden_kept"] = {"faces": int(res.hidden.sum()), "area_fraction": round(res.area_fraction, 6),
                                     "reason": f"below {MIN_AREA_FRACTION:g} of the area"}
-        return V, F, uv, colors, notes
+        return V, F, uv, colors, notes, None
+    cut = np.intersect1d(_edge_keys(F[res.hidden], len(V)), _edge_keys(F[~res.hidden], len(V)))
     F = F[~res.hidden]
     used = np.zeros(len(V), dtype=bool)
     used[F] = True
     remap = np.cumsum(used) - 1
     notes["vertices_removed"] = int(len(V) - used.sum())
-    return (V[used], remap[F], None if uv is None else uv[used], None if colors is None else colors[used], notes)
+    notes["edges_opened"] = int(len(cut))
+    cut_edges = remap[np.stack([cut // len(V), cut % len(V)], axis=1)] if len(cut) else None
+    return (V[used], remap[F], None if uv is None else uv[used], None if colors is None else colors[used], notes,
+            cut_edges)
+
+
+def _edge_keys(F: np.ndarray, n: int) -> np.ndarray:
+    """Unique undirected edges of faces (F, 3) as ``min * n + max``."""
+    e = np.sort(F[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    return np.unique(e[:, 0] * np.int64(n) + e[:, 1])
 
 
 # ----------------------------------------------------------------------------------------------
@@ -371,9 +385,11 @@ def write_clean_mesh(result: CleanResult, out_dir: Path) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
 
-    def npz(name: str, V, F, uv, colors) -> Path:
+    def npz(name: str, V, F, uv, colors, cut=None) -> Path:
         arrays = {"vertices": np.asarray(V, np.float64), "faces": np.asarray(F, np.int64),
                   "center": np.asarray(result.center, np.float64), "scale": np.float64(result.scale)}
+        if cut is not None:
+            arrays["cut_edges"] = np.asarray(cut, np.int64)
         if uv is not None:
             arrays["uv"] = np.asarray(uv, np.float64)
         if result.rotation is not None:
@@ -385,12 +401,14 @@ def write_clean_mesh(result: CleanResult, out_dir: Path) -> dict:
             np.savez(fh, **arrays)
         return p
 
-    paths["mesh_npz"] = npz("mesh.npz", result.vertices, result.faces, result.uv, result.colors)
+    paths["mesh_npz"] = npz("mesh.npz", result.vertices, result.faces, result.uv, result.colors, result.cut_edges)
     rV = result.render_vertices if result.render_vertices is not None else result.vertices
     rF = result.render_faces if result.render_faces is not None else result.faces
     ruv = result.render_uv if result.render_vertices is not None else result.uv
     rcol = result.render_colors if result.render_vertices is not None else result.colors
-    paths["render_mesh_npz"] = npz("render_mesh.npz", rV, rF, ruv, rcol)
+    # the opened edges only where the render copy is the mesh itself (a decimated copy has other vertices)
+    paths["render_mesh_npz"] = npz("render_mesh.npz", rV, rF, ruv, rcol,
+                                   None if (result.meta.get("render_mesh") or {}).get("decimated") else result.cut_edges)
     if result.work_vertices is not None:
         paths["work_mesh_npz"] = npz("work_mesh.npz", result.work_vertices, result.work_triangles, result.work_uv,
                                      result.work_colors)

@@ -44,7 +44,8 @@ KINDS = ("freestyle", "surface", "depth")
 # (edge types, width, samples) with hidden lines off whatever RenderSettings.hidden_lines says, so one
 # job writes both the hidden-line targets and the visible-only lines (3D line evidence).
 # "albedo": the unlit base colour (texture x per-vertex colours, or grey) on white, one ray per pixel centre.
-ALL_KINDS = KINDS + ("freestyle_visible", "albedo")
+# "freestyle_cut": the same strokes of the mesh npz's ``cut_edges`` alone (Freestyle edge marks), hidden or not.
+ALL_KINDS = KINDS + ("freestyle_visible", "albedo", "freestyle_cut")
 # Freestyle edge types (RenderSettings.edge_types); each maps to the lineset flag ``select_<name>``.
 EDGE_TYPES = ("silhouette", "border", "crease", "contour", "external_contour", "suggestive_contour",
               "ridge_valley", "material_boundary", "edge_mark")

@@ -30,12 +30,30 @@ def weld(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return uniq, f[kept], kept
 
 
+def _mark_edges(me, vertices: np.ndarray, cut: np.ndarray | None) -> int:
+    """Freestyle-mark the mesh's edges between the vertex pairs ``cut`` (M, 2) (indices into the npz's
+    ``vertices``, welded here like the faces); returns how many edges were marked."""
+    if cut is None or len(cut) == 0:
+        return 0
+    _, inverse = np.unique(vertices, axis=0, return_inverse=True)
+    w = np.sort(inverse.reshape(-1)[cut], axis=1)
+    want = set(map(tuple, w.tolist()))
+    ev = np.empty(2 * len(me.edges), dtype=np.int64)
+    me.edges.foreach_get("vertices", ev)
+    ev = np.sort(ev.reshape(-1, 2), axis=1)
+    hit = np.array([tuple(e) in want for e in ev.tolist()], dtype=bool)
+    # bpy 5: Freestyle's edge marks are the generic boolean edge attribute "freestyle_edge"
+    me.attributes.new("freestyle_edge", "BOOLEAN", "EDGE").data.foreach_set("value", hit)
+    return int(hit.sum())
+
+
 def build_mesh_object(mesh_npz: str, texture: str | None, grey: float):
     with np.load(mesh_npz) as data:
         vertices = np.asarray(data["vertices"], dtype=np.float64)
         faces = np.asarray(data["faces"], dtype=np.int64)
         uv = np.asarray(data["uv"], dtype=np.float64) if "uv" in data.files else None
         colors = np.asarray(data["colors"], dtype=np.float64) if "colors" in data.files else None
+        cut = np.asarray(data["cut_edges"], dtype=np.int64) if "cut_edges" in data.files else None
     if uv is not None and uv.shape != (len(vertices), 2):
         raise ValueError(f"uv must be per-vertex (V, 2) = {(len(vertices), 2)}, got {uv.shape}")
     if colors is not None and colors.shape != (len(vertices), 3):
@@ -64,7 +82,9 @@ def build_mesh_object(mesh_npz: str, texture: str | None, grey: float):
     me.polygons.foreach_set("use_smooth", np.ones(len(me.polygons), dtype=bool))
     me.validate(clean_customdata=False)  # drops duplicate faces (with their UVs) if any
     me.update()
+    marked = _mark_edges(me, vertices, cut)
     ob = bpy.data.objects.new("Shape", me)
+    ob["wir3d_marked_edges"] = marked
     bpy.context.scene.collection.objects.link(ob)
 
     mat = bpy.data.materials.new("Surface")

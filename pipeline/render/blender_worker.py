@@ -277,12 +277,16 @@ def configure_pass(sc, ob, kind: str, s: dict, comp) -> None:
     vl = sc.view_layers[0]
     surface_shader(ob, unlit=kind == "albedo")
     r.film_transparent = kind == "albedo"   # the albedo's alpha is its surface mask
-    if kind in ("freestyle", "freestyle_visible"):
-        # The two line passes differ only in the lineset's visibility selection: "freestyle" follows
-        # settings.hidden_lines, "freestyle_visible" keeps only the lines Freestyle finds visible.
+    if kind in ("freestyle", "freestyle_visible", "freestyle_cut"):
+        # The line passes differ only in the lineset's selection: "freestyle" follows settings.hidden_lines,
+        # "freestyle_visible" keeps only the lines Freestyle finds visible, "freestyle_cut" draws only the marked
+        # edges (those CleanMesh's interior removal opened), hidden or not, to be erased from "freestyle".
         ls = vl.freestyle_settings.linesets[0]
-        ls.select_by_visibility = True if kind == "freestyle_visible" else not bool(s["hidden_lines"])
+        ls.select_by_visibility = True if kind == "freestyle_visible" else (
+            False if kind == "freestyle_cut" else not bool(s["hidden_lines"]))
         ls.visibility = "VISIBLE"
+        for name, attr in EDGE_TYPES.items():
+            setattr(ls, attr, name == "edge_mark" if kind == "freestyle_cut" else name in set(s["edge_types"]))
         r.use_freestyle = True
         vl.use_freestyle = True
         ob.visible_camera = False           # surface invisible; Freestyle still draws its lines
@@ -344,7 +348,7 @@ def render_job(job: dict) -> dict:
     cam, _sun = build_camera_and_light(sc)
     setup_render(sc, res, int(job.get("threads", 0)))
     cycles_device = setup_device(sc, str(s.get("device", "cpu")))
-    if "freestyle" in kinds or "freestyle_visible" in kinds:
+    if any(k.startswith("freestyle") for k in kinds):
         setup_freestyle_lines(sc, s)
     tmp_depth = os.path.join(out_dir, "_depth_exr")
     comp = None

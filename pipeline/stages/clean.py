@@ -51,6 +51,7 @@ def load_work_mesh(clean_dir: Path) -> tuple[np.ndarray, np.ndarray, bool]:
         return d["vertices"], d["faces"], f.name == WORK_MESH
 
 
-# version 4: one closed component skips the interior search (mesh_meta.json says so)
+# version 4: one closed component skips the interior search (mesh_meta.json says so); 5: the edges the interior
+# removal opened (``cut_edges`` in mesh.npz / render_mesh.npz), which the renders leave out of the line drawings
 STAGE = Stage(name="clean", task="CleanMesh", title="clean mesh", inputs=(), claims=("mesh.*",),
-              externals=("mesh",), version=4, run=run)
+              externals=("mesh",), version=5, run=run)

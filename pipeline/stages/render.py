@@ -64,6 +64,33 @@ def novel_kinds(clean_dir: Path) -> tuple[str, ...]:
     return base + (("albedo",) if has_appearance(clean_dir) else ())
 
 
+def has_cut_edges(clean_dir: Path) -> bool:
+    """Whether the render copy carries edges that CleanMesh's interior removal opened (``cut_edges``)."""
+    import numpy as np
+
+    with np.load(Path(clean_dir) / "render_mesh.npz") as d:
+        return "cut_edges" in d.files and len(d["cut_edges"]) > 0
+
+
+def erase_cut_lines(out_dir: Path) -> int:
+    """Erase from each ``freestyle/`` line drawing the strokes of the opened edges (``freestyle_cut/``, grown by a
+    pixel for their anti-aliased rims): they lie inside other parts and are no line of the shape (the border
+    Freestyle sees there is the removal's, not the model's). Returns the pixels erased."""
+    import numpy as np
+    from PIL import Image
+    from scipy.ndimage import binary_dilation
+
+    n = 0
+    for f in sorted((Path(out_dir) / "freestyle_cut").glob("*.png")):
+        cut = binary_dilation(np.asarray(Image.open(f).convert("L")) < 255, iterations=1)
+        target = Path(out_dir) / "freestyle" / f.name
+        lines = np.asarray(Image.open(target).convert("L")).copy()
+        n += int((cut & (lines < 255)).sum())
+        lines[cut] = 255
+        Image.fromarray(lines).save(target)
+    return n
+
+
 def render(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, kinds: tuple[str, ...],
            threads: int = 0, progress=None, surface_samples: int = 0) -> dict:
     """Blender renders of the cleaned mesh's render copy for ``cameras``; writes ``render_info.json``.
@@ -79,10 +106,14 @@ def render(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, k
                               surface_samples=surface_samples or r.surface_samples,
                               device=r.device)
     tex = clean_dir / "texture.png"
+    cut = "freestyle" in kinds and has_cut_edges(clean_dir)
     t0 = time.perf_counter()
     info = render_views(clean_dir / "render_mesh.npz", cameras, out_dir, settings=settings,
-                        texture=tex if tex.is_file() else None, kinds=kinds, threads=threads, progress=progress)
+                        texture=tex if tex.is_file() else None, kinds=kinds + (("freestyle_cut",) if cut else ()),
+                        threads=threads, progress=progress)
     info = dict(info) if isinstance(info, dict) else {}
+    if cut:
+        info["cut_pixels_erased"] = erase_cut_lines(out_dir)
     info["kind_seconds"] = info.get("seconds") if isinstance(info.get("seconds"), dict) else {}
     info["seconds"] = time.perf_counter() - t0
     atomic_write_json(out_dir / "render_info.json", info)
@@ -135,11 +166,11 @@ class _ProgressBar:
 # version 4: the albedo kind (RGBA: its alpha is the surface mask) for a mesh with an appearance (the kinds follow
 # the clean folder, keyed by its key)
 TRAIN = Stage(name="render_train", task="RenderTrain", title="render training views", inputs=("clean",),
-              claims=RENDER_CLAIMS + ("views.*",), externals=(), version=4,
+              claims=RENDER_CLAIMS + ("views.*",), externals=(), version=5,  # 5: the opened edges erased
               run=_runner(training_cameras, train_kinds))
 # version 5: the texture lines of the albedo renders (texture_lines.npz) for the evaluation
 NOVEL = Stage(name="render_novel", task="RenderNovel", title="render novel views", inputs=("clean",),
-              claims=RENDER_CLAIMS + ("views.radius", "views.fov_deg", "eval.res"), externals=(), version=5,
+              claims=RENDER_CLAIMS + ("views.radius", "views.fov_deg", "eval.res"), externals=(), version=6,
               run=_runner(novel_cameras, novel_kinds, texture_lines=True))
 TURNTABLE = Stage(name="render_turntable", task="RenderTurntable", title="render turntable", inputs=("clean",),
                   claims=RENDER_CLAIMS + ("views.radius", "views.fov_deg", "eval.turntable_views",

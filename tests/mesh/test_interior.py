@@ -15,27 +15,7 @@ from pipeline.mesh.interior import fibonacci_directions, find_hidden_faces
 from pipeline.mesh.procedural import write_obj, write_textured_obj
 from pipeline.stages.clean import STAGE
 from pipeline.stages.registry import StageContext, run_stage
-
-
-def box(lo, hi) -> tuple[np.ndarray, np.ndarray]:
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    m = trimesh.creation.box(extents=hi - lo)
-    return np.asarray(m.vertices) + (lo + hi) / 2, np.asarray(m.faces, dtype=np.int64)
-
-
-def join(*parts) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Concatenated (V, F) and the part index of every face."""
-    vs, fs, part, n = [], [], [], 0
-    for i, (V, F) in enumerate(parts):
-        vs.append(V)
-        fs.append(F + n)
-        part.append(np.full(len(F), i))
-        n += len(V)
-    return np.concatenate(vs), np.concatenate(fs), np.concatenate(part)
-
-
-def box_in_box():
-    return join(box([-1, -1, -1], [1, 1, 1]), box([-0.4, -0.3, -0.2], [0.4, 0.3, 0.2]))
+from procedural_parts import box, box_in_box, chair, join  # noqa: F401
 
 
 def area(V, F) -> np.ndarray:
@@ -87,14 +67,6 @@ def test_single_sided_and_double_sided_sheets_are_kept():
     assert not find_hidden_faces(V, F).hidden.any()
     both = np.concatenate([F, F[:, ::-1]])                # every triangle with both windings (a CAD sheet)
     assert not find_hidden_faces(V, both).hidden.any()
-
-
-def chair():
-    """A seat box and four leg boxes pushed 0.05 into it (the seat is 0.1 thick)."""
-    parts = [box([-0.5, 0.45, -0.5], [0.5, 0.55, 0.5])]
-    for x, z in [(-0.35, -0.35), (0.35, -0.35), (-0.35, 0.35), (0.35, 0.35)]:
-        parts.append(box([x - 0.1, 0.0, z - 0.1], [x + 0.1, 0.5, z + 0.1]))
-    return join(*parts)
 
 
 def test_interpenetrating_chair_loses_only_the_buried_leg_tops():
@@ -177,3 +149,29 @@ def test_one_closed_surface_skips_the_ray_casts(tmp_path, monkeypatch):
     assert r.meta["interior"]["faces_removed"] == 0 and "closed" in r.meta["interior"]["skipped"]
     boxes, _ = _write_box_in_box(tmp_path)
     assert len(clean_mesh(boxes).faces) == 12 and calls == [24]
+
+
+def test_the_edges_the_removal_opens_are_recorded_and_written(tmp_path):
+    """The leg tops of the procedural chair are removed: their 16 rim edges (4 per leg) are recorded as cut edges
+    (new borders of the kept faces, at the seat's mid-plane), written to mesh.npz and the render copy; a removal
+    that opens nothing (a box inside a box) records none."""
+    from pipeline.mesh.clean import write_clean_mesh
+
+    V, F, _ = chair()
+    r = clean_mesh(write_obj(tmp_path / "chair.obj", V, [(None, F, None)]))
+    assert r.meta["interior"]["faces_removed"] == 8 and r.meta["interior"]["edges_opened"] == 16
+    cut = r.cut_edges
+    assert cut.shape == (16, 2)
+    np.testing.assert_allclose(r.to_original(r.vertices[cut.ravel()])[:, 1], 0.5, atol=1e-9)  # leg-top rims
+    # independent check: each is an edge of exactly one kept face (a border the removal opened)
+    e = np.sort(r.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    keys, counts = np.unique(e[:, 0] * len(r.vertices) + e[:, 1], return_counts=True)
+    mine = np.sort(cut, axis=1)
+    assert (counts[np.searchsorted(keys, mine[:, 0] * len(r.vertices) + mine[:, 1])] == 1).all()
+    out = write_clean_mesh(r, tmp_path / "clean")
+    for name in ("mesh_npz", "render_mesh_npz"):
+        with np.load(out[name]) as d:
+            np.testing.assert_array_equal(d["cut_edges"], cut)
+    path, _ = _write_box_in_box(tmp_path)
+    boxes = clean_mesh(path)
+    assert boxes.meta["interior"]["faces_removed"] == 12 and boxes.cut_edges is None
