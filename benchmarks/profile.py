@@ -60,7 +60,23 @@ def read_profile(folders: dict[str, Path]) -> list[dict]:
     return sorted(rows, key=lambda r: (r["started"] is None, r["started"] or 0.0))
 
 
-def table(rows: list[dict], wall: float | None, peak_mb: float | None) -> str:
+def overhead(folders: dict[str, Path], launched: float, ended: float) -> dict[str, float | None]:
+    """Seconds of the run outside every stage (epoch ``launched`` / ``ended`` of the command): before the first
+    stage started (imports, checking the inputs, scheduling) and after the last one ended (the result folder:
+    exports, report)."""
+    spans = []
+    for folder in folders.values():
+        f = folder / "stage_info.json"
+        if f.is_file():
+            info = json.loads(f.read_text())
+            if info.get("started") is not None and info.get("seconds") is not None:
+                spans.append((info["started"], info["started"] + info["seconds"]))
+    if not spans:
+        return {"startup_s": None, "finish_s": None}
+    return {"startup_s": round(min(a for a, _ in spans) - launched, 1), "finish_s": round(ended - max(b for _, b in spans), 1)}
+
+
+def table(rows: list[dict], wall: float | None, peak_mb: float | None, outside: dict | None = None) -> str:
     lines = ["| stage | start s | seconds | peak MB | sub-steps (s) |", "|---|---|---|---|---|"]
     for r in rows:
         sub = ", ".join(f"{k} {v:.1f}" for k, v in r["timings"].items() if isinstance(v, (int, float)))
@@ -70,6 +86,10 @@ def table(rows: list[dict], wall: float | None, peak_mb: float | None) -> str:
         lines.append(f"| {r['stage']} | {start} | {sec} | {peak} | {sub} |")
     total = sum(r["seconds"] or 0.0 for r in rows)
     lines.append(f"| **sum of stages** | | {total:.1f} | | |")
+    for key, what in (("startup_s", "before the first stage (imports, input checks, scheduling)"),
+                      ("finish_s", "after the last stage (the result folder: exports, report)")):
+        if outside and outside.get(key) is not None:
+            lines.append(f"| *{key[:-2]}* | | {outside[key]:.1f} | | {what} |")
     if wall is not None:
         lines.append(f"| **wall** | | {wall:.1f} | {peak_mb:.0f} | peak RSS of the run's processes |")
     return "\n".join(lines)
@@ -93,22 +113,25 @@ def main(argv: list[str] | None = None) -> int:
     wall = peak_mb = None
     cmd = [str(REPO / ".venv" / "bin" / "luigi"), "--module", "tasks", "Abstract", "--mesh", str(mesh),
            "--preset", a.preset, "--out", str(cache / "result")] + (["--set", a.overrides] if a.overrides else [])
+    launched = ended = None
     if not a.no_run:
-        t0 = time.perf_counter()
+        t0, launched = time.perf_counter(), time.time()
         r = subprocess.run(cmd, cwd=REPO, env={**os.environ, "WIR3D_CACHE": str(cache)}, capture_output=True,
                            text=True)
-        wall = time.perf_counter() - t0
+        wall, ended = time.perf_counter() - t0, time.time()
         if r.returncode != 0:
             raise SystemExit(f"wir3d: error: {shlex.join(cmd)} failed: {(r.stderr.strip().splitlines() or ['?'])[-1]}")
         # the largest resident set of any process of the run (KiB on Linux)
         peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-    rows = read_profile(stage_folders(mesh, a.preset, a.overrides, cache))
-    print(table(rows, wall, peak_mb))
+    folders = stage_folders(mesh, a.preset, a.overrides, cache)
+    rows = read_profile(folders)
+    outside = overhead(folders, launched, ended) if launched is not None else {}
+    print(table(rows, wall, peak_mb, outside))
     label = a.label or a.preset
     RESULTS.mkdir(parents=True, exist_ok=True)
     out = RESULTS / f"profile-{mesh.stem}-{label}.json"
     out.write_text(json.dumps({"mesh": str(mesh.name), "preset": a.preset, "set": a.overrides, "command": shlex.join(cmd),
-                               "wall_s": wall, "peak_rss_mb": peak_mb, "stages": rows}, indent=1))
+                               "wall_s": wall, "peak_rss_mb": peak_mb, **outside, "stages": rows}, indent=1))
     print(f"wrote {out.relative_to(REPO)}")
     return 0
 

@@ -8,7 +8,7 @@ import json
 import pytest
 
 from benchmarks.ablation import COMPONENTS, summarize
-from benchmarks.profile import read_profile, table
+from benchmarks.profile import overhead, read_profile, table
 from pipeline.config import load_config
 from pipeline.stages import STAGES
 from pipeline.stages.registry import Timings
@@ -46,6 +46,9 @@ def test_profile_reads_every_stage_folder_in_the_order_the_stages_started(tmp_pa
     assert "| stage1 | 30.0 | 40.0 | 700 | optimize 38.0 |" in text and "| **sum of stages** | | 62.5 | | |" in text
     assert "| render_train | 0.5 | 22.0 | 900 | freestyle 9.0, surface 4.0 |" in text  # Blender's peak
     assert "| **wall** | | 70.0 | 1234 |" in text
+    outside = overhead(folders, 97.0, 175.0)     # launched 3 s before clean, ended 5 s after stage1's end (170)
+    assert outside == {"startup_s": 3.0, "finish_s": 5.0}
+    assert "| *startup* | | 3.0 |" in table(rows, 70.0, 1234.0, outside)
 
 
 def test_every_ablation_removal_is_a_valid_override_that_changes_the_default():
