@@ -31,7 +31,7 @@ from ..errors import InputError
 from ..geometry.curves import evaluate, random_walk_curves
 from .settings import RefineConfig
 
-__all__ = ["RefineResult", "KeypointLocality", "WindowedLoss", "visible_views", "initial_curves",
+__all__ = ["RefineResult", "refine_targets", "KeypointLocality", "WindowedLoss", "visible_views", "initial_curves",
            "shrink_to_radius", "refine_curves"]
 
 
@@ -138,7 +138,8 @@ def _subset(renders, views: list[int]):
 
     pick = (lambda t: None if t is None else t[views])
     return RenderSet([renders.cameras[v] for v in views], pick(renders.freestyle), pick(renders.surface),
-                     pick(renders.depth), pick(renders.freestyle_visible))
+                     pick(renders.depth), pick(renders.freestyle_visible), pick(renders.albedo),
+                     pick(renders.albedo_mask))
 
 
 def _stage_config(cfg: Config, st: RefineConfig, n_curves: int, n_views: int):
@@ -155,6 +156,19 @@ def _stage_config(cfg: Config, st: RefineConfig, n_curves: int, n_views: int):
     return replace(s2, **{k: v for k, v in changes.items() if k in names})
 
 
+def refine_targets(cfg: Config, renders) -> torch.Tensor:
+    """(V, 1, R, R) the weight-free refinement's lines: the Freestyle lines united with the texture lines of the
+    albedo renders (a mesh with an appearance: its pattern, without the shading), else with the Canny edges of
+    the lit surface renders."""
+    from ..render.targets import render_texture_lines, stage2_line_targets, with_texture_lines
+
+    r = cfg.render
+    lines = render_texture_lines(renders, r) if renders.freestyle is not None else None
+    if lines is not None:
+        return with_texture_lines(renders.freestyle, lines)
+    return stage2_line_targets(renders, sigma=r.canny_sigma, low=r.canny_low, high=r.canny_high)
+
+
 def _loss(cfg: Config, st2, st: RefineConfig, encoder: str, renders, keypoints: torch.Tensor,
           frozen: torch.Tensor):
     """The stage-II image loss of ``encoder`` on ``renders`` (for the line loss: windowed around the
@@ -166,13 +180,10 @@ def _loss(cfg: Config, st2, st: RefineConfig, encoder: str, renders, keypoints: 
         return image_loss(2, st2, run_cfg, renders, keypoints)
     from ..keypoints.maps import keypoint_weight_maps
     from ..losses.line import LineLoss
-    from ..render.targets import stage2_line_targets
-
     sigma = st.window_sigma or st.radius / (2.0 * math.tan(math.radians(cfg.views.fov_deg) / 2) * cfg.views.radius)
     win = keypoint_weight_maps(keypoints, renders.cameras, renders.depth, sigma=sigma, base=0.0,
                                res=renders.res).clamp(max=1.0)
-    r = cfg.render
-    targets = stage2_line_targets(renders, sigma=r.canny_sigma, low=r.canny_low, high=r.canny_high) * win
+    targets = refine_targets(cfg, renders) * win
     if len(frozen) and st.residual_px > 0:  # lines already drawn (within residual_px) are no target
         from ..render.curves import render_curves
 

@@ -85,7 +85,7 @@ class EvidenceConfig:
     radius_px: float = 1.5
     """a point is on a line of a view when a line pixel lies within this many pixels"""
     texture: bool = True
-    """lift texture edges too (kind 1): the albedo's texture lines (with stage2.texture_strokes), else the surface's Canny"""
+    """lift texture edges too (kind 1): the Canny edges of the surface renders (render.canny_*)"""
     picture_views: int = 4
     """training views drawn in evidence.png"""
 
@@ -164,10 +164,12 @@ class StageConfig:
     init_min_length: float = 0.05
     """shortest curve fitted to an evidence or outline chain that may start a curve (arc length, normalised units)"""
     texture_strokes: bool = False
-    """stage II, init "evidence", a mesh with an appearance: some curves start on stable texture evidence, and the
-    stage, final choice and polish also target the albedo's texture lines (off: spot line F -0.11 for recall 0.49)"""
-    texture_max_share: float = 0.5
-    """texture budget: round(n_curves * min(this, stable texture / stable geometry evidence points)) curves"""
+    """stage II, a mesh with an appearance: texture strokes (chains of stable texture evidence) join the final
+    curves while they raise the training views' line F against all lines (pipeline/stages/texture.py)"""
+    texture_max_share: float = 1.0
+    """texture budget: round(n_curves * min(this, stable texture / stable geometry evidence points)) strokes"""
+    texture_max_line_loss: float = 0.02
+    """texture strokes lower the training views' geometric line F (Freestyle lines alone) by at most this"""
     outline_curves: int = 0
     """with init "evidence": how many (at most n_curves) of the stage's curves start on outlines (the visible contours of a few
     key training views lifted to 3D), which stable evidence misses because a silhouette slides with the view"""

@@ -5,7 +5,8 @@ Groups (each scaled to unit total variance, then multiplied by its weight, ``key
 * ``normal``: area-weighted vertex normal, computed on the mesh welded by position (seams do not split it);
 * ``curvature``: signed mean-curvature proxy, the uniform Laplacian of the position along the normal,
   divided by the mean edge length at the vertex;
-* ``colour``: the texture colour at the vertex's UV (bilinear; OBJ convention, v up), textured meshes only;
+* ``colour``: the texture colour at the vertex's UV (bilinear; OBJ convention, v up), or its own colour (a mesh
+  with per-vertex colours); meshes with an appearance only;
 * ``evidence``: the highest line-evidence stability within 0.03 of the vertex (where that stage ran);
 * ``position``: the vertex position (keeps clusters spatially coherent).
 """
@@ -97,10 +98,11 @@ def evidence_stability(vertices, points: np.ndarray, stability: np.ndarray, radi
 
 
 def geometric_features(vertices, faces, *, uv: np.ndarray | None = None, texture=None,
-                       evidence: dict | None = None, weights: Sequence[float] = (1, 1, 1, 1, 1)
-                       ) -> tuple[np.ndarray, list[str]]:
-    """``(features (V, D) float32, groups used)``; see the module docstring. A group with weight 0, or
-    whose input is missing (no texture, no evidence), is left out."""
+                       evidence: dict | None = None, weights: Sequence[float] = (1, 1, 1, 1, 1),
+                       colors: np.ndarray | None = None) -> tuple[np.ndarray, list[str]]:
+    """``(features (V, D) float32, groups used)``; see the module docstring. ``colour`` is the texture's at the
+    UVs, else the per-vertex ``colors`` (V, 3 or 4) in [0, 1]. A group with weight 0, or whose input is missing
+    (no appearance, no evidence), is left out."""
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     w = dict(zip(GROUPS, (float(x) for x in weights)))
@@ -120,6 +122,8 @@ def geometric_features(vertices, faces, *, uv: np.ndarray | None = None, texture
     add("curvature", curvature(v, f))
     if uv is not None and texture is not None:
         add("colour", texture_colours(uv, texture))
+    elif colors is not None:
+        add("colour", np.asarray(colors, dtype=np.float64)[:, :3])
     if evidence is not None and len(evidence.get("points", ())):
         add("evidence", evidence_stability(v, evidence["points"], evidence["stability"]))
     add("position", v)

@@ -66,19 +66,14 @@ class PolishTargets:
     width: float
 
 
-def polish_targets(renders, V: np.ndarray, F: np.ndarray, *, width: float, seed: int,
-                   texture: np.ndarray | None = None) -> PolishTargets:
+def polish_targets(renders, V: np.ndarray, F: np.ndarray, *, width: float, seed: int) -> PolishTargets:
     """Targets from a training render set (``renders.freestyle`` required; ``freestyle_visible`` optional) and the
-    cleaned mesh ``V`` (n, 3), ``F`` (m, 3) in the normalised frame; ``texture`` (V, R, R): texture-line ink of the
-    views (visible by construction) united with both the lines and the visible lines, or None."""
+    cleaned mesh ``V`` (n, 3), ``F`` (m, 3) in the normalised frame."""
     from ..geometry.distance import raycasting_scene
     from ..geometry.sampling import sample_surface
     from ..losses.precision import line_distances
 
     lines = renders.freestyle[:, 0].numpy()
-    tex = None if texture is None else np.asarray(texture, dtype=np.float32)
-    if tex is not None:
-        lines = np.maximum(lines, tex)
     rng = np.random.default_rng(seed)
     line_px = []
     for m in lines > 0.5:
@@ -89,8 +84,7 @@ def polish_targets(renders, V: np.ndarray, F: np.ndarray, *, width: float, seed:
     vis = renders.freestyle_visible
     return PolishTargets(
         cameras=renders.cameras, lines=lines, dist=line_distances(lines),
-        dist_visible=None if vis is None else line_distances(vis[:, 0].numpy() if tex is None
-                                                             else np.maximum(vis[:, 0].numpy(), tex)),
+        dist_visible=None if vis is None else line_distances(vis[:, 0].numpy()),
         line_px=line_px,
         scene=raycasting_scene(V, F),
         cover=torch.tensor(np.asarray(sample_surface(V, F, n=8000, seed=seed + 1)), dtype=torch.float32),

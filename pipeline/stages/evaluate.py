@@ -9,7 +9,7 @@ from ..config.schema import Config
 from ..io.atomic import atomic_write_json
 from .clean import load_clean_mesh
 from .optimize import read_stage_output
-from .polish import final_curves_stage
+from .texture import final_curves_stage
 from .registry import Stage, StageContext, Timings
 
 __all__ = ["STAGE"]

@@ -1,7 +1,7 @@
 """LineEvidence: the visible line pixels of the training views and their texture edges lifted to 3D with the
 depth maps, each point with a stability; writes ``evidence.npz`` and ``evidence.png``. The texture edges (kind 1)
-of a mesh with an appearance are the texture lines of its albedo renders (with ``stage2.texture_strokes``), else
-the Canny edges of the surface renders."""
+are the Canny edges of the surface renders (the texture strokes lift the albedo's texture lines themselves,
+:mod:`.texture`)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ __all__ = ["STAGE"]
 
 def run(ctx: StageContext) -> dict:
     from ..evidence.stability import evidence_from_arrays, evidence_picture, write_evidence
-    from ..render.targets import canny_ink, load_render_set, render_texture_lines
+    from ..render.targets import canny_ink, load_render_set
 
     cfg = ctx.cfg
     renders = load_render_set(ctx.inputs["render_train"])
@@ -23,15 +23,9 @@ def run(ctx: StageContext) -> dict:
     cams, depth = renders.cameras, renders.depth.numpy()
     canny, source = None, "none"
     r = cfg.render
-    if cfg.evidence.texture:
-        # a mesh with an appearance, with stage II's texture strokes on: the texture lines of its albedo renders
-        # (not polluted by shading); otherwise the Canny edges of the lit surface renders (as before)
-        tex = render_texture_lines(renders, r) if cfg.stage2.texture_strokes else None
-        if tex is not None:
-            canny, source = tex[:, None], "albedo"
-        elif renders.surface is not None:
-            canny = canny_ink(renders.surface, sigma=r.canny_sigma, low=r.canny_low, high=r.canny_high).numpy()
-            source = "surface"
+    if cfg.evidence.texture and renders.surface is not None:
+        canny = canny_ink(renders.surface, sigma=r.canny_sigma, low=r.canny_low, high=r.canny_high).numpy()
+        source = "surface"
     ev = evidence_from_arrays(renders.freestyle_visible.numpy(), depth, cams, canny_ink=canny,
                               radius_px=cfg.evidence.radius_px)
     write_evidence(ctx.out / "evidence.npz", ev)
@@ -46,6 +40,5 @@ def run(ctx: StageContext) -> dict:
 
 
 STAGE = Stage(name="evidence", task="LineEvidence", title="3D line evidence", inputs=("render_train",),
-              claims=("evidence.*", "render.canny_sigma", "render.canny_low", "render.canny_high",
-                      "render.texture_*", "stage2.texture_strokes"),
+              claims=("evidence.*", "render.canny_sigma", "render.canny_low", "render.canny_high"),
               externals=(), version=2, run=run)

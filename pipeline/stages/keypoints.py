@@ -89,17 +89,20 @@ def _geometric(ctx: StageContext, V, F) -> tuple[torch.Tensor, str]:
     from ..keypoints.features import geometric_features
 
     clean = ctx.inputs["clean"]
-    uv = texture = ev = None
+    uv = texture = ev = colors = None
     with np.load(work_mesh_file(clean)) as d:
         if "uv" in d.files and (clean / "texture.png").is_file():
             from PIL import Image
 
             uv, texture = d["uv"], Image.open(clean / "texture.png")
+        elif "colors" in d.files:
+            colors = d["colors"]
     if "evidence" in ctx.inputs:
         from ..evidence.stability import read_evidence
 
         ev = read_evidence(ctx.inputs["evidence"] / "evidence.npz")
-    x, used = geometric_features(V, F, uv=uv, texture=texture, evidence=ev, weights=ctx.cfg.keypoints.geometric_weights)
+    x, used = geometric_features(V, F, uv=uv, texture=texture, evidence=ev, weights=ctx.cfg.keypoints.geometric_weights,
+                                 colors=colors)
     return torch.from_numpy(x), "geometric (" + ", ".join(used) + ")"
 
 
@@ -172,4 +175,4 @@ def _inputs(cfg: Config) -> tuple[str, ...]:
 
 STAGE = Stage(name="keypoints", task="DetectKeypoints", title="detect keypoints", inputs=_inputs,
               claims=("keypoints.*", "run.seed", "run.weights_dir", "run.amp"),
-              externals=("device", "encoder_keypoints"), version=1, run=run)
+              externals=("device", "encoder_keypoints"), version=2, run=run)

@@ -27,10 +27,8 @@ __all__ = ["STAGE1", "STAGE2", "read_stage_output", "write_curves", "image_loss"
 
 
 def image_loss(stage: int, st: StageConfig, cfg: Config, renders, keypoints: torch.Tensor | None,
-               device: torch.device | str = "cpu", texture=None) -> tuple[object, dict]:
-    """The stage's image loss (on ``device``) and an info dict naming the encoder actually used. ``texture``:
-    (V, R, R) texture-line ink of the training views united with the line loss's targets (stage II's texture
-    strokes; the CLIP loss sees the texture in the surface renders already), or None."""
+               device: torch.device | str = "cpu") -> tuple[object, dict]:
+    """The stage's image loss (on ``device``) and an info dict naming the encoder actually used."""
     from ..losses.line import LineLoss
     from ..render.targets import canny_ink, stage2_line_targets
 
@@ -58,11 +56,6 @@ def image_loss(stage: int, st: StageConfig, cfg: Config, renders, keypoints: tor
             if renders.freestyle is None:
                 raise RuntimeError("the line loss needs Freestyle renders")
             targets = renders.freestyle
-        if texture is not None:
-            from ..render.targets import with_texture_lines
-
-            targets = with_texture_lines(targets, texture)
-            info["texture_targets"] = True
         loss = LineLoss(targets, levels=st.pyramid_levels, w_pyramid=st.w_pyramid, w_chamfer=st.w_chamfer,
                         n_target_points=st.chamfer_target_points, chamfer_radius=st.chamfer_radius,
                         seed=cfg.run.seed + stage)
@@ -133,15 +126,8 @@ def optimize(stage: int, ctx: StageContext) -> dict:
 
             with timings("starts"):
                 ev = read_evidence(ctx.inputs["evidence"] / "evidence.npz")
-        n_texture, texture_info = texture_budget(stage, st, ev, renders)
-        tex_lines = None
-        if n_texture > 0:
-            from ..render.targets import render_texture_lines
-
-            with timings("texture_lines"):
-                tex_lines = render_texture_lines(renders, cfg.render)
         with timings("loss"):
-            loss, info = image_loss(stage, st, cfg, renders, kp, device, texture=tex_lines)
+            loss, info = image_loss(stage, st, cfg, renders, kp, device)
         with timings("starts"):
             if st.init == "keypoints" and kp is not None and len(kp):
                 init, info["init"] = keypoint_curves(kp, st.curves_per_keypoint, st.init_sigma,
@@ -149,9 +135,7 @@ def optimize(stage: int, ctx: StageContext) -> dict:
             else:
                 if st.init == "keypoints":
                     warn("stage II init 'keypoints' without keypoints: furthest-point seeds instead")
-                init, info["init"] = initial_curves(stage, st, cfg, surf, frozen, ev, renders, n_texture=n_texture)
-            if texture_info:
-                info["texture"] = {**texture_info, "started": int(info["init"].get("texture", 0))}
+                init, info["init"] = initial_curves(stage, st, cfg, surf, frozen, ev, renders)
         with timings("distance"):
             mesh, info["adherence"] = None, {}
             if st.w_adherence > 0:
@@ -166,8 +150,6 @@ def optimize(stage: int, ctx: StageContext) -> dict:
         inp = StageInputs(cameras=renders.cameras, loss=loss, init=init, surface_points=surf, mesh=mesh,
                           frozen=frozen, width=stroke_width_px(renders.res, cfg.render.line_width_at_512),
                           evidence=attraction, device=device,
-                          # the precision guard keeps to the Freestyle lines (spot: the same curves as with the
-                          # texture lines in it; the guard decides how far strokes spread off the shape's lines)
                           guard_lines=None if renders.freestyle is None else renders.freestyle[:, 0])
         result = optimize_stage(inp, st, seed=cfg.run.seed + stage, checkpoint=ctx.checkpoint, signature=ctx.key,
                                 progress=ctx.progress, desc=f"stage {'I' * stage}")
@@ -179,7 +161,7 @@ def optimize(stage: int, ctx: StageContext) -> dict:
         write_curves(ctx.out, all_curves, stages)
     summary = {"stage": stage, "encoder": info.get("encoder"), "encoder_info": info, "init": info.get("init"),
                "n_curves_stage": int(len(out_curves)), "n_curves_total": int(len(all_curves)),
-               "device": device_label(device), **info.get("adherence", {}), "texture": info.get("texture"),
+               "device": device_label(device), **info.get("adherence", {}),
                "keypoints": {k: kp_info.get(k) for k in ("source", "count", "feature_kind")}}
     if result is not None:
         summary.update({"best_iter": result.best_iter, "best_val": result.best_val,
@@ -244,33 +226,6 @@ def keypoint_curves(keypoints: torch.Tensor, per_keypoint: int, sigma: float, se
     return random_walk_curves(starts, sigma, gen), {"keypoints": int(len(keypoints)), "per_keypoint": int(per_keypoint)}
 
 
-def texture_active(st: StageConfig, renders) -> bool:
-    """Whether stage II draws the texture: ``texture_strokes`` on, init "evidence" and albedo renders (a mesh with
-    an appearance). The final choice and the polish then score against the Freestyle and the texture lines."""
-    return bool(st.texture_strokes) and st.enabled and st.init == "evidence" and renders.albedo is not None
-
-
-def texture_budget(stage: int, st: StageConfig, ev: dict | None, renders) -> tuple[int, dict]:
-    """How many of stage II's curves start on texture evidence, and a record of why.
-
-    ``round(n_curves * min(texture_max_share, T / G))`` with T, G the stable (``>= evidence_min_stability``)
-    texture (kind 1) and geometry (kind 0) evidence points: both are lifted line pixels thinned to half a pixel
-    footprint, so their ratio is that of the lengths of texture and geometry line the views agree on. Zero for
-    stage I, with ``texture_strokes`` off, without evidence, or without albedo renders (no appearance: the kind-1
-    evidence is then the lit surface's Canny, shading rather than texture); the record is then empty."""
-    import numpy as np
-
-    if stage != 2 or ev is None or not texture_active(st, renders):
-        return 0, {}
-    kind, stab = np.asarray(ev["kind"]), np.asarray(ev["stability"])
-    stable = stab >= st.evidence_min_stability
-    n_tex, n_geo = int(((kind == 1) & stable).sum()), int(((kind == 0) & stable).sum())
-    share = min(float(st.texture_max_share), n_tex / max(n_geo, 1))
-    n = min(st.n_curves, int(round(st.n_curves * share)))
-    return n, {"stable_texture_points": n_tex, "stable_geometry_points": n_geo, "share": round(share, 4),
-               "budget": n}
-
-
 def _evidence_kinds(stage: int, ev: dict, st: StageConfig):
     """The evidence a stage's curves start on and are drawn to: geometry (kind 0) for stage I and for a stage II
     whose targets are the Freestyle lines alone (a curve started on a texture edge its loss does not see shrinks
@@ -283,41 +238,13 @@ def _evidence_kinds(stage: int, ev: dict, st: StageConfig):
     return np.ones(len(kind), dtype=bool)
 
 
-def texture_curves(ev: dict, n: int, st: StageConfig, seed: int, frozen: torch.Tensor | None,
-                   cover_cap: float = 0.05) -> torch.Tensor:
-    """Up to ``n`` curves (k, 4, 3) fitted to chains of stable texture evidence (kind 1) that the ``frozen`` curves
-    do not draw, chosen greedily to cover the stable texture evidence itself (each next chain the one that brings
-    most texture points within ``cover_cap`` of a curve): the patterns' borders, each by a few long strokes, not the
-    one biggest patch many times."""
-    import numpy as np
-    from scipy.spatial import cKDTree
-
-    from ..evidence.chains import evidence_curves, thin_points
-    from ..geometry.curves import evaluate
-
-    keep = (np.asarray(ev["kind"]) == 1) & (np.asarray(ev["stability"]) >= st.evidence_min_stability)
-    if frozen is not None and len(frozen) and keep.any():
-        d, _ = cKDTree(evaluate(frozen.double(), 64).reshape(-1, 3).numpy()).query(np.asarray(ev["points"])[keep])
-        keep[np.flatnonzero(keep)[d <= 0.02]] = False
-    if n <= 0 or keep.sum() < 6:
-        return torch.zeros(0, 4, 3)
-    sub = {k: np.asarray(v)[keep] for k, v in ev.items() if np.ndim(v) >= 1 and len(v) == len(keep)}
-    target = sub["points"][thin_points(sub["points"], sub["stability"], 0.01)]
-    return evidence_curves(sub, n, seed=seed, min_weight=st.evidence_min_stability, select="coverage",
-                           surface=target, cover_cap=cover_cap, fit_tol=st.evidence_fit_tol,
-                           max_turn_deg=st.evidence_max_turn, smooth=st.evidence_smooth,
-                           min_length=max(st.init_min_length, st.min_length if st.w_length > 0 else 0.0)).float()
-
-
 def initial_curves(stage: int, st: StageConfig, cfg: Config, surf, frozen: torch.Tensor | None,
-                   ev: dict | None, renders=None, n_texture: int = 0) -> tuple[torch.Tensor, dict]:
+                   ev: dict | None, renders=None) -> tuple[torch.Tensor, dict]:
     """The stage's initial curves (n, 4, 3) and a note of where they came from.
 
     ``init = "furthest"``: furthest-point seeds plus the random walk (the paper). ``init = "evidence"``:
     Béziers fitted to chains of stable evidence not yet drawn by the frozen curves, best first; the rest of
-    the budget from furthest-point seeds away from every curve placed so far. ``n_texture`` (stage II's texture
-    budget, :func:`texture_budget`): up to that many curves start on texture evidence (:func:`texture_curves`,
-    placed last), the outlines and the geometry evidence share what is left; 0 = exactly the curves of before.
+    the budget from furthest-point seeds away from every curve placed so far.
     """
     import numpy as np
 
@@ -330,8 +257,7 @@ def initial_curves(stage: int, st: StageConfig, cfg: Config, surf, frozen: torch
 
     from ..evidence.chains import evidence_curves
 
-    tex = texture_curves(ev, n_texture, st, seed, frozen) if n_texture > 0 else torch.zeros(0, 4, 3)
-    n_budget = st.n_curves - len(tex)
+    n_budget = st.n_curves
     keep = _evidence_kinds(stage, ev, st)
     cover = st.init_select == "coverage"
     surf_np = np.asarray(surf, dtype=np.float64)[:: max(1, len(surf) // 4000)] if cover else None
@@ -341,7 +267,7 @@ def initial_curves(stage: int, st: StageConfig, cfg: Config, surf, frozen: torch
                              max_turn_deg=st.outline_max_turn, smooth=st.outline_smooth,
                              min_length=st.init_min_length) if renders is not None \
         else torch.zeros(0, 4, 3)
-    drawn = torch.cat([c.float() for c in (frozen, outline, tex) if c is not None and len(c)] or [torch.zeros(0, 4, 3)])
+    drawn = torch.cat([c.float() for c in (frozen, outline) if c is not None and len(c)] or [torch.zeros(0, 4, 3)])
     if len(drawn):  # evidence that stage I or the outlines already draw is not drawn again
         d, _ = cKDTree(evaluate(drawn.double(), 64).reshape(-1, 3).numpy()).query(ev["points"])
         keep &= d > 0.02
@@ -353,15 +279,12 @@ def initial_curves(stage: int, st: StageConfig, cfg: Config, surf, frozen: torch
                              min_length=st.init_min_length)
     n_ev = int(len(curves))
     curves = torch.cat([outline, curves])
-    so_far = torch.cat([c for c in (frozen, curves, tex) if c is not None and len(c)] or [curves])
+    so_far = torch.cat([c for c in (frozen, curves) if c is not None and len(c)] or [curves])
     rest = n_budget - n_ev - len(outline)
     if rest > 0:
         fill = init_curves(surf, rest, sigma=st.init_sigma, seed=seed, existing=so_far if len(so_far) else None)
         curves = torch.cat([curves, fill])
     note = {"outline": int(len(outline)), "evidence": n_ev, "furthest": rest}
-    if len(tex):
-        curves = torch.cat([curves.float(), tex.float()])
-        note["texture"] = int(len(tex))
     return curves.float(), note
 
 
@@ -398,8 +321,9 @@ STAGE1 = Stage(name="stage1", task="StageI", title="stage I", inputs=_inputs(1),
                claims=("stage1.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON, externals=("encoder_stage1", "device"), version=7,
                run=lambda ctx: optimize(1, ctx), checkpointed=True)
 STAGE2 = Stage(name="stage2", task="StageII", title="stage II", inputs=_inputs(2),
-               # the final choice and the polish are stages of their own (select.py, polish.py) with their keys
-               claims=("stage2.*", "!stage2.select_*", "!stage2.polish_*", "render.canny_sigma", "render.canny_low",
-                       "render.canny_high", "render.texture_*") + _COMMON,
+               # the final choice, the polish and the texture strokes are stages of their own (select.py, polish.py,
+               # texture.py) with their keys
+               claims=("stage2.*", "!stage2.select_*", "!stage2.polish_*", "!stage2.texture_*", "render.canny_sigma",
+                       "render.canny_low", "render.canny_high") + _COMMON,
                externals=("encoder_stage2", "keypoints", "device"), version=20,
                run=lambda ctx: optimize(2, ctx), checkpointed=True)

@@ -1,4 +1,4 @@
-"""Polish: the final polish of the kept curves, a stage of its own (a ``stage2.polish_*`` key reruns it and the
+"""Polish: the final polish of the kept geometric curves, a stage of its own (a ``stage2.polish_*`` key reruns it and the
 evaluation, nothing upstream); writes ``curves.json`` and ``stage.json``.
 
 The curves of the final choice (or of stage II where the run makes none) move together by gradient on the
@@ -13,12 +13,9 @@ from ..io.atomic import atomic_write_json
 from .clean import load_clean_mesh
 from .optimize import read_stage_output, write_curves
 from .registry import Stage, StageContext, Timings
-from .select import TEXTURE_CLAIMS, optimised, select_active, texture_targets
+from .select import optimised, select_active
 
-__all__ = ["STAGE", "polish_active", "final_curves_stage", "CURVE_STAGES"]
-
-#: the stages that write a result's curves, in order; the last one in the graph holds the final curves
-CURVE_STAGES = ("stage2", "select", "polish")
+__all__ = ["STAGE", "polish_active", "geometric_curves_stage"]
 
 
 def polish_active(cfg: Config) -> bool:
@@ -26,8 +23,9 @@ def polish_active(cfg: Config) -> bool:
     return optimised(cfg.stage2) and cfg.stage2.polish_steps > 0
 
 
-def final_curves_stage(cfg: Config) -> str:
-    """The stage whose ``curves.json`` holds the run's final curves: polish, select or stage2."""
+def geometric_curves_stage(cfg: Config) -> str:
+    """The stage whose ``curves.json`` holds the run's final geometric curves (the texture strokes are added to
+    them, :mod:`.texture`): polish, select or stage2."""
     return "polish" if polish_active(cfg) else "select" if select_active(cfg) else "stage2"
 
 
@@ -52,7 +50,7 @@ def run(ctx: StageContext) -> dict:
     if len(curves) and renders.freestyle is not None:
         seed = cfg.run.seed + 31 * 2
         with timings("targets"):
-            targets = polish_targets(renders, V, F, texture=texture_targets(cfg, renders), width=stroke_width_px(renders.res, cfg.render.line_width_at_512),
+            targets = polish_targets(renders, V, F, width=stroke_width_px(renders.res, cfg.render.line_width_at_512),
                                      seed=seed)
         curves, record = polish(curves, targets, st, seed=seed, timings=timings)
     with timings("write"):
@@ -64,4 +62,4 @@ def run(ctx: StageContext) -> dict:
 
 
 STAGE = Stage(name="polish", task="Polish", title="final polish", inputs=_inputs,
-              claims=("stage2.polish_*", "stage2.select_swap_lam") + TEXTURE_CLAIMS, externals=(), version=2, run=run)
+              claims=("stage2.polish_*", "stage2.select_swap_lam"), externals=(), version=2, run=run)

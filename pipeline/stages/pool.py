@@ -22,12 +22,10 @@ from ..evidence.outlines import outline_curves
 from .clean import load_work_mesh
 from .registry import Stage, StageContext, Timings
 
-__all__ = ["STAGE", "POOL_FILE", "TEXTURE_CLAIMS", "coverage_samples", "pool_allowed", "pool_arrays", "pool_distances",
-           "pool_ink_table", "raw_candidates", "read_pool", "shortest_joining", "target_lines", "texture_targets"]
+__all__ = ["STAGE", "POOL_FILE", "coverage_samples", "pool_allowed", "pool_arrays", "pool_distances",
+           "pool_ink_table", "raw_candidates", "read_pool", "shortest_joining", "target_lines"]
 
 POOL_FILE = "pool.npz"
-#: the keys that decide whether (and with which texture lines) the final choice and the polish see the texture
-TEXTURE_CLAIMS = ("stage2.texture_strokes", "stage2.init", "stage2.enabled", "render.texture_*")
 #: the ink table's arrays in pool.npz (prefixed ``ink_``), with their stored dtypes
 _TABLE_DTYPES = {"cand": np.int32, "view": np.int32, "pix": np.int32, "on_line": bool, "hit_cand": np.int32,
                  "hit_view": np.int32, "hit_pix": np.int32, "n_lines": np.float64}
@@ -116,21 +114,9 @@ def pool_distances(cfg: Config, mesh: tuple[np.ndarray, np.ndarray], raw: dict[s
     return rows, surface_distances(curves[torch.from_numpy(allowed)], coverage_samples(cfg, *mesh))
 
 
-def texture_targets(cfg: Config, renders):
-    """(V, R, R) float32 texture-line ink of the training views where stage II draws the texture
-    (:func:`pipeline.stages.optimize.texture_active`), else None."""
-    from ..render.targets import render_texture_lines
-    from .optimize import texture_active
-
-    return render_texture_lines(renders, cfg.render) if texture_active(cfg.stage2, renders) else None
-
-
 def target_lines(cfg: Config, renders) -> torch.Tensor:
-    """(V, 1, R, R) the lines the final choice scores on: the training views' Freestyle lines, united with their
-    texture lines where stage II draws the texture (:func:`texture_targets`)."""
-    from ..render.targets import with_texture_lines
-
-    return with_texture_lines(renders.freestyle, texture_targets(cfg, renders))
+    """(V, 1, R, R) the lines the final choice scores on: the training views' Freestyle lines."""
+    return renders.freestyle
 
 
 def shortest_joining(st: StageConfig) -> float:
@@ -203,7 +189,7 @@ def read_pool(folder: Path) -> tuple[dict[str, torch.Tensor], dict[str, tuple[np
 def _claims() -> tuple[str, ...]:
     return ("stage2.outline_fit_tol", "stage2.outline_max_turn", "stage2.outline_smooth", "stage2.init_min_length",
             "stage2.evidence_min_stability", "stage2.select_mesh_contours", "stage2.min_length", "stage2.w_length",
-            "stage2.coverage_floor_px", "stage2.select_max_loops", "run.seed", "render.line_width_at_512") + TEXTURE_CLAIMS
+            "stage2.coverage_floor_px", "stage2.select_max_loops", "run.seed", "render.line_width_at_512")
 
 
 def _inputs(cfg: Config) -> tuple[str, ...]:

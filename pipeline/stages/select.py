@@ -16,11 +16,10 @@ from ..config.schema import Config, StageConfig
 from ..io.atomic import atomic_write_json
 from .clean import load_clean_mesh
 from .optimize import read_stage_output, write_curves
-from .pool import (TEXTURE_CLAIMS, coverage_samples, pool_allowed, pool_ink_table, raw_candidates, read_pool, shortest_joining, target_lines,
-                   texture_targets)
+from .pool import (coverage_samples, pool_allowed, pool_ink_table, raw_candidates, read_pool, shortest_joining, target_lines)
 from .registry import Stage, StageContext, Timings
 
-__all__ = ["STAGE", "select_active", "raw_candidates", "select_final", "target_lines", "texture_targets", "TEXTURE_CLAIMS"]
+__all__ = ["STAGE", "select_active", "raw_candidates", "select_final", "target_lines"]
 
 
 
@@ -175,4 +174,4 @@ def _pool_order(n_own: int, made: dict, raw: dict, extra: dict):
 
 
 STAGE = Stage(name="select", task="SelectCurves", title="final choice", inputs=("clean", "render_train", "pool", "stage2"),
-              claims=("stage2.select_*",) + TEXTURE_CLAIMS, externals=(), version=2, run=run)
+              claims=("stage2.select_*",), externals=(), version=2, run=run)

@@ -115,3 +115,22 @@ def test_refine_adds_local_curves_on_the_views_that_see_the_keypoint():
     assert res.info["encoder"] == "lines" and res.info["n_views"] == len(res.views)
     uv, _ = project(res.curves[:, 0].double(), [renders.cameras[0]])
     assert ((uv >= 0) & (uv < RES)).all()
+
+
+def test_refine_targets_hold_the_texture_lines_of_a_textured_mesh_not_its_shading():
+    """Two-coloured sphere: with albedo renders the targets are the Freestyle lines plus the colour border (the
+    equator, inside the silhouette); without them the Freestyle lines plus the lit surface's Canny edges."""
+    from pipeline.config import load_config
+    from pipeline.apps.refine import refine_targets
+    from pipeline.render.targets import RenderSet, render_texture_lines, stage2_line_targets
+    from tests.stages.test_texture_strokes import case as _case
+
+    plain, textured, tex, _ev, _raw = _case.__wrapped__()
+    cfg = load_config("cpu")
+    t = refine_targets(cfg, textured)
+    assert torch.equal(t, torch.maximum(textured.freestyle, torch.from_numpy(tex)[:, None]))
+    assert float(t.sum()) > float(textured.freestyle.sum()) + 100
+    r = cfg.render
+    assert torch.equal(refine_targets(cfg, plain),
+                       stage2_line_targets(plain, sigma=r.canny_sigma, low=r.canny_low, high=r.canny_high))
+    assert render_texture_lines(plain, r) is None and isinstance(textured, RenderSet)

@@ -1,7 +1,7 @@
-"""Texture evidence (LineEvidence on a render folder, no Blender): an analytic sphere whose albedo is red above the
-equator and blue below gives texture evidence (kind 1) on its colour border, stable from every view; a sphere of
-one colour gives none; without albedo renders (no appearance) the evidence is exactly the one of before (the
-Canny edges of the lit surface renders)."""
+"""Texture evidence (no Blender): an analytic sphere whose albedo is red above the equator and blue below gives the
+texture strokes' evidence (kind 1) on its colour border, stable from every view; a sphere of one colour gives
+none; the line evidence stage's kind 1 stays the Canny edges of the lit surface renders (LineEvidence on a render
+folder)."""
 
 from __future__ import annotations
 
@@ -60,23 +60,35 @@ def scene():
     return cams, depth, sil[:, 0]
 
 
-def _run_stage(tmp_path: Path, folder: Path, over: dict | None = None) -> tuple[dict, dict]:
+def _run_stage(tmp_path: Path, folder: Path) -> tuple[dict, dict]:
     from pipeline.config import load_config
     from pipeline.stages.evidence import STAGE
     from pipeline.stages.registry import StageContext
 
     out = tmp_path / f"ev{len(list(tmp_path.glob('ev*')))}"
     out.mkdir()
-    over = {"stage2.texture_strokes": True, **(over or {})}   # off in the presets: on unless the test turns it off
-    summary = STAGE.run(StageContext(cfg=load_config("cpu", over), out=out, inputs={"render_train": folder}))
+    summary = STAGE.run(StageContext(cfg=load_config("cpu"), out=out, inputs={"render_train": folder}))
     return read_evidence(out / "evidence.npz"), summary
 
 
-def test_texture_evidence_lies_on_the_colour_border_and_is_stable(scene, tmp_path):
+def _texture_evidence(scene, two_colours: bool = True) -> dict:
+    """The texture strokes' evidence (:func:`pipeline.stages.texture.texture_evidence`) of the sphere."""
+    from pipeline.config import load_config
+    from pipeline.render.targets import RenderSet, render_texture_lines
+    from pipeline.stages.texture import texture_evidence
+
     cams, depth, sil = scene
-    alb, surf = sphere_images(cams, depth)
-    ev, summary = _run_stage(tmp_path, write_render_folder(tmp_path / "r", cams, depth, sil, alb, surf))
-    assert summary["texture_source"] == "albedo"
+    alb, surf = sphere_images(cams, depth, two_colours)
+    as_t = lambda a: torch.from_numpy(a.astype(np.float32)).permute(0, 3, 1, 2).contiguous()  # noqa: E731
+    lines_t = torch.from_numpy(sil[:, None].astype(np.float32))
+    renders = RenderSet(cameras=cams, freestyle=lines_t, surface=as_t(surf), depth=torch.from_numpy(depth),
+                        freestyle_visible=lines_t, albedo=as_t(alb))
+    cfg = load_config("cpu")
+    return texture_evidence(renders, render_texture_lines(renders, cfg.render), cfg)
+
+
+def test_texture_evidence_lies_on_the_colour_border_and_is_stable(scene):
+    ev = _texture_evidence(scene)
     tex = ev["kind"] == KIND_TEXTURE
     assert tex.sum() > 100
     assert np.abs(ev["points"][tex, 1]).max() < 0.04                       # on the equator (y = 0) ...
@@ -87,25 +99,23 @@ def test_texture_evidence_lies_on_the_colour_border_and_is_stable(scene, tmp_pat
     assert len(np.unique((ang // 30).astype(int))) == 12
 
 
-def test_one_colour_has_no_texture_evidence(scene, tmp_path):
-    cams, depth, sil = scene
-    alb, surf = sphere_images(cams, depth, two_colours=False)
-    ev, summary = _run_stage(tmp_path, write_render_folder(tmp_path / "r", cams, depth, sil, alb, surf))
-    assert summary["texture_source"] == "albedo" and not (ev["kind"] == KIND_TEXTURE).any()
+def test_one_colour_has_no_texture_evidence(scene):
+    ev = _texture_evidence(scene, two_colours=False)
+    assert not (ev["kind"] == KIND_TEXTURE).any()
     assert (ev["kind"] == 0).sum() > 300
 
 
 @pytest.mark.parametrize("albedo", [False, True])
-def test_without_albedo_or_texture_strokes_the_evidence_is_the_one_of_before(scene, tmp_path, albedo):
-    """No appearance, or stage2.texture_strokes off: kind 1 stays the Canny edges of the lit surface renders,
-    byte for byte."""
+def test_the_line_evidence_holds_the_canny_edges_of_the_surface_renders(scene, tmp_path, albedo):
+    """With or without an appearance, the evidence stage's kind 1 is the Canny edges of the lit surface renders,
+    byte for byte (the texture strokes lift the albedo's texture lines themselves)."""
     from pipeline.config import load_config
     from pipeline.render.targets import canny_ink
 
     cams, depth, sil = scene
     alb, surf = sphere_images(cams, depth)
     folder = write_render_folder(tmp_path / "r", cams, depth, sil, alb if albedo else None, surf)
-    ev, summary = _run_stage(tmp_path, folder, {"stage2.texture_strokes": False} if albedo else None)
+    ev, summary = _run_stage(tmp_path, folder)
     assert summary["texture_source"] == "surface"
     r = load_config("cpu").render
     rgb = torch.from_numpy(np.stack([np.asarray(Image.open(folder / "surface" / f"{k:04d}.png"), dtype=np.float32)

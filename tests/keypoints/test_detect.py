@@ -94,6 +94,12 @@ def test_geometric_features_with_the_texture_colour_separate_the_regions(sphere_
     # without texture, colour is left out; a zero weight leaves a group out
     _, used = geometric_features(V, F, weights=(1, 0, 1, 1, 1))
     assert used == ["normal", "position"]
+    # per-vertex colours (a scan's): the same regions from the vertices' own colour
+    colors = np.where(region[:, None], [230, 25, 25], [25, 25, 230]).astype(np.uint8)
+    xc, used = geometric_features(V, F, colors=colors, weights=(1, 1, 2, 1, 1))
+    assert used == ["normal", "curvature", "colour", "position"]
+    res = cluster_keypoints(torch.from_numpy(xc), torch.ones(len(V), dtype=torch.bool), 2, seed=0)
+    assert sorted(region[res["vertex_ids"]].tolist()) == [False, True]
 
 
 def test_normals_and_curvature_of_a_sphere():

@@ -1,9 +1,12 @@
-"""Stage II's texture strokes on an analytic sphere whose albedo is red above the equator and blue below (no
-Blender): the budget follows the stable texture evidence, the texture curves start on the colour border, and the
-targets of stage II, the final choice and the polish hold the texture lines; a mesh without an appearance (no
-albedo renders) gets no texture curve and exactly the starts, targets and final choice of texture strokes off."""
+"""Texture strokes (pipeline/stages/texture.py) on an analytic sphere whose albedo is red above the equator and blue
+below (no Blender): the budget follows the stable texture evidence, the candidates lie on the colour border, the
+strokes added to a geometric great circle draw the equator, and a mesh without an appearance keeps its curves
+byte for byte; the stage is the only one keyed by the texture settings."""
 
 from __future__ import annotations
+
+import json
+import shutil
 
 import numpy as np
 import pytest
@@ -12,15 +15,33 @@ import torch
 from pipeline.geometry.curves import evaluate
 from pipeline.render.targets import RenderSet
 from tests.evidence.test_evidence_stability import make_scene
-from tests.evidence.test_texture_evidence import sphere_images
+from tests.evidence.test_texture_evidence import sphere_images, write_render_folder
+
+K = 0.5523  # a quarter circle's cubic Bézier handle
+
+
+def great_circle(r: float = 0.8) -> torch.Tensor:
+    """(4, 4, 3) the circle x = 0 of radius ``r`` as four quarter Béziers: a geometric curve set."""
+    out = []
+    for q in range(4):
+        a, b = q * np.pi / 2, (q + 1) * np.pi / 2
+        p0, p3 = np.array([0, np.cos(a), np.sin(a)]), np.array([0, np.cos(b), np.sin(b)])
+        t0, t3 = np.array([0, -np.sin(a), np.cos(a)]), np.array([0, -np.sin(b), np.cos(b)])
+        out.append(r * np.stack([p0, p0 + K * t0, p3 - K * t3, p3]))
+    return torch.tensor(np.stack(out), dtype=torch.float32)
+
+
+def _cfg(**over):
+    from pipeline.config import load_config
+
+    return load_config("cpu", {"stage2.n_curves": 6, **{f"stage2.{k}": v for k, v in over.items()}})
 
 
 @pytest.fixture(scope="module")
 def case():
-    """Cameras, textured and untextured render sets of the sphere, the textured one's evidence, surface samples."""
-    from pipeline.config import load_config
-    from pipeline.evidence.stability import evidence_from_arrays
+    """Cameras, textured and untextured render sets of the sphere, the texture lines and evidence, the raw arrays."""
     from pipeline.render.targets import render_texture_lines
+    from pipeline.stages.texture import texture_evidence
 
     cams, depth, sil, _eq = make_scene()
     alb, surf = sphere_images(cams, depth)
@@ -29,72 +50,104 @@ def case():
                   surface=torch.from_numpy(surf.astype(np.float32)).permute(0, 3, 1, 2).contiguous())
     plain = RenderSet(**common)
     textured = RenderSet(**common, albedo=torch.from_numpy(alb.astype(np.float32)).permute(0, 3, 1, 2).contiguous())
-    tex = render_texture_lines(textured, load_config("cpu").render)
-    ev = evidence_from_arrays(sil, depth, cams, canny_ink=tex[:, None])
-    rng = np.random.default_rng(0)
-    s = rng.normal(size=(3000, 3))
-    return cams, plain, textured, ev, 0.8 * s / np.linalg.norm(s, axis=1, keepdims=True)
-
-
-def _cfg(**over):
-    from pipeline.config import load_config
-
-    over = {"texture_strokes": True, **over}   # off in the presets (docs/method.md): on here unless a test says
-    return load_config("cpu", {"views.n_azim": 8, "stage2.n_curves": 6, "stage2.outline_curves": 3,
-                               "stage2.outline_views": 2, **{f"stage2.{k}": v for k, v in over.items()}})
+    tex = render_texture_lines(textured, _cfg().render)
+    ev = texture_evidence(textured, tex, _cfg())
+    return plain, textured, tex, ev, (cams, depth, sil, alb, surf)
 
 
 def test_budget_follows_the_stable_texture_evidence(case):
-    from pipeline.stages.optimize import texture_budget
+    from pipeline.stages.texture import texture_budget
 
-    _cams, plain, textured, ev, _surf = case
+    _plain, _textured, _tex, ev, _raw = case
     st = _cfg().stage2
-    n, rec = texture_budget(2, st, ev, textured)
+    n, rec = texture_budget(st, ev)
     assert rec["stable_texture_points"] > 100 and rec["stable_geometry_points"] > 0
     expect = round(6 * min(st.texture_max_share, rec["stable_texture_points"] / rec["stable_geometry_points"]))
-    assert n == expect and n >= 1
-    assert texture_budget(2, _cfg(texture_max_share=0.2).stage2, ev, textured)[0] == round(6 * 0.2)
-    assert texture_budget(2, st, ev, plain) == (0, {})                                 # no appearance
-    assert texture_budget(2, _cfg(texture_strokes=False).stage2, ev, textured) == (0, {})
-    assert texture_budget(1, st, ev, textured) == (0, {})                              # stage I: never
+    assert n == expect == rec["budget"] and n >= 1
+    assert texture_budget(_cfg(texture_max_share=0.2).stage2, ev)[0] == round(6 * 0.2)
+    no_texture = {k: v[ev["kind"] == 0] for k, v in ev.items()}
+    assert texture_budget(st, no_texture)[0] == 0
 
 
-def test_texture_curves_start_on_the_colour_border(case):
-    from pipeline.stages.optimize import initial_curves, texture_budget
+def test_texture_candidates_lie_on_the_colour_border(case):
+    from pipeline.stages.texture import texture_curves
 
-    _cams, _plain, textured, ev, surf = case
+    _plain, _textured, _tex, ev, _raw = case
+    cand = texture_curves(ev, 4, _cfg().stage2, 0, great_circle())
+    assert 1 <= len(cand) <= 4
+    pts = evaluate(cand.double(), 32)
+    assert float(pts[..., 1].abs().max()) < 0.05                       # on the equator
+    assert float((pts.norm(dim=-1) - 0.8).abs().max()) < 0.03          # on the surface
+
+
+def test_strokes_added_to_a_great_circle_draw_the_equator(case):
+    from pipeline.stages.registry import Timings
+    from pipeline.stages.texture import add_strokes
+
+    _plain, textured, tex, _ev, _raw = case
     cfg = _cfg()
-    n, _ = texture_budget(2, cfg.stage2, ev, textured)
-    curves, note = initial_curves(2, cfg.stage2, cfg, surf, None, ev, textured, n_texture=n)
-    assert len(curves) == 6 and note["texture"] >= 1
-    assert note["outline"] + note["evidence"] + note["furthest"] + note["texture"] == 6
-    tex = evaluate(curves[-note["texture"]:].double(), 32)
-    assert float(tex[..., 1].abs().max()) < 0.05                       # on the equator
-    assert float((tex.norm(dim=-1) - 0.8).abs().max()) < 0.03          # on the surface
+    new, rec = add_strokes(great_circle(), cfg, textured, tex, Timings())
+    assert 1 <= len(new) == rec["added"] <= rec["budget"] <= rec["candidates"]
+    pts = evaluate(new.double(), 32)
+    assert float(pts[..., 1].abs().max()) < 0.05
+    assert all(b > a for a, b in zip(rec["f_all"], rec["f_all"][1:]))          # each one raises F of all lines
+    assert min(rec["f_geometry"]) >= rec["f_geometry"][0] - cfg.stage2.texture_max_line_loss
+    # a geometric budget no stroke can keep: nothing is added
+    none, rec0 = add_strokes(great_circle(), _cfg(texture_max_line_loss=-1.0), textured, tex, Timings())
+    assert len(none) == 0 and rec0["stop"] == "geometric line F"
 
 
-def test_untextured_or_off_gives_the_curves_and_targets_of_before(case):
-    """No albedo: zero texture curves, the same starts, final-choice and polish targets as texture strokes off."""
-    from pipeline.optimize.polish import polish_targets
-    from pipeline.stages.optimize import initial_curves, texture_budget
-    from pipeline.stages.select import target_lines, texture_targets
+def _stage_folders(tmp_path, raw, textured: bool) -> dict:
+    from pipeline.stages.optimize import write_curves
 
-    _cams, plain, textured, ev, surf = case
-    on, off = _cfg(), _cfg(texture_strokes=False)
-    n, _ = texture_budget(2, on.stage2, ev, plain)
-    assert n == 0
-    a, na = initial_curves(2, on.stage2, on, surf, None, ev, plain, n_texture=n)
-    b, nb = initial_curves(2, off.stage2, off, surf, None, ev, plain)
-    assert torch.equal(a, b) and na == nb and "texture" not in na
-    assert texture_targets(on, plain) is None and texture_targets(off, textured) is None
-    assert target_lines(on, plain) is plain.freestyle and target_lines(off, textured) is textured.freestyle
-    # textured and on: the equator joins the targets (inside the silhouette, where Freestyle has no line)
-    t = target_lines(on, textured)
-    assert float(t.sum()) > float(textured.freestyle.sum()) + 100 and bool((t >= textured.freestyle).all())
-    V, F = np.zeros((3, 3)), np.array([[0, 1, 2]])
-    V[1, 0], V[2, 1] = 1.0, 1.0
-    p0 = polish_targets(plain, V, F, width=1.5, seed=0)
-    p1 = polish_targets(plain, V, F, width=1.5, seed=0, texture=texture_targets(on, plain))
-    assert np.array_equal(p0.lines, p1.lines) and torch.equal(p0.dist_visible, p1.dist_visible)
-    p2 = polish_targets(textured, V, F, width=1.5, seed=0, texture=texture_targets(on, textured))
-    assert p2.lines.sum() > p0.lines.sum() and float(p2.dist_visible.mean()) < float(p0.dist_visible.mean())
+    cams, depth, sil, alb, surf = raw
+    render = write_render_folder(tmp_path / f"render{int(textured)}", cams, depth, sil[:, 0],
+                                 alb if textured else None, surf)
+    shutil.copytree(render / "freestyle_visible", render / "freestyle")   # the hidden-line lines: the same here
+    clean = tmp_path / f"clean{int(textured)}"
+    clean.mkdir()
+    np.savez(clean / "render_mesh.npz", V=np.zeros((3, 3)), F=np.array([[0, 1, 2]]))
+    if textured:
+        (clean / "texture.png").write_bytes(b"")   # has_appearance reads only that the texture exists
+    polish = tmp_path / f"polish{int(textured)}"
+    polish.mkdir()
+    write_curves(polish, great_circle(), [1, 1, 2, 2])
+    return {"clean": clean, "render_train": render, "polish": polish}
+
+
+@pytest.mark.parametrize("textured", [False, True])
+def test_the_stage_keeps_an_untextured_mesh_s_curves_byte_for_byte(case, tmp_path, textured):
+    from pipeline.stages.registry import StageContext
+    from pipeline.stages.texture import STAGE
+
+    inputs = _stage_folders(tmp_path, case[4], textured)
+    cfg = _cfg(texture_strokes=True)
+    assert STAGE.input_names(cfg)[-1] == "polish"
+    out = tmp_path / f"out{int(textured)}"
+    out.mkdir()
+    summary = STAGE.run(StageContext(cfg=cfg, out=out, inputs=inputs))
+    before = json.loads((inputs["polish"] / "curves.json").read_text())
+    after = json.loads((out / "curves.json").read_text())
+    record = json.loads((out / "stage.json").read_text())["texture"]
+    if not textured:
+        assert after == before and summary["added"] == 0 and record["stop"] == "no appearance"
+        return
+    n = summary["added"]
+    assert n >= 1 and after["curves"][:4] == before["curves"] and after["stages"] == [1, 1, 2, 2] + [2] * n
+    assert record["texture_curves"] == list(range(4, 4 + n))
+
+
+def test_only_the_texture_stage_and_the_evaluation_see_the_texture_settings():
+    from pipeline.config import load_config
+    from pipeline.stages import keys_for
+    from pipeline.stages.texture import final_curves_stage
+
+    ext = {"mesh": "m" * 16, "keypoints": "", "encoder_stage1": "lines", "encoder_stage2": "lines"}
+    on = load_config("cpu", {"stage2.texture_strokes": True})
+    off = load_config("cpu", {"stage2.texture_strokes": False})
+    a, b = keys_for(on, ext), keys_for(off, ext)
+    assert final_curves_stage(on) == "texture" and final_curves_stage(off) == "polish"
+    assert set(a) - set(b) == {"texture"} and set(b) <= set(a)
+    assert {n for n in b if a[n] != b[n]} == {"eval"}          # the geometric curves: the same stages, same keys
+    c = keys_for(load_config("cpu", {"stage2.texture_strokes": True, "stage2.texture_max_line_loss": 0.01}), ext)
+    assert {n for n in a if a[n] != c[n]} == {"texture", "eval"}

@@ -132,7 +132,7 @@ def test_smoke_end_to_end(tmp_path, spot_path):
     assert r3.returncode == 0, r3.stderr[-3000:]
     after = _cache_folders(cache)
     new = {n.split("-")[0] for n in set(after) - set(before)}
-    assert new == {"stage2", "select", "polish", "eval"}, new  # the final choice and polish follow stage II
+    assert new == {"stage2", "select", "polish", "texture", "eval"}, new  # the final choice and polish follow stage II
     assert all(after[n] == t for n, t in before.items()), "an upstream folder was rewritten"
 
 

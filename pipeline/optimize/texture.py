@@ -1,0 +1,116 @@
+"""Texture strokes: which texture-evidence chains join the kept geometric curves.
+
+The geometric curves are kept as they are; candidates (curves fitted to chains of stable texture evidence) are
+added greedily. A texture stroke is ink off the shape's lines, so nearly every one costs geometric line F (against
+the Freestyle lines alone) and buys line F against *all* lines (the Freestyle lines united with the albedo's
+texture lines, as ``line_f_all`` of metrics.md on the novel views). Each step takes the candidate with the best
+exchange rate, gain in F of all lines over loss in geometric F (a loss below :data:`MIN_LOSS` counts as that),
+among those that raise the F of all lines and keep the geometric F within ``max_loss`` of the kept curves' own;
+at most ``max_new`` are added. (Taking the largest gain instead spends the same loss on fewer strokes: spot's
+texture_recall 0.25 instead of 0.32 for the same line F.)
+
+Numpy only, on two :class:`pipeline.optimize.ink.InkTable` of the same curves (same rasteriser and width): one
+scored against the Freestyle lines, one against all lines.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .ink import InkTable
+from .select import _f, _per_view_scores
+
+__all__ = ["SetCounts", "add_texture_strokes", "MIN_LOSS"]
+
+#: the smallest geometric line F loss an exchange rate divides by (a stroke that costs nothing is not infinitely good)
+MIN_LOSS = 1e-4
+
+
+class SetCounts:
+    """Per-view counts of a growing set of candidates in one table: drawn pixels, drawn pixels on a line,
+    recalled line pixels (what :func:`pipeline.optimize.select.set_scores` counts), updated one candidate at a
+    time."""
+
+    def __init__(self, table: InkTable, chosen) -> None:
+        self.t = table
+        size = table.res * table.res
+        self.drawn = np.zeros((table.views, size), bool)
+        self.recalled = np.zeros((table.views, size), bool)
+        self.n_drawn, self.good, self.n_hit = (np.zeros(table.views) for _ in range(3))
+        self._slot = table.cand * table.views + table.view
+        self._hslot = table.hit_cand * table.views + table.hit_view
+        for j in chosen:
+            self.add(int(j))
+
+    def gains(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(N, V) new drawn pixels, new drawn pixels on a line and new recalled line pixels of each candidate."""
+        t, NV = self.t, (self.t.n, self.t.views)
+        new = ~self.drawn[t.view, t.pix]
+        nd = np.bincount(self._slot, weights=new, minlength=t.n * t.views).reshape(NV)
+        ng = np.bincount(self._slot, weights=new & t.on_line, minlength=t.n * t.views).reshape(NV)
+        nh = np.bincount(self._hslot, weights=~self.recalled[t.hit_view, t.hit_pix],
+                         minlength=t.n * t.views).reshape(NV)
+        return nd, ng, nh
+
+    def f_with(self) -> np.ndarray:
+        """(N,) line F of the set with each candidate added (a chosen one: the set's own F)."""
+        nd, ng, nh = self.gains()
+        return _f(*_per_view_scores(self.n_drawn + nd, self.good + ng, self.n_hit + nh, self.t.n_lines))
+
+    def f(self) -> float:
+        """Line F of the set (mean precision and recall over the views)."""
+        return float(_f(*_per_view_scores(self.n_drawn, self.good, self.n_hit, self.t.n_lines)))
+
+    def add(self, j: int) -> None:
+        t = self.t
+        a, b = np.searchsorted(t.cand, [j, j + 1])
+        v, p = t.view[a:b], t.pix[a:b]
+        new = ~self.drawn[v, p]
+        self.n_drawn += np.bincount(v, weights=new, minlength=t.views)
+        self.good += np.bincount(v, weights=new & t.on_line[a:b], minlength=t.views)
+        self.drawn[v, p] = True
+        ha, hb = np.searchsorted(t.hit_cand, [j, j + 1])
+        hv, hp = t.hit_view[ha:hb], t.hit_pix[ha:hb]
+        self.n_hit += np.bincount(hv, weights=~self.recalled[hv, hp], minlength=t.views)
+        self.recalled[hv, hp] = True
+
+
+def add_texture_strokes(geo: InkTable, every: InkTable, n_kept: int, *, max_new: int, max_loss: float,
+                        allowed: np.ndarray | None = None) -> tuple[list[int], dict]:
+    """The candidates added to the kept curves, in the order taken, and the record of each step.
+
+    Args:
+        geo: ink table of the N curves (the ``n_kept`` kept ones first, then the candidates) against the
+            Freestyle lines of the training views.
+        every: the same curves' table against the Freestyle lines united with the texture lines.
+        max_new: at most this many candidates are added.
+        max_loss: the geometric line F of the kept curves plus the added ones stays at least the kept curves'
+            own minus this.
+        allowed: (N,) bool, the candidates that may be taken (default all).
+    Returns:
+        indices (into the N curves, all >= ``n_kept``) and ``{"f_geometry": [...], "f_all": [...], "stop": why}``
+        with the F of the kept set first and after every step.
+    """
+    if geo.n != every.n or not np.array_equal(geo.cand, every.cand) or not np.array_equal(geo.pix, every.pix):
+        raise ValueError("the two tables must hold the same curves' ink")
+    ok = np.ones(geo.n, bool) if allowed is None else np.asarray(allowed, bool).copy()
+    ok[:n_kept] = False
+    g, a = SetCounts(geo, range(n_kept)), SetCounts(every, range(n_kept))
+    f_geo0 = g.f()
+    record = {"f_geometry": [round(f_geo0, 5)], "f_all": [round(a.f(), 5)], "stop": "budget"}
+    chosen: list[int] = []
+    while len(chosen) < max_new:
+        fa, fg = a.f_with(), g.f_with()
+        gain, loss = fa - a.f(), g.f() - fg
+        useful = ok & (gain > 0)
+        score = np.where(useful & (fg >= f_geo0 - max_loss), gain / np.maximum(loss, MIN_LOSS), -np.inf)
+        j = int(np.argmax(score))
+        if score[j] == -np.inf:
+            record["stop"] = "geometric line F" if useful.any() else "line F of all lines"
+            break
+        chosen.append(j)
+        ok[j] = False
+        g.add(j), a.add(j)
+        record["f_geometry"].append(round(g.f(), 5))
+        record["f_all"].append(round(a.f(), 5))
+    return chosen, record
