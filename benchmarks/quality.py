@@ -35,6 +35,7 @@ VARIANTS: dict[str, tuple[str, str]] = {
     "one_stage": ("no_stage1", "stage2.w_adherence=0"),
     "3doodle": ("3doodle", ""),
     "interior": ("cpu", "mesh.remove_interior=false"),
+    "texture_off": ("cpu", "stage2.texture_strokes=false"),
 }
 
 #: the shared meshes whose file is not Y-up (../shared/meshes/README.md): run with ``--up`` so the views orbit upright
@@ -42,7 +43,8 @@ UP = {"horse": "z", "airplane": "z"}
 
 COLUMNS = ["line_precision", "line_recall", "line_f", "line_precision_2px", "line_recall_2px",
            "line_precision_visible", "line_recall_visible", "line_f_visible", "line_precision_detail",
-           "line_recall_detail", "line_recall_texture", "line_f_all", "texture_recall", "loop_rate", "turning", "crossings", "coverage", "precision", "line_chamfer",
+           "line_recall_detail", "line_precision_texture", "line_recall_texture", "line_precision_all",
+           "line_recall_all", "line_f_all", "texture_recall", "n_texture_curves", "loop_rate", "turning", "crossings", "coverage", "precision", "line_chamfer",
            "n_curves", "naive_points"]
 
 

@@ -3,13 +3,15 @@ stable texture evidence, each k scored by the binding metrics on the 24 novel vi
 
     python -m benchmarks.texture_probe --meshes spot bob [--max 12]
 
-For each mesh the ``new`` variant of ``benchmarks/quality.py`` is run (cached stages are reused; texture strokes
-off). Its texture evidence (the evidence stage with ``stage2.texture_strokes = true``: the albedo's texture lines
-lifted and scored for stability) gives up to ``--max`` candidates by :func:`pipeline.stages.optimize.texture_curves`
+For each mesh the ``texture_off`` variant of ``benchmarks/quality.py`` is run (cached stages are reused). Its
+texture evidence (:func:`pipeline.stages.texture.texture_evidence`: the albedo's texture lines lifted and scored
+for stability) gives up to ``--max`` candidates by :func:`pipeline.stages.texture.texture_curves`
 (chains of stable texture evidence the curves do not draw, chosen greedily to cover that evidence); k = 0 .. max of
 them are appended, not optimised. The table (stdout, ``benchmarks/results/texture-probe-cpu.md`` and ``.json``)
 shows what each texture stroke costs in geometric line F and buys in ``texture_recall`` and ``line_f_all``: the
-exchange rate a texture budget works with, measured before any method is tuned to it.
+exchange rate a texture budget works with, measured before any method is tuned to it (session 14, when the
+candidates were no shorter than the length prior's ``min_length``; the texture stage now chooses among them by
+that exchange rate, :mod:`pipeline.optimize.texture`).
 """
 
 from __future__ import annotations
@@ -27,27 +29,12 @@ SHOWN = ("line_f", "line_precision", "line_recall", "line_f_all", "texture_recal
 
 
 def texture_evidence(run) -> dict:
-    """The run's evidence with texture strokes on (the evidence stage run here if it is not cached)."""
-    from pipeline.config import Config
-    from pipeline.evidence.stability import read_evidence
-    from pipeline.io.atomic import atomic_dir
-    from pipeline.io.cache import stage_folder
-    from pipeline.stages import STAGES, keys_for
-    from pipeline.stages.registry import StageContext, run_stage
+    """The run's texture evidence as the texture strokes lift it (the albedo's texture lines of the training views)."""
+    from pipeline.render.targets import load_render_set, render_texture_lines
+    from pipeline.stages.texture import texture_evidence as lift
 
-    d = run.cfg.to_dict()
-    d["stage2"]["texture_strokes"] = True
-    cfg = Config.from_dict(d)
-    ext = run.externals()
-    keys = keys_for(cfg, ext)
-    folder = stage_folder(ext["mesh"], "evidence", keys["evidence"])
-    if not folder.is_dir():
-        st = STAGES["evidence"]
-        with atomic_dir(folder) as tmp:
-            ctx = StageContext(cfg=cfg, out=tmp, inputs={n: run.stage_folder(n) for n in st.input_names(cfg)},
-                               mesh=run.mesh, externals=ext, key=keys["evidence"], threads=1, cores=1)
-            run_stage(st, ctx, {n: keys[n] for n in st.input_names(cfg)})
-    return read_evidence(folder / "evidence.npz"), cfg
+    renders = load_render_set(run.stage_folder("render_train"))
+    return lift(renders, render_texture_lines(renders, run.cfg.render), run.cfg), run.cfg
 
 
 def probe(name: str, k_max: int, out_root: Path) -> tuple[list[dict], str]:
@@ -56,10 +43,10 @@ def probe(name: str, k_max: int, out_root: Path) -> tuple[list[dict], str]:
     from pipeline.render.targets import load_metric_texture_lines, load_render_set
     from pipeline.stages.clean import load_clean_mesh
     from pipeline.stages.evaluate import line_metrics, texture_recall_metrics
-    from pipeline.stages.optimize import texture_curves
+    from pipeline.stages.texture import texture_curves
     from pipeline.stages.render import has_appearance
 
-    run, cmd = ensure_run(name, "new", out_root)
+    run, cmd = ensure_run(name, "texture_off", out_root)
     ev, cfg = texture_evidence(run)
     curves = run.curves.float()
     cand = texture_curves(ev, k_max, cfg.stage2, cfg.run.seed, curves)

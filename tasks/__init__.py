@@ -57,7 +57,7 @@ def _cores_per_worker() -> int:
 #: luigi runs the pending stage of highest priority first: the chain to the curves, then the renders that
 #: only the evaluation needs, so that with 2 workers those renders run beside the optimisation
 PRIORITY = {"clean": 100, "render_train": 90, "evidence": 80, "keypoints": 80, "sdf": 80, "stage1": 70,
-            "stage2": 60, "select": 50, "polish": 40, "pool": 30, "render_novel": 20, "render_turntable": 10, "eval": 0}
+            "stage2": 60, "select": 50, "polish": 40, "texture": 35, "pool": 30, "render_novel": 20, "render_turntable": 10, "eval": 0}
 #: stages on the way to the first optimisation with nothing useful beside them: they take every core (luigi
 #: resource ``cores``, which luigi.cfg's [resources] or this module sets to the machine's cores)
 ALL_CORES = ("clean", "render_train")

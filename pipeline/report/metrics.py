@@ -79,7 +79,8 @@ METRICS: tuple[Metric, ...] = (
            "(1 + cos) / 2 of CLIP ViT-B/32 embeddings of curve and surface renders (null without weights)"),
     Metric("n_curves", "", "Reporting", "curves in the result (stage I + stage II)"),
     Metric("n_curves_stage1", "", "Reporting", "curves added by stage I"),
-    Metric("n_curves_stage2", "", "Reporting", "curves added by stage II"),
+    Metric("n_curves_stage2", "", "Reporting", "curves added by stage II (its texture strokes included)"),
+    Metric("n_texture_curves", "", "Reporting", "texture strokes among them (pipeline/stages/texture.py)"),
 )
 BY_KEY: dict[str, Metric] = {m.key: m for m in METRICS}
 
@@ -88,7 +89,7 @@ _NOT_METRICS = {"seed", "line_chamfer_views", "line_chamfer_res", "texture_edge_
 
 #: stage names in pipeline order (wall-time columns); unknown stages follow, sorted
 STAGE_ORDER = ("clean", "render_train", "render_novel", "render_turntable", "evidence", "keypoints", "sdf", "stage1",
-               "stage2", "pool", "select", "polish", "eval")
+               "stage2", "pool", "select", "polish", "texture", "eval")
 
 
 def number(v: Any) -> float | None:

@@ -111,7 +111,10 @@ def test_smoke_end_to_end(tmp_path, spot_path):
     assert isinstance(m["warnings"], list)
     assert set(m["seconds"]) >= {"clean", "render_train", "stage1", "stage2", "eval"}
     sel = m["stage2"]["select"]  # the final choice from the pool (smoke turns it on)
-    assert sel["kept"] in {"optimised", *sel["greedy"]} and sum(sel["sources"].values()) == len(pts) < sel["pool"]
+    n_tex = m["n_texture_curves"]  # spot's texture strokes join the final choice's curves
+    assert sel["kept"] in {"optimised", *sel["greedy"]} and sum(sel["sources"].values()) == len(pts) - n_tex < sel["pool"]
+    assert n_tex >= 1 and m["stage2"]["texture_strokes"]["texture_curves"] == list(range(len(pts) - n_tex, len(pts)))
+    assert m["texture_recall"] is not None and "texture" in m["seconds"]
     from PIL import Image
 
     gif = Image.open(out / "turntable.gif")
