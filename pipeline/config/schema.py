@@ -167,7 +167,7 @@ class StageConfig:
     """stage II, a mesh with an appearance: texture strokes (chains of stable texture evidence) join the final
     curves while they raise the training views' line F against all lines (pipeline/stages/texture.py)"""
     texture_max_share: float = 1.0
-    """texture budget: round(n_curves * min(this, stable texture / stable geometry evidence points)) strokes"""
+    """texture budget: round(N * min(this, stable texture / stable geometry evidence points)) strokes beside N curves"""
     texture_max_line_loss: float = 0.02
     """texture strokes lower the training views' geometric line F (Freestyle lines alone) by at most this"""
     outline_curves: int = 0

@@ -8,8 +8,8 @@ made as before and this stage adds the texture to them:
 
 1. the texture lines of the training views' albedo renders (``render.texture_*``) are lifted with the depth maps
    and scored for multi-view stability (:func:`pipeline.evidence.stability.evidence_from_arrays`, kind 1);
-2. a budget of ``round(n_curves * min(texture_max_share, T / G))`` strokes, T and G the stable texture and
-   geometry evidence points (the texture's share of the lines the views agree on);
+2. a budget of ``round(N * min(texture_max_share, T / G))`` strokes, N the geometric curves, T and G the stable
+   texture and geometry evidence points (the texture's share of the lines the views agree on);
 3. up to twice that many candidates, Béziers fitted to chains of stable texture evidence the curves do not draw,
    chosen to cover that evidence (:func:`texture_curves`);
 4. :func:`pipeline.optimize.texture.add_texture_strokes` adds them one by one while the training views' line F
@@ -61,15 +61,16 @@ def texture_evidence(renders, lines: np.ndarray, cfg: Config) -> dict:
                                 canny_ink=lines[:, None], radius_px=cfg.evidence.radius_px)
 
 
-def texture_budget(st: StageConfig, ev: dict) -> tuple[int, dict]:
-    """``round(n_curves * min(texture_max_share, T / G))`` with T, G the stable (``>= evidence_min_stability``)
-    texture (kind 1) and geometry (kind 0) evidence points: both are lifted line pixels thinned to half a pixel
-    footprint, so their ratio is that of the lengths of texture and geometry line the views agree on."""
+def texture_budget(st: StageConfig, ev: dict, n_curves: int) -> tuple[int, dict]:
+    """``round(n_curves * min(texture_max_share, T / G))`` strokes beside ``n_curves`` geometric ones, with T, G
+    the stable (``>= evidence_min_stability``) texture (kind 1) and geometry (kind 0) evidence points: both are
+    lifted line pixels thinned to half a pixel footprint, so their ratio is that of the lengths of texture and
+    geometry line the views agree on."""
     kind, stab = np.asarray(ev["kind"]), np.asarray(ev["stability"])
     stable = stab >= st.evidence_min_stability
     n_tex, n_geo = int(((kind == 1) & stable).sum()), int(((kind == 0) & stable).sum())
     share = min(float(st.texture_max_share), n_tex / max(n_geo, 1))
-    n = min(st.n_curves, int(round(st.n_curves * share)))
+    n = int(round(n_curves * share))
     return n, {"stable_texture_points": n_tex, "stable_geometry_points": n_geo, "share": round(share, 4), "budget": n}
 
 
@@ -112,7 +113,7 @@ def add_strokes(curves: torch.Tensor, cfg: Config, renders, lines: np.ndarray, t
     st = cfg.stage2
     with timings("evidence"):
         ev = texture_evidence(renders, lines, cfg)
-    n, record = texture_budget(st, ev)
+    n, record = texture_budget(st, ev, len(curves))
     with timings("candidates"):
         cand = texture_curves(ev, 2 * n, st, cfg.run.seed + 31 * 3, curves)
     record["candidates"] = int(len(cand))
@@ -168,6 +169,6 @@ def run(ctx: StageContext) -> dict:
 
 STAGE = Stage(name="texture", task="TextureStrokes", title="texture strokes", inputs=_inputs,
               claims=("stage2.texture_*", "render.texture_*", "evidence.radius_px", "stage2.evidence_*",
-                      "stage2.n_curves", "stage2.init_min_length",
+                      "stage2.init_min_length",
                       "stage2.coverage_floor_px", "stage2.select_max_loops", "run.seed", "render.line_width_at_512"),
               externals=(), version=1, run=run)

@@ -60,13 +60,14 @@ def test_budget_follows_the_stable_texture_evidence(case):
 
     _plain, _textured, _tex, ev, _raw = case
     st = _cfg().stage2
-    n, rec = texture_budget(st, ev)
+    n, rec = texture_budget(st, ev, 6)
     assert rec["stable_texture_points"] > 100 and rec["stable_geometry_points"] > 0
     expect = round(6 * min(st.texture_max_share, rec["stable_texture_points"] / rec["stable_geometry_points"]))
     assert n == expect == rec["budget"] and n >= 1
-    assert texture_budget(_cfg(texture_max_share=0.2).stage2, ev)[0] == round(6 * 0.2)
+    assert texture_budget(_cfg(texture_max_share=0.2).stage2, ev, 6)[0] == round(6 * 0.2)
+    assert texture_budget(_cfg(texture_max_share=0.2).stage2, ev, 40)[0] == 8
     no_texture = {k: v[ev["kind"] == 0] for k, v in ev.items()}
-    assert texture_budget(st, no_texture)[0] == 0
+    assert texture_budget(st, no_texture, 6)[0] == 0
 
 
 def test_texture_candidates_lie_on_the_colour_border(case):
