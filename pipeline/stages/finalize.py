@@ -99,5 +99,9 @@ def finalize(cfg: Config, folders: dict[str, Path], out: Path, run_started: floa
     if sheet.is_file():
         atomic_write_bytes(out / "contact_sheet.png", sheet.read_bytes())
     atomic_write_json(out / "metrics.json", metrics)
-    export_result(curves, stages, frame, out, cfg=cfg, folders=folders)
+    from ..export.context import ExportContext
+
+    tex = set((textured or {}).get("texture_curves", []))
+    extra = [{"texture": i in tex} for i in range(len(curves))] if textured is not None else None
+    export_result(curves, stages, frame, out, context=ExportContext(cfg=cfg, folders=dict(folders), curve_extra=extra))
     return metrics

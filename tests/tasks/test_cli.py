@@ -115,6 +115,7 @@ def test_smoke_end_to_end(tmp_path, spot_path):
     assert sel["kept"] in {"optimised", *sel["greedy"]} and sum(sel["sources"].values()) == len(pts) - n_tex < sel["pool"]
     assert n_tex >= 1 and m["stage2"]["texture_strokes"]["texture_curves"] == list(range(len(pts) - n_tex, len(pts)))
     assert m["texture_recall"] is not None and "texture" in m["seconds"]
+    assert [c["texture"] for c in doc["curves"]] == [False] * (len(pts) - n_tex) + [True] * n_tex
     from PIL import Image
 
     gif = Image.open(out / "turntable.gif")
