@@ -145,9 +145,9 @@ def run(ctx: StageContext) -> dict:
     prev = geometric_curves_stage(cfg)
     with timings("load"):
         curves, stages = read_stage_output(ctx.inputs[prev])
-        renders = load_render_set(ctx.inputs["render_train"])
+        renders = load_render_set(ctx.inputs["render_train"]) if has_appearance(ctx.inputs["clean"]) else None
     lines = None
-    if has_appearance(ctx.inputs["clean"]) and renders.freestyle_visible is not None:
+    if renders is not None and renders.freestyle_visible is not None:
         with timings("texture_lines"):
             lines = render_texture_lines(renders, cfg.render)
     if lines is None or not len(curves) or not lines.any():
