@@ -102,6 +102,8 @@ def finalize(cfg: Config, folders: dict[str, Path], out: Path, run_started: floa
     from ..export.context import ExportContext
 
     tex = set((textured or {}).get("texture_curves", []))
-    extra = [{"texture": i in tex} for i in range(len(curves))] if textured is not None else None
+    # marked only where the texture strokes looked at an appearance: a mesh without one keeps the curves.json of before
+    drawn = textured is not None and textured.get("stop") != "no appearance"
+    extra = [{"texture": i in tex} for i in range(len(curves))] if drawn else None
     export_result(curves, stages, frame, out, context=ExportContext(cfg=cfg, folders=dict(folders), curve_extra=extra))
     return metrics
