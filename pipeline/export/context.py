@@ -24,12 +24,14 @@ from ..geometry.frame import Frame
 from .curves_json import STAGE_REFINE
 
 __all__ = ["ExportContext", "discover_context", "to_original", "STAGE_COLORS", "STAGE_NAMES",
-           "run_config"]
+           "TEXTURE_GROUP", "TEXTURE_NAME", "TEXTURE_COLOR", "run_config"]
 
 #: display colour of each stage's curves (viewer, Blender materials): stage I blue, II orange, refine green
 STAGE_COLORS: dict[int, str] = {1: "#2f6fd6", 2: "#e4572e", STAGE_REFINE: "#2ca02c"}
 #: display name of each stage
 STAGE_NAMES: dict[int, str] = {1: "stage I", 2: "stage II", STAGE_REFINE: "refine"}
+#: the viewer's group of stage II's texture strokes (``"texture": true`` in curves.json), its name and colour
+TEXTURE_GROUP, TEXTURE_NAME, TEXTURE_COLOR = "texture", "texture strokes", "#8e44ad"
 
 
 @dataclass

@@ -1,6 +1,6 @@
 """``viewer.html``: a self-contained interactive viewer of the result (three.js, vendored, inlined).
 
-The page shows the 3D curves (stage I, stage II, refine in distinct colours, each with a toggle) and the
+The page shows the 3D curves (stage I, stage II, its texture strokes, refine in distinct colours, each with a toggle) and the
 mesh (the cleaned mesh's render copy, with its texture when there is one); drag rotates, the wheel
 zooms. In deformation mode, dragging a control point deforms the mesh live with the top-k skinning
 weights of :mod:`pipeline.apps.deform`, exported here (same formula, same ``deform`` settings).
@@ -32,7 +32,7 @@ from ..errors import warn
 from ..geometry.frame import Frame
 from ..io.atomic import atomic_write_text
 from ..mesh.appearance import srgb_decode
-from .context import STAGE_COLORS, STAGE_NAMES, ExportContext
+from .context import STAGE_COLORS, STAGE_NAMES, TEXTURE_COLOR, TEXTURE_GROUP, TEXTURE_NAME, ExportContext
 
 __all__ = ["THREE_JS", "viewer_data", "viewer_html", "write_viewer"]
 
@@ -58,6 +58,13 @@ def _texture_url(path: Path) -> str:
     return "data:image/jpeg;base64," + base64.b64encode(buf.getvalue()).decode()
 
 
+def display_groups(stages: Sequence[int], context: ExportContext | None = None) -> list[str]:
+    """The viewer's toggle group of each curve: its stage, or :data:`TEXTURE_GROUP` for a texture stroke (the
+    context's per-curve ``texture`` field)."""
+    extra = (context.curve_extra if context is not None else None) or [{}] * len(stages)
+    return [TEXTURE_GROUP if e.get("texture") else str(int(s)) for s, e in zip(stages, extra)]
+
+
 def viewer_data(curves: torch.Tensor, stages: Sequence[int], frame: Frame, context: ExportContext | None = None,
                 title: str = "") -> dict:
     """The page's data (see the module docstring); the mesh and skin only when the context has the
@@ -73,8 +80,9 @@ def viewer_data(curves: torch.Tensor, stages: Sequence[int], frame: Frame, conte
         "version": 1, "title": title,
         "normalization": frame.as_dict(),
         "curves": c.tolist(), "stages": [int(s) for s in stages],
-        "stage_names": {str(k): v for k, v in STAGE_NAMES.items()},
-        "colors": {str(k): v for k, v in STAGE_COLORS.items()},
+        "groups": display_groups(stages, context),
+        "stage_names": {**{str(k): v for k, v in STAGE_NAMES.items()}, TEXTURE_GROUP: TEXTURE_NAME},
+        "colors": {**{str(k): v for k, v in STAGE_COLORS.items()}, TEXTURE_GROUP: TEXTURE_COLOR},
         "deform": {"tau": st.tau, "top_k": st.top_k, "samples_per_curve": st.samples_per_curve},
         "camera": {"radius": cfg.views.radius if cfg else 2.2, "fov_deg": cfg.views.fov_deg if cfg else 60.0,
                    "elev": cfg.eval.turntable_elev if cfg else 15.0, "azim": 60.0},

@@ -88,3 +88,25 @@ def test_viewer_data_carries_vertex_colours(clean_folder):  # noqa: F811
     data = viewer_data(sphere_curves(2), [1, 2], Frame(CENTER, SCALE), ExportContext(folders={"clean": clean_folder}))
     got = np.frombuffer(base64.b64decode(data["mesh"]["colors"]), "<f4").reshape(-1, 3)
     assert np.allclose(got, srgb_decode(colors), atol=1e-6)   # linear, as three.js's vertex colours
+
+
+@pytest.mark.slow
+def test_texture_strokes_are_their_own_group_in_the_viewer(tmp_path, clean_folder):  # noqa: F811
+    """curves.json's ``texture`` flags: those stage-II curves get the texture group's colour and toggle."""
+    from pipeline.export.context import TEXTURE_COLOR, TEXTURE_GROUP, TEXTURE_NAME
+    from pipeline.export.viewer import display_groups, viewer_data
+
+    stages = [1, 1, 1, 2, 2, 2]
+    ctx = ExportContext(folders={"clean": clean_folder}, curve_extra=[{"texture": i >= 4} for i in range(6)])
+    assert display_groups(stages, ctx) == ["1", "1", "1", "2", TEXTURE_GROUP, TEXTURE_GROUP]
+    assert display_groups(stages) == ["1", "1", "1", "2", "2", "2"]
+    data = viewer_data(sphere_curves(6), stages, Frame(CENTER, SCALE), ctx)
+    assert data["stages"] == stages and data["stage_names"][TEXTURE_GROUP] == TEXTURE_NAME
+    page = write_viewer(sphere_curves(6), stages, Frame(CENTER, SCALE), tmp_path, ctx)
+    assert page_data(page.read_text())["groups"] == ["1", "1", "1", "2", TEXTURE_GROUP, TEXTURE_GROUP]
+    png = tmp_path / "texture.png"
+    r = chromium(["--window-size=640,480", "--virtual-time-budget=8000", f"--screenshot={png}",
+                  page.as_uri() + "#mesh=0&xray=0"], tmp_path / "profile-texture")
+    assert png.is_file(), r.stderr[-2000:]
+    img = np.asarray(Image.open(png).convert("RGB")).astype(float)
+    assert _near(img, TEXTURE_COLOR) > 40 and _near(img, STAGE_COLORS[2]) > 20 and _near(img, STAGE_COLORS[1]) > 40

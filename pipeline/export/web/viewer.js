@@ -1,4 +1,4 @@
-// WIR3D result viewer: 3D curves (stage I, II, refine), the mesh, and curve-handle deformation.
+// WIR3D result viewer: 3D curves (stage I, II, its texture strokes, refine), the mesh, and curve-handle deformation.
 // Loaded by viewer.html with `run(THREE, data)`; everything it needs is in the page (no network).
 // Deformation = pipeline/apps/deform.py: each vertex moves by the weighted sum of the displacements of
 // its top-k sampled curve points (weights exported by the Python side), in float64.
@@ -52,8 +52,9 @@ export function run(THREE, data) {
     const v = cp.map((p) => new THREE.Vector3(p[0], p[1], p[2]));
     return new THREE.TubeGeometry(new THREE.CubicBezierCurve3(v[0], v[1], v[2], v[3]), 48, tubeRadius, 6, false);
   }
+  const groupOf = (i) => String((data.groups || data.stages)[i]);   // a stage, or "texture" (texture strokes)
   for (let i = 0; i < N; i++) {
-    const s = String(data.stages[i]);
+    const s = groupOf(i);
     if (!stageGroups[s]) {
       stageGroups[s] = new THREE.Group();
       scene.add(stageGroups[s]);
@@ -195,7 +196,7 @@ export function run(THREE, data) {
     // the control point nearest to the pointer on screen, within 12 px (curves of hidden stages excluded)
     let best = null, bestD = 12;
     for (const h of handles) {
-      if (!stageGroups[String(data.stages[h.userData.curve])].visible) continue;
+      if (!stageGroups[groupOf(h.userData.curve)].visible) continue;
       const [x, y] = screenOf(h.position.toArray());
       const d = Math.hypot(x - ev.clientX, y - ev.clientY);
       if (d < bestD) { best = h; bestD = d; }
@@ -261,7 +262,7 @@ export function run(THREE, data) {
     return box;
   }
   for (const s of Object.keys(stageGroups)) {
-    const n = data.stages.filter((x) => String(x) === s).length;
+    const n = curves.filter((_, i) => groupOf(i) === s).length;
     toggle(`${data.stage_names[s] || 'stage ' + s} (${n})`, data.colors[s], true, (on) => { stageGroups[s].visible = on; });
   }
   const xray = toggle('x-ray', null, params.get('xray') !== '0', (on) => { for (const g of ghosts) g.visible = on; });
@@ -305,7 +306,7 @@ export function run(THREE, data) {
   }
   const api = {
     ready: true,
-    counts: () => Object.fromEntries(Object.keys(stageGroups).map((s) => [s, data.stages.filter((x) => String(x) === s).length])),
+    counts: () => Object.fromEntries(Object.keys(stageGroups).map((s) => [s, curves.filter((_, i) => groupOf(i) === s).length])),
     setDeformMode: (on) => { setDeform(!!on); draw(); },
     controlPointScreen: (c, j) => screenOf(curves[c][j]),
     drag(c, j, dx, dy, steps = 5) {
