@@ -1,6 +1,6 @@
 """``curves.blend``: a Blender 5 file of the result, made with bpy in its own process.
 
-One Bézier curve object per curve (bevelled into a tube; one material per stage: stage I, stage II,
+One Bézier curve object per curve (bevelled into a tube; one material per stage (texture strokes their own): stage I, stage II,
 refine), the cleaned mesh (a scan's work copy above ``mesh.work_faces``) with its UVs and packed texture, a camera and a turntable animation (the
 camera orbits once around the up axis over the run's ``eval.turntable_views`` frames at
 ``eval.turntable_elev``), all in original mesh coordinates under an empty that turns the file's up axis
@@ -25,7 +25,8 @@ from ..checks import check_shape
 from ..errors import warn
 from ..geometry.frame import Frame
 from ..io.atomic import atomic_write_bytes
-from .context import STAGE_COLORS, STAGE_NAMES, ExportContext, to_original
+from .context import (STAGE_COLORS, STAGE_NAMES, TEXTURE_COLOR, TEXTURE_GROUP, TEXTURE_NAME, ExportContext,
+                      display_groups, to_original)
 
 __all__ = ["BEVEL", "run_blend_worker", "blend_job", "write_blend", "read_blend", "control_points"]
 
@@ -77,9 +78,9 @@ def blend_job(curves: torch.Tensor, stages: Sequence[int], frame: Frame, out_pat
     ev = cfg.eval if cfg else None
     job = {
         "mode": "write", "out": str(out_path),
-        "curves": to_original(curves, frame).tolist(), "stages": [int(s) for s in stages],
-        "stage_names": {str(k): v for k, v in STAGE_NAMES.items()},
-        "colors": {str(k): v for k, v in STAGE_COLORS.items()},
+        "curves": to_original(curves, frame).tolist(), "stages": display_groups(stages, context),
+        "stage_names": {**{str(k): v for k, v in STAGE_NAMES.items()}, TEXTURE_GROUP: TEXTURE_NAME},
+        "colors": {**{str(k): v for k, v in STAGE_COLORS.items()}, TEXTURE_GROUP: TEXTURE_COLOR},
         "bevel": BEVEL * frame.scale, "mesh": mesh,
         "camera": {"target": to_original(np.zeros(3), frame).tolist(),
                    "distance": (views.radius if views else 2.2) * frame.scale,

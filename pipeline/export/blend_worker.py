@@ -5,7 +5,7 @@ process, so it imports nothing from the project (no torch, no pymeshlab: see not
 everything comes in the job file::
 
     {"mode": "write", "out": path, "curves": [[[x, y, z] x 4], ...]  (original mesh coordinates),
-     "stages": [1, 2, 3, ...], "stage_names": {"1": "stage I", ...}, "colors": {"1": "#rrggbb", ...},
+     "stages": ["1", "2", "texture", ...] (display groups), "stage_names": {"1": "stage I", ...}, "colors": {"1": "#rrggbb", ...},
      "bevel": radius, "mesh": {"npz": path, "center": [3], "scale": s, "rotation": R?, "texture": path | null} | null,
      "camera": {"target": [3], "distance": d, "elev": deg, "fov_deg": deg, "frames": n, "res": px},
      "rotation": R (3 rows of 3; only when the file's up axis is not y),

@@ -14,6 +14,7 @@ import json
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 import torch
@@ -24,7 +25,7 @@ from ..geometry.frame import Frame
 from .curves_json import STAGE_REFINE
 
 __all__ = ["ExportContext", "discover_context", "to_original", "STAGE_COLORS", "STAGE_NAMES",
-           "TEXTURE_GROUP", "TEXTURE_NAME", "TEXTURE_COLOR", "run_config"]
+           "TEXTURE_GROUP", "TEXTURE_NAME", "TEXTURE_COLOR", "display_groups", "run_config"]
 
 #: display colour of each stage's curves (viewer, Blender materials): stage I blue, II orange, refine green
 STAGE_COLORS: dict[int, str] = {1: "#2f6fd6", 2: "#e4572e", STAGE_REFINE: "#2ca02c"}
@@ -32,6 +33,13 @@ STAGE_COLORS: dict[int, str] = {1: "#2f6fd6", 2: "#e4572e", STAGE_REFINE: "#2ca0
 STAGE_NAMES: dict[int, str] = {1: "stage I", 2: "stage II", STAGE_REFINE: "refine"}
 #: the viewer's group of stage II's texture strokes (``"texture": true`` in curves.json), its name and colour
 TEXTURE_GROUP, TEXTURE_NAME, TEXTURE_COLOR = "texture", "texture strokes", "#8e44ad"
+
+
+def display_groups(stages: Sequence[int], context: "ExportContext | None" = None) -> list[str]:
+    """The display group of each curve (the viewer's toggles, the .blend's materials): its stage, or
+    :data:`TEXTURE_GROUP` for a texture stroke (the context's per-curve ``texture`` field)."""
+    extra = (context.curve_extra if context is not None else None) or [{}] * len(stages)
+    return [TEXTURE_GROUP if e.get("texture") else str(int(s)) for s, e in zip(stages, extra)]
 
 
 @dataclass

@@ -32,7 +32,7 @@ from ..errors import warn
 from ..geometry.frame import Frame
 from ..io.atomic import atomic_write_text
 from ..mesh.appearance import srgb_decode
-from .context import STAGE_COLORS, STAGE_NAMES, TEXTURE_COLOR, TEXTURE_GROUP, TEXTURE_NAME, ExportContext
+from .context import STAGE_COLORS, STAGE_NAMES, TEXTURE_COLOR, TEXTURE_GROUP, TEXTURE_NAME, ExportContext, display_groups
 
 __all__ = ["THREE_JS", "viewer_data", "viewer_html", "write_viewer"]
 
@@ -56,13 +56,6 @@ def _texture_url(path: Path) -> str:
     buf = io.BytesIO()
     im.save(buf, format="JPEG", quality=85)
     return "data:image/jpeg;base64," + base64.b64encode(buf.getvalue()).decode()
-
-
-def display_groups(stages: Sequence[int], context: ExportContext | None = None) -> list[str]:
-    """The viewer's toggle group of each curve: its stage, or :data:`TEXTURE_GROUP` for a texture stroke (the
-    context's per-curve ``texture`` field)."""
-    extra = (context.curve_extra if context is not None else None) or [{}] * len(stages)
-    return [TEXTURE_GROUP if e.get("texture") else str(int(s)) for s, e in zip(stages, extra)]
 
 
 def viewer_data(curves: torch.Tensor, stages: Sequence[int], frame: Frame, context: ExportContext | None = None,

@@ -30,7 +30,9 @@ def test_blend_holds_the_curves_mesh_camera_and_turntable(tmp_path, clean_folder
     cfg.eval.turntable_views, cfg.eval.turntable_elev = 8, 20.0
     curves = sphere_curves(5)
     stages = [1, 1, 2, 2, STAGE_REFINE]
-    path = write_blend(curves, stages, Frame(CENTER, SCALE), tmp_path, ExportContext(cfg=cfg, folders={"clean": clean_folder}))
+    texture = [{"texture": i == 3} for i in range(5)]        # the second stage-II curve is a texture stroke
+    path = write_blend(curves, stages, Frame(CENTER, SCALE), tmp_path,
+                       ExportContext(cfg=cfg, folders={"clean": clean_folder}, curve_extra=texture))
     png = tmp_path / "frame.png"
     doc = read_blend(path, render={"png": str(png), "frame": 1, "res": 96, "samples": 4})
 
@@ -39,7 +41,8 @@ def test_blend_holds_the_curves_mesh_camera_and_turntable(tmp_path, clean_folder
     assert all(c["splines"] == 1 and c["bezier_points"] == 2 and c["bevel"] > 0 for c in doc["curves"])
     expected = curves.double().numpy() * SCALE + CENTER          # curves.json's points in original coordinates
     assert np.allclose(control_points(doc), expected, atol=1e-5 * SCALE)
-    assert [c["material"] for c in doc["curves"]] == ["curves stage I"] * 2 + ["curves stage II"] * 2 + ["curves refine"]
+    assert [c["material"] for c in doc["curves"]] == ["curves stage I"] * 2 + ["curves stage II", "curves texture strokes",
+                                                                               "curves refine"]
     (shape,) = doc["meshes"]
     assert shape["name"] == "Shape" and shape["polygons"] == 1280 and shape["uv_layers"] == 1
     assert np.allclose(doc["root_rotation"], [math.pi / 2, 0, 0], atol=1e-6)
