@@ -1,6 +1,7 @@
 """``report.html`` of one result folder: what a user looks at first.
 
-Sections: novel views (surface render, Freestyle target, the curves: stage I black, stage II red; for a mesh with
+Sections: novel views (surface render, Freestyle target, the curves: stage I black, stage II red, its texture
+strokes purple; for a mesh with
 an appearance also the albedo render and its texture lines, :func:`pipeline.render.targets.texture_lines`), stage I
 alone against stage I + II, the turntable, the keypoint overlay (when a keypoint file is given), the
 training targets, the metrics with their definitions, warnings, encoder and device, wall time per stage and
@@ -32,6 +33,8 @@ NOVEL_VIEWS = (0, 4, 8, 14, 18, 22)
 STAGE_VIEWS = (2, 10, 17)
 RED = (0.85, 0.1, 0.1)
 _BLACK = (0.0, 0.0, 0.0)
+#: stage II's texture strokes (the viewer's purple)
+PURPLE = (0.56, 0.27, 0.68)
 
 
 def _json(p: Path) -> dict:
@@ -41,15 +44,17 @@ def _json(p: Path) -> dict:
         return {}
 
 
-def _curves(result_dir: Path) -> tuple[Any, np.ndarray, dict]:
-    """(N, 4, 3) float tensor in the normalised frame, the stage of each curve, the normalisation."""
+def _curves(result_dir: Path) -> tuple[Any, np.ndarray, dict, np.ndarray]:
+    """(N, 4, 3) float tensor in the normalised frame, the stage of each curve, the normalisation, and (N,) bool:
+    which are texture strokes (curves.json's ``texture``)."""
     import torch
 
     d = _json(result_dir / "curves.json")
     pts = [c["points"] for c in d.get("curves", [])]
     stages = np.asarray([c.get("stage", 2) for c in d.get("curves", [])], dtype=int)
     t = torch.tensor(pts, dtype=torch.float32).reshape(-1, 4, 3)
-    return t, stages, d.get("normalization", {})
+    texture = np.asarray([bool(c.get("texture", False)) for c in d.get("curves", [])], dtype=bool)
+    return t, stages, d.get("normalization", {}), texture
 
 
 def _views(folder: Path, ids: tuple[int, ...]) -> tuple[list, list[int]]:
@@ -67,17 +72,17 @@ def _png(folder: Path, kind: str, i: int, mode: str) -> np.ndarray | None:
     return np.asarray(Image.open(p).convert(mode), dtype=np.float32) / 255.0 if p.is_file() else None
 
 
-def _inks(curves, stages: np.ndarray, cams: list, width: float) -> tuple[np.ndarray, np.ndarray]:
-    """Ink renders (V, R, R) of the stage-I curves and of the stage-II curves."""
+def _inks(curves, masks: list[np.ndarray], cams: list, width: float) -> list[np.ndarray]:
+    """Ink renders (V, R, R) of the curves of each (N,) bool mask (stage I, stage II, its texture strokes)."""
     from ..render.curves import render_curves
 
     res = cams[0].res
     out = []
-    for s in (1, 2):
-        sel = curves[np.flatnonzero(stages == s)] if len(curves) else curves
+    for m in masks:
+        sel = curves[np.flatnonzero(m)] if len(curves) else curves
         out.append(render_curves(sel, cams, width_at_512=width)[:, 0].numpy() if len(sel)
                    else np.zeros((len(cams), res, res), np.float32))
-    return out[0], out[1]
+    return out
 
 
 def _texture_pair(novel: Path, i: int, saved: np.ndarray | None) -> list[str]:
@@ -95,16 +100,20 @@ def _texture_pair(novel: Path, i: int, saved: np.ndarray | None) -> list[str]:
                 f"texture lines ({int(lines.sum())} px)")]
 
 
-def _novel_section(curves, stages, novel: Path | None, width: float, notes: list[str]) -> tuple[str, str]:
-    """(novel-view grid, stage comparison) HTML."""
+def _novel_section(curves, stages, novel: Path | None, width: float, notes: list[str],
+                   texture: np.ndarray | None = None) -> tuple[str, str]:
+    """(novel-view grid, stage comparison) HTML; ``texture`` (N,) bool marks the texture strokes (drawn purple)."""
     if novel is None:
         notes.append("the cached novel-view renders were not found (cache cleared or moved), so the view grids "
                      "are missing; rerun the result's command to bring them back")
         return "<p class=muted>No novel-view renders in the cache.</p>", ""
     from ..render.targets import load_metric_texture_lines
 
+    tex_mask = np.zeros(len(stages), bool) if texture is None or len(texture) != len(stages) else texture
+    masks = [stages == 1, (stages == 2) & ~tex_mask, tex_mask]
+    caption = "curves (stage I black, stage II red" + (", texture strokes purple)" if tex_mask.any() else ")")
     cams, ids = _views(novel, NOVEL_VIEWS)
-    ink1, ink2 = _inks(curves, stages, cams, width)
+    ink1, ink2, ink3 = _inks(curves, masks, cams, width)
     saved = load_metric_texture_lines(novel)
     cells, textured = [], False
     for k, (cam, i) in enumerate(zip(cams, ids)):
@@ -115,18 +124,18 @@ def _novel_section(curves, stages, novel: Path | None, width: float, notes: list
             row.append(img(png_uri(surf), f"surface {i}", f"surface render, {where}"))
         if fs is not None:
             row.append(img(png_uri(fs), f"target {i}", "Freestyle target"))
-        row.append(img(png_uri(ink_to_rgb((ink1[k], _BLACK), (ink2[k], RED))), f"curves {i}",
-                       "curves (stage I black, stage II red)"))
+        row.append(img(png_uri(ink_to_rgb((ink1[k], _BLACK), (ink2[k], RED), (ink3[k], PURPLE))), f"curves {i}",
+                       caption))
         tex = _texture_pair(novel, i, saved)
         textured = textured or bool(tex)
         cells.append(f'<div class="pair{" five" if tex else ""}">{"".join(row + tex)}</div>')
     grid = f'<div class="grid {"row1" if textured else "row2"}">{"".join(cells)}</div>'
     cams, ids = _views(novel, STAGE_VIEWS)
-    ink1, ink2 = _inks(curves, stages, cams, width)
+    ink1, ink2, ink3 = _inks(curves, masks, cams, width)
     n1, n2 = int((stages == 1).sum()), int((stages == 2).sum())
     rows = []
     for k, (cam, i) in enumerate(zip(cams, ids)):
-        both = ink_to_rgb((ink1[k], _BLACK), (ink2[k], RED))
+        both = ink_to_rgb((ink1[k], _BLACK), (ink2[k], RED), (ink3[k], PURPLE))
         rows.append('<div class="pair2">' + img(png_uri(ink_to_rgb((ink1[k], _BLACK))), f"stage I {i}",
                                                  f"stage I alone ({n1} curves), view {i}")
                     + img(png_uri(both), f"stage I+II {i}", f"stage I + II ({n1} + {n2} curves)") + "</div>")
@@ -199,10 +208,10 @@ def report_html(result_dir: Path, folders: dict[str, Path] | None = None, keypoi
     cfg_text = (result_dir / "config.toml").read_text() if (result_dir / "config.toml").is_file() else ""
     cfg = tomllib.loads(cfg_text) if cfg_text else {}
     folders = stage_folders(result_dir) if folders is None else folders
-    curves, stages, norm = _curves(result_dir)
+    curves, stages, norm, texture = _curves(result_dir)
     width = float(cfg.get("render", {}).get("line_width_at_512", 3.0))
     notes: list[str] = []
-    grid, comp = _novel_section(curves, stages, folders.get("render_novel"), width, notes)
+    grid, comp = _novel_section(curves, stages, folders.get("render_novel"), width, notes, texture)
     sigma = float(cfg.get("stage2", {}).get("keypoint_sigma", 0.1))
     kp_html = _keypoint_section(keypoints, curves, stages, norm, folders.get("render_train"), sigma, notes)
     mesh = (m.get("mesh") or {}).get("source", "")

@@ -65,3 +65,37 @@ def test_index_links_reports_and_embeds_thumbnails(tmp_path, monkeypatch):
     assert "mesh has no faces" in html and "1 rejected" in html
     assert len(_srcs(html)) == 3 and all(s.startswith("data:image/png") for s in _srcs(html))
     assert "0.025" in html  # the mean coverage of the two ok meshes
+
+
+def test_report_draws_the_texture_strokes_purple(tmp_path, monkeypatch):
+    """curves.json's ``texture`` flags: those curves are drawn in their own colour in the view grid."""
+    import base64
+    import io
+    import json
+
+    import numpy as np
+    from PIL import Image
+
+    out, cache = make_result(tmp_path, textured=True)
+    monkeypatch.setenv("WIR3D_CACHE", str(cache))
+
+    def curves_images(page: str) -> list[np.ndarray]:
+        srcs = re.findall(r'<img src="data:image/png;base64,([^"]*)" alt="curves \d+"', page)
+        return [np.asarray(Image.open(io.BytesIO(base64.b64decode(s))).convert("RGB"), float) / 255 for s in srcs]
+
+    def purple(imgs) -> float:  # blue above red and green: purple ink (black and red inks on white never are)
+        return float(np.mean([((im[..., 2] - im[..., 0] > 0.04) & (im[..., 2] - im[..., 1] > 0.1)).mean() for im in imgs]))
+
+    def red(imgs) -> float:
+        return float(np.mean([((im[..., 0] - im[..., 2] > 0.3)).mean() for im in imgs]))
+
+    plain = write_report(out).read_text()
+    doc = json.loads((out / "curves.json").read_text())
+    for i, c in enumerate(doc["curves"]):
+        c["texture"] = i == 3
+    (out / "curves.json").write_text(json.dumps(doc))
+    marked = write_report(out).read_text()
+    assert "texture strokes purple" in marked and "texture strokes purple" not in plain
+    a, b = curves_images(plain), curves_images(marked)
+    assert len(a) == len(b) == 6
+    assert purple(a) == 0 and purple(b) > 0 and red(b) < red(a)
