@@ -3,7 +3,8 @@
 With CLIP (``run.encoder`` clip, clip-random, or auto with the weights on disk): the training surface renders
 are encoded with ``keypoints.clip_model`` (RN50x16), the spatial map ``keypoints.clip_layer`` is
 back-projected to the vertices each view sees and averaged over views. Without CLIP (``lines``, or ``auto``
-falling back): per-vertex geometric and appearance features (:mod:`pipeline.keypoints.features`). Then
+falling back): per-vertex geometric and appearance features (:mod:`pipeline.keypoints.features`; for a mesh
+with an appearance the line-evidence feature reads its texture lines, :func:`appearance_evidence`). Then
 KMeans with k = ``keypoints.count`` and the vertex nearest each centre (:mod:`pipeline.keypoints.detect`).
 Scans above ``mesh.work_faces`` are worked on CleanMesh's decimated work copy (``work_mesh.npz``); each keypoint
 is then moved to the nearest vertex of the full mesh, so ``vertex_ids`` and the points always refer to it.
@@ -29,7 +30,7 @@ from ..io.atomic import atomic_write_json
 from .clean import load_clean_mesh, load_work_mesh, work_mesh_file
 from .registry import Stage, StageContext
 
-__all__ = ["STAGE", "KEYPOINTS_FILE", "OVERLAY_FILE", "read_keypoints", "planned_features", "evenly", "ring_views",
+__all__ = ["STAGE", "appearance_evidence", "KEYPOINTS_FILE", "OVERLAY_FILE", "read_keypoints", "planned_features", "evenly", "ring_views",
            "to_full_vertices"]
 
 KEYPOINTS_FILE = "keypoints.json"
@@ -85,7 +86,24 @@ def _clip_features(ctx: StageContext, renders, p, vis, device) -> tuple[torch.Te
     return feats, f"{choice.mode} {k.clip_model} {enc.layer_names[k.clip_layer]}"
 
 
-def _geometric(ctx: StageContext, V, F) -> tuple[torch.Tensor, str]:
+def appearance_evidence(ev: dict | None, renders, cfg: Config) -> dict | None:
+    """The line evidence the weight-free keypoint features read: the evidence stage's, except that for a mesh with an
+    appearance (albedo renders) its texture kind (1) is the texture lines of the albedo renders lifted as the texture
+    strokes lift them (:func:`pipeline.stages.texture.texture_evidence`), not the lit surface's Canny (shading)."""
+    from ..render.targets import render_texture_lines
+
+    lines = render_texture_lines(renders, cfg.render) if ev is not None and renders.freestyle_visible is not None \
+        else None
+    if lines is None:
+        return ev
+    from .texture import texture_evidence
+
+    tex = texture_evidence(renders, lines, cfg)
+    geo, alb = np.asarray(ev["kind"]) == 0, np.asarray(tex["kind"]) == 1
+    return {k: np.concatenate([np.asarray(ev[k])[geo], np.asarray(tex[k])[alb]]) for k in ev}
+
+
+def _geometric(ctx: StageContext, V, F, renders) -> tuple[torch.Tensor, str]:
     from ..keypoints.features import geometric_features
 
     clean = ctx.inputs["clean"]
@@ -100,7 +118,7 @@ def _geometric(ctx: StageContext, V, F) -> tuple[torch.Tensor, str]:
     if "evidence" in ctx.inputs:
         from ..evidence.stability import read_evidence
 
-        ev = read_evidence(ctx.inputs["evidence"] / "evidence.npz")
+        ev = appearance_evidence(read_evidence(ctx.inputs["evidence"] / "evidence.npz"), renders, ctx.cfg)
     x, used = geometric_features(V, F, uv=uv, texture=texture, evidence=ev, weights=ctx.cfg.keypoints.geometric_weights,
                                  colors=colors)
     return torch.from_numpy(x), "geometric (" + ", ".join(used) + ")"
@@ -120,7 +138,7 @@ def run(ctx: StageContext) -> dict:
     seen = vis.any(0)
     feats, kind = _clip_features(ctx, renders, p, vis, device)
     if feats is None:
-        feats, kind = _geometric(ctx, V, F)
+        feats, kind = _geometric(ctx, V, F, renders)
     t_feat = time.perf_counter() - t0
     res = cluster_keypoints(feats, seen, k.count, restarts=k.kmeans_restarts, seed=cfg.run.seed)
     ids = res["vertex_ids"]
@@ -174,5 +192,5 @@ def _inputs(cfg: Config) -> tuple[str, ...]:
 
 
 STAGE = Stage(name="keypoints", task="DetectKeypoints", title="detect keypoints", inputs=_inputs,
-              claims=("keypoints.*", "run.seed", "run.weights_dir", "run.amp"),
-              externals=("device", "encoder_keypoints"), version=2, run=run)
+              claims=("keypoints.*", "run.seed", "run.weights_dir", "run.amp", "render.texture_*", "evidence.radius_px"),
+              externals=("device", "encoder_keypoints"), version=3, run=run)

@@ -152,3 +152,22 @@ def test_only_the_texture_stage_and_the_evaluation_see_the_texture_settings():
     assert {n for n in b if a[n] != b[n]} == {"eval"}          # the geometric curves: the same stages, same keys
     c = keys_for(load_config("cpu", {"stage2.texture_strokes": True, "stage2.texture_max_line_loss": 0.01}), ext)
     assert {n for n in a if a[n] != c[n]} == {"texture", "eval"}
+
+
+def test_the_keypoints_read_the_texture_lines_of_a_textured_mesh(case):
+    """The weight-free keypoints' evidence feature: kind 1 becomes the albedo's colour border (the equator) for a mesh
+    with an appearance; the geometry kind and a mesh without one keep the line evidence stage's."""
+    from pipeline.evidence.stability import evidence_from_arrays
+    from pipeline.render.targets import canny_ink
+    from pipeline.stages.keypoints import appearance_evidence
+
+    plain, textured, _tex, _ev, (cams, depth, sil, _alb, _surf) = case
+    r = _cfg().render
+    shading = canny_ink(textured.surface, sigma=r.canny_sigma, low=r.canny_low, high=r.canny_high).numpy()
+    stage_ev = evidence_from_arrays(sil, depth, cams, canny_ink=shading)      # what LineEvidence writes
+    assert appearance_evidence(stage_ev, plain, _cfg()) is stage_ev
+    ev = appearance_evidence(stage_ev, textured, _cfg())
+    geo = ev["kind"] == 0
+    assert np.array_equal(ev["points"][geo], stage_ev["points"][stage_ev["kind"] == 0])
+    tex = ev["points"][~geo]
+    assert len(tex) > 100 and np.abs(tex[:, 1]).max() < 0.04                 # the equator, not the shading
