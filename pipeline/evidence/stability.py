@@ -59,7 +59,7 @@ from .lift import camera_arrays, lift_lines, project_np
 
 __all__ = ["KIND_GEOMETRY", "KIND_TEXTURE", "EVIDENCE_KEYS", "default_voxel", "voxel_downsample", "line_masks",
            "stability", "evidence_from_arrays", "build_evidence", "write_evidence", "read_evidence",
-           "stability_colors", "evidence_picture"]
+           "stability_colors", "evidence_picture", "texture_evidence"]
 
 KIND_GEOMETRY = 0
 KIND_TEXTURE = 1
@@ -375,3 +375,11 @@ def evidence_picture(ev: dict, cameras: Sequence, path_png: str | Path, *, depth
     path.parent.mkdir(parents=True, exist_ok=True)
     sheet.save(path)
     return path
+
+
+def texture_evidence(renders, lines: np.ndarray, *, radius_px: float = 1.5) -> dict[str, np.ndarray]:
+    """The line evidence of a render set (a :class:`pipeline.render.targets.RenderSet` with visible Freestyle lines
+    and depth maps) whose texture kind (1) is the texture lines ``lines`` (V, R, R) of its albedo renders: what the
+    texture strokes and the weight-free keypoints lift (:func:`evidence_from_arrays`)."""
+    return evidence_from_arrays(renders.freestyle_visible.numpy(), renders.depth.numpy(), renders.cameras,
+                                canny_ink=np.asarray(lines)[:, None], radius_px=radius_px)

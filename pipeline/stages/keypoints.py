@@ -89,16 +89,16 @@ def _clip_features(ctx: StageContext, renders, p, vis, device) -> tuple[torch.Te
 def appearance_evidence(ev: dict | None, renders, cfg: Config) -> dict | None:
     """The line evidence the weight-free keypoint features read: the evidence stage's, except that for a mesh with an
     appearance (albedo renders) its texture kind (1) is the texture lines of the albedo renders lifted as the texture
-    strokes lift them (:func:`pipeline.stages.texture.texture_evidence`), not the lit surface's Canny (shading)."""
+    strokes lift them (:func:`pipeline.evidence.stability.texture_evidence`), not the lit surface's Canny (shading)."""
     from ..render.targets import render_texture_lines
 
     lines = render_texture_lines(renders, cfg.render) if ev is not None and renders.freestyle_visible is not None \
         else None
     if lines is None:
         return ev
-    from .texture import texture_evidence
+    from ..evidence.stability import texture_evidence
 
-    tex = texture_evidence(renders, lines, cfg)
+    tex = texture_evidence(renders, lines, radius_px=cfg.evidence.radius_px)
     geo, alb = np.asarray(ev["kind"]) == 0, np.asarray(tex["kind"]) == 1
     return {k: np.concatenate([np.asarray(ev[k])[geo], np.asarray(tex[k])[alb]]) for k in ev}
 

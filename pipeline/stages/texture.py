@@ -54,11 +54,10 @@ def _inputs(cfg: Config) -> tuple[str, ...]:
 
 def texture_evidence(renders, lines: np.ndarray, cfg: Config) -> dict:
     """The training views' lifted lines (kind 0 Freestyle, kind 1 the texture ``lines`` (V, R, R)) with their
-    stability (:func:`pipeline.evidence.stability.evidence_from_arrays`, the evidence stage's settings)."""
-    from ..evidence.stability import evidence_from_arrays
+    stability (:func:`pipeline.evidence.stability.texture_evidence`, the evidence stage's settings)."""
+    from ..evidence.stability import texture_evidence as lift
 
-    return evidence_from_arrays(renders.freestyle_visible.numpy(), renders.depth.numpy(), renders.cameras,
-                                canny_ink=lines[:, None], radius_px=cfg.evidence.radius_px)
+    return lift(renders, lines, radius_px=cfg.evidence.radius_px)
 
 
 def texture_budget(st: StageConfig, ev: dict, n_curves: int) -> tuple[int, dict]:
