@@ -146,7 +146,7 @@ def run(ctx: StageContext) -> dict:
         curves, stages = read_stage_output(ctx.inputs[prev])
         renders = load_render_set(ctx.inputs["render_train"]) if has_appearance(ctx.inputs["clean"]) else None
     lines = None
-    if renders is not None and renders.freestyle_visible is not None:
+    if renders is not None and renders.freestyle is not None and renders.freestyle_visible is not None:
         with timings("texture_lines"):
             lines = render_texture_lines(renders, cfg.render)
     if lines is None or not len(curves) or not lines.any():
