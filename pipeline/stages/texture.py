@@ -145,13 +145,14 @@ def run(ctx: StageContext) -> dict:
     with timings("load"):
         curves, stages = read_stage_output(ctx.inputs[prev])
         renders = load_render_set(ctx.inputs["render_train"]) if has_appearance(ctx.inputs["clean"]) else None
-    lines = None
-    if renders is not None and renders.freestyle is not None and renders.freestyle_visible is not None:
+    lines, why = None, "no appearance"
+    if renders is not None and (renders.freestyle is None or renders.freestyle_visible is None):
+        why = "no Freestyle renders"
+    elif renders is not None:
         with timings("texture_lines"):
             lines = render_texture_lines(renders, cfg.render)
     if lines is None or not len(curves) or not lines.any():
-        record = {"added": 0, "stop": "no appearance" if lines is None else "no texture line" if len(curves)
-                  else "no curves"}
+        record = {"added": 0, "stop": why if lines is None else "no texture line" if len(curves) else "no curves"}
         new = torch.zeros(0, 4, 3)
     else:
         new, record = add_strokes(curves, cfg, renders, lines, timings)
