@@ -5,14 +5,14 @@ and no geometric limit, scored by the binding metrics on the 24 novel views.
     python -m benchmarks.texture_probe --meshes spot bob [--candidates 80] [--every 4]
 
 For each mesh the ``texture_off`` variant of ``benchmarks/quality.py`` is run (cached stages are reused). Its
-texture evidence (:func:`pipeline.stages.texture.texture_evidence`) gives ``--candidates`` chains
+colour edges (:func:`pipeline.stages.texture.colour_edges`) give ``--candidates`` chains
 (:func:`pipeline.stages.texture.texture_curves`), ordered by :func:`pipeline.optimize.texture.add_texture_strokes`
 (best exchange rate first, training views) with no budget and no geometric limit; every ``--every``-th k is scored.
 The table (stdout, ``benchmarks/results/texture-probe-cpu.md`` and ``.json``) shows, per mesh, what the strokes cost
 in geometric line F and buy in ``texture_recall`` and ``line_f_all``, and the most texture_recall any k reaches
 with line F at most 0.03 below k = 0 (the acceptance bound of issue 23): where that is below a target, no number
 of these strokes meets both. Measured in session 14 with the unordered candidates, in session 15 with the stage's
-order.
+order on the albedo renders' lifted texture lines, in session 16 on the colour edges.
 """
 
 from __future__ import annotations
@@ -32,29 +32,18 @@ SHOWN = ("line_f", "line_precision", "line_recall", "line_f_all", "texture_recal
 BOUND = 0.03
 
 
-def texture_evidence(run) -> tuple[dict, object, np.ndarray]:
-    """The run's texture evidence as the texture strokes lift it, its training renders and their texture lines."""
-    from pipeline.render.targets import load_render_set, render_texture_lines
-    from pipeline.stages.texture import texture_evidence as lift
-
-    renders = load_render_set(run.stage_folder("render_train"))
-    lines = render_texture_lines(renders, run.cfg.render)
-    return lift(renders, lines, run.cfg), renders, lines
-
-
-def stroke_order(curves: torch.Tensor, cand: torch.Tensor, cfg, renders, lines: np.ndarray) -> list[int]:
+def stroke_order(curves: torch.Tensor, cand: torch.Tensor, cfg, renders, points: np.ndarray) -> list[int]:
     """The candidates (indices into ``cand``) in the order the texture stage takes them, without its limits."""
     from pipeline.optimize.ink import ink_table
-    from pipeline.optimize.texture import add_texture_strokes
+    from pipeline.optimize.texture import add_texture_strokes, drawn_points
     from pipeline.raster import stroke_width_px
-    from pipeline.render.targets import with_texture_lines
+    from pipeline.stages.texture import DRAW_RADIUS
 
     pool = torch.cat([curves, cand])
     width, tol = stroke_width_px(renders.res, cfg.render.line_width_at_512), cfg.stage2.coverage_floor_px
     geo = ink_table(pool, renders.cameras, renders.freestyle[:, 0].numpy(), width=width, tol_px=tol)
-    every = ink_table(pool, renders.cameras, with_texture_lines(renders.freestyle, lines)[:, 0].numpy(),
-                      width=width, tol_px=tol)
-    chosen, _ = add_texture_strokes(geo, every, len(curves), max_new=len(cand), max_loss=np.inf)
+    chosen, _ = add_texture_strokes(geo, drawn_points(pool, points, DRAW_RADIUS), len(points), len(curves),
+                                    max_new=len(cand), max_loss=np.inf)
     return [j - len(curves) for j in chosen]
 
 
@@ -65,14 +54,15 @@ def probe(name: str, n_cand: int, every: int, out_root: Path) -> tuple[list[dict
     from pipeline.stages.clean import load_clean_mesh
     from pipeline.stages.evaluate import line_metrics, texture_recall_metrics
     from pipeline.stages.render import has_appearance
-    from pipeline.stages.texture import texture_curves
+    from pipeline.stages.texture import colour_edges, texture_curves
 
     run, cmd = ensure_run(name, "texture_off", out_root)
     cfg = run.cfg
-    ev, renders, lines = texture_evidence(run)
+    renders = load_render_set(run.stage_folder("render_train"))
+    points = colour_edges(run.stage_folder("clean"))
     curves = run.curves.float()
-    cand = texture_curves(ev, n_cand, cfg.stage2, cfg.run.seed + 31 * 3, curves)
-    order = stroke_order(curves, cand, cfg, renders, lines) if len(cand) else []
+    cand = texture_curves(points, n_cand, cfg.stage2, cfg.run.seed + 31 * 3, curves)
+    order = stroke_order(curves, cand, cfg, renders, points) if len(cand) else []
     clean, novel_dir = run.stage_folder("clean"), run.stage_folder("render_novel")
     V, F, _ = load_clean_mesh(clean)
     scene = raycasting_scene(V, F)

@@ -164,10 +164,10 @@ class StageConfig:
     init_min_length: float = 0.05
     """shortest curve fitted to an evidence or outline chain that may start a curve (arc length, normalised units)"""
     texture_strokes: bool = False
-    """stage II, a mesh with an appearance: texture strokes (chains of stable texture evidence) join the final
-    curves while they raise the training views' line F against all lines (pipeline/stages/texture.py)"""
+    """stage II, a mesh with an appearance: texture strokes (chains of the surface's colour edges) join the final
+    curves by colour edge drawn per geometric line F lost (pipeline/stages/texture.py)"""
     texture_max_share: float = 1.0
-    """texture budget: round(N * min(this, stable texture / stable geometry evidence points)) strokes beside N curves"""
+    """texture budget: at most round(N * this) strokes beside N curves"""
     texture_max_line_loss: float = 0.02
     """texture strokes lower the training views' geometric line F (Freestyle lines alone) by at most this"""
     outline_curves: int = 0

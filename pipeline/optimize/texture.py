@@ -1,16 +1,17 @@
-"""Texture strokes: which texture-evidence chains join the kept geometric curves.
+"""Texture strokes: which candidates on the surface's colour edges join the kept geometric curves.
 
-The geometric curves are kept as they are; candidates (curves fitted to chains of stable texture evidence) are
-added greedily. A texture stroke is ink off the shape's lines, so nearly every one costs geometric line F (against
-the Freestyle lines alone) and buys line F against *all* lines (the Freestyle lines united with the albedo's
-texture lines, as ``line_f_all`` of metrics.md on the novel views). Each step takes the candidate with the best
-exchange rate, gain in F of all lines over loss in geometric F (a loss below :data:`MIN_LOSS` counts as that),
-among those that raise the F of all lines and keep the geometric F within ``max_loss`` of the kept curves' own;
-at most ``max_new`` are added. (Taking the largest gain instead spends the same loss on fewer strokes: spot's
-texture_recall 0.25 instead of 0.32 for the same line F.)
+The geometric curves are kept as they are; candidates (curves fitted to chains of the colour-edge points the
+curves do not draw) are added greedily. A texture stroke is ink off the shape's lines, so nearly every one costs
+geometric line F (against the Freestyle lines of the training views) and buys colour edge drawn (the share of the
+points within ``radius`` of a curve). Each step takes the candidate with the best exchange rate, colour edge
+gained over geometric F lost (a loss below :data:`MIN_LOSS` counts as that), among those that keep the geometric
+F within ``max_loss`` of the kept curves' own; at most ``max_new`` are added. (Taking the largest gain instead
+spends the same loss on fewer strokes.) Measured in session 16: with the gain counted in line F against the
+training views' Freestyle and albedo texture lines instead, spot's texture_recall is 0.47 instead of 0.57 for a
+larger loss (``benchmarks/results/texture-cpu.md``).
 
-Numpy only, on two :class:`pipeline.optimize.ink.InkTable` of the same curves (same rasteriser and width): one
-scored against the Freestyle lines, one against all lines.
+Numpy only, on an :class:`pipeline.optimize.ink.InkTable` of the curves against the Freestyle lines and the
+points each candidate draws.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import numpy as np
 from .ink import InkTable
 from .select import _f, _per_view_scores
 
-__all__ = ["SetCounts", "add_texture_strokes", "MIN_LOSS"]
+__all__ = ["SetCounts", "add_texture_strokes", "drawn_points", "MIN_LOSS"]
 
 #: the smallest geometric line F loss an exchange rate divides by (a stroke that costs nothing is not infinitely good)
 MIN_LOSS = 1e-4
@@ -75,42 +76,66 @@ class SetCounts:
         self.recalled[hv, hp] = True
 
 
-def add_texture_strokes(geo: InkTable, every: InkTable, n_kept: int, *, max_new: int, max_loss: float,
-                        allowed: np.ndarray | None = None) -> tuple[list[int], dict]:
+def drawn_points(curves, points: np.ndarray, radius: float, samples: int = 256) -> list[np.ndarray]:
+    """For each of the curves (N, 4, 3), the indices of the ``points`` (P, 3) within ``radius`` of its
+    ``samples`` points (uniform t), as ``texture_recall`` counts them."""
+    import torch
+    from scipy.spatial import cKDTree
+
+    from ..geometry.curves import evaluate
+
+    if len(points) == 0 or len(curves) == 0:
+        return [np.zeros(0, np.int64) for _ in range(len(curves))]
+    tree = cKDTree(np.asarray(points, np.float64))
+    out = []
+    for c in evaluate(torch.as_tensor(np.asarray(curves), dtype=torch.float64), samples).numpy():
+        hits = tree.query_ball_point(c, radius)
+        out.append(np.unique(np.concatenate([np.asarray(h, np.int64) for h in hits])))
+    return out
+
+
+def add_texture_strokes(geo: InkTable, covers: list[np.ndarray], n_points: int, n_kept: int, *, max_new: int,
+                        max_loss: float, allowed: np.ndarray | None = None) -> tuple[list[int], dict]:
     """The candidates added to the kept curves, in the order taken, and the record of each step.
 
     Args:
         geo: ink table of the N curves (the ``n_kept`` kept ones first, then the candidates) against the
             Freestyle lines of the training views.
-        every: the same curves' table against the Freestyle lines united with the texture lines.
+        covers: N index arrays into ``n_points`` colour-edge points: the points each curve draws
+            (:func:`drawn_points`).
         max_new: at most this many candidates are added.
         max_loss: the geometric line F of the kept curves plus the added ones stays at least the kept curves'
             own minus this.
         allowed: (N,) bool, the candidates that may be taken (default all).
     Returns:
-        indices (into the N curves, all >= ``n_kept``) and ``{"f_geometry": [...], "f_all": [...], "stop": why}``
-        with the F of the kept set first and after every step.
+        indices (into the N curves, all >= ``n_kept``) and ``{"f_geometry": [...], "drawn": [...], "stop": why}``
+        with the geometric F and the share of the points drawn by the kept set first and after every step.
     """
-    if geo.n != every.n or not np.array_equal(geo.cand, every.cand) or not np.array_equal(geo.pix, every.pix):
-        raise ValueError("the two tables must hold the same curves' ink")
+    if len(covers) != geo.n:
+        raise ValueError(f"{len(covers)} point sets for the {geo.n} curves of the ink table")
     ok = np.ones(geo.n, bool) if allowed is None else np.asarray(allowed, bool).copy()
     ok[:n_kept] = False
-    g, a = SetCounts(geo, range(n_kept)), SetCounts(every, range(n_kept))
+    g = SetCounts(geo, range(n_kept))
+    got = np.zeros(max(int(n_points), 1), bool)
+    for j in range(n_kept):
+        got[covers[j]] = True
     f_geo0 = g.f()
-    record = {"f_geometry": [round(f_geo0, 5)], "f_all": [round(a.f(), 5)], "stop": "budget"}
+    record = {"f_geometry": [round(f_geo0, 5)], "drawn": [round(float(got[:n_points].mean()), 5) if n_points else 0.0],
+              "stop": "budget"}
     chosen: list[int] = []
     while len(chosen) < max_new:
-        fa, fg = a.f_with(), g.f_with()
-        gain, loss = fa - a.f(), g.f() - fg
+        fg = g.f_with()
+        gain = np.array([np.count_nonzero(~got[c]) for c in covers], float) / max(n_points, 1)
         useful = ok & (gain > 0)
-        score = np.where(useful & (fg >= f_geo0 - max_loss), gain / np.maximum(loss, MIN_LOSS), -np.inf)
+        score = np.where(useful & (fg >= f_geo0 - max_loss), gain / np.maximum(g.f() - fg, MIN_LOSS), -np.inf)
         j = int(np.argmax(score))
         if score[j] == -np.inf:
-            record["stop"] = "geometric line F" if useful.any() else "line F of all lines"
+            record["stop"] = "geometric line F" if useful.any() else "colour edges drawn"
             break
         chosen.append(j)
         ok[j] = False
-        g.add(j), a.add(j)
+        g.add(j)
+        got[covers[j]] = True
         record["f_geometry"].append(round(g.f(), 5))
-        record["f_all"].append(round(a.f(), 5))
+        record["drawn"].append(round(float(got[:n_points].mean()), 5))
     return chosen, record

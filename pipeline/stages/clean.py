@@ -11,7 +11,7 @@ import numpy as np
 from ..io.atomic import atomic_write_json
 from .registry import Stage, StageContext
 
-__all__ = ["STAGE", "load_clean_mesh", "load_work_mesh", "work_mesh_file", "WORK_MESH"]
+__all__ = ["STAGE", "load_clean_mesh", "clean_appearance", "load_work_mesh", "work_mesh_file", "WORK_MESH"]
 
 WORK_MESH = "work_mesh.npz"
 
@@ -35,6 +35,21 @@ def load_clean_mesh(clean_dir: Path) -> tuple[np.ndarray, np.ndarray, dict]:
     d = np.load(clean_dir / "mesh.npz")
     meta = json.loads((clean_dir / "mesh_meta.json").read_text())
     return d["vertices"], d["faces"], meta
+
+
+def clean_appearance(clean_dir: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None,
+                                               np.ndarray | None]:
+    """(V, F, uv, image (H, W, 3) float in [0, 1], colors) of the full-resolution cleaned mesh in ``clean_dir``."""
+    from PIL import Image
+
+    with np.load(Path(clean_dir) / "mesh.npz") as d:
+        V, F = d["vertices"], d["faces"]
+        uv = d["uv"] if "uv" in d.files else None
+        colors = d["colors"] if "colors" in d.files else None
+    tex = Path(clean_dir) / "texture.png"
+    image = np.asarray(Image.open(tex).convert("RGB"), np.float64) / 255.0 if tex.is_file() and uv is not None \
+        else None
+    return V, F, uv, image, colors
 
 
 def work_mesh_file(clean_dir: Path) -> Path:

@@ -44,7 +44,8 @@ def texture_line_metrics(novel, visible_inks: list, textured: bool, lines=None) 
 def texture_recall_metrics(clean_dir, curves) -> dict:
     """``texture_recall`` of metrics.md (on the surface, independent of renders), the number of texture edge
     points it counts, and ``texture_note`` where it is null."""
-    from ..evaluate.texture import NO_APPEARANCE, clean_appearance, texture_edge_points, texture_recall
+    from ..evaluate.texture import NO_APPEARANCE, texture_edge_points, texture_recall
+    from .clean import clean_appearance
     from .render import has_appearance
 
     if not has_appearance(clean_dir):
@@ -140,4 +141,4 @@ def run(ctx: StageContext) -> dict:
 STAGE = Stage(name="eval", task="Evaluate", title="evaluate", inputs=_inputs,
               claims=("eval.*", "render.line_width_at_512", "render.hidden_lines", "run.weights_dir",
                       "render.canny_sigma", "render.canny_low", "render.canny_high"),
-              externals=(), version=5, run=run)
+              externals=(), version=6, run=run)

@@ -89,6 +89,30 @@ def test_an_image_edge_maps_through_the_uvs():
     assert np.abs(pts[:, 1]).max() <= 0.5 - 3 / 128
 
 
+def test_an_image_edge_shared_by_two_charts_maps_onto_both():
+    """A mirrored chart (two halves of a model on the same texels, as game assets save texture space): the image
+    edge is on both copies of the square, and on each exactly where it is with one copy alone."""
+    n = 8
+    g = np.linspace(-0.5, 0.5, n + 1)
+    X, Y = np.meshgrid(g, g)
+    V1 = np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], axis=1)
+    idx = np.arange(V1.shape[0]).reshape(n + 1, n + 1)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    F1 = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    image = np.ones((128, 128, 3))
+    image[:, :64] = (0.9, 0.1, 0.1)
+    one = texture_edge_points(V1, F1, V1[:, :2] + 0.5, image)
+    V2 = V1 * [-1.0, 1.0, 1.0] + [0.0, 0.0, 1.0]      # the mirror image, one unit away, on the same texels
+    V = np.concatenate([V1, V2])
+    F = np.concatenate([F1, F1[:, ::-1] + len(V1)])
+    uv = np.concatenate([V1[:, :2], V1[:, :2]]) + 0.5
+    both = texture_edge_points(V, F, uv, image)
+    front, back = both[both[:, 2] < 0.5], both[both[:, 2] > 0.5]
+    assert len(front) == len(one) and np.allclose(np.sort(front[:, 1]), np.sort(one[:, 1]))
+    assert len(back) == len(one) and np.allclose(np.sort(back[:, 1]), np.sort(one[:, 1]))
+    assert np.abs(back[:, 0]).max() <= 1.5 / 128
+
+
 def _clean(tmp_path, colours: bool) -> Path:
     V, F, C = two_colour_sphere()
     extra = {"colors": C} if colours else {}

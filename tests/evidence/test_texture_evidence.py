@@ -72,10 +72,11 @@ def _run_stage(tmp_path: Path, folder: Path) -> tuple[dict, dict]:
 
 
 def _texture_evidence(scene, two_colours: bool = True) -> dict:
-    """The texture strokes' evidence (:func:`pipeline.stages.texture.texture_evidence`) of the sphere."""
+    """The lifted texture lines (:func:`pipeline.evidence.stability.texture_evidence`, the keypoints' and Refine's)
+    of the sphere."""
     from pipeline.config import load_config
+    from pipeline.evidence.stability import texture_evidence
     from pipeline.render.targets import RenderSet, render_texture_lines
-    from pipeline.stages.texture import texture_evidence
 
     cams, depth, sil = scene
     alb, surf = sphere_images(cams, depth, two_colours)
@@ -84,7 +85,7 @@ def _texture_evidence(scene, two_colours: bool = True) -> dict:
     renders = RenderSet(cameras=cams, freestyle=lines_t, surface=as_t(surf), depth=torch.from_numpy(depth),
                         freestyle_visible=lines_t, albedo=as_t(alb))
     cfg = load_config("cpu")
-    return texture_evidence(renders, render_texture_lines(renders, cfg.render), cfg)
+    return texture_evidence(renders, render_texture_lines(renders, cfg.render), radius_px=cfg.evidence.radius_px)
 
 
 def test_texture_evidence_lies_on_the_colour_border_and_is_stable(scene):

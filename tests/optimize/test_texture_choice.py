@@ -1,6 +1,7 @@
 """Which texture strokes join the kept curves (pipeline/optimize/texture.py): the greedy choice is the one a brute
-force over :func:`pipeline.optimize.select.set_scores` makes, step by step, within the geometric budget; its
-running counts equal the scores of the set they count."""
+force makes (every set's geometric F by :func:`pipeline.optimize.select.set_scores`, its colour edge drawn by
+point-to-curve distances), step by step, within the geometric budget; its running counts equal the scores of the
+set they count."""
 
 from __future__ import annotations
 
@@ -11,15 +12,17 @@ import torch
 from pipeline.geometry.cameras import make_camera
 from pipeline.optimize.ink import ink_table
 from pipeline.optimize.select import set_scores
-from pipeline.optimize.texture import MIN_LOSS, SetCounts, add_texture_strokes
+from pipeline.geometry.curves import evaluate
+from pipeline.optimize.texture import MIN_LOSS, SetCounts, add_texture_strokes, drawn_points
 from pipeline.raster import stroke_width_px
 from tests.optimize.test_select import RES, _renders, _segment
 
 
 @pytest.fixture(scope="module")
 def tables():
-    """A square's four edges are the geometric lines and the kept curves; a cross inside it is the texture;
-    the candidates: the cross's two arms (on texture), two diagonals (off every line), a half arm."""
+    """A square's four edges are the geometric lines and the kept curves; a cross inside it is the texture (its
+    colour-edge points); the candidates: the cross's two arms (on texture), two diagonals (off every line, through
+    the cross's centre), a half arm."""
     cams = [make_camera(20.0, a, res=RES) for a in (10.0, 100.0, 200.0, 290.0)]
     s = 0.5
     corners = [(-s, 0.3, -s), (s, 0.3, -s), (s, 0.3, s), (-s, 0.3, s)]
@@ -33,21 +36,30 @@ def tables():
     w = stroke_width_px(RES)
     geo = ink_table(curves, cams, geo_lines.astype(np.float32), width=w, tol_px=1.5)
     every = ink_table(curves, cams, all_lines.astype(np.float32), width=w, tol_px=1.5)
-    return geo, every
+    t = np.linspace(-0.3, 0.3, 61)
+    points = np.concatenate([np.stack([t, np.full_like(t, 0.3), 0 * t], 1), np.stack([0 * t, np.full_like(t, 0.3), t], 1)])
+    return geo, every, points, curves
 
 
-def _brute(geo, every, n_kept, max_new, max_loss):
-    """The greedy choice by exchange rate, every set scored from scratch by set_scores."""
+def _drawn(curves, chosen, points) -> float:
+    """Share of the points within 0.02 of the chosen curves (256 samples each), from the distances."""
+    samples = evaluate(curves[chosen].double(), 256).reshape(-1, 3).numpy()
+    d = np.sqrt(((points[:, None] - samples[None]) ** 2).sum(-1)).min(axis=1)
+    return float((d <= 0.02).mean())
+
+
+def _brute(geo, curves, points, n_kept, max_new, max_loss):
+    """The greedy choice by exchange rate, every set scored from scratch."""
     chosen = list(range(n_kept))
     f0 = set_scores(geo, None, chosen)["f"]
     out = []
     while len(out) < max_new:
-        fa, fg = set_scores(every, None, chosen)["f"], set_scores(geo, None, chosen)["f"]
+        fa, fg = _drawn(curves, chosen, points), set_scores(geo, None, chosen)["f"]
         best, best_rate = None, -np.inf
         for j in range(n_kept, geo.n):
             if j in chosen:
                 continue
-            ga, gg = set_scores(every, None, chosen + [j])["f"], set_scores(geo, None, chosen + [j])["f"]
+            ga, gg = _drawn(curves, chosen + [j], points), set_scores(geo, None, chosen + [j])["f"]
             if ga - fa <= 1e-12 or gg < f0 - max_loss:
                 continue
             rate = (ga - fa) / max(fg - gg, MIN_LOSS)
@@ -61,7 +73,7 @@ def _brute(geo, every, n_kept, max_new, max_loss):
 
 
 def test_counts_equal_the_scores_of_the_set(tables):
-    geo, every = tables
+    geo, every, _, _ = tables
     for chosen in ([0, 1, 2, 3], [0, 4, 6], [1, 2, 3, 4, 5, 8]):
         c = SetCounts(every, chosen)
         assert c.f() == pytest.approx(set_scores(every, None, chosen)["f"], abs=1e-12)
@@ -72,29 +84,30 @@ def test_counts_equal_the_scores_of_the_set(tables):
 
 @pytest.mark.parametrize("max_loss", [0.0, 0.05, 0.2, 1.0])
 def test_greedy_is_the_brute_force_choice_within_the_budget(tables, max_loss):
-    geo, every = tables
-    chosen, rec = add_texture_strokes(geo, every, 4, max_new=5, max_loss=max_loss)
-    assert chosen == _brute(geo, every, 4, 5, max_loss)
-    assert rec["f_all"][0] == pytest.approx(set_scores(every, None, [0, 1, 2, 3])["f"], abs=1e-5)
+    geo, _, points, curves = tables
+    covers = drawn_points(curves, points, 0.02)
+    chosen, rec = add_texture_strokes(geo, covers, len(points), 4, max_new=5, max_loss=max_loss)
+    assert chosen == _brute(geo, curves, points, 4, 5, max_loss)
+    assert rec["drawn"][-1] == pytest.approx(_drawn(curves, list(range(4)) + chosen, points), abs=1e-5)
     assert rec["f_geometry"][-1] == pytest.approx(set_scores(geo, None, [0, 1, 2, 3] + chosen)["f"], abs=1e-5)
     assert min(rec["f_geometry"]) >= rec["f_geometry"][0] - max_loss - 1e-9
 
 
-def test_the_cross_is_drawn_cheapest_first_and_the_diagonals_never(tables):
-    geo, every = tables
-    chosen, rec = add_texture_strokes(geo, every, 4, max_new=5, max_loss=1.0)
-    assert chosen[0] == 8 and set(chosen) == {4, 5, 8}      # the half arm costs least; then the cross is whole
-    assert rec["f_all"][-1] == pytest.approx(1.0)
-    assert rec["stop"] == "line F of all lines"
-    assert add_texture_strokes(geo, every, 4, max_new=1, max_loss=1.0)[0] == chosen[:1]
+def test_the_cross_is_drawn_by_its_arms_and_the_diagonals_never(tables):
+    geo, _, points, curves = tables
+    covers = drawn_points(curves, points, 0.02)
+    chosen, rec = add_texture_strokes(geo, covers, len(points), 4, max_new=5, max_loss=1.0)
+    assert set(chosen) == {4, 5}     # the arms draw most per loss; then the half arm draws nothing new
+    assert rec["drawn"][0] == 0.0 and rec["drawn"][-1] == pytest.approx(1.0)
+    assert rec["stop"] == "colour edges drawn"
+    assert add_texture_strokes(geo, covers, len(points), 4, max_new=1, max_loss=1.0)[0] == chosen[:1]
     barred = np.ones(geo.n, bool)
     barred[[4, 5]] = False
-    assert not {4, 5} & set(add_texture_strokes(geo, every, 4, max_new=5, max_loss=1.0, allowed=barred)[0])
+    second = add_texture_strokes(geo, covers, len(points), 4, max_new=5, max_loss=1.0, allowed=barred)[0]
+    assert second[0] == 8 and not {4, 5} & set(second)   # without the arms: the half arm before a diagonal
 
 
-def test_tables_of_different_curves_are_refused(tables):
-    geo, every = tables
-    from pipeline.optimize.ink import table_part
-
-    with pytest.raises(ValueError, match="same curves"):
-        add_texture_strokes(geo, table_part(every, 0, 5), 4, max_new=1, max_loss=0.1)
+def test_one_point_set_per_curve_of_the_table(tables):
+    geo, _, points, curves = tables
+    with pytest.raises(ValueError, match="point sets"):
+        add_texture_strokes(geo, drawn_points(curves[:5], points, 0.02), len(points), 4, max_new=1, max_loss=0.1)

@@ -1,6 +1,6 @@
-"""Texture strokes (pipeline/stages/texture.py) on an analytic sphere whose albedo is red above the equator and blue
-below (no Blender): the budget follows the stable texture evidence, the candidates lie on the colour border, the
-strokes added to a geometric great circle draw the equator, and a mesh without an appearance keeps its curves
+"""Texture strokes (pipeline/stages/texture.py) on a sphere of radius 0.8 whose colour is red above the equator and
+blue below (no Blender): the colour edges are the equator, the candidates lie on it, the strokes added to a
+geometric great circle draw it within the geometric budget, and a mesh without an appearance keeps its curves
 byte for byte; the stage is the only one keyed by the texture settings."""
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from pipeline.geometry.curves import evaluate
 from pipeline.render.targets import RenderSet
 from tests.evidence.test_evidence_stability import make_scene
 from tests.evidence.test_texture_evidence import sphere_images, write_render_folder
+from tests.render.test_texture_lines import two_colour_sphere
 
 K = 0.5523  # a quarter circle's cubic Bézier handle
 
@@ -39,9 +40,10 @@ def _cfg(**over):
 
 @pytest.fixture(scope="module")
 def case():
-    """Cameras, textured and untextured render sets of the sphere, the texture lines and evidence, the raw arrays."""
+    """Cameras, textured and untextured render sets of the sphere, the texture lines and evidence, the raw arrays,
+    the sphere's colour-edge points."""
     from pipeline.render.targets import render_texture_lines
-    from pipeline.stages.texture import texture_evidence
+    from pipeline.evidence.stability import texture_evidence
 
     cams, depth, sil, _eq = make_scene()
     alb, surf = sphere_images(cams, depth)
@@ -51,65 +53,79 @@ def case():
     plain = RenderSet(**common)
     textured = RenderSet(**common, albedo=torch.from_numpy(alb.astype(np.float32)).permute(0, 3, 1, 2).contiguous())
     tex = render_texture_lines(textured, _cfg().render)
-    ev = texture_evidence(textured, tex, _cfg())
-    return plain, textured, tex, ev, (cams, depth, sil, alb, surf)
+    ev = texture_evidence(textured, tex, radius_px=_cfg().evidence.radius_px)
+    return plain, textured, tex, ev, (cams, depth, sil, alb, surf), sphere_edges()
 
 
-def test_budget_follows_the_stable_texture_evidence(case):
-    from pipeline.stages.texture import texture_budget
+def sphere_mesh() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    V, F, C = two_colour_sphere()
+    return 0.8 * V, F, C
 
-    _plain, _textured, _tex, ev, _raw = case
-    st = _cfg().stage2
-    n, rec = texture_budget(st, ev, 6)
-    assert rec["stable_texture_points"] > 100 and rec["stable_geometry_points"] > 0
-    expect = round(6 * min(st.texture_max_share, rec["stable_texture_points"] / rec["stable_geometry_points"]))
-    assert n == expect == rec["budget"] and n >= 1
-    assert texture_budget(_cfg(texture_max_share=0.2).stage2, ev, 6)[0] == round(6 * 0.2)
-    assert texture_budget(_cfg(texture_max_share=0.2).stage2, ev, 40)[0] == 8
-    no_texture = {k: v[ev["kind"] == 0] for k, v in ev.items()}
-    assert texture_budget(st, no_texture, 6)[0] == 0
+
+def sphere_edges() -> np.ndarray:
+    from pipeline.mesh.colour_edges import texture_edge_points
+
+    return texture_edge_points(*sphere_mesh()[:2], colors=sphere_mesh()[2])
 
 
 def test_texture_candidates_lie_on_the_colour_border(case):
-    from pipeline.stages.texture import texture_curves
+    from pipeline.stages.texture import colour_edges, texture_curves
 
-    _plain, _textured, _tex, ev, _raw = case
-    cand = texture_curves(ev, 4, _cfg().stage2, 0, great_circle())
+    edges = case[5]
+    assert len(edges) == 64 and np.abs(edges[:, 1]).max() < 1e-9     # the equator's edge midpoints
+    cand = texture_curves(edges, 4, _cfg().stage2, 0, great_circle())
     assert 1 <= len(cand) <= 4
     pts = evaluate(cand.double(), 32)
-    assert float(pts[..., 1].abs().max()) < 0.05                       # on the equator
+    assert float(pts[..., 1].abs().max()) < 0.01                       # on the equator
     assert float((pts.norm(dim=-1) - 0.8).abs().max()) < 0.03          # on the surface
+    assert len(texture_curves(edges, 4, _cfg().stage2, 0, cand)) < len(cand)   # what is drawn is no candidate
+    assert len(texture_curves(edges[:0], 4, _cfg().stage2, 0, great_circle())) == 0
+    assert len(colour_edges(_clean_folder_only(case))) == 0
+
+
+def _clean_folder_only(case):
+    import tempfile
+    from pathlib import Path
+
+    d = Path(tempfile.mkdtemp())
+    V, F, _ = sphere_mesh()
+    np.savez(d / "mesh.npz", vertices=V, faces=F)                      # no colours, no texture
+    return d
 
 
 def test_strokes_added_to_a_great_circle_draw_the_equator(case):
     from pipeline.stages.registry import Timings
     from pipeline.stages.texture import add_strokes
 
-    _plain, textured, tex, _ev, _raw = case
+    _plain, textured, _tex, _ev, _raw, edges = case
     cfg = _cfg()
-    new, rec = add_strokes(great_circle(), cfg, textured, tex, Timings())
-    assert 1 <= len(new) == rec["added"] <= rec["budget"] <= rec["candidates"]
+    new, rec = add_strokes(great_circle(), cfg, textured, edges, Timings())
+    assert 1 <= len(new) == rec["added"] <= rec["budget"] == 4 and rec["added"] <= rec["candidates"]  # 4 curves
     pts = evaluate(new.double(), 32)
-    assert float(pts[..., 1].abs().max()) < 0.05
-    assert all(b > a for a, b in zip(rec["f_all"], rec["f_all"][1:]))          # each one raises F of all lines
+    assert float(pts[..., 1].abs().max()) < 0.01
+    assert all(b > a for a, b in zip(rec["drawn"], rec["drawn"][1:]))      # each one draws more colour edge
+    assert rec["drawn"][-1] > 0.9
     assert min(rec["f_geometry"]) >= rec["f_geometry"][0] - cfg.stage2.texture_max_line_loss
     # a geometric budget no stroke can keep: nothing is added
-    none, rec0 = add_strokes(great_circle(), _cfg(texture_max_line_loss=-1.0), textured, tex, Timings())
+    none, rec0 = add_strokes(great_circle(), _cfg(texture_max_line_loss=-1.0), textured, edges, Timings())
     assert len(none) == 0 and rec0["stop"] == "geometric line F"
+    assert add_strokes(great_circle(), _cfg(texture_max_share=0.0), textured, edges, Timings())[1]["stop"] \
+        == "no candidate"
 
 
 def _stage_folders(tmp_path, raw, textured: bool) -> dict:
     from pipeline.stages.optimize import write_curves
 
     cams, depth, sil, alb, surf = raw
+    V, F, C = sphere_mesh()
     render = write_render_folder(tmp_path / f"render{int(textured)}", cams, depth, sil[:, 0],
                                  alb if textured else None, surf)
     shutil.copytree(render / "freestyle_visible", render / "freestyle")   # the hidden-line lines: the same here
     clean = tmp_path / f"clean{int(textured)}"
     clean.mkdir()
-    np.savez(clean / "render_mesh.npz", V=np.zeros((3, 3)), F=np.array([[0, 1, 2]]))
-    if textured:
-        (clean / "texture.png").write_bytes(b"")   # has_appearance reads only that the texture exists
+    colour = {"colors": C} if textured else {}
+    np.savez(clean / "mesh.npz", vertices=V, faces=F, **colour)
+    np.savez(clean / "render_mesh.npz", V=V, F=F, **colour)
     polish = tmp_path / f"polish{int(textured)}"
     polish.mkdir()
     write_curves(polish, great_circle(), [1, 1, 2, 2])
@@ -122,6 +138,9 @@ def test_the_stage_keeps_an_untextured_mesh_s_curves_byte_for_byte(case, tmp_pat
     from pipeline.stages.texture import STAGE
 
     inputs = _stage_folders(tmp_path, case[4], textured)
+    from pipeline.stages.render import has_appearance
+
+    assert has_appearance(inputs["clean"]) == textured
     cfg = _cfg(texture_strokes=True)
     assert STAGE.input_names(cfg)[-1] == "polish"
     out = tmp_path / f"out{int(textured)}"
@@ -161,7 +180,7 @@ def test_the_keypoints_read_the_texture_lines_of_a_textured_mesh(case):
     from pipeline.render.targets import canny_ink
     from pipeline.stages.keypoints import appearance_evidence
 
-    plain, textured, _tex, _ev, (cams, depth, sil, _alb, _surf) = case
+    plain, textured, _tex, _ev, (cams, depth, sil, _alb, _surf), _edges = case
     r = _cfg().render
     shading = canny_ink(textured.surface, sigma=r.canny_sigma, low=r.canny_low, high=r.canny_high).numpy()
     stage_ev = evidence_from_arrays(sil, depth, cams, canny_ink=shading)      # what LineEvidence writes
