@@ -73,8 +73,9 @@ def test_two_kd_materials_give_the_equator_and_no_tile_borders():
     assert len(pts) == 64 and np.abs(pts[:, 1]).max() < 1e-9  # the border between the faces, not the tiles
 
 
-def test_an_image_edge_maps_through_the_uvs():
-    n = 8  # the square [-0.5, 0.5]^2 at z = 0, UVs = (x, y) + 0.5, image: red left half, white right half
+def _square(n: int = 8) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The square [-0.5, 0.5]^2 at z = 0 as an n x n grid (V, F) with UVs = (x, y) + 0.5, and an image: red left
+    half, white right half."""
     g = np.linspace(-0.5, 0.5, n + 1)
     X, Y = np.meshgrid(g, g)
     V = np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], axis=1)
@@ -83,6 +84,11 @@ def test_an_image_edge_maps_through_the_uvs():
     F = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
     image = np.ones((128, 128, 3))
     image[:, :64] = (0.9, 0.1, 0.1)
+    return V, F, image
+
+
+def test_an_image_edge_maps_through_the_uvs():
+    V, F, image = _square()
     pts = texture_edge_points(V, F, V[:, :2] + 0.5, image)
     assert len(pts) > 100 and np.abs(pts[:, 0]).max() <= 1.5 / 128 and np.abs(pts[:, 2]).max() < 1e-12
     assert pts[:, 1].min() < -0.45 and pts[:, 1].max() > 0.45  # the whole edge but the chart border
@@ -92,15 +98,7 @@ def test_an_image_edge_maps_through_the_uvs():
 def test_an_image_edge_shared_by_two_charts_maps_onto_both():
     """A mirrored chart (two halves of a model on the same texels, as game assets save texture space): the image
     edge is on both copies of the square, and on each exactly where it is with one copy alone."""
-    n = 8
-    g = np.linspace(-0.5, 0.5, n + 1)
-    X, Y = np.meshgrid(g, g)
-    V1 = np.stack([X.ravel(), Y.ravel(), np.zeros(X.size)], axis=1)
-    idx = np.arange(V1.shape[0]).reshape(n + 1, n + 1)
-    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
-    F1 = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
-    image = np.ones((128, 128, 3))
-    image[:, :64] = (0.9, 0.1, 0.1)
+    V1, F1, image = _square()
     one = texture_edge_points(V1, F1, V1[:, :2] + 0.5, image)
     V2 = V1 * [-1.0, 1.0, 1.0] + [0.0, 0.0, 1.0]      # the mirror image, one unit away, on the same texels
     V = np.concatenate([V1, V2])
