@@ -113,7 +113,7 @@ def test_strokes_added_to_a_great_circle_draw_the_equator(case):
         == "no candidate"
 
 
-def _stage_folders(tmp_path, raw, textured: bool) -> dict:
+def _stage_folders(tmp_path, raw, textured: bool, uniform: bool = False) -> dict:
     from pipeline.stages.optimize import write_curves
 
     cams, depth, sil, alb, surf = raw
@@ -123,7 +123,7 @@ def _stage_folders(tmp_path, raw, textured: bool) -> dict:
     shutil.copytree(render / "freestyle_visible", render / "freestyle")   # the hidden-line lines: the same here
     clean = tmp_path / f"clean{int(textured)}"
     clean.mkdir()
-    colour = {"colors": C} if textured else {}
+    colour = {"colors": np.full_like(C, 0.6) if uniform else C} if textured else {}
     np.savez(clean / "mesh.npz", vertices=V, faces=F, **colour)
     np.savez(clean / "render_mesh.npz", V=V, F=F, **colour)
     polish = tmp_path / f"polish{int(textured)}"
@@ -155,6 +155,19 @@ def test_the_stage_keeps_an_untextured_mesh_s_curves_byte_for_byte(case, tmp_pat
     n = summary["added"]
     assert n >= 1 and after["curves"][:4] == before["curves"] and after["stages"] == [1, 1, 2, 2] + [2] * n
     assert record["texture_curves"] == list(range(4, 4 + n))
+
+
+def test_a_mesh_of_one_colour_gets_no_texture_stroke(case, tmp_path):
+    from pipeline.stages.registry import StageContext
+    from pipeline.stages.texture import STAGE
+
+    inputs = _stage_folders(tmp_path, case[4], textured=True, uniform=True)
+    out = tmp_path / "out"
+    out.mkdir()
+    summary = STAGE.run(StageContext(cfg=_cfg(texture_strokes=True), out=out, inputs=inputs))
+    record = json.loads((out / "stage.json").read_text())["texture"]
+    assert summary["added"] == 0 and record["stop"] == "no colour edge"
+    assert json.loads((out / "curves.json").read_text()) == json.loads((inputs["polish"] / "curves.json").read_text())
 
 
 def test_only_the_texture_stage_and_the_evaluation_see_the_texture_settings():
