@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from pipeline.config import load_config
+from pipeline.config.budget import stage_curves
 from pipeline.geometry.cameras import project
 from pipeline.geometry.curves import evaluate, random_walk_curves
 from pipeline.models.device import device_label, resolve_device, use_amp
@@ -96,10 +97,10 @@ def stage_timing(stage: int, cfg, dev: torch.device, n1: int, n2: int) -> dict:
     for p in sdf.parameters():
         p.requires_grad_(False)
     setup_s = time.perf_counter() - t0
-    frozen = _curves(cfg.stage1.n_curves, 11) if stage == 2 else None
+    frozen = _curves(stage_curves(cfg, 1), 11) if stage == 2 else None
     surface = np.random.default_rng(0).normal(size=(2000, 3))
     surface = 0.8 * surface / np.linalg.norm(surface, axis=1, keepdims=True)
-    inp = StageInputs(cameras=cams, loss=loss, init=_curves(st.n_curves, 3), surface_points=surface,
+    inp = StageInputs(cameras=cams, loss=loss, init=_curves(stage_curves(cfg, stage), 3), surface_points=surface,
                       mesh=NeuralDistance(sdf), frozen=frozen, width=stroke_width_px(res, cfg.render.line_width_at_512),
                       device=dev)
     times = {}
@@ -116,7 +117,7 @@ def stage_timing(stage: int, cfg, dev: torch.device, n1: int, n2: int) -> dict:
     peak = torch.cuda.max_memory_allocated(dev) / 2 ** 30 if dev.type == "cuda" else None
     return {"s_per_iter": round(per, 4), "peak_gpu_gib": None if peak is None else round(peak, 2),
             "clip_model": st.clip_model, "amp": use_amp(cfg.run.amp, dev), "views": len(cams), "res": res,
-            "n_curves": st.n_curves, "frozen": 0 if frozen is None else len(frozen), "lpips": st.lpips_weight,
+            "n_curves": stage_curves(cfg, stage), "frozen": 0 if frozen is None else len(frozen), "lpips": st.lpips_weight,
             "setup_s": round(setup_s, 2), "timed_iterations": [n1, n2],
             "projected_stage_s": round(per * st.iterations, 1)}
 
@@ -179,8 +180,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.smoke:
         over.update({"views.n_elev": 1, "views.n_azim": 3, "views.res": 64, "stage1.clip_model": "RN50",
                      "stage2.clip_model": "RN50", "keypoints.clip_model": "RN50", "sdf.hidden": 32,
-                     "sdf.n_features": 16, "sdf.train_points": 5000, "sdf.eval_points": 200, "stage1.n_curves": 4,
-                     "stage2.n_curves": 4, "keypoints.count": 3, "keypoints.kmeans_restarts": 2,
+                     "sdf.n_features": 16, "sdf.train_points": 5000, "sdf.eval_points": 200, "run.n_curves": 8,
+                     "keypoints.count": 3, "keypoints.kmeans_restarts": 2,
                      "stage2.lpips_weight": 0.0})
     cfg = load_config("paper", over)
     dev = resolve_device(cfg.run.device)

@@ -3,7 +3,7 @@
 Main entry point (from the repo root; ``luigi.cfg`` selects the local scheduler and non-zero exit codes)::
 
     luigi --module tasks Abstract --mesh ../shared/meshes/spot/spot.obj [--preset cpu] [--out DIR] [--seed N]
-          [--encoder auto|clip|lines|clip-random] [--keypoints FILE] [--set "stage1.iterations=400 ..."]
+          [--curves N] [--encoder auto|clip|lines|clip-random] [--keypoints FILE] [--set "stage1.iterations=400 ..."]
           [--up x|y|z|-x|-y|-z]   (the file's up axis, mesh.up; a negative one as --up=-z)
 
 One task class per registered stage (``CleanMesh``, ``RenderTrain``, ``StageI``, ...): its ``requires()``
@@ -285,6 +285,8 @@ class Abstract(luigi.Task):
     preset = luigi.Parameter(default="cpu")
     out = luigi.Parameter(default="")
     seed = luigi.IntParameter(default=-1)
+    curves = luigi.IntParameter(default=0, description="the abstraction level N: the most strokes the result holds "
+                                "(sets run.n_curves; 0 = the preset's, 40 in cpu and paper)")
     encoder = luigi.Parameter(default="")
     keypoints = luigi.Parameter(default="")
     set = luigi.Parameter(default="", description="config overrides, e.g. 'stage1.iterations=400 run.threads=2'")
@@ -297,6 +299,8 @@ class Abstract(luigi.Task):
             overrides = parse_overrides(self.set)
             if self.seed >= 0:
                 overrides["run.seed"] = self.seed
+            if self.curves:
+                overrides["run.n_curves"] = self.curves
             if self.encoder:
                 overrides["run.encoder"] = self.encoder
             if self.up:

@@ -142,12 +142,12 @@ def _subset(renders, views: list[int]):
                      pick(renders.albedo_mask))
 
 
-def _stage_config(cfg: Config, st: RefineConfig, n_curves: int, n_views: int):
+def _stage_config(cfg: Config, st: RefineConfig, n_views: int):
     """The run's stage-II settings for the refinement: no curve is ever dropped (each new
     curve keeps its keypoint), the 3D hook weight is the locality weight, the schedule fits the views."""
     s2 = cfg.stage2
     it = int(st.iterations)
-    changes = dict(enabled=True, n_curves=n_curves, iterations=it, prune_length=0.0,
+    changes = dict(enabled=True, iterations=it, prune_length=0.0,
                    prune_patience=it + 1, min_length=min(s2.min_length, st.min_length),
                    views_per_iter=min(s2.views_per_iter, n_views), n_val_views=min(s2.n_val_views, n_views),
                    val_every=max(1, min(s2.val_every, max(it // 4, 1))),
@@ -223,7 +223,7 @@ def refine_curves(frozen: torch.Tensor, keypoints: torch.Tensor, renders, vertic
     views, vis = visible_views(keypoints, renders)
     sub = _subset(renders, views)
     init, owner = initial_curves(keypoints, settings.curves_per_keypoint, settings.init_sigma, cfg.run.seed + 31)
-    st2 = _stage_config(cfg, settings, len(init), len(views))
+    st2 = _stage_config(cfg, settings, len(views))
     loss, info = _loss(cfg, st2, settings, encoder, sub, keypoints, frozen)
     inp = StageInputs(cameras=sub.cameras, loss=loss, init=init,
                       surface_points=sample_surface(vertices, faces, n=2000, seed=cfg.run.seed + 33),

@@ -96,8 +96,8 @@ class StageConfig:
 
     enabled: bool = True
     """run this stage (the ablation no_stage1 turns stage I off)"""
-    n_curves: int = 20
-    """curves this stage adds (paper: 20 + 20)"""
+    share: float = 0.5
+    """stage I: its share of run.n_curves where both stages run (paper: 20 of 40); stage II makes the rest"""
     iterations: int = 20000
     """optimisation steps (paper: 20000)"""
     lr: float = 1e-3
@@ -147,7 +147,7 @@ class StageConfig:
     fitted to chains of stable 3D line evidence, furthest-point seeds where evidence is missing),
     "contours" (the naive-contours baseline: all lifted contour points linked into segments, not optimised)
     or "keypoints" (stage II, the authors' code: curves_per_keypoint curves starting at each keypoint with
-    the random walk; n_curves is then not used)"""
+    the random walk; the stage's share of run.n_curves is then not used)"""
     curves_per_keypoint: int = 3
     """with init "keypoints": curves started at each keypoint (authors' code: 3)"""
     w_evidence: float = 0.0
@@ -170,8 +170,8 @@ class StageConfig:
     """texture budget: at most round(N * this) strokes beside N curves"""
     texture_max_line_loss: float = 0.02
     """texture strokes lower the training views' geometric line F (Freestyle lines alone) by at most this"""
-    outline_curves: int = 0
-    """with init "evidence": how many (at most n_curves) of the stage's curves start on outlines (the visible contours of a few
+    outline_share: float = 0.0
+    """with init "evidence": the share of the stage's curves that start on outlines (the visible contours of a few
     key training views lifted to 3D), which stable evidence misses because a silhouette slides with the view"""
     outline_views: int = 4
     """key views (evenly spaced azimuths at the middle elevation) whose lifted contours seed outline curves"""
@@ -218,9 +218,9 @@ class StageConfig:
     """after the stage: one greedy choice of as many curves from the pool of the final curves and the raw
     candidates (outlines, evidence chains) per value of lam (training-view line F - lam * coverage), kept
     where better without losing precision or coverage (pipeline/optimize/select.py); [] = off"""
-    select_swaps: int = 0
-    """after the stage (and the greedy choice, if any): at most this many swaps of one final curve for one
-    pool candidate, each the one that most raises training-view line F - select_swap_lam * coverage without
+    select_swaps: float = 0.0
+    """after the stage (and the greedy choice, if any): at most this many swaps per kept curve, each of one kept
+    curve for the pool candidate that most raises training-view line F - select_swap_lam * coverage without
     losing precision or coverage (pipeline/optimize/select.py: swap_refine); 0 = off"""
     select_swap_lam: float = 0.0
     """the weight of coverage (squared normalised units) against line F in those swaps"""
@@ -317,6 +317,9 @@ class EvalConfig:
 class RunConfig:
     """How a run is carried out."""
 
+    n_curves: int = 40
+    """the abstraction level N (--curves): the most strokes a result holds, geometric and texture strokes together
+    (paper: 20 + 20); the stages' counts, starts, pool and final choice derive from it (config/budget.py)"""
     seed: int = 0
     """seeds every random choice"""
     threads: int = 0

@@ -44,7 +44,7 @@ def validate(cfg: Config) -> None:
          f"mesh.up (--up, the file's up axis) must be one of {', '.join(UP_AXES)}, got '{cfg.mesh.up}'")
     for name in ("stage1", "stage2"):
         st: StageConfig = getattr(cfg, name)
-        need(st.n_curves >= 1 or not st.enabled, f"{name}.n_curves must be >= 1")
+        need(0.0 < st.share < 1.0, f"{name}.share must be in (0, 1), got {st.share}")
         need(st.iterations >= 0, f"{name}.iterations must be >= 0")
         need(st.lr > 0 and math.isfinite(st.lr), f"{name}.lr must be > 0")
         need(st.samples_per_curve >= 2, f"{name}.samples_per_curve must be >= 2")
@@ -66,7 +66,8 @@ def validate(cfg: Config) -> None:
         need(0 <= st.coverage_floor <= 1, f"{name}.coverage_floor must be in [0, 1], got {st.coverage_floor}")
         for k in ("cover_cap", "outline_fit_tol", "evidence_fit_tol", "init_min_length"):
             need(getattr(st, k) > 0, f"{name}.{k} must be > 0")
-        for k in ("outline_curves", "outline_support", "evidence_smooth", "outline_smooth", "w_coverage",
+        need(0 <= st.outline_share <= 1, f"{name}.outline_share must be in [0, 1], got {st.outline_share}")
+        for k in ("outline_support", "evidence_smooth", "outline_smooth", "w_coverage",
                   "coverage_target", "coverage_floor_px", "w_coverage_max"):
             need(getattr(st, k) >= 0, f"{name}.{k} must be >= 0")
         need(all(lam >= 0 for lam in st.select_lams), f"{name}.select_lams must all be >= 0")
@@ -79,4 +80,7 @@ def validate(cfg: Config) -> None:
         need(0 <= st.polish_visible <= 1, f"{name}.polish_visible must be in [0, 1], got {st.polish_visible}")
         need(0 <= st.select_max_loops <= 1, f"{name}.select_max_loops must be in [0, 1], got {st.select_max_loops}")
     need(cfg.stage1.enabled or cfg.stage2.enabled, "at least one of stage1 / stage2 must be enabled")
+    both = cfg.stage1.enabled and cfg.stage2.enabled
+    need((2 if both else 1) <= cfg.run.n_curves <= 1000,
+         f"run.n_curves (--curves) must be in [{2 if both else 1}, 1000], got {cfg.run.n_curves}")
     validate_sections(cfg, need)

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import torch
 
+from ..config.budget import outline_count, stage_curves
 from ..config.schema import Config, StageConfig
 from ..errors import warn
 from ..evidence.outlines import outline_curves
@@ -107,7 +108,7 @@ def optimize(stage: int, ctx: StageContext) -> dict:
         frozen = read_stage_output(prev)[0] if prev is not None and (prev / "curves.json").is_file() else None
         surf = sample_surface(V, F, n=st.init_surface_points, seed=cfg.run.seed + 11 * stage)
     result, ev = None, None
-    if not st.enabled or st.n_curves == 0:
+    if not st.enabled or stage_curves(cfg, stage) == 0:
         out_curves = torch.zeros(0, 4, 3)
         info: dict = {"encoder": "none", "skipped": True, "adherence": {}}
     elif st.init == "contours":  # the naive-contours baseline: lifted contours, no optimisation
@@ -252,16 +253,17 @@ def initial_curves(stage: int, st: StageConfig, cfg: Config, surf, frozen: torch
 
     seed = cfg.run.seed + 1000 * stage
     if st.init != "evidence" or ev is None:
-        return init_curves(surf, st.n_curves, sigma=st.init_sigma, seed=seed, existing=frozen), {"furthest": st.n_curves}
+        n = stage_curves(cfg, stage)
+        return init_curves(surf, n, sigma=st.init_sigma, seed=seed, existing=frozen), {"furthest": n}
     from scipy.spatial import cKDTree
 
     from ..evidence.chains import evidence_curves
 
-    n_budget = st.n_curves
+    n_budget = stage_curves(cfg, stage)
     keep = _evidence_kinds(stage, ev, st)
     cover = st.init_select == "coverage"
     surf_np = np.asarray(surf, dtype=np.float64)[:: max(1, len(surf) // 4000)] if cover else None
-    n_outline = min(st.outline_curves, n_budget)
+    n_outline = outline_count(cfg, stage)
     outline = outline_curves(renders, n_outline, st.outline_views, seed, frozen, surface=surf_np,
                              cover_cap=st.cover_cap, support_power=st.outline_support, fit_tol=st.outline_fit_tol,
                              max_turn_deg=st.outline_max_turn, smooth=st.outline_smooth,
@@ -315,7 +317,7 @@ def read_stage_output(path: Path) -> tuple[torch.Tensor, list[int]]:
     return torch.tensor(d["curves"], dtype=torch.float32).reshape(-1, 4, 3), list(d["stages"])
 
 
-_COMMON = ("run.seed", "run.weights_dir", "render.line_width_at_512", "run.amp", "sdf.backend")
+_COMMON = ("run.n_curves", "stage1.share", "stage1.enabled", "stage2.enabled", "run.seed", "run.weights_dir", "render.line_width_at_512", "run.amp", "sdf.backend")
 
 STAGE1 = Stage(name="stage1", task="StageI", title="stage I", inputs=_inputs(1),
                claims=("stage1.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON, externals=("encoder_stage1", "device"), version=7,

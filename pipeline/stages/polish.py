@@ -20,7 +20,7 @@ __all__ = ["STAGE", "polish_active", "geometric_curves_stage"]
 
 def polish_active(cfg: Config) -> bool:
     """Whether the run polishes its final curves."""
-    return optimised(cfg.stage2) and cfg.stage2.polish_steps > 0
+    return optimised(cfg) and cfg.stage2.polish_steps > 0
 
 
 def geometric_curves_stage(cfg: Config) -> str:

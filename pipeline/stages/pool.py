@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..config.budget import pool_size
 from ..config.schema import Config, StageConfig
 from ..evidence.outlines import outline_curves
 from .clean import load_work_mesh
@@ -138,10 +139,11 @@ def raw_candidates(cfg: Config, stage: int, renders, ev: dict, *, contours: bool
     from ..optimize.select import coverage_candidates
 
     st: StageConfig = cfg.stage1 if stage == 1 else cfg.stage2
-    raw = {"outline": outline_curves(renders, 400, cfg.views.n_azim, cfg.run.seed, None, fit_tol=st.outline_fit_tol,
+    size = pool_size(cfg)
+    raw = {"outline": outline_curves(renders, size, cfg.views.n_azim, cfg.run.seed, None, fit_tol=st.outline_fit_tol,
                                      max_turn_deg=st.outline_max_turn, smooth=st.outline_smooth,
                                      min_length=st.init_min_length),
-           "evidence": evidence_curves(ev, 400, min_weight=st.evidence_min_stability,
+           "evidence": evidence_curves(ev, size, min_weight=st.evidence_min_stability,
                                        min_length=st.init_min_length).float()}
     if contours:
         from ..evidence.naive import contour_curves
@@ -150,7 +152,7 @@ def raw_candidates(cfg: Config, stage: int, renders, ev: dict, *, contours: bool
     if chords is not None:
         raw["cover"] = coverage_candidates(*chords)
     if mesh is not None:
-        raw["mesh"] = mesh_contour_curves(*mesh, [c.eye for c in renders.cameras], 400,
+        raw["mesh"] = mesh_contour_curves(*mesh, [c.eye for c in renders.cameras], size,
                                           min_length=max(st.init_min_length, shortest_joining(st)))
     return raw
 
@@ -189,7 +191,7 @@ def read_pool(folder: Path) -> tuple[dict[str, torch.Tensor], dict[str, tuple[np
 def _claims() -> tuple[str, ...]:
     return ("stage2.outline_fit_tol", "stage2.outline_max_turn", "stage2.outline_smooth", "stage2.init_min_length",
             "stage2.evidence_min_stability", "stage2.select_mesh_contours", "stage2.min_length", "stage2.w_length",
-            "stage2.coverage_floor_px", "stage2.select_max_loops", "run.seed", "render.line_width_at_512")
+            "stage2.coverage_floor_px", "stage2.select_max_loops", "run.seed", "render.line_width_at_512", "run.n_curves")
 
 
 def _inputs(cfg: Config) -> tuple[str, ...]:

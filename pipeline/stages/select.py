@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import torch
 
+from ..config.budget import stage_curves, swap_count
 from ..config.schema import Config, StageConfig
 from ..io.atomic import atomic_write_json
 from .clean import load_clean_mesh
@@ -23,15 +24,15 @@ __all__ = ["STAGE", "select_active", "raw_candidates", "select_final", "target_l
 
 
 
-def optimised(st: StageConfig) -> bool:
-    """Whether a stage optimises curves (the final choice and the polish work on optimised curves only)."""
-    return st.enabled and st.n_curves > 0 and st.init != "contours"
+def optimised(cfg: Config) -> bool:
+    """Whether stage II optimises curves (the final choice and the polish work on optimised curves only)."""
+    return stage_curves(cfg, 2) > 0 and cfg.stage2.init != "contours"
 
 
 def select_active(cfg: Config) -> bool:
     """Whether the run makes a final choice after stage II."""
     st = cfg.stage2
-    return optimised(st) and bool(st.select_lams or st.select_swaps)
+    return optimised(cfg) and bool(st.select_lams or st.select_swaps)
 
 
 def run(ctx: StageContext) -> dict:
@@ -144,7 +145,7 @@ def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Confi
     with t("choose"):
         sub, record = choose(table_subset(table, keep), d2, range(len(curves)), st.select_lams,
                              floor=st.coverage_floor, target=st.coverage_target, turning=turning[keep],
-                             max_turning=st.select_max_turning, allowed=allowed[keep], swaps=st.select_swaps,
+                             max_turning=st.select_max_turning, allowed=allowed[keep], swaps=swap_count(cfg, len(curves)),
                              swap_lam=st.select_swap_lam, swap_mu=st.select_swap_mu)
     chosen = [int(keep[i]) for i in sub]
     for sw in record["swaps"]:
@@ -174,4 +175,4 @@ def _pool_order(n_own: int, made: dict, raw: dict, extra: dict):
 
 
 STAGE = Stage(name="select", task="SelectCurves", title="final choice", inputs=("clean", "render_train", "pool", "stage2"),
-              claims=("stage2.select_*",), externals=(), version=2, run=run)
+              claims=("stage2.select_*", "stage2.init", "run.n_curves", "stage1.share", "stage1.enabled", "stage2.enabled"), externals=(), version=2, run=run)

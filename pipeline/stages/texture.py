@@ -48,7 +48,7 @@ DRAW_RADIUS = 0.02
 
 def texture_active(cfg: Config) -> bool:
     """Whether the run adds texture strokes to its final curves (where the mesh has an appearance)."""
-    return bool(cfg.stage2.texture_strokes) and optimised(cfg.stage2)
+    return bool(cfg.stage2.texture_strokes) and optimised(cfg)
 
 
 def final_curves_stage(cfg: Config) -> str:

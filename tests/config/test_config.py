@@ -4,6 +4,7 @@ import tomllib
 import pytest
 
 from pipeline.config import CONFIG_DIR, Config, available_presets, load_config
+from pipeline.config.budget import stage_curves
 from pipeline.errors import UserError
 
 
@@ -90,14 +91,14 @@ PRESET_MEANING = {
     "quick": lambda c: c.stage1.iterations == c.stage2.iterations < 2000 and c.views.n_azim < 16 and c.eval.res == 512,
     "smoke-clip": lambda c: c.run.encoder == "clip-random" and c.stage2.lpips_weight > 0,
     "cpu-clip": lambda c: c.run.encoder == "clip" and c.stage1.views_per_iter == 1 and c.stage1.iterations < 2000,
-    "3doodle": lambda c: not c.stage1.enabled and c.stage2.n_curves == 40 and not c.stage2.freestyle_targets
+    "3doodle": lambda c: not c.stage1.enabled and stage_curves(c, 2) == 40 and not c.stage2.freestyle_targets
     and c.stage2.init == "furthest" and c.stage2.w_adherence == 0 and not c.stage2.use_keypoints
     and c.stage2.w_coverage == 0,
     "cover": lambda c: c.stage1.w_coverage > 0 and c.stage2.w_coverage > 0 and c.stage2.coverage_target > 0
     and c.stage1.init == "evidence" and c.stage1.coverage_floor == 0 and c.stage2.coverage_floor == 0,
     "freestyle_off": lambda c: not c.stage1.freestyle_targets and c.stage1.enabled,
     "naive_contours": lambda c: c.stage1.init == "contours" and c.stage1.iterations == 0 and not c.stage2.enabled,
-    "no_stage1": lambda c: not c.stage1.enabled and c.stage2.n_curves == 40,
+    "no_stage1": lambda c: not c.stage1.enabled and stage_curves(c, 2) == 40,
     "no_sdf": lambda c: c.stage1.w_adherence == 0 and c.stage2.w_adherence == 0,
     "no_local": lambda c: not c.stage2.use_keypoints and c.stage2.lpips_weight == 0,
     "no_clip_layers": lambda c: all(w == 0 for w in c.stage1.layer_weights + c.stage2.layer_weights)

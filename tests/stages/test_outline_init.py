@@ -91,7 +91,7 @@ def test_stage2_starts_on_the_evidence_its_targets_draw():
     surf = rng.uniform(-0.7, 0.7, (500, 3))
 
     def start(canny: bool) -> torch.Tensor:
-        over = {"stage2.n_curves": 2, "stage2.outline_curves": 0, "stage2.init_select": "score",
+        over = {"run.n_curves": 4, "stage2.outline_share": 0.0, "stage2.init_select": "score",
                 "stage2.canny_targets": canny}
         cfg = load_config("cpu", over)
         curves, info = initial_curves(2, cfg.stage2, cfg, surf, None, ev, renders=None)

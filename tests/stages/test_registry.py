@@ -91,11 +91,17 @@ def test_a_negative_claim_removes_keys():
     assert "stage2.polish_lr" not in kept and "stage2.lr" in kept
 
 
-@pytest.mark.parametrize("key,value", [("stage2.lr", 0.01), ("stage2.n_curves", 7), ("stage2.w_chamfer", 3.0)])
+@pytest.mark.parametrize("key,value", [("stage2.lr", 0.01), ("stage2.outline_share", 0.5), ("stage2.w_chamfer", 3.0)])
 def test_a_stage2_key_changes_stage2_and_downstream_only(key, value):
     cfg = load_config("cpu")
     assert _changed({key: value}) == {"stage2"} | _downstream("stage2", cfg)
     assert "stage1" not in _changed({key: value})
+
+
+def test_the_budget_changes_every_curve_stage_not_the_renders():
+    changed = _changed({"run.n_curves": 20})
+    assert {"stage1", "stage2", "select", "polish", "texture", "eval"} <= changed
+    assert not {"clean", "render_train", "render_novel", "evidence"} & changed
 
 
 def test_a_stage1_key_changes_stage1_stage2_and_eval():

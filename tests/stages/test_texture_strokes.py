@@ -35,7 +35,7 @@ def great_circle(r: float = 0.8) -> torch.Tensor:
 def _cfg(**over):
     from pipeline.config import load_config
 
-    return load_config("cpu", {"stage2.n_curves": 6, **{f"stage2.{k}": v for k, v in over.items()}})
+    return load_config("cpu", {"run.n_curves": 12, **{f"stage2.{k}": v for k, v in over.items()}})
 
 
 @pytest.fixture(scope="module")
