@@ -11,7 +11,7 @@ one entry. ``curves.json`` is written last by :func:`export_result`: a result fo
 ===================  ====================================================================================
 ``curves.obj``       sampled polylines, OBJ ``l`` elements (:mod:`.polylines`)
 ``curves.ply``       sampled polylines, PLY edges (:mod:`.polylines`)
-``svg``              ``svg/<view>.svg``, one path per curve for each novel view (:mod:`.svg`)
+``svg``              ``svg/<view>.svg`` per novel view: a group per stroke kind, hidden parts apart (:mod:`.svg`)
 ``turntable.mp4``    the turntable GIF's frames as H.264 (:mod:`.video`)
 ``curves.blend``     Blender 5 scene: tube curves, mesh, camera, turntable animation (:mod:`.blend`)
 ``viewer.html``      self-contained three.js viewer with live curve-handle deformation (:mod:`.viewer`)

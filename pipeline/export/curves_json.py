@@ -31,7 +31,7 @@ from ..geometry.frame import Frame
 from ..io.atomic import atomic_write_json
 
 __all__ = ["FORMAT", "VERSION", "STAGE_REFINE", "STAGE_LABELS", "stage_label", "stage_number",
-           "curves_document", "write_curves_json", "read_curves_json", "write_result"]
+           "file_order", "curves_document", "write_curves_json", "read_curves_json", "write_result"]
 
 FORMAT = "wir3d-curves"
 VERSION = 1
@@ -53,6 +53,13 @@ def stage_number(label: Any) -> int:
     if isinstance(label, bool) or not isinstance(label, (int, float)) or int(label) != label:
         raise ValueError(f"unknown curve stage {label!r}")
     return int(label)
+
+
+def file_order(stages: Sequence[int]) -> list[int]:
+    """The order of the curves in ``curves.json``: grouped by stage number (ascending), in their own order
+    within a stage; element ``k`` is the index (into ``stages``) of the file's ``k``-th curve."""
+    stages = [int(s) for s in stages]
+    return sorted(range(len(stages)), key=lambda i: stages[i])
 
 
 def curves_document(stage_curves: Sequence[tuple[int, torch.Tensor]], frame: Frame, *, extra: dict | None = None,
@@ -128,7 +135,7 @@ def write_result(curves: torch.Tensor, stages: Sequence[int], frame: Frame, out_
     (``doc_extra``) and per-curve fields (``curve_extra``, in the order of ``curves``).
     """
     stages = [int(s) for s in stages]
-    order = [i for s in sorted(set(stages)) for i, x in enumerate(stages) if x == s]
+    order = file_order(stages)
     groups = [(s, curves[[i for i, x in enumerate(stages) if x == s]]) for s in sorted(set(stages))]
     extra = getattr(context, "doc_extra", None) or None
     per_curve = getattr(context, "curve_extra", None)

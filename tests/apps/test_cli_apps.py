@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -66,7 +67,7 @@ def test_abstract_writes_every_export(smoke):
     ply = trimesh.load(out / "curves.ply", process=False)
     assert len(ply.entities) == n and np.allclose(ply.vertices[63::64], orig[:, 3], atol=1e-6)
     svgs = sorted((out / "svg").glob("*.svg"))
-    assert len(svgs) == 24 and all(s.read_text().count("<path ") == n for s in svgs)
+    assert len(svgs) == 24 and all(len(set(re.findall(r'data-curve="(\d+)"', s.read_text()))) == n for s in svgs)
     reader = imageio.get_reader(str(out / "turntable.mp4"), format="FFMPEG")
     try:
         assert reader.count_frames() == Image.open(out / "turntable.gif").n_frames == 12

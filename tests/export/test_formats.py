@@ -1,24 +1,19 @@
-"""The export formats read back by other tools: OBJ / PLY polylines (trimesh), SVG (XML), MP4 (imageio)."""
+"""The export formats read back by other tools: OBJ / PLY polylines (trimesh), MP4 (imageio); SVG: test_svg.py."""
 
 from __future__ import annotations
 
 import json
-import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
 import torch
 
-from pipeline.config.schema import Config
 from pipeline.errors import InputError
 from pipeline.export import EXPORTERS, ExportContext, export_result
 from pipeline.export.curves_json import STAGE_REFINE, curves_document, read_curves_json, write_curves_json
 from pipeline.export.polylines import SAMPLES, sample_polylines, write_obj, write_ply
-from pipeline.export.svg import write_svgs
 from pipeline.export.turntable import write_turntable_gif
 from pipeline.export.video import write_turntable_mp4
-from pipeline.geometry.cameras import novel_views, project
-from pipeline.raster import stroke_width_px
 from pipeline.geometry.frame import Frame
 
 CENTER, SCALE = [1.0, -2.0, 0.5], 3.0
@@ -59,29 +54,6 @@ def test_ply_edges_read_back_with_trimesh(tmp_path):
     assert len(edges) == 4 * (SAMPLES - 1)
     assert set(map(tuple, edges.tolist())) == {(i * SAMPLES + j, i * SAMPLES + j + 1)
                                                for i in range(4) for j in range(SAMPLES - 1)}
-
-
-def test_svg_one_path_per_curve_per_novel_view(tmp_path):
-    cfg = Config()
-    cfg.eval.res = 256
-    c = _curves(3, seed=2) * 0.6
-    folder = write_svgs(c, [1, 2, STAGE_REFINE], FRAME, tmp_path, ExportContext(cfg=cfg))
-    files = sorted(folder.glob("*.svg"))
-    cams = novel_views(cfg.views.radius, cfg.views.fov_deg, 256)
-    assert len(files) == len(cams) == 24
-    ns = {"s": "http://www.w3.org/2000/svg"}
-    root = ET.parse(files[0]).getroot()
-    assert root.tag == "{http://www.w3.org/2000/svg}svg" and root.get("viewBox") == "0 0 256 256"
-    group = root.find("s:g", ns)
-    assert float(group.get("stroke-width")) == pytest.approx(stroke_width_px(256, cfg.render.line_width_at_512), rel=1e-3)
-    paths = group.findall("s:path", ns)
-    assert [p.get("data-stage") for p in paths] == ["1", "2", "refine"]
-    assert [p.get("class") for p in paths] == ["stage-1", "stage-2", "stage-refine"]
-    # the first point of each path is P0 seen by the view's camera (pixels, row 0 at the top)
-    uv, _ = project(c[:, 0].double(), [cams[0]])
-    for p, q in zip(paths, uv[0].numpy()):
-        x, y = map(float, p.get("d").split()[1].split(","))
-        assert abs(x - q[0]) < 1e-2 and abs(y - q[1]) < 1e-2
 
 
 def test_turntable_mp4_has_the_gif_frames(tmp_path):
