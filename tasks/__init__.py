@@ -1,6 +1,7 @@
 """Thin luigi tasks derived from the stage registry (``pipeline.stages.STAGES``), plus ``Abstract``.
 
-Main entry point (from the repo root; ``luigi.cfg`` selects the local scheduler and non-zero exit codes)::
+The ``wir3d`` command and the Python API (``wir3d``) build these tasks and run them from any folder; the plain
+luigi entry point stays (from the repo root; ``luigi.cfg`` selects the local scheduler and non-zero exit codes)::
 
     luigi --module tasks Abstract --mesh ../shared/meshes/spot/spot.obj [--preset cpu] [--out DIR] [--seed N]
           [--curves N] [--encoder auto|clip|lines|clip-random] [--keypoints FILE] [--set "stage1.iterations=400 ..."]
@@ -30,15 +31,20 @@ from pipeline.io.cache import safe_name, stage_folder
 from pipeline.stages import FINAL, STAGES, keys_for
 from pipeline.stages.registry import StageContext, run_stage
 
+from ._console import StageProgress, say, stage_console
 from ._logging import setup_logging
 
 setup_logging()
 
 _T0 = time.perf_counter()
 _STARTED = time.time()  # epoch seconds: the stages that started after it ran in this run
-#: help of the ``--up`` parameter (Abstract, Batch)
-UP_HELP = ("the mesh file's up axis, x|y|z|-x|-y|-z (sets mesh.up; default y); it is rotated to +Y, so the views "
-           "orbit it. Write a negative axis as --up=-z")
+#: help of the ``--up`` parameter (Abstract, Batch); each parameter's description is its row of the README's table
+#: and its ``wir3d --help`` line
+UP_HELP = ("the file's up axis, x y z -x -y -z (mesh.up, default y; many STL / CAD files are z-up; write --up=-z): "
+           "it is turned to +Y before normalising, so the views orbit it; every export stays in the file's own "
+           "coordinates")
+SET_HELP = 'override any config key, e.g. --set "stage1.iterations=400 render.hidden_lines=false"'
+PRESET_HELP = "a file in configs/ (README \"Presets\"); default cpu"
 
 
 def _workers() -> int:
@@ -98,11 +104,6 @@ def warm_imports() -> None:
 
     for name in WARM_MODULES:
         importlib.import_module(name)
-
-
-def say(msg: str) -> None:
-    """A progress line on stdout (stderr is kept for errors and warnings)."""
-    print(f"wir3d: {msg}", flush=True)
 
 
 class StageTask(luigi.Task):
@@ -170,8 +171,9 @@ class StageTask(luigi.Task):
             pass
 
     def _progress(self, done: int, total: int, parts: dict) -> None:
-        if "total" in parts:
+        if "total" in parts:  # an optimisation (the renders report images, no loss): the live progress line
             self._status(f"iteration {done}/{total} loss {parts['total']:.4f}")
+            self._bar(done, total, parts)
         self.set_progress_percentage(int(100 * done / max(total, 1)))
 
     def run(self) -> None:
@@ -184,12 +186,16 @@ class StageTask(luigi.Task):
         say(f"{stage.title} ({Path(self.mesh).name})")
         inputs = {name: Path(t.path) for name, t in self.input().items()}
         ckpt = final.parent / f"{final.name}.ckpt" if stage.checkpointed else None
-        with atomic_dir(final) as tmp:
+        self._bar = StageProgress(f"{stage.title} ({Path(self.mesh).name})")
+        with stage_console(), atomic_dir(final) as tmp:
             ctx = StageContext(cfg=self.cfg, out=tmp, inputs=inputs, mesh=self.mesh, keypoints=self.keypoints,
                                externals=self.ext, key=self.keys[self.stage_name], checkpoint=ckpt,
                                threads=_threads(self.cfg), cores=_cores(self.stage_name), log=self._status,
                                progress=self._progress)
-            run_stage(stage, ctx, {name: self.keys[name] for name in inputs})
+            try:
+                run_stage(stage, ctx, {name: self.keys[name] for name in inputs})
+            finally:
+                self._bar.close()
         if ckpt is not None:
             ckpt.unlink(missing_ok=True)
 
@@ -281,15 +287,18 @@ def resolve_run(mesh: str, preset: str, overrides: dict, keypoints: str) -> tupl
 class Abstract(luigi.Task):
     """Mesh -> curves.json, metrics.json, turntable.gif, config.toml in ``--out`` (default ``results/<mesh stem>/``)."""
 
-    mesh = luigi.Parameter()
-    preset = luigi.Parameter(default="cpu")
-    out = luigi.Parameter(default="")
-    seed = luigi.IntParameter(default=-1)
+    mesh = luigi.Parameter(description="OBJ / PLY / OFF / STL / GLB / GLTF; textures of OBJ (MTL map_Kd) and GLB "
+                           "are used")
+    preset = luigi.Parameter(default="cpu", description=PRESET_HELP)
+    out = luigi.Parameter(default="", description="result folder, default results/<mesh stem>/")
+    seed = luigi.IntParameter(default=-1, description="seeds every random choice (default: the preset's run.seed)")
     curves = luigi.IntParameter(default=0, description="the abstraction level N: the most strokes the result holds "
                                 "(sets run.n_curves; 0 = the preset's, 40 in cpu and paper)")
-    encoder = luigi.Parameter(default="")
-    keypoints = luigi.Parameter(default="")
-    set = luigi.Parameter(default="", description="config overrides, e.g. 'stage1.iterations=400 run.threads=2'")
+    encoder = luigi.Parameter(default="", description="auto (CLIP if its weights are on disk, else the line loss, "
+                              "recorded), clip, lines, clip-random")
+    keypoints = luigi.Parameter(default="", description="JSON list of [x, y, z] in original mesh coordinates (stage "
+                                "II localized loss)")
+    set = luigi.Parameter(default="", description=SET_HELP)
     up = luigi.Parameter(default="", description=UP_HELP)
 
     @cached_property
@@ -357,7 +366,7 @@ class Abstract(luigi.Task):
         from pipeline.report.result_page import write_report
 
         write_report(out, folders=folders, keypoints=p["keypoints"] or None)
-        say(summary_line(out, m, time.perf_counter() - _T0))
+        say(summary_line(out, m, time.perf_counter() - _T0), final=True)
 
 
 def summary_line(out: Path, m: dict, seconds: float) -> str:

@@ -36,6 +36,7 @@ from pipeline.io.cache import safe_name, stage_folder
 from pipeline.io.hashing import files_hash, hash_json
 
 from . import TASKS, InvalidInput, _threads, check_out_dir, say
+from ._console import StageProgress, stage_console
 
 __all__ = ["Refine", "Deform", "REFINE_VERSION"]
 
@@ -84,10 +85,13 @@ class Refine(_ResultTask):
     """Keypoint detail refinement: new curves around ``--keypoints`` (original mesh coordinates), the run's
     curves frozen; writes a new result folder (default ``<run>-refine``)."""
 
+    out = luigi.Parameter(default="", description="the refined result's folder (default <run>-refine)")
     keypoints = luigi.Parameter(description="JSON list of [x, y, z] in the mesh's original coordinates")
     curves_per_keypoint = luigi.OptionalIntParameter(
-        default=None, description=f"default: the config's refine section or {RefineConfig.curves_per_keypoint}")
-    iterations = luigi.OptionalIntParameter(default=None, description=f"default: {RefineConfig.iterations}")
+        default=None, description=f"new curves started around each keypoint (default: the config's refine section or "
+        f"{RefineConfig.curves_per_keypoint})")
+    iterations = luigi.OptionalIntParameter(default=None, description=f"optimisation steps of the new curves "
+                                            f"(default: {RefineConfig.iterations})")
 
     @cached_property
     def resolved(self) -> dict | UserError:
@@ -142,7 +146,12 @@ class Refine(_ResultTask):
         say(f"refine ({run.folder.name}, {len(r['kp'])} keypoints)")
         with collect_warnings() as log:
             if not (cache / "curves.json").is_file():
-                self._optimise(cache, run, r, folders)
+                self._bar = StageProgress(f"refine ({run.folder.name})")
+                with stage_console():
+                    try:
+                        self._optimise(cache, run, r, folders)
+                    finally:
+                        self._bar.close()
             cached = json.loads((cache / "curves.json").read_text())
             info = json.loads((cache / "refine.json").read_text())
             new = torch.tensor(cached["curves"], dtype=torch.float32).reshape(-1, 4, 3)
@@ -153,7 +162,7 @@ class Refine(_ResultTask):
         atomic_write_json(r["out"] / ".wir3d-run.json", {"key": r["key"], "mesh": run.mesh,
                                                          "refine_of": str(run.folder.resolve())})
         say(f"done: {r['out']}: {m['n_curves']} curves ({m['n_curves_refine']} new around "
-            f"{m['keypoints']} keypoints, {info['n_views']} views), {time.perf_counter() - t0:.0f} s")
+            f"{m['keypoints']} keypoints, {info['n_views']} views), {time.perf_counter() - t0:.0f} s", final=True)
 
     def _optimise(self, cache: Path, run, r: dict, folders: dict[str, Path]) -> None:
         from pipeline.apps.refine import refine_curves
@@ -174,6 +183,8 @@ class Refine(_ResultTask):
         ckpt.unlink(missing_ok=True)
 
     def _progress(self, done: int, total: int, parts: dict) -> None:
+        if "total" in parts:
+            self._bar(done, total, parts)
         try:
             self.set_progress_percentage(int(100 * done / max(total, 1)))
         except Exception:  # cosmetic
@@ -184,10 +195,12 @@ class Deform(_ResultTask):
     """Curve-handle deformation of the run's cleaned mesh by ``--edit`` (a JSON list of control-point moves
     or 4x4 curve transforms, original coordinates); writes the deformed OBJ (UVs and texture kept)."""
 
+    out = luigi.Parameter(default="", description="folder of the deformed mesh (default <run>/deform-<edit file stem>)")
     edit = luigi.Parameter(description="edit file: JSON list of {curve, control_point, position} or {curve, matrix}")
-    tau = luigi.OptionalFloatParameter(default=None, description=f"default: the config's deform section or "
-                                       f"{DeformConfig.tau}")
-    top_k = luigi.OptionalIntParameter(default=None, description=f"default: {DeformConfig.top_k}")
+    tau = luigi.OptionalFloatParameter(default=None, description=f"skinning temperature: w = softmax(-|v - p|² / tau) "
+                                       f"(default: the config's deform section or {DeformConfig.tau})")
+    top_k = luigi.OptionalIntParameter(default=None, description=f"curve points each vertex is skinned to "
+                                       f"(default: {DeformConfig.top_k})")
 
     @cached_property
     def resolved(self) -> dict | UserError:
@@ -230,4 +243,4 @@ class Deform(_ResultTask):
         s["key"] = r["key"]
         atomic_write_json(r["out"] / "deform.json", s)
         say(f"done: {r['out'] / s['mesh']}: {s['moved_vertices']} of {s['vertices']} vertices moved "
-            f"(at most {s['max_displacement']:.4g}), weights {s['seconds']['weights']:.2f} s")
+            f"(at most {s['max_displacement']:.4g}), weights {s['seconds']['weights']:.2f} s", final=True)

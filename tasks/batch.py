@@ -47,7 +47,7 @@ from pipeline.io.atomic import atomic_write_json
 from pipeline.io.cache import safe_name
 from pipeline.stages import keys_for
 
-from . import UP_HELP, Abstract, StageTask, say
+from . import PRESET_HELP, UP_HELP, Abstract, StageTask, say
 
 __all__ = ["Batch", "Compare", "dataset_meshes", "mesh_names"]
 
@@ -136,7 +136,7 @@ class Batch(luigi.Task):
     (default ``results/batch-<dataset>-<preset>/``)."""
 
     dataset = luigi.Parameter(description="folder of mesh files (searched recursively)")
-    preset = luigi.Parameter(default="cpu")
+    preset = luigi.Parameter(default="cpu", description=PRESET_HELP)
     out = luigi.Parameter(default="", description="batch folder (default results/batch-<dataset>-<preset>)")
     set = luigi.Parameter(default="", description="config overrides for every mesh, e.g. 'stage1.iterations=400'")
     up = luigi.Parameter(default="", description=UP_HELP)
@@ -221,7 +221,7 @@ class Batch(luigi.Task):
             (d / n / "report.html").is_file() for n, _, _ in self.accepted())
 
     def run(self) -> None:
-        write_outputs(self)
+        write_outputs(self, final=True)
 
     # -- the rows --------------------------------------------------------------------------------
     def meta(self) -> dict:
@@ -272,8 +272,9 @@ class Batch(luigi.Task):
         return out
 
 
-def write_outputs(batch: Batch, only_report: str | None = None) -> dict:
-    """Summary files, the missing or stale ``report.html`` of the finished meshes, and ``index.html``."""
+def write_outputs(batch: Batch, only_report: str | None = None, final: bool = False) -> dict:
+    """Summary files, the missing or stale ``report.html`` of the finished meshes, and ``index.html``; ``final``:
+    the batch's last line (printed under ``--quiet`` too)."""
     from pipeline.report import write_index, write_report, write_summary
 
     out = batch.out_dir()
@@ -289,7 +290,7 @@ def write_outputs(batch: Batch, only_report: str | None = None) -> dict:
         write_index(out)
     c = agg["counts"]
     say(f"batch {out}: {c['ok']} ok, {c['rejected']} rejected, {c['failed']} failed, {c['pending']} pending "
-        f"(summary.md, index.html)")
+        f"(summary.md, index.html)", final=final)
     return agg
 
 
@@ -441,4 +442,4 @@ class Compare(luigi.Task):
     def run(self) -> None:
         from pipeline.report import write_compare
 
-        say(f"compare: wrote {write_compare(Path(self.batch_a), Path(self.batch_b), self._path())}")
+        say(f"compare: wrote {write_compare(Path(self.batch_a), Path(self.batch_b), self._path())}", final=True)
