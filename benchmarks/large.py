@@ -6,7 +6,7 @@ Builds the mesh once, deterministically (trimesh ``subdivide`` of ``../shared/me
 each pass x4 faces: 3 passes = 1.87 M faces, a 76 MB OBJ) under ``/tmp/wir3d-large/`` (not committed), then per
 preset, one at a time, runs ``luigi --module tasks Abstract --mesh <it> --preset <preset>`` from an empty
 ``WIR3D_CACHE`` (``/tmp/wir3d-large/cache-<preset>``) under ``/usr/bin/time -v``. Prints the table of
-:mod:`benchmarks.profile` (every stage's ``seconds`` and ``summary.timings`` sub-steps) with the wall time and two
+:mod:`benchmarks.stage_times` (every stage's ``seconds`` and ``summary.timings`` sub-steps) with the wall time and two
 peaks: ``/usr/bin/time``'s maximum resident set (the largest single process) and the largest sum of the proportional
 set sizes of the run's process tree (PSS: a page shared by forked processes counts once, split between them; sampled
 every 0.2 s: luigi's two workers run side by side), and the run's CPU
@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.profile import REPO, RESULTS, SHARED, read_profile, stage_folders, table
+from benchmarks.stage_times import REPO, RESULTS, SHARED, read_profile, stage_folders, table
 
 WORK = Path(os.environ.get("WIR3D_LARGE_DIR", "/tmp/wir3d-large"))
 BASE_FACES = 29_170  # armadillo's faces: --faces picks the passes from it

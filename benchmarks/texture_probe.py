@@ -11,8 +11,8 @@ colour edges (:func:`pipeline.stages.texture.colour_edges`) give ``--candidates`
 The table (stdout, ``benchmarks/results/texture-probe-cpu.md`` and ``.json``) shows, per mesh, what the strokes cost
 in geometric line F and buy in ``texture_recall`` and ``line_f_all``, and the most texture_recall any k reaches
 with line F at most 0.03 below k = 0 (the acceptance bound of issue 23): where that is below a target, no number
-of these strokes meets both. Measured in session 14 with the unordered candidates, in session 15 with the stage's
-order on the albedo renders' lifted texture lines, in session 16 on the colour edges.
+of these strokes meets both. Measured at 7a9d772 with the unordered candidates, at 8759158 with the stage's order on
+the albedo renders' lifted texture lines, at 16010cf on the colour edges (all 2026-12-18).
 """
 
 from __future__ import annotations

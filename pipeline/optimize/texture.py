@@ -6,7 +6,7 @@ geometric line F (against the Freestyle lines of the training views) and buys co
 points within ``radius`` of a curve). Each step takes the candidate with the best exchange rate, colour edge
 gained over geometric F lost (a loss below :data:`MIN_LOSS` counts as that), among those that keep the geometric
 F within ``max_loss`` of the kept curves' own; at most ``max_new`` are added. (Taking the largest gain instead
-spends the same loss on fewer strokes.) Measured in session 16: with the gain counted in line F against the
+spends the same loss on fewer strokes.) Measured at 93f2a3c (2026-12-18): with the gain counted in line F against the
 training views' Freestyle and albedo texture lines instead, spot's texture_recall is 0.47 instead of 0.57 for a
 larger loss (``benchmarks/results/texture-cpu.md``).
 

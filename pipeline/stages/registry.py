@@ -50,7 +50,7 @@ Log = Callable[[str], None]
 
 class Timings(dict):
     """Seconds of a stage's sub-steps, ``{name: seconds}`` in the order they ran (``stage_info.json`` keeps
-    them under ``summary.timings``; ``benchmarks/profile.py`` prints them)::
+    them under ``summary.timings``; ``benchmarks/stage_times.py`` prints them)::
 
         t = Timings()
         with t("pool"):

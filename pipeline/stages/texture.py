@@ -19,7 +19,7 @@ made as before and this stage adds the texture to them:
 (The albedo renders' texture lines lifted with the depth maps, the stable texture evidence of
 :func:`pipeline.evidence.stability.texture_evidence`, see the texture from 224 px views: thin legs and small
 eyes are lost within the silhouette inset, and fox's stroke budget by stable texture / geometry evidence was 3.
-They were this stage's evidence until session 16 and remain the keypoints' and Refine's texture lines.)
+They were this stage's evidence until 93f2a3c (2026-12-18) and remain the keypoints' and Refine's texture lines.)
 
 A mesh without an appearance keeps its curves unchanged. In the graph only where ``stage2.texture_strokes`` is on
 (:func:`texture_active`).

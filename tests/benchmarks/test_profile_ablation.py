@@ -1,4 +1,4 @@
-"""benchmarks/profile.py (where a run's time goes) and benchmarks/ablation.py (what each component buys): their
+"""benchmarks/stage_times.py (where a run's time goes) and benchmarks/ablation.py (what each component buys): their
 tables from stage folders and runs made here."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import json
 import pytest
 
 from benchmarks.ablation import COMPONENTS, summarize
-from benchmarks.profile import overhead, read_profile, table
+from benchmarks.stage_times import overhead, read_profile, result_name, table
 from pipeline.config import load_config
 from pipeline.stages import STAGES
 from pipeline.stages.registry import Timings
@@ -85,3 +85,27 @@ def test_the_scheduler_knows_every_stage():
     # the chain to the curves runs before the renders only the evaluation needs
     assert tasks.PRIORITY["stage1"] > tasks.PRIORITY["render_novel"] > tasks.PRIORITY["eval"]
     assert set(tasks.ALL_CORES) <= set(STAGES)
+
+
+def test_stage_times_names_one_current_file_per_mesh_and_preset():
+    assert result_name("spot", "cpu") == "profile-spot.json"
+    assert result_name("spot", "smoke") == "profile-spot-smoke.json"
+    assert result_name("spot", "cpu", "texture-before-1") == "profile-spot-texture-before-1.json"
+
+
+@pytest.mark.parametrize("how", ["script", "module"])
+def test_benchmarks_run_as_a_script_and_as_a_module(how):
+    """``python benchmarks/raster.py`` puts benchmarks/ first on sys.path: no module there may be named like one of
+    the standard library (benchmarks/profile.py shadowed ``profile``, which cProfile imports)."""
+    import subprocess
+    import sys
+
+    from conftest import REPO
+
+    stdlib = set(sys.stdlib_module_names)
+    assert not {p.stem for p in (REPO / "benchmarks").glob("*.py")} & stdlib
+    for name in ("raster", "stage_times"):
+        cmd = [sys.executable, f"benchmarks/{name}.py", "--help"] if how == "script" else \
+            [sys.executable, "-m", f"benchmarks.{name}", "--help"]
+        r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0 and "usage:" in r.stdout, r.stderr

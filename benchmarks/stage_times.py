@@ -1,13 +1,16 @@
 """Where the time of one run goes: every stage's wall seconds, when it ran, and the seconds of its sub-steps.
 
-    python -m benchmarks.profile MESH [--preset cpu] [--set "k=v ..."] [--cache DIR] [--label NAME]
+    python -m benchmarks.stage_times MESH [--preset cpu] [--set "k=v ..."] [--cache DIR] [--label NAME]
+    python benchmarks/stage_times.py MESH ...
 
 Runs ``luigi --module tasks Abstract`` on MESH (a path, or a name of ``../shared/meshes``) from an empty cache (a
 new temporary folder, or ``--cache DIR`` to reuse one: cached stages then show the seconds they took when they
 ran), measures the wall time and the peak resident memory of the run's processes, and reads every stage's
 ``stage_info.json`` (``seconds``, ``started``, ``summary.timings``). Prints the table and writes
-``benchmarks/results/profile-<mesh>-<label>.json``. ``--no-run`` only reads the folders of an earlier run (same
-command, same ``--cache``).
+``benchmarks/results/profile-<mesh>.json`` (``profile-<mesh>-<preset>.json`` for a preset other than cpu,
+``profile-<mesh>-<label>.json`` with ``--label``, e.g. for a before / after pair; the repository keeps the current
+file of each mesh and preset, the earlier ones are in git history). The JSON records the commit it ran at.
+``--no-run`` only reads the folders of an earlier run (same command, same ``--cache``).
 """
 
 from __future__ import annotations
@@ -24,6 +27,8 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+if __package__ in (None, ""):  # run as a script: make the repository root importable
+    sys.path.insert(0, str(REPO))
 RESULTS = REPO / "benchmarks" / "results"
 SHARED = (REPO / ".." / "shared" / "meshes").resolve()
 
@@ -95,13 +100,24 @@ def table(rows: list[dict], wall: float | None, peak_mb: float | None, outside: 
     return "\n".join(lines)
 
 
+def result_name(mesh: str, preset: str, label: str = "") -> str:
+    """``profile-<mesh>.json`` (preset cpu), ``profile-<mesh>-<preset>.json``, or ``profile-<mesh>-<label>.json``."""
+    suffix = label or ("" if preset == "cpu" else preset)
+    return f"profile-{mesh}{'-' + suffix if suffix else ''}.json"
+
+
+def _commit() -> str:
+    r = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True)
+    return r.stdout.strip() if r.returncode == 0 else ""
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("mesh")
     ap.add_argument("--preset", default="cpu")
     ap.add_argument("--set", default="", dest="overrides")
     ap.add_argument("--cache", default="", help="cache folder (default: a new empty one)")
-    ap.add_argument("--label", default="", help="name of the JSON (default: the preset)")
+    ap.add_argument("--label", default="", help="name of the JSON (default: the preset, none for cpu)")
     ap.add_argument("--no-run", action="store_true", help="only read the stage folders of an earlier run")
     a = ap.parse_args(argv)
     mesh = mesh_path(a.mesh)
@@ -127,11 +143,11 @@ def main(argv: list[str] | None = None) -> int:
     rows = read_profile(folders)
     outside = overhead(folders, launched, ended) if launched is not None else {}
     print(table(rows, wall, peak_mb, outside))
-    label = a.label or a.preset
     RESULTS.mkdir(parents=True, exist_ok=True)
-    out = RESULTS / f"profile-{mesh.stem}-{label}.json"
+    out = RESULTS / result_name(mesh.stem, a.preset, a.label)
     out.write_text(json.dumps({"mesh": str(mesh.name), "preset": a.preset, "set": a.overrides, "command": shlex.join(cmd),
-                               "wall_s": wall, "peak_rss_mb": peak_mb, **outside, "stages": rows}, indent=1))
+                               "commit": _commit(), "date": time.strftime("%Y-%m-%d"), "wall_s": wall,
+                               "peak_rss_mb": peak_mb, **outside, "stages": rows}, indent=1))
     print(f"wrote {out.relative_to(REPO)}")
     return 0
 
