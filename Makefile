@@ -34,7 +34,7 @@ setup:
 ## demo: no mesh needed: build a procedural textured toy (results/demo-mesh/) and abstract it into results/demo/ [DEMO_PRESET=quick]
 demo:
 	$(BIN)/python -m pipeline.mesh.procedural demo $(DEMO_DIR)
-	$(BIN)/luigi --module tasks Abstract --mesh $(DEMO_DIR)/demo.obj --preset $(DEMO_PRESET) --out results/demo
+	$(BIN)/wir3d abstract $(DEMO_DIR)/demo.obj --preset $(DEMO_PRESET) --out results/demo
 
 ## test: the whole suite, slow end-to-end tests included (what CI runs), a test file per core [TEST_WORKERS=2]
 test:
@@ -46,33 +46,29 @@ test-fast:
 
 ## abstract: one mesh, e.g. make abstract MESH=path/to/mesh.obj PRESET=cpu [OUT=dir]
 abstract:
-	$(BIN)/luigi --module tasks Abstract --mesh $(MESH) --preset $(PRESET) $(if $(OUT),--out $(OUT),)
+	$(BIN)/wir3d abstract $(MESH) --preset $(PRESET) $(if $(OUT),--out $(OUT),)
 
 ## batch: every mesh under DATASET (any format; default ../shared/meshes) via the Batch task: make batch DATASET=dir PRESET=cpu WORKERS=2 [OUT=dir] [SET="k=v ..."] [SCHEDULER=host:port]
 batch:
-	@cfg=$$(mktemp --suffix=.cfg) && trap 'rm -f "$$cfg"' EXIT && \
-	printf '[core]\nworkers = %s\nlocal_scheduler = %s\n%b' '$(or $(WORKERS),1)' '$(if $(SCHEDULER),false,true)' \
-	  '$(if $(SCHEDULER),[retcode]\nalready_running = 0\nnot_run = 0\n,)' > "$$cfg" && \
-	LUIGI_CONFIG_PATH="$$cfg" $(BIN)/luigi --module tasks Batch --dataset $(or $(DATASET),../shared/meshes) \
-	  --preset $(PRESET) --workers $(or $(WORKERS),1) $(if $(OUT),--out $(OUT),) $(if $(SET),--set "$(SET)",) \
-	  $(if $(SCHEDULER),--scheduler-host $(word 1,$(subst :, ,$(SCHEDULER))) --scheduler-port $(word 2,$(subst :, ,$(SCHEDULER))),)
+	$(BIN)/wir3d batch $(or $(DATASET),../shared/meshes) --preset $(PRESET) --workers $(or $(WORKERS),1) \
+	  $(if $(OUT),--out $(OUT),) $(if $(SET),--set "$(SET)",) $(if $(SCHEDULER),--scheduler $(SCHEDULER),)
 
 ## compare: two batch folders side by side: make compare A=results/batch-x-cpu B=results/batch-x-3doodle [OUT=file.md|dir]
 compare:
 	@[ -n "$(A)" ] && [ -n "$(B)" ] || { echo "usage: make compare A=DIR B=DIR [OUT=file.md|dir]" >&2; exit 2; }
-	$(BIN)/python -m pipeline.report compare $(A) $(B) $(if $(OUT),--out $(OUT),)
+	$(BIN)/wir3d compare $(A) $(B) $(if $(OUT),--out $(OUT),)
 
 ## report: report.html of a result folder, or every report + index.html of a batch folder: make report DIR=results/spot
 report:
 	@[ -n "$(DIR)" ] || { echo "usage: make report DIR=<result or batch folder>" >&2; exit 2; }
-	$(BIN)/python -m pipeline.report report $(DIR)
+	$(BIN)/wir3d report $(DIR)
 
 ## bench: speed benchmarks (tables on stdout, JSON in benchmarks/results/), with where one run's time goes (MESH, PRESET)
 bench:
 	$(BIN)/python -m benchmarks.raster
 	$(BIN)/python -m benchmarks.losses
 	$(BIN)/python -m benchmarks.deform
-	$(BIN)/python -m benchmarks.profile $(MESH) --preset $(PRESET)
+	$(BIN)/python -m benchmarks.stage_times $(MESH) --preset $(PRESET)
 
 ## bench-large: a scan-sized mesh (armadillo subdivided to 1.87 M faces) end to end with smoke and cpu: stage seconds, wall, peak memory (~15 min)
 bench-large:

@@ -40,7 +40,6 @@ def test_demo_target_builds_the_procedural_mesh_and_abstracts_it():
     assert r.returncode == 0, r.stderr
     cmds = [c for c in r.stdout.splitlines() if not c.startswith("make")]  # a make inside `make test` adds directory lines
     assert cmds[0].endswith("python -m pipeline.mesh.procedural demo results/demo-mesh")
-    assert cmds[1].endswith("luigi --module tasks Abstract --mesh results/demo-mesh/demo.obj --preset smoke "
-                            "--out results/demo")
+    assert cmds[1].endswith("wir3d abstract results/demo-mesh/demo.obj --preset smoke --out results/demo")
     r = subprocess.run(["make", "--no-print-directory", "-n", "demo"], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert "--preset quick " in r.stdout                                     # the first look: under two minutes
