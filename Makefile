@@ -11,9 +11,12 @@ BATCH_OUT ?= results/batch-$(PRESET)
 PYTEST_ARGS ?=
 TEST_WORKERS ?= 2
 DEMO_DIR := results/demo-mesh
+ADDON_DIST ?= dist
+# Blender's own extension tool (what `blender --command extension build` runs), shipped in the bpy wheel
+BLENDER_EXT := $(firstword $(wildcard $(VENV)/lib/python3*/site-packages/bpy/*/scripts/addons_core/bl_pkg/cli/blender_ext.py))
 
 .DEFAULT_GOAL := help
-.PHONY: help setup demo test test-fast abstract batch compare report bench bench-large gpu-check clean-cache
+.PHONY: help setup demo test test-fast abstract batch compare report bench bench-large gpu-check clean-cache blender-addon
 
 ## help: list the targets (the default goal)
 help:
@@ -43,6 +46,13 @@ test:
 ## test-fast: unit tests only
 test-fast:
 	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not slow" $(PYTEST_ARGS)
+
+## blender-addon: the Blender add-on wir3d_blender/ as an extension zip, dist/wir3d_blender-<version>.zip [ADDON_DIST=dist] (install: Preferences > Get Extensions > Install from Disk)
+blender-addon:
+	@[ -n "$(BLENDER_EXT)" ] || { echo "blender-addon: no bpy in $(VENV) (make setup)" >&2; exit 2; }
+	@mkdir -p $(ADDON_DIST)
+	$(BIN)/python $(BLENDER_EXT) validate wir3d_blender
+	$(BIN)/python $(BLENDER_EXT) build --source-dir wir3d_blender --output-dir $(ADDON_DIST)
 
 ## abstract: one mesh, e.g. make abstract MESH=path/to/mesh.obj PRESET=cpu [OUT=dir]
 abstract:

@@ -91,7 +91,8 @@ def test_library_does_not_import_luigi_or_tasks():
 
 
 def test_modules_are_small():
-    big = {str(f.relative_to(REPO)): n for f in PKG.rglob("*.py") if (n := len(f.read_text().splitlines())) > MAX_LINES}
+    files = [*PKG.rglob("*.py"), *(REPO / "wir3d_blender").rglob("*.py")]  # the Blender add-on too
+    big = {str(f.relative_to(REPO)): n for f in files if (n := len(f.read_text().splitlines())) > MAX_LINES}
     assert not big, f"modules above {MAX_LINES} lines: {big}"
 
 
