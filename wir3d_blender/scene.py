@@ -25,7 +25,7 @@ from .result import KINDS, read_result
 __all__ = ["auto_up", "export_object", "import_result", "BEVEL"]
 
 #: tube radius of the imported strokes, as a fraction of the mesh's normalisation scale (its radius)
-BEVEL = 0.006
+BEVEL = 0.008
 _AXES = {"x": Vector((1, 0, 0)), "y": Vector((0, 1, 0)), "z": Vector((0, 0, 1))}
 
 
