@@ -44,7 +44,7 @@ UP_HELP = ("the file's up axis, x y z -x -y -z (mesh.up, default y; many STL / C
            "it is turned to +Y before normalising, so the views orbit it; every export stays in the file's own "
            "coordinates")
 SET_HELP = 'override any config key, e.g. --set "stage1.iterations=400 render.hidden_lines=false"'
-PRESET_HELP = "a file in configs/ (README \"Presets\"); default cpu"
+PRESET_HELP = "a preset: a file in configs/, e.g. cpu (the default), smoke, paper"
 
 
 def _workers() -> int:
@@ -63,7 +63,7 @@ def _cores_per_worker() -> int:
 #: luigi runs the pending stage of highest priority first: the chain to the curves, then the renders that
 #: only the evaluation needs, so that with 2 workers those renders run beside the optimisation
 PRIORITY = {"clean": 100, "render_train": 90, "evidence": 80, "keypoints": 80, "sdf": 80, "stage1": 70,
-            "stage2": 60, "select": 50, "polish": 40, "texture": 35, "pool": 30, "render_novel": 20, "render_turntable": 10, "eval": 0}
+            "stage2": 60, "select": 50, "polish": 40, "strokes": 35, "pool": 30, "render_novel": 20, "render_turntable": 10, "eval": 0}
 #: stages on the way to the first optimisation with nothing useful beside them: they take every core (luigi
 #: resource ``cores``, which luigi.cfg's [resources] or this module sets to the machine's cores)
 ALL_CORES = ("clean", "render_train")

@@ -103,9 +103,12 @@ def overrides_text(overrides: dict[str, Any]) -> str:
 
     items = {k.replace("__", "."): v for k, v in overrides.items()}
     text = " ".join(f"{k}={_toml_value(v)}" for k, v in items.items())
-    back = parse_overrides(text)
+    try:
+        back = parse_overrides(text)
+    except ConfigError:
+        back = {}
     for k, v in items.items():
-        if back.get(k) != (list(v) if isinstance(v, tuple) else v):
+        if k not in back or back[k] != (list(v) if isinstance(v, tuple) else v):
             raise ConfigError(f"override {k}={v!r} cannot be passed as a config override (a string with spaces "
                               f"or commas); set it in a preset file instead")
     return text
