@@ -166,10 +166,10 @@ def test_job_reads_progress_and_the_error_line(tmp_path):
             assert job.failure() == f"wir3d: error: mesh file has no faces: {mesh}"
 
 
-def _run_worker(job: dict, tmp: Path, timeout: float = 300) -> dict:
+def _run_worker(job: dict, tmp: Path, timeout: float = 300, **env_extra: str) -> dict:
     job_path = tmp / "job.json"
     job_path.write_text(json.dumps(job))
-    env = dict(os.environ, BLENDER_USER_RESOURCES=str(tmp / "blender-user"), PYTHONUNBUFFERED="1")
+    env = dict(os.environ, BLENDER_USER_RESOURCES=str(tmp / "blender-user"), PYTHONUNBUFFERED="1", **env_extra)
     r = subprocess.run([sys.executable, "-c", _BOOTSTRAP, str(WORKER), str(job_path)], capture_output=True, text=True,
                        timeout=timeout, env=env, cwd=tmp, stdin=subprocess.DEVNULL)
     lines = [ln for ln in r.stdout.splitlines() if ln.startswith("WIR3D_TEST ")]
@@ -298,3 +298,29 @@ def test_import_a_smoke_result_onto_the_mesh_it_came_from(tmp_path_factory, addo
     _registered_ok(out)
     _check_imported(out, result, tol=0.03)
     assert np.allclose(out["object"]["rotation"][0], np.pi / 2, atol=1e-5)  # the importer turned the object
+
+
+WIR3D = Path(sys.executable).with_name("wir3d")  # the project's console command (pip install -e .)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not WIR3D.is_file(), reason="the wir3d command is not installed in this environment")
+def test_abstract_with_the_wir3d_command(tmp_path, addon_zip):
+    """"Abstract" end to end with the real command: spot as Blender imports it, turned, moved and scaled; the
+    export is in its local coordinates (the file's own, y up: "Auto" finds y), so the result's normalisation is
+    that of spot.obj itself and the strokes come back onto its surface, parented to it."""
+    out_dir = tmp_path / "out"
+    job = {"zip": str(addon_zip), "mesh": str(shared_mesh("spot")), "import": None,
+           "transform": {"location": [0.5, 1.0, 0.0], "rotation": [1.5707963, 0.0, 0.7], "scale": [1.5, 1.5, 1.5]},
+           "abstract": [{"executable": str(WIR3D), "out": str(out_dir), "curves": 12, "preset": "smoke"}]}
+    out = _run_worker(job, tmp_path, timeout=600, WIR3D_CACHE=str(tmp_path / "cache"))
+    (run,) = out["abstract"]
+    assert run["ret"] == ["FINISHED"] and run["error"] is None and not run["running"], run
+    pts, kinds, doc = _expected(out_dir)
+    assert run["status"] == f"wir3d: done: {len(pts)} strokes from {out_dir}"
+    assert len(run["curves"]) == len(pts) and all(c["parent"] == out["object"]["name"] for c in run["curves"])
+    got = np.asarray([c["points"] for c in sorted(run["curves"], key=lambda c: c["curve"])])
+    assert np.allclose(got, pts, atol=1e-5)
+    assert np.median([d for c in run["curves"] for d in c["end_distance"]]) < 0.03 * doc["normalization"]["scale"]
+    assert "rotation" not in doc["normalization"], "Auto up is the file's y: no rotation"
+    assert json.loads((out_dir / "metrics.json").read_text())["n_curves"] == len(pts)
