@@ -44,7 +44,9 @@ def write_refine_result(out: Path, run: RunResult, new_curves: torch.Tensor, own
     out.mkdir(parents=True, exist_ok=True)
     curves = torch.cat([run.curves.float(), new_curves.float()])
     stages = [int(s) for s in run.stages] + [STAGE_REFINE] * len(new_curves)
-    per_curve = [{} for _ in run.stages] + [{"keypoint": int(k)} for k in owner]
+    # the run's curves keep their texture-stroke marks (curves.json and the exports' stroke kinds)
+    per_curve = [{k: c[k] for k in ("texture",) if k in c} for c in run.doc["curves"]] + \
+        [{"keypoint": int(k)} for k in owner]
     cfg = run.cfg
     V, F, _ = load_clean_mesh(folders["clean"])
     write_turntable(out / "turntable.gif", curves, load_render_set(folders["render_turntable"]),

@@ -115,7 +115,13 @@ def test_refine_adds_local_curves_in_a_new_folder(smoke, tmp_path):
     assert _digest(out) == before                                               # the original is untouched
     doc = json.loads((refined / "curves.json").read_text())
     new = [c for c in doc["curves"] if c["stage"] == "refine"]
-    assert len(new) == 12 and len(doc["curves"]) == 12 + len(json.loads((out / "curves.json").read_text())["curves"])
+    source = json.loads((out / "curves.json").read_text())["curves"]
+    assert len(new) == 12 and len(doc["curves"]) == 12 + len(source)
+    # the run's curves as they were, texture-stroke marks included (spot has texture strokes)
+    kept = [c for c in doc["curves"] if c["stage"] != "refine"]
+    assert [c.get("texture") for c in kept] == [c.get("texture") for c in source]
+    assert np.allclose([c["points"] for c in kept], [c["points"] for c in source], atol=1e-6)
+    assert any(c.get("texture") for c in kept)
     kp = np.asarray(doc["keypoints"]["normalized"])
     assert [c["keypoint"] for c in new] == [0] * 6 + [1] * 6
     for c in new:
