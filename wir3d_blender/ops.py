@@ -114,10 +114,15 @@ class WIR3D_OT_abstract(bpy.types.Operator):
             return False
         out = bpy.path.abspath(s.out_dir) if s.out_dir else tempfile.mkdtemp(prefix=f"wir3d_{bpy.path.clean_name(ob.name)}_")
         self._tmp = tempfile.mkdtemp(prefix="wir3d_export_")
-        mesh = export_object(context, ob, Path(self._tmp) / f"{bpy.path.clean_name(ob.name)}.obj")
+        try:
+            mesh = export_object(context, ob, Path(self._tmp) / f"{bpy.path.clean_name(ob.name)}.obj")
+            argv = command(exe, mesh, s.preset, s.curves, up_value(s, ob), out)
+            self._job = Job(argv, cwd=self._tmp)
+        except (OSError, RuntimeError) as e:  # the export failed, or the command cannot be started
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            self.report({"ERROR"}, f"wir3d: error: {e}")
+            return False
         self._out, self._target = out, ob.name
-        argv = command(exe, mesh, s.preset, s.curves, up_value(s, ob), out)
-        self._job = Job(argv, cwd=self._tmp)
         s.running, s.status = True, "wir3d: starting"
         return True
 
