@@ -30,6 +30,10 @@ class MeshConfig:
     """vertices closer than this (relative to the bounding-box diagonal) are merged"""
     up: str = "y"
     """the file's up axis (x, y, z, -x, -y, -z; `--up`): rotated to +Y before normalising, so views orbit it"""
+    floater_size: float = 0.01
+    """loose pieces (vertices welded by position) whose bounding-box diagonal is below this share of the mesh's are
+    removed: a scan's floaters (foam_disc_scan: 49 pieces under 0.4 %), two pixels or less of a training view;
+    0 keeps them"""
 
 
 @dataclass
@@ -96,6 +100,7 @@ def validate_sections(cfg, need) -> None:
     """The checks of run.device, render.device, init "keypoints" and the [sdf] / [keypoints] values;
     ``need(ok, message)`` raises the schema's ConfigError."""
     devs, s, k = ("auto", "cpu", "cuda"), cfg.sdf, cfg.keypoints
+    need(0.0 <= cfg.mesh.floater_size < 1.0, f"mesh.floater_size must be in [0, 1), got {cfg.mesh.floater_size}")
     need(cfg.run.device in devs and cfg.render.device in devs, "run.device and render.device must be auto, cpu or cuda")
     need(cfg.stage1.init != "keypoints", "stage1.init cannot be keypoints (keypoints are a stage-II input)")
     need(s.backend in ("auto", "exact", "neural"), f"sdf.backend must be auto, exact or neural, got '{s.backend}'")

@@ -40,6 +40,9 @@ Frame
     :func:`pipeline.geometry.cameras.normalization` (bbox centre, largest vertex norm 1) of the rotated
     vertices: ``original = R.T @ (normalised * scale + center)`` (:class:`pipeline.geometry.frame.Frame`).
 
+Floaters and holes (:mod:`pipeline.mesh.pieces`)
+    Loose pieces under ``floater_size`` of the bbox diagonal are removed (``floaters``); holes are reported.
+
 Hidden interiors (``remove_interior``)
     Faces that no viewpoint outside the mesh sees (seats inside a CAD car, the buried ends of interpenetrating
     parts) are removed, with the vertices no face uses any more (UVs follow), before the render copy is made:
@@ -82,6 +85,7 @@ from ..geometry.frame import Frame, up_rotation
 from ..io.atomic import atomic_open, atomic_write_text
 from .interior import MIN_AREA_FRACTION, find_hidden_faces
 from .load import META_KEY, load_mesh
+from .pieces import drop_faces, find_floaters, hole_report, transfer_edges
 from .repair import decimate, repair, work_copy
 from .topology import topology_stats, welded_faces
 
@@ -119,6 +123,7 @@ class CleanResult:
     work_colors: np.ndarray | None = None
     # (M, 2) vertex pairs of the edges the interior removal opened (kept faces that met removed ones) or None
     cut_edges: np.ndarray | None = None
+    render_cut_edges: np.ndarray | None = None   # the same edges on the render copy's vertices (decimated or not)
 
     @property
     def textured(self) -> bool:
@@ -136,7 +141,7 @@ class CleanResult:
 
 def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 25000,
                merge_tolerance: float = 1e-6, up: str = "y", remove_interior: bool = True,
-               work_faces: int | None = 300000, work_target: int = 25000,
+               work_faces: int | None = 300000, work_target: int = 25000, floater_size: float = 0.01,
                log: Callable[[str], None] | None = None) -> CleanResult:
     """Load, validate, repair, normalise and (for rendering) decimate a mesh file.
 
@@ -150,6 +155,8 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
         remove_interior: remove the faces no outside viewpoint sees (and the vertices left unused).
         work_faces: faces above which a decimated work copy of ``work_target`` faces is made (None: never).
         work_target: face count of that copy.
+        floater_size: loose pieces smaller than this share of the bounding-box diagonal are removed
+            (:func:`pipeline.mesh.pieces.find_floaters`; 0 keeps them).
         log: called with one human-readable line per step.
 
     Raises:
@@ -191,6 +198,15 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
     V, F, uv, colors, repairs = repair(V, F, uv, merge_tolerance, say, colors=colors)
     if len(F) == 0:
         raise InputError(f"no faces left after cleanup (all degenerate or duplicated) in {path}")
+    drop, floaters = find_floaters(V, F, floater_size)
+    if floaters["removed"]:
+        V, F, uv, colors, _ = drop_faces(V, F, drop, uv, colors)
+        msg = (f"{path.name}: removed {floaters['removed']} floaters (loose pieces under {100 * floater_size:g} % of "
+               f"the bounding-box diagonal, {floaters['faces']} faces; mesh.floater_size = {floater_size:g})")
+        say(msg.split(": ", 1)[1])
+        warn(msg)
+        warnings.append(msg)
+    holes = hole_report(V, F)  # of the mesh as repaired (not the borders the interior removal opens)
     t_repair = time.perf_counter() - t1
 
     t3 = time.perf_counter()
@@ -229,7 +245,7 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
     t_work = time.perf_counter() - t4
 
     t2 = time.perf_counter()
-    rV, rF, ruv, rcol = Vn, F, uv, colors
+    rV, rF, ruv, rcol, rcut = Vn, F, uv, colors, cut
     decimated = False
     if decimate_above is not None and len(F) > decimate_above:
         src = (Vn, F, uv, colors) if work is None else work  # scans: from the work copy (much faster)
@@ -240,6 +256,7 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
         else:
             rV, rF, ruv, rcol = src
         decimated = True
+        rcut = transfer_edges(Vn, cut, rV, rF)  # the opened edges, on the copy's vertices
         warn(f"{path.name} has {len(F)} faces: Blender renders use a decimated copy of {len(rF)} faces "
              f"(mesh.decimate_above = {decimate_above}); the optimisation and metrics use the full mesh")
     t_dec = time.perf_counter() - t2
@@ -259,9 +276,12 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
         "render_mesh": {"vertices": int(len(rV)), "faces": int(len(rF)), "decimated": decimated,
                         "textured": ruv is not None, **({"colors": True} if rcol is not None else {})},
         "interior": interior,
+        "floaters": floaters,
+        "holes": holes,
         "parameters": {"decimate_above": decimate_above, "decimate_target": decimate_target,
                        **({} if work is None else {"work_faces": work_faces, "work_target": work_target}),
-                       "merge_tolerance": merge_tolerance, "up": up, "remove_interior": remove_interior},
+                       "merge_tolerance": merge_tolerance, "up": up, "remove_interior": remove_interior,
+                       "floater_size": floater_size},
         "warnings": warnings,
     }
     if work is not None:
@@ -282,7 +302,7 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
     return CleanResult(vertices=Vn, faces=F, uv=uv, texture=texture, center=np.asarray(center),
                        scale=float(scale), meta=meta, render_vertices=rV, render_faces=rF,
                        render_uv=ruv, warnings=warnings, rotation=rotation, colors=colors, render_colors=rcol,
-                       cut_edges=cut,
+                       cut_edges=cut, render_cut_edges=rcut,
                        **({} if work is None else dict(zip(("work_vertices", "work_triangles", "work_uv",
                                                              "work_colors"), work))))
 
@@ -308,15 +328,11 @@ def _remove_hidden(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, colors: 
                                     "reason": f"below {MIN_AREA_FRACTION:g} of the area"}
         return V, F, uv, colors, notes, None
     cut = np.intersect1d(_edge_keys(F[res.hidden], len(V)), _edge_keys(F[~res.hidden], len(V)))
-    F = F[~res.hidden]
-    used = np.zeros(len(V), dtype=bool)
-    used[F] = True
-    remap = np.cumsum(used) - 1
-    notes["vertices_removed"] = int(len(V) - used.sum())
+    V2, F2, uv, colors, remap = drop_faces(V, F, res.hidden, uv, colors)
+    notes["vertices_removed"] = int(len(V) - len(V2))
     notes["edges_opened"] = int(len(cut))
     cut_edges = remap[np.stack([cut // len(V), cut % len(V)], axis=1)] if len(cut) else None
-    return (V[used], remap[F], None if uv is None else uv[used], None if colors is None else colors[used], notes,
-            cut_edges)
+    return V2, F2, uv, colors, notes, cut_edges
 
 
 def _edge_keys(F: np.ndarray, n: int) -> np.ndarray:
@@ -406,9 +422,7 @@ def write_clean_mesh(result: CleanResult, out_dir: Path) -> dict:
     rF = result.render_faces if result.render_faces is not None else result.faces
     ruv = result.render_uv if result.render_vertices is not None else result.uv
     rcol = result.render_colors if result.render_vertices is not None else result.colors
-    # the opened edges only where the render copy is the mesh itself (a decimated copy has other vertices)
-    paths["render_mesh_npz"] = npz("render_mesh.npz", rV, rF, ruv, rcol,
-                                   None if (result.meta.get("render_mesh") or {}).get("decimated") else result.cut_edges)
+    paths["render_mesh_npz"] = npz("render_mesh.npz", rV, rF, ruv, rcol, result.render_cut_edges)
     if result.work_vertices is not None:
         paths["work_mesh_npz"] = npz("work_mesh.npz", result.work_vertices, result.work_triangles, result.work_uv,
                                      result.work_colors)

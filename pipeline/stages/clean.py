@@ -22,7 +22,8 @@ def run(ctx: StageContext) -> dict:
     m = ctx.cfg.mesh
     res = clean_mesh(ctx.mesh, decimate_above=m.decimate_above, decimate_target=m.decimate_target,
                      merge_tolerance=m.merge_tolerance, up=m.up, remove_interior=m.remove_interior,
-                     work_faces=m.work_faces, work_target=m.work_target, log=ctx.log)
+                     work_faces=m.work_faces, work_target=m.work_target, floater_size=m.floater_size,
+                     log=ctx.log)
     paths = write_clean_mesh(res, ctx.out)
     meta_path = ctx.out / "mesh_meta.json"
     meta = json.loads(meta_path.read_text())
@@ -67,6 +68,7 @@ def load_work_mesh(clean_dir: Path) -> tuple[np.ndarray, np.ndarray, bool]:
 
 
 # version 4: one closed component skips the interior search (mesh_meta.json says so); 5: the edges the interior
-# removal opened (``cut_edges`` in mesh.npz / render_mesh.npz), which the renders leave out of the line drawings
+# removal opened (``cut_edges`` in mesh.npz / render_mesh.npz), which the renders leave out of the line drawings;
+# 6: floaters removed (mesh.floater_size), holes reported, the opened edges carried onto a decimated render copy
 STAGE = Stage(name="clean", task="CleanMesh", title="clean mesh", inputs=(), claims=("mesh.*",),
-              externals=("mesh",), version=5, run=run)
+              externals=("mesh",), version=6, run=run)

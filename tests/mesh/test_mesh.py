@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -489,9 +490,15 @@ def test_untextured_decimation_geometry():
 
 #: what each mesh is known for (README of the shared set); the counts are derived from the file
 #: the shared meshes with faces no outside viewpoint sees (parts buried in parts, suzanne's eye backs)
-HAS_INTERIOR = ("chair", "suzanne", "cesium_milk_truck")
+HAS_INTERIOR = ("chair", "suzanne", "cesium_milk_truck", "shapenet_car", "two_cylinder_engine")
+#: the shared meshes with loose pieces under mesh.floater_size (1 % of the bounding-box diagonal): the car's rivets
+HAS_FLOATERS = ("shapenet_car",)
 MUST_REPAIR = {"chair": ("duplicate_faces", "non_manifold_edges"), "bunny": ("unreferenced",),
                "teapot": ("duplicates",), "camel": ("duplicates",), "beetle": ("non_manifold_edges",)}
+
+
+def stand_in(path: Path) -> bool:
+    return not path.resolve().is_relative_to(SHARED_MESHES)
 
 
 @pytest.mark.slow
@@ -509,12 +516,16 @@ def test_every_shared_mesh_cleans(name):
     assert r.meta["textured"] == textured
     assert r.meta["counts_before"]["faces"] == exp["faces_in"]
     removed = (r.meta["interior"] or {}).get("faces_removed", 0)
-    assert a["faces"] + removed == exp["faces"], exp  # every face kept but degenerate, duplicate, hidden ones
-    stand_in = not path.resolve().is_relative_to(SHARED_MESHES)   # the procedural toys have buried part ends
-    assert removed == 0 or name in HAS_INTERIOR or stand_in, (name, r.meta["interior"])
+    floaters = r.meta["floaters"].get("faces", 0)
+    reps = " | ".join(r.meta["repairs"])
+    dropped = sum(int(x) for x in re.findall(r"that splitting left by removing (\d+) faces", reps))
+    # every face kept but degenerate, duplicate, hidden ones, floaters and the extra faces of a non-manifold edge
+    assert a["faces"] + removed + floaters + dropped == exp["faces"], exp
+    assert (floaters > 0) == (name in HAS_FLOATERS and not stand_in(path)), r.meta["floaters"]
+    # the procedural toys have buried part ends
+    assert removed == 0 or name in HAS_INTERIOR or stand_in(path), (name, r.meta["interior"])
     for key in MUST_REPAIR.get(name, ()):
         assert exp[key] > 0, (name, key, exp)          # the file has what the mesh is known for
-    reps = " | ".join(r.meta["repairs"])
     said = {"unreferenced": f"removed {exp['unreferenced']} unreferenced vertices",
             "duplicate_faces": f"removed {exp['duplicate_faces']} duplicate faces",
             "non_manifold_edges": f"repaired {exp['non_manifold_edges']} non-manifold edges"}
