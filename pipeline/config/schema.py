@@ -49,6 +49,10 @@ class RenderConfig:
 
     hidden_lines: bool = True
     """Freestyle contours drawn through the surface (the paper's renders)"""
+    hidden_clutter_max: float = 0.2
+    """stage I's targets keep the hidden lines unless these cover more than this share of the surface's pixels (the
+    mean over four probe views; pipeline/render/clutter.py): above it (a CAD assembly's inner parts through its
+    walls: 0.38) every training target is its visible-line drawing; one solid's hidden lines cover 0.02-0.09"""
     line_width_at_512: float = 3.0
     """stroke width of target lines and curve renders, in pixels at 512^2 (authors: diffvg half-width 1.5)"""
     crease_angle_deg: float = 134.43
@@ -143,11 +147,10 @@ class StageConfig:
     fold_max_ratio: float = 1.8
     """fold prior: control polygon length allowed per unit of chord length"""
     init: str = "furthest"
-    """initial curves: "furthest" (furthest-point seeds + random walk, the paper), "evidence" (Béziers
-    fitted to chains of stable 3D line evidence, furthest-point seeds where evidence is missing),
-    "contours" (the naive-contours baseline: all lifted contour points linked into segments, not optimised)
-    or "keypoints" (stage II, the authors' code: curves_per_keypoint curves starting at each keypoint with
-    the random walk; the stage's share of run.n_curves is then not used)"""
+    """initial curves: "furthest" (furthest-point seeds + random walk, the paper), "evidence" (Béziers fitted to
+    chains of stable 3D line evidence, furthest-point seeds where evidence is missing), "contours" (the naive
+    baseline: all lifted contour points linked into segments, not optimised) or "keypoints" (stage II, the authors'
+    code: curves_per_keypoint random-walk curves at each keypoint, the stage's share of run.n_curves not used)"""
     curves_per_keypoint: int = 3
     """with init "keypoints": curves started at each keypoint (authors' code: 3)"""
     w_evidence: float = 0.0
@@ -163,13 +166,16 @@ class StageConfig:
     """moving-average window (points) along each evidence chain before its fit (0 = none)"""
     init_min_length: float = 0.05
     """shortest curve fitted to an evidence or outline chain that may start a curve (arc length, normalised units)"""
-    texture_strokes: bool = False
-    """stage II, a mesh with an appearance: texture strokes (chains of the surface's colour edges) join the final
-    curves by colour edge drawn per geometric line F lost (pipeline/stages/texture.py)"""
-    texture_max_share: float = 1.0
-    """texture budget: at most round(N * this) strokes beside N curves"""
+    stroke_choice: bool = False
+    """the final choice of at most run.n_curves strokes by their gain in training-view line F against the Freestyle
+    and salient texture lines: idle strokes leave, texture strokes compete (pipeline/stages/strokes.py)"""
+    stroke_min_gain: float = 0.0
+    """that choice keeps a stroke only where leaving it out lowers the training views' F by more than this"""
     texture_max_line_loss: float = 0.02
-    """texture strokes lower the training views' geometric line F (Freestyle lines alone) by at most this"""
+    """texture strokes take geometric strokes' places while these still draw the Freestyle lines within this F"""
+    texture_min_contrast: float = 0.2
+    """a colour edge is a pattern a texture stroke may draw where its contrast on the surface (mesh/salience.py) is
+    at least this (largest channel difference of the mean colours either side, within 0.02)"""
     outline_share: float = 0.0
     """with init "evidence": the share of the stage's curves that start on outlines (the visible contours of a few
     key training views lifted to 3D), which stable evidence misses because a silhouette slides with the view"""
@@ -215,9 +221,8 @@ class StageConfig:
     """with coverage_floor > 0: each curve's coverage pull is scaled by 1 - its line support (share of its
     samples near the training views' lines): curves on lines stay, the others spread"""
     select_lams: list[float] = field(default_factory=list)
-    """after the stage: one greedy choice of as many curves from the pool of the final curves and the raw
-    candidates (outlines, evidence chains) per value of lam (training-view line F - lam * coverage), kept
-    where better without losing precision or coverage (pipeline/optimize/select.py); [] = off"""
+    """after the stage: one greedy choice of as many curves from the pool (final curves, outlines, evidence chains)
+    per lam (training-view line F - lam * coverage), kept where better without losing precision or coverage; [] = off"""
     select_swaps: float = 0.0
     """after the stage (and the greedy choice, if any): at most this many swaps per kept curve, each of one kept
     curve for the pool candidate that most raises training-view line F - select_swap_lam * coverage without
@@ -239,9 +244,8 @@ class StageConfig:
     select_max_loops: float = 0.1
     """pool candidates that cross themselves in more than this share of the training views are not chosen"""
     polish_steps: int = 0
-    """after the stage (and its final choice): steps of the final polish, all kept curves moved together by
-    gradient on the training views to soft line precision and recall and coverage, guarded by the final
-    choice's scores (pipeline/optimize/polish.py); 0 = off"""
+    """after the final choice: steps of the polish, all kept curves moved together by gradient on the training
+    views to soft line precision, recall and coverage, guarded by the choice's scores (optimize/polish.py); 0 = off"""
     polish_lr: float = 0.004
     """Adam learning rate of the polish (normalised units per step)"""
     polish_lam: float = 20.0

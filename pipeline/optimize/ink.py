@@ -16,7 +16,7 @@ import torch
 
 from ..checks import check_shape
 
-__all__ = ["InkTable", "ink_table", "concat_tables", "table_part", "table_subset"]
+__all__ = ["InkTable", "stroke_footprints", "ink_table", "concat_tables", "table_part", "table_subset"]
 
 
 @dataclass(frozen=True)
@@ -47,8 +47,46 @@ def _disk(radius: float) -> list[tuple[int, int]]:
     return [(dy, dx) for dy in range(-r, r + 1) for dx in range(-r, r + 1) if dy * dy + dx * dx <= radius * radius]
 
 
+def stroke_footprints(curves: torch.Tensor, cameras: Sequence, *, width: float, samples: int = 64, chunk: int = 16
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Each curve (N, 4, 3) rasterised alone into every view (the run's rasteriser, :mod:`pipeline.raster`): one
+    entry per (curve, view, pixel) it covers, ``(cand, view, pix, value)`` (M,) with ``pix`` the flat index
+    ``row * res + col`` and ``value`` its coverage in (0, 1]; the rasteriser composes curves by union, so the ink of a
+    set is ``1 - prod (1 - value)`` over its curves. Each curve is drawn in a window around its stroke (shifted by
+    whole pixels), not on a whole view."""
+    from ..geometry.cameras import project
+    from ..geometry.curves import evaluate
+    from ..raster import rasterize_polylines
+
+    V, res = len(cameras), int(cameras[0].res)
+    t = torch.linspace(0.0, 1.0, samples, dtype=torch.float32)
+    cand, view, pix, val = [], [], [], []
+    pad = float(np.ceil(width)) + 2.0   # the ink of a stroke lies within width / 2 + 1 px of its polyline
+    with torch.no_grad():
+        for i in range(0, len(curves), chunk):
+            uv, _ = project(evaluate(curves[i : i + chunk].float(), t), cameras)     # (V, k, S, 2)
+            k = uv.shape[1]
+            # every (candidate, view) pair is its own canvas: one call draws the chunk's candidates apart
+            uv = uv.transpose(0, 1).reshape(k * V, samples, 2)
+            lo = torch.floor(uv.amin(dim=1) - pad).clamp(0.0, float(res))       # (kV, 2) window corner (x, y)
+            hi = torch.ceil(uv.amax(dim=1) + pad).clamp(0.0, float(res))
+            side = int(min(res, max(1.0, float((hi - lo).amax()))))
+            cover = rasterize_polylines((uv - lo[:, None]).reshape(k * V, 1, samples, 2), side, width)[:, 0].numpy()
+            c, r, q = np.nonzero(cover > 0)
+            lo_np = lo.numpy().astype(np.int64)
+            row, col = r + lo_np[c, 1], q + lo_np[c, 0]
+            inside = (row < res) & (col < res)
+            val.append(cover[c, r, q][inside].astype(np.float64))
+            c = c[inside]
+            cand.append((i + c // V).astype(np.int64))
+            view.append((c % V).astype(np.int64))
+            pix.append((row[inside] * res + col[inside]).astype(np.int64))
+    cat = [np.concatenate(x) if x else np.zeros(0, np.int64) for x in (cand, view, pix)]
+    return cat[0], cat[1], cat[2], np.concatenate(val) if val else np.zeros(0)
+
+
 def ink_table(curves: torch.Tensor, cameras: Sequence, lines: np.ndarray, *, width: float, tol_px: float,
-              samples: int = 64, chunk: int = 16) -> InkTable:
+              samples: int = 64, chunk: int = 16, footprints: tuple | None = None) -> InkTable:
     """Rasterise each candidate alone into every view (the run's rasteriser and stroke width).
 
     Args:
@@ -57,11 +95,10 @@ def ink_table(curves: torch.Tensor, cameras: Sequence, lines: np.ndarray, *, wid
         lines: (V, R, R) line ink in [0, 1] (> 0.5 is a line), e.g. the training views' Freestyle renders.
         width: stroke width in pixels at R; ``tol_px`` the precision / recall tolerance in pixels at R.
         samples: points per curve for the polylines; ``chunk`` candidates are drawn per rasteriser call.
+        footprints: the curves' :func:`stroke_footprints` at these settings, made before (the same table for
+            several line sets from one rasterisation).
     """
     from ..evidence.select import line_neighbourhoods
-    from ..geometry.cameras import project
-    from ..geometry.curves import evaluate
-    from ..raster import rasterize_polylines
 
     check_shape(curves, ["N", "4", "3"], "curves")
     V, res = len(cameras), int(cameras[0].res)
@@ -69,29 +106,10 @@ def ink_table(curves: torch.Tensor, cameras: Sequence, lines: np.ndarray, *, wid
     target = np.asarray(lines) > 0.5
     near = line_neighbourhoods(target, tol_px).reshape(V, -1)
     flat_target = target.reshape(V, -1)
-    t = torch.linspace(0.0, 1.0, samples, dtype=torch.float32)
-    cand, view, pix = [], [], []
-    pad = float(np.ceil(width)) + 2.0   # the ink of a stroke lies within width / 2 + 1 px of its polyline
-    with torch.no_grad():
-        for i in range(0, len(curves), chunk):
-            uv, _ = project(evaluate(curves[i : i + chunk].float(), t), cameras)     # (V, k, S, 2)
-            k = uv.shape[1]
-            # every (candidate, view) pair is its own canvas: one call draws the chunk's candidates apart, each
-            # in a window around its stroke (shifted by whole pixels), not on a full view
-            uv = uv.transpose(0, 1).reshape(k * V, samples, 2)
-            lo = torch.floor(uv.amin(dim=1) - pad).clamp(0.0, float(res))       # (kV, 2) window corner (x, y)
-            hi = torch.ceil(uv.amax(dim=1) + pad).clamp(0.0, float(res))
-            side = int(min(res, max(1.0, float((hi - lo).amax()))))
-            ink = rasterize_polylines((uv - lo[:, None]).reshape(k * V, 1, samples, 2), side, width)[:, 0] > 0.5
-            c, r, q = np.nonzero(ink.numpy())
-            lo_np = lo.numpy().astype(np.int64)
-            row, col = r + lo_np[c, 1], q + lo_np[c, 0]
-            inside = (row < res) & (col < res)
-            c = c[inside]
-            cand.append((i + c // V).astype(np.int64))
-            view.append((c % V).astype(np.int64))
-            pix.append((row[inside] * res + col[inside]).astype(np.int64))
-    cand_a, view_a, pix_a = (np.concatenate(x) if x else np.zeros(0, np.int64) for x in (cand, view, pix))
+    cand_a, view_a, pix_a, value = footprints if footprints is not None else \
+        stroke_footprints(curves, cameras, width=width, samples=samples, chunk=chunk)
+    ink = value > 0.5
+    cand_a, view_a, pix_a = cand_a[ink], view_a[ink], pix_a[ink]
     rows, cols = pix_a // res, pix_a % res
     keys = []
     for dy, dx in _disk(tol_px):

@@ -77,10 +77,14 @@ METRICS: tuple[Metric, ...] = (
            "LPIPS-alex between curve render and surface render, 24 novel views at 224² (null without weights)"),
     Metric("clip_img", "higher", "Perceptual",
            "(1 + cos) / 2 of CLIP ViT-B/32 embeddings of curve and surface renders (null without weights)"),
-    Metric("n_curves", "", "Reporting", "curves in the result (stage I + stage II)"),
+    Metric("idle_strokes", "lower", "Stroke value",
+           "share of strokes whose leaving out draws the lines (Freestyle ∪ texture, novel views) as well or better"),
+    Metric("stroke_gain_min", "higher", "Stroke value", "smallest gain in that F of a stroke (F with it minus without)"),
+    Metric("stroke_gain_median", "higher", "Stroke value", "median gain of a stroke"),
+    Metric("n_curves", "", "Reporting", "strokes drawn (at most run.n_curves, the abstraction level)"),
     Metric("n_curves_stage1", "", "Reporting", "curves added by stage I"),
     Metric("n_curves_stage2", "", "Reporting", "curves added by stage II (its texture strokes included)"),
-    Metric("n_texture_curves", "", "Reporting", "texture strokes among them (pipeline/stages/texture.py)"),
+    Metric("n_texture_curves", "", "Reporting", "texture strokes among them (pipeline/stages/strokes.py)"),
 )
 BY_KEY: dict[str, Metric] = {m.key: m for m in METRICS}
 
@@ -89,7 +93,7 @@ _NOT_METRICS = {"seed", "line_chamfer_views", "line_chamfer_res", "texture_edge_
 
 #: stage names in pipeline order (wall-time columns); unknown stages follow, sorted
 STAGE_ORDER = ("clean", "render_train", "render_novel", "render_turntable", "evidence", "keypoints", "sdf", "stage1",
-               "stage2", "pool", "select", "polish", "texture", "eval")
+               "stage2", "pool", "select", "polish", "strokes", "eval")
 
 
 def number(v: Any) -> float | None:

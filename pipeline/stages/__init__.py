@@ -3,7 +3,7 @@ is derived from (see :mod:`pipeline.stages.registry`). Adding a stage: one modul
 
 from __future__ import annotations
 
-from . import clean, evaluate, evidence, keypoints, optimize, polish, pool, render, sdf, select, texture
+from . import clean, evaluate, evidence, keypoints, optimize, polish, pool, render, sdf, select, strokes
 from .registry import Stage, StageContext, stage_keys
 
 __all__ = ["STAGES", "Stage", "StageContext", "keys_for", "FINAL"]
@@ -21,7 +21,7 @@ STAGES: dict[str, Stage] = {s.name: s for s in (
     pool.STAGE,
     select.STAGE,
     polish.STAGE,
-    texture.STAGE,
+    strokes.STAGE,
     evaluate.STAGE,
 )}
 

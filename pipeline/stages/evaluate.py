@@ -9,7 +9,7 @@ from ..config.schema import Config
 from ..io.atomic import atomic_write_json
 from .clean import load_clean_mesh
 from .optimize import read_stage_output
-from .texture import final_curves_stage
+from .strokes import final_curves_stage
 from .registry import Stage, StageContext, Timings
 
 __all__ = ["STAGE"]
@@ -88,6 +88,17 @@ def line_metrics(cfg: Config, scene, curves, novel, ink, textured: bool = False,
     return out
 
 
+def stroke_value(curves, novel, texture, width: float) -> dict:
+    """metrics.md "Stroke value" on the novel views: the targets are the Freestyle lines (hidden lines as in line
+    P/R) united with the texture lines (``texture`` (V, R, R) bool, where the mesh has an appearance)."""
+    from ..evaluate.strokes import stroke_value_metrics
+
+    lines = novel.freestyle[:, 0].numpy() > 0.5
+    if texture is not None:
+        lines = lines | np.asarray(texture, bool)
+    return stroke_value_metrics(curves, novel.cameras, lines, width_at_512=width)
+
+
 def run(ctx: StageContext) -> dict:
     from ..evaluate.chamfer import mean_line_chamfer
     from ..evaluate.geometry import coverage, precision
@@ -112,6 +123,7 @@ def run(ctx: StageContext) -> dict:
             cov = coverage(V, F, cnp, n_surface=cfg.eval.n_surface, n_per_curve=cfg.eval.n_per_curve, seed=0)
             m.update({"coverage": float(cov), "coverage_rms": float(np.sqrt(cov)), "precision": float(precision(V, F, cnp))})
     m["line_chamfer"] = m["lpips"] = m["clip_img"] = None
+    m.update(idle_strokes=None, stroke_gain_min=None, stroke_gain_median=None)
     m["hidden_lines"] = cfg.render.hidden_lines
     m["perceptual_note"] = "no novel-view surface renders"
     width = cfg.render.line_width_at_512
@@ -123,8 +135,10 @@ def run(ctx: StageContext) -> dict:
             m["line_chamfer"] = float(mean_line_chamfer(list(ink[:, 0].numpy()), list(novel.freestyle[:, 0].numpy())))
             m["line_chamfer_views"] = len(novel.cameras)
             m["line_chamfer_res"] = novel.res
-            m.update(line_metrics(cfg, scene, curves, novel, ink, has_appearance(ctx.inputs["clean"]),
-                                  load_metric_texture_lines(ctx.inputs["render_novel"])))
+            texture = load_metric_texture_lines(ctx.inputs["render_novel"])
+            m.update(line_metrics(cfg, scene, curves, novel, ink, has_appearance(ctx.inputs["clean"]), texture))
+        with t("stroke_value"):
+            m.update(stroke_value(curves, novel, texture, width))
         if novel.surface is not None:  # perceptual metrics are defined at 224^2
             with t("perceptual"):
                 ink224 = render_curves(curves, [c.with_res(224) for c in novel.cameras], width_at_512=width)
@@ -141,4 +155,4 @@ def run(ctx: StageContext) -> dict:
 STAGE = Stage(name="eval", task="Evaluate", title="evaluate", inputs=_inputs,
               claims=("eval.*", "render.line_width_at_512", "render.hidden_lines", "run.weights_dir",
                       "render.canny_sigma", "render.canny_low", "render.canny_high"),
-              externals=(), version=6, run=run)
+              externals=(), version=7, run=run)

@@ -11,7 +11,7 @@ from ..errors import print_warning
 from ..geometry.frame import Frame
 from ..io.atomic import atomic_write_bytes, atomic_write_json, atomic_write_text
 from .optimize import read_stage_output
-from .texture import final_curves_stage
+from .strokes import final_curves_stage
 from .registry import STAGE_INFO
 
 __all__ = ["finalize", "stage_warnings"]
@@ -48,7 +48,8 @@ def finalize(cfg: Config, folders: dict[str, Path], out: Path, run_started: floa
     s2 = _json(folders["stage2"] / "stage.json")
     chosen = _json(folders["select"] / "stage.json") if "select" in folders else {}
     polished = _json(folders["polish"] / "stage.json") if "polish" in folders else {}
-    textured = (_json(folders["texture"] / "stage.json") if "texture" in folders else {}).get("texture")
+    final = _json(folders["strokes"] / "stage.json") if "strokes" in folders else {}
+    textured = final.get("texture")
     encs = [s["encoder"] for s in (s1, s2) if s.get("encoder") not in (None, "none")]
     encoder = encs[0] if encs and all(e == encs[0] for e in encs) else "+".join(encs) or "none"
     seconds = {name: _json(f / STAGE_INFO).get("seconds") for name, f in folders.items()}
@@ -73,7 +74,7 @@ def finalize(cfg: Config, folders: dict[str, Path], out: Path, run_started: floa
                                               "n_curves_stage", "init")},
                    "select": chosen.get("select"),
                    "polish": {k: v for k, v in (polished.get("polish") or {}).items() if k != "checks"} or None,
-                   "texture_strokes": textured},
+                   "strokes": final.get("strokes"), "texture_strokes": textured},
         "n_texture_curves": len((textured or {}).get("texture_curves", [])),
         "mesh": {k: meta.get(k) for k in ("source", "textured", "appearance", "interior", "floaters", "holes")
                  if k in meta},

@@ -325,7 +325,7 @@ STAGE1 = Stage(name="stage1", task="StageI", title="stage I", inputs=_inputs(1),
 STAGE2 = Stage(name="stage2", task="StageII", title="stage II", inputs=_inputs(2),
                # the final choice, the polish and the texture strokes are stages of their own (select.py, polish.py,
                # texture.py) with their keys
-               claims=("stage2.*", "!stage2.select_*", "!stage2.polish_*", "!stage2.texture_*", "render.canny_sigma",
+               claims=("stage2.*", "!stage2.select_*", "!stage2.polish_*", "!stage2.texture_*", "!stage2.stroke_*", "render.canny_sigma",
                        "render.canny_low", "render.canny_high") + _COMMON,
                externals=("encoder_stage2", "keypoints", "device"), version=20,
                run=lambda ctx: optimize(2, ctx), checkpointed=True)

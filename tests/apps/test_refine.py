@@ -123,7 +123,7 @@ def test_refine_targets_hold_the_texture_lines_of_a_textured_mesh_not_its_shadin
     from pipeline.config import load_config
     from pipeline.apps.refine import refine_targets
     from pipeline.render.targets import RenderSet, render_texture_lines, stage2_line_targets
-    from tests.stages.test_texture_strokes import case as _case
+    from tests.stages.test_final_strokes import case as _case
 
     plain, textured, tex, _ev, _raw, _edges = _case.__wrapped__()
     cfg = load_config("cpu")

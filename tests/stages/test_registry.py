@@ -67,7 +67,7 @@ def test_the_final_choice_and_the_polish_are_in_the_graph_only_where_they_work()
     assert final_curves_stage(cfg) == "polish" and STAGES["polish"].input_names(cfg)[-1] == "select"
     no_polish = load_config("cpu", {"stage2.polish_steps": 0})
     assert final_curves_stage(no_polish) == "select" and "polish" not in keys_for(no_polish, EXT)
-    assert "select" in STAGES["texture"].input_names(no_polish)
+    assert "select" in STAGES["strokes"].input_names(no_polish)
     neither = load_config("cpu", {"stage2.polish_steps": 0, "stage2.select_swaps": 0})
     assert final_curves_stage(neither) == "stage2"
     assert not {"select", "polish"} & set(keys_for(neither, EXT))
@@ -75,14 +75,14 @@ def test_the_final_choice_and_the_polish_are_in_the_graph_only_where_they_work()
     assert STAGES["polish"].input_names(only_polish)[-1] == "stage2"
 
 
-def test_a_polish_key_reruns_the_polish_the_texture_strokes_and_the_evaluation_only():
-    assert _changed({"stage2.polish_lr": 0.002}) == {"polish", "texture", "eval"}
-    assert _changed({"stage2.polish_steps": 40}) == {"polish", "texture", "eval"}
+def test_a_polish_key_reruns_the_polish_the_final_strokes_and_the_evaluation_only():
+    assert _changed({"stage2.polish_lr": 0.002}) == {"polish", "strokes", "eval"}
+    assert _changed({"stage2.polish_steps": 40}) == {"polish", "strokes", "eval"}
 
 
 def test_a_select_key_reruns_the_choice_the_polish_and_the_evaluation():
-    assert _changed({"stage2.select_swaps": 20}) == {"select", "polish", "texture", "eval"}
-    assert _changed({"stage2.select_swap_lam": 5.0}) == {"select", "polish", "texture", "eval"}
+    assert _changed({"stage2.select_swaps": 20}) == {"select", "polish", "strokes", "eval"}
+    assert _changed({"stage2.select_swap_lam": 5.0}) == {"select", "polish", "strokes", "eval"}
 
 
 def test_a_negative_claim_removes_keys():
@@ -100,12 +100,12 @@ def test_a_stage2_key_changes_stage2_and_downstream_only(key, value):
 
 def test_the_budget_changes_every_curve_stage_not_the_renders():
     changed = _changed({"run.n_curves": 20})
-    assert {"stage1", "stage2", "select", "polish", "texture", "eval"} <= changed
+    assert {"stage1", "stage2", "select", "polish", "strokes", "eval"} <= changed
     assert not {"clean", "render_train", "render_novel", "evidence"} & changed
 
 
 def test_a_stage1_key_changes_stage1_stage2_and_eval():
-    assert _changed({"stage1.lr": 0.01}) == {"stage1", "stage2", "select", "polish", "texture", "eval"}
+    assert _changed({"stage1.lr": 0.01}) == {"stage1", "stage2", "select", "polish", "strokes", "eval"}
 
 
 def test_canny_keys_rerun_only_the_stages_that_use_canny_targets():
@@ -121,9 +121,9 @@ def test_canny_keys_rerun_only_the_stages_that_use_canny_targets():
 
 def test_render_keys_rerun_the_renders():
     changed = _changed({"render.hidden_lines": False})
-    assert {"render_train", "render_novel", "render_turntable", "stage1", "stage2", "select", "polish", "texture", "eval"} <= changed
+    assert {"render_train", "render_novel", "render_turntable", "stage1", "stage2", "select", "polish", "strokes", "eval"} <= changed
     assert "clean" not in changed
-    assert _changed({"views.res": 128}) >= {"render_train", "stage1", "stage2", "select", "polish", "texture", "eval"}
+    assert _changed({"views.res": 128}) >= {"render_train", "stage1", "stage2", "select", "polish", "strokes", "eval"}
     assert "render_novel" not in _changed({"views.res": 128})
 
 
@@ -136,13 +136,13 @@ def test_the_encoder_actually_used_is_keyed_not_the_requested_mode():
     assert _changed({"run.encoder": "lines"}) == set()
     # ... but once weights appear, 'auto' resolves to clip and the optimisation stages recompute.
     with_weights = dict(EXT, encoder_stage1="clip", encoder_stage2="clip")
-    assert _changed({}, with_weights) == {"stage1", "stage2", "select", "polish", "texture", "eval"}
-    assert _changed({}, dict(EXT, encoder_stage2="clip")) == {"stage2", "select", "polish", "texture", "eval"}
+    assert _changed({}, with_weights) == {"stage1", "stage2", "select", "polish", "strokes", "eval"}
+    assert _changed({}, dict(EXT, encoder_stage2="clip")) == {"stage2", "select", "polish", "strokes", "eval"}
 
 
 def test_mesh_and_keypoints_are_keyed():
     assert _changed({}, dict(EXT, mesh="n" * 16)) == set(keys_for(load_config("cpu"), EXT))
-    assert _changed({}, dict(EXT, keypoints="abc")) == {"stage2", "select", "polish", "texture", "eval"}
+    assert _changed({}, dict(EXT, keypoints="abc")) == {"stage2", "select", "polish", "strokes", "eval"}
 
 
 def test_planned_mode_follows_the_weights_on_disk(tmp_path, monkeypatch):

@@ -114,7 +114,7 @@ def test_smoke_end_to_end(tmp_path, spot_path):
     n_tex = m["n_texture_curves"]  # spot's texture strokes join the final choice's curves
     assert sel["kept"] in {"optimised", *sel["greedy"]} and sum(sel["sources"].values()) == len(pts) - n_tex < sel["pool"]
     assert n_tex >= 1 and m["stage2"]["texture_strokes"]["texture_curves"] == list(range(len(pts) - n_tex, len(pts)))
-    assert m["texture_recall"] is not None and "texture" in m["seconds"]
+    assert m["texture_recall"] is not None and "strokes" in m["seconds"]
     assert [c["texture"] for c in doc["curves"]] == [False] * (len(pts) - n_tex) + [True] * n_tex
     from PIL import Image
 
@@ -136,7 +136,7 @@ def test_smoke_end_to_end(tmp_path, spot_path):
     assert r3.returncode == 0, r3.stderr[-3000:]
     after = _cache_folders(cache)
     new = {n.split("-")[0] for n in set(after) - set(before)}
-    assert new == {"stage2", "select", "polish", "texture", "eval"}, new  # the final choice and polish follow stage II
+    assert new == {"stage2", "select", "polish", "strokes", "eval"}, new  # the final choice and polish follow stage II
     assert all(after[n] == t for n, t in before.items()), "an upstream folder was rewritten"
 
 

@@ -1,0 +1,218 @@
+"""FinalStrokes: the final choice of at most N strokes (``run.n_curves``), each earning its place, geometric and
+texture strokes competing for the same budget; writes ``curves.json`` (the geometric strokes kept, then the
+texture strokes) and ``stage.json``.
+
+The criterion is the one of ``shared/notes/metrics.md`` "Stroke value", on the training views: line F against the
+lines a viewer reads there, the Freestyle drawings united, on a mesh with an appearance, with the salient texture
+lines (:func:`pipeline.optimize.strokes.choose_strokes`, a local search of prunes, additions and swaps from the
+final geometric curves):
+
+1. **salient colour edges**: the surface's colour edges (:func:`pipeline.mesh.colour_edges.texture_edge_points`,
+   what ``texture_recall`` counts) whose contrast on the surface is at least ``stage2.texture_min_contrast``
+   (:mod:`pipeline.mesh.salience`: patterns, not a gradient's ridges, grain, a photograph's texels or UV seams);
+   projected into the training views where the surface shows them, they are the texture lines of the criterion;
+2. **texture candidates** (:func:`texture_curves`): the salient edges the geometric curves do not draw, traced into
+   chains (no cut at turns), a chain whose ends meet closed into a ring, each fitted by connected cubics split
+   where one misses a point by more than ``stage2.evidence_fit_tol``: long strokes, closed rings;
+3. **the choice**: a stroke whose leaving out costs at most ``stage2.stroke_min_gain`` leaves; texture candidates
+   join or take the places of geometric strokes while F rises and the geometric strokes kept still draw the
+   Freestyle lines within ``stage2.texture_max_line_loss`` of the geometric curves' F.
+
+A mesh without an appearance (or with ``texture_min_contrast`` above every edge's contrast) gets no texture
+candidate: only idle strokes leave. In the graph only where ``stage2.stroke_choice`` is on (:func:`strokes_active`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ..config.schema import Config
+from ..io.atomic import atomic_write_json
+from .optimize import read_stage_output, write_curves
+from .polish import geometric_curves_stage
+from .registry import Stage, StageContext, Timings
+from .select import optimised
+
+__all__ = ["STAGE", "strokes_active", "final_curves_stage", "CURVE_STAGES", "texture_curves", "salient_edges",
+           "texture_target", "DRAW_RADIUS"]
+
+#: the stages that write a result's curves, in order; the last one in the graph holds the final curves
+CURVE_STAGES = ("stage2", "select", "polish", "strokes")
+#: a curve draws the colour edge within this distance (normalised frame; the tolerance ``texture_recall`` counts)
+DRAW_RADIUS = 0.02
+#: a colour-edge point projects into a training view where its depth is within this of the view's depth map
+VISIBLE_TOL = 0.03
+
+
+def strokes_active(cfg: Config) -> bool:
+    """Whether the run makes the final budgeted choice of strokes."""
+    return bool(cfg.stage2.stroke_choice) and optimised(cfg)
+
+
+def final_curves_stage(cfg: Config) -> str:
+    """The stage whose ``curves.json`` holds the run's final curves: strokes, polish, select or stage2."""
+    return "strokes" if strokes_active(cfg) else geometric_curves_stage(cfg)
+
+
+def _inputs(cfg: Config) -> tuple[str, ...]:
+    return ("clean", "render_train", geometric_curves_stage(cfg))
+
+
+def salient_edges(clean_dir, min_contrast: float, seed: int) -> tuple[np.ndarray, int]:
+    """(P, 3) the cleaned mesh's colour-edge points of contrast at least ``min_contrast`` ((0, 3) without an
+    appearance) and the number of colour-edge points before that filter."""
+    from ..mesh.colour_edges import texture_edge_points
+    from ..mesh.salience import edge_contrast, surface_colour_samples
+    from .clean import clean_appearance
+
+    V, F, uv, image, colors = clean_appearance(clean_dir)
+    points = texture_edge_points(V, F, uv, image, colors)
+    if not len(points):
+        return points, 0
+    samples, rgb = surface_colour_samples(V, F, uv, image, colors, seed=seed)
+    return points[edge_contrast(points, samples, rgb) >= float(min_contrast)], int(len(points))
+
+
+def texture_target(points: np.ndarray, renders) -> np.ndarray:
+    """(V, R, R) float32 ink: the colour-edge ``points`` (P, 3) projected into each training view where the
+    surface shows them (depth within :data:`VISIBLE_TOL` of the view's depth map), one pixel each (the points lie
+    0.005 apart, about half a pixel at 224^2)."""
+    from ..evidence.lift import camera_arrays, project_np
+
+    _, w2c, focal, res = camera_arrays(renders.cameras)
+    depth = renders.depth.numpy()
+    out = np.zeros((len(renders.cameras), res, res), np.float32)
+    for v in range(len(renders.cameras)):
+        uv, d = project_np(np.asarray(points, np.float64), w2c[v], focal, res)
+        j, i = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
+        inside = (d > 0) & (i >= 0) & (i < res) & (j >= 0) & (j < res)
+        i, j, d = i[inside], j[inside], d[inside]
+        seen = d <= depth[v][i, j] + VISIBLE_TOL
+        out[v, i[seen], j[seen]] = 1.0
+    return out
+
+
+def texture_curves(points: np.ndarray, fit_tol: float, frozen: torch.Tensor | None) -> tuple[torch.Tensor, list]:
+    """Texture candidates (k, 4, 3) on the colour-edge ``points`` (P, 3) that the ``frozen`` curves do not draw
+    (within :data:`DRAW_RADIUS`), and their chains (``[[indices into the candidates], closed], ...]``).
+
+    The points are traced into chains (:func:`pipeline.evidence.chains.trace_chains` on a 0.01 voxel grid, never
+    cut at a turn); a chain whose ends lie within 3 of its median steps of each other is a closed border, closed
+    into a ring; each chain is split where one cubic misses a point by more than ``fit_tol``
+    (:func:`pipeline.evidence.chains.split_fit`) and every piece fitted with its ends pinned, so the pieces of a
+    chain join end to end (a ring's last piece ends where its first begins). No shortest length: an eye or a dark
+    hoof is a short stroke."""
+    from scipy.spatial import cKDTree
+
+    from ..evidence.chains import fit_bezier, split_fit, trace_chains
+    from ..geometry.curves import evaluate
+
+    rest = np.asarray(points, np.float64)
+    if frozen is not None and len(frozen) and len(rest):
+        d, _ = cKDTree(evaluate(frozen.double(), 256).reshape(-1, 3).numpy()).query(rest)
+        rest = rest[d > DRAW_RADIUS]
+    if len(rest) < 6:
+        return torch.zeros(0, 4, 3), []
+    chains = trace_chains(rest, np.ones(len(rest)), min_weight=0.5, max_turn_deg=180.0, min_points=3, voxel=0.01)
+    out, groups = [], []
+    for chain in chains:
+        x = rest[chain]
+        step = float(np.median(np.linalg.norm(np.diff(x, axis=0), axis=1)))
+        closed = len(x) >= 8 and float(np.linalg.norm(x[0] - x[-1])) <= 3.0 * step
+        if closed:
+            x = np.concatenate([x, x[:1]])
+        members = []
+        for _ctrl, a, b in split_fit(x, fit_tol=fit_tol, min_points=3, iters=10):
+            out.append(fit_bezier(x[a:b]))
+            members.append(len(out) - 1)
+        groups.append([members, bool(closed)])
+    curves = torch.from_numpy(np.stack(out).astype(np.float32)) if out else torch.zeros(0, 4, 3)
+    return curves, groups
+
+
+def choose(curves: torch.Tensor, cfg: Config, renders, points: np.ndarray, timings: Timings
+           ) -> tuple[torch.Tensor, list[int], dict]:
+    """The strokes kept of the geometric ``curves`` (G, 4, 3) and the texture candidates on the salient colour-edge
+    ``points`` (P, 3; none: only idle strokes leave): the kept curves (geometric first), for each whether it is a
+    texture stroke's index into the candidates (-1: geometric) and the record (module docstring)."""
+    from ..optimize.ink import ink_table, stroke_footprints
+    from ..optimize.select import curve_tangle
+    from ..optimize.strokes import choose_strokes
+    from ..raster import stroke_width_px
+
+    st = cfg.stage2
+    lines = renders.freestyle[:, 0].numpy()
+    record: dict = {"budget": int(cfg.run.n_curves), "geometric": int(len(curves))}
+    cand, groups = torch.zeros(0, 4, 3), []
+    if len(points):
+        with timings("candidates"):
+            cand, groups = texture_curves(points, st.evidence_fit_tol, curves)
+        record["candidates"] = int(len(cand))
+        record["rings"] = int(sum(closed for _, closed in groups))
+    pool = torch.cat([curves.float(), cand])
+    width = stroke_width_px(renders.res, cfg.render.line_width_at_512)
+    with timings("ink_table"):  # one rasterisation, two tables: against the criterion's lines and the Freestyle lines
+        fp = stroke_footprints(pool, renders.cameras, width=width)
+        geo_fp = tuple(a[fp[0] < len(curves)] for a in fp)
+        geo = ink_table(curves.float(), renders.cameras, lines, width=width, tol_px=st.coverage_floor_px,
+                        footprints=geo_fp)
+        union = geo
+        if len(cand):
+            target = np.maximum(lines, texture_target(points, renders))
+            union = ink_table(pool, renders.cameras, target, width=width, tol_px=st.coverage_floor_px, footprints=fp)
+    allowed = np.ones(len(pool), bool)
+    if len(cand):
+        with timings("tangle"):
+            allowed[len(curves):] = curve_tangle(cand, renders.cameras)[1] <= st.select_max_loops
+    with timings("choose"):
+        kept, rec = choose_strokes(union, geo, len(curves), int(cfg.run.n_curves), max_loss=st.texture_max_line_loss,
+                                   min_gain=st.stroke_min_gain, allowed=allowed)
+    record.update(rec)
+    texture_of = [j - len(curves) if j >= len(curves) else -1 for j in kept]
+    record["removed"] = [j for j in range(len(curves)) if j not in kept]
+    return pool[kept], texture_of, record
+
+
+def run(ctx: StageContext) -> dict:
+    from ..render.targets import load_render_set
+    from .render import has_appearance
+
+    cfg = ctx.cfg
+    st = cfg.stage2
+    timings = Timings()
+    prev = geometric_curves_stage(cfg)
+    with timings("load"):
+        curves, stages = read_stage_output(ctx.inputs[prev])
+        renders = load_render_set(ctx.inputs["render_train"])
+        textured = has_appearance(ctx.inputs["clean"])
+    texture: dict | None = {"stop": "no appearance"}
+    points = np.zeros((0, 3))
+    if textured:
+        with timings("colour_edges"):
+            points, n_edges = salient_edges(ctx.inputs["clean"], st.texture_min_contrast, cfg.run.seed)
+        texture = {"colour_edge_points": n_edges, "salient_points": int(len(points))}
+    if not len(curves) or renders.freestyle is None:
+        kept, texture_of, record = curves, [-1] * len(curves), {"stop": "no curves" if not len(curves)
+                                                                  else "no Freestyle renders"}
+    else:
+        kept, texture_of, record = choose(curves, cfg, renders, points, timings)
+    geo_kept = [j for j in range(len(curves)) if j not in record.get("removed", [])]
+    labels = [stages[j] for j in geo_kept] + [2] * sum(t >= 0 for t in texture_of)
+    order = [i for i, t in enumerate(texture_of) if t < 0] + [i for i, t in enumerate(texture_of) if t >= 0]
+    kept = kept[order] if len(kept) else kept
+    n_geo = len(geo_kept)
+    if textured:
+        texture.update(added=len(kept) - n_geo, texture_curves=list(range(n_geo, len(kept))))
+    with timings("write"):
+        write_curves(ctx.out, kept, labels)
+    summary = {"n_curves_total": int(len(kept)), "strokes": record, "texture": texture, "timings": timings}
+    atomic_write_json(ctx.out / "stage.json", summary)
+    return {"n_curves_total": summary["n_curves_total"], "removed": len(record.get("removed", [])),
+            "texture_strokes": len(kept) - n_geo, "timings": timings}
+
+
+STAGE = Stage(name="strokes", task="FinalStrokes", title="final strokes", inputs=_inputs,
+              claims=("stage2.stroke_*", "stage2.texture_*", "stage2.evidence_fit_tol", "stage2.coverage_floor_px",
+                      "stage2.select_max_loops", "run.n_curves", "run.seed", "render.line_width_at_512"),
+              externals=(), version=1, run=run)
