@@ -104,8 +104,10 @@ class StageProgress:
         postfix = f", loss {loss:.4f}" if isinstance(loss, (int, float)) else ""
         fmt = (_FORMAT if bar else _PLAIN).replace("{postfix}", postfix)
         width = self.width or min(110, shutil.get_terminal_size((100, 24)).columns or 100)
+        rate = self.rate(done, now)  # None at the first report: the time left is "?" (the setup is no iteration)
         return tqdm.format_meter(done, max(total, 1), now - self.t0, ncols=width if bar else None,
-                                 prefix=f"wir3d: {self.title}", bar_format=fmt, rate=self.rate(done, now))
+                                 prefix=f"wir3d: {self.title}", bar_format=fmt, rate=rate,
+                                 initial=done if rate is None else 0)
 
     def __call__(self, done: int, total: int, parts: dict) -> None:
         if quiet():

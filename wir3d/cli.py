@@ -239,3 +239,6 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as e:
         print(f"wir3d: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("\nwir3d: interrupted; the same command resumes the run", file=sys.stderr)
+        return 130

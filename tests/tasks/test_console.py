@@ -70,6 +70,7 @@ def test_on_a_terminal_the_line_is_redrawn_in_place_at_every_report_and_cleared_
     assert len(draws) == 6 and "\n" not in text
     assert "iteration 300/300" in draws[-1] and "%|" in draws[-1] and "left" in draws[-1]
     assert [re.search(r"iteration (\d+)", d).group(1) for d in draws] == ["50", "100", "150", "200", "250", "300"]
+    assert draws[0].endswith("? left\x1b[K") and draws[1].endswith("00:04 left\x1b[K")  # 50 it/s from the 2nd report
     p.close()
     assert err.getvalue().endswith(CLEAR_LINE)
 
