@@ -53,6 +53,10 @@ class RenderConfig:
     """stage I's targets keep the hidden lines unless these cover more than this share of the surface's pixels (the
     mean over four probe views; pipeline/render/clutter.py): above it (a CAD assembly's inner parts through its
     walls: 0.38) every training target is its visible-line drawing; one solid's hidden lines cover 0.02-0.09"""
+    hidden_clutter_max: float = 0.2
+    """stage I's targets keep the hidden lines unless these cover more than this share of the surface's pixels (the
+    mean over four probe views; pipeline/render/clutter.py): above it (a CAD assembly's inner parts through its
+    walls: 0.38) every training target is its visible-line drawing; one solid's hidden lines cover 0.02-0.09"""
     line_width_at_512: float = 3.0
     """stroke width of target lines and curve renders, in pixels at 512^2 (authors: diffvg half-width 1.5)"""
     crease_angle_deg: float = 134.43

@@ -4,7 +4,7 @@
 * :func:`scan_like`: the textured toy of ``make demo`` as a photogrammetry run leaves it: ``n_floaters`` small
   loose fragments (tetrahedra 0.1-0.5 % of the bounding-box diagonal across, 0.5-3 % off the surface) with UVs
   into the texture, and a hole (the faces around one point of the body removed).
-* :func:`shell_with_parts`: a CAD-like assembly, a box shell (a sheet, open where its windows are) holding
+* :func:`shell_with_parts`: a CAD-like assembly, a box shell (a sheet with a lattice of windows) holding
   ``n_parts`` boxes of several sizes inside, some seen through the windows: its hidden-line drawings are a
   tangle of the parts' edges through the walls.
 """
@@ -60,16 +60,15 @@ def _grid_side(n: int) -> tuple[np.ndarray, np.ndarray]:
     return np.c_[uu.ravel(), vv.ravel()], cells
 
 
-def shell_with_parts(out_dir: str | Path, n_parts: int = 24, seed: int = 0, cells: int = 6) -> tuple[Path, dict]:
-    """``assembly.obj`` in ``out_dir``: a box shell 2 x 1 x 1 of ``cells`` x ``cells`` quads a side (a window: the
-    middle cells of the four long sides left open) and ``n_parts`` boxes inside; returns its path and
+def shell_with_parts(out_dir: str | Path, n_parts: int = 32, seed: int = 0, cells: int = 6) -> tuple[Path, dict]:
+    """``assembly.obj`` in ``out_dir``: a box shell 2 x 1 x 1 of ``cells`` x ``cells`` quads a side (windows: every
+    other inner cell left open) and ``n_parts`` fins inside; returns its path and
     ``{"parts", "shell_faces"}``."""
     rng = np.random.default_rng(seed)
     half = np.array([1.0, 0.5, 0.5])
     uv, quads = _grid_side(cells)
-    window = np.zeros((cells, cells), dtype=bool)
-    a, b = cells // 3, cells - cells // 3
-    window[a:b, a:b] = True
+    i, j = np.meshgrid(np.arange(cells), np.arange(cells), indexing="ij")
+    window = ((i + j) % 2 == 0) & (i > 0) & (j > 0) & (i < cells - 1) & (j < cells - 1)   # a lattice of windows
     vs, fs, n = [], [], 0
     for axis in range(3):
         for sign in (-1.0, 1.0):
@@ -78,19 +77,18 @@ def shell_with_parts(out_dir: str | Path, n_parts: int = 24, seed: int = 0, cell
             P[:, axis] = sign * half[axis]
             P[:, u_ax] = (2.0 * uv[:, 0] - 1.0) * half[u_ax]
             P[:, v_ax] = (2.0 * uv[:, 1] - 1.0) * half[v_ax]
-            keep = quads if axis == 0 else quads[~window.ravel()]   # the two small ends are closed
+            keep = quads[~window.ravel()]
             tri = np.concatenate([keep[:, [0, 1, 2]], keep[:, [0, 2, 3]]])
             vs.append(P)
             fs.append(tri + n)
             n += len(P)
     shell_faces = sum(len(f) for f in fs)
-    for _ in range(n_parts):
-        size = rng.uniform(0.08, 0.3, size=3) * np.array([1.0, 0.6, 0.6])
-        c = rng.uniform(-1.0, 1.0, size=3) * (half - size / 2 - 0.05)
-        box = trimesh.creation.box(extents=size)
-        box.apply_transform(trimesh.transformations.rotation_matrix(rng.uniform(0, np.pi), rng.normal(size=3)))
-        vs.append(np.asarray(box.vertices) + c)
-        fs.append(np.asarray(box.faces) + n)
-        n += len(box.vertices)
+    for k in range(n_parts):  # fins across the shell (an engine's cooling fins), each a thin plate, seen through
+        x = -0.9 + 1.8 * (k + 0.5) / n_parts        # ... the windows and drawn through the walls everywhere else
+        part = trimesh.creation.box(extents=[0.02, rng.uniform(0.6, 0.85), rng.uniform(0.6, 0.85)])
+        part.apply_transform(trimesh.transformations.rotation_matrix(rng.uniform(-0.3, 0.3), [1.0, 0.0, 0.0]))
+        vs.append(np.asarray(part.vertices) + [x, 0.0, 0.0])
+        fs.append(np.asarray(part.faces) + n)
+        n += len(part.vertices)
     path = write_obj(Path(out_dir) / "assembly.obj", np.concatenate(vs), [(None, np.concatenate(fs), None)])
     return path, {"parts": n_parts, "shell_faces": shell_faces}

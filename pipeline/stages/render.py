@@ -9,6 +9,7 @@ without one renders exactly the kinds it always did.
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
@@ -120,6 +121,71 @@ def render(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, k
     return info
 
 
+def clutter_probe(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, threads: int = 0) -> dict:
+    """The hidden lines' clutter (:func:`pipeline.render.clutter.hidden_clutter`) of the probe views among the
+    training ``cameras``, rendered into ``out_dir`` (removed after) as the training renders would be (the opened
+    edges erased); ``{"views", "clutter", "mean", "max", "targets"}`` with ``targets`` "hidden lines" or "visible
+    lines" (the mean above ``render.hidden_clutter_max``)."""
+    import shutil
+
+    from ..render.clutter import hidden_clutter, probe_views
+    from ..render.targets import load_depth, load_line_ink
+
+    v = cfg.views
+    views = [i for i in probe_views(v.n_elev, v.n_azim) if i < len(cameras)]
+    render(clean_dir, [cameras[i] for i in views], cfg, out_dir, ("freestyle", "freestyle_visible", "depth"),
+           threads=threads)
+    c = hidden_clutter(load_line_ink(out_dir, "freestyle"), load_line_ink(out_dir, "freestyle_visible"),
+                       load_depth(out_dir))
+    shutil.rmtree(out_dir, ignore_errors=True)
+    mean, top = float(c.mean()), cfg.render.hidden_clutter_max
+    return {"views": views, "clutter": [round(float(x), 4) for x in c], "mean": round(mean, 4), "max": top,
+            "targets": "visible lines" if mean > top else "hidden lines"}
+
+
+def visible_targets(out_dir: Path, n_views: int) -> None:
+    """The training targets where the hidden lines clutter: ``freestyle/`` holds the visible-line drawings
+    (``freestyle_visible/``), and ``cameras.json`` says so."""
+    import json
+    import shutil
+
+    from ..render import make_contact_sheet
+
+    shutil.copytree(out_dir / "freestyle_visible", out_dir / "freestyle")
+    meta = json.loads((out_dir / "cameras.json").read_text())
+    meta["kinds"] = ["freestyle"] + meta["kinds"]
+    meta["freestyle_targets"] = "visible lines (hidden lines clutter: render.hidden_clutter_max)"
+    atomic_write_json(out_dir / "cameras.json", meta)
+    make_contact_sheet(out_dir, n_views, out_dir / "contact_sheet.png")
+
+
+def _train(ctx: StageContext) -> dict:
+    """The training renders: the hidden-line drawings as targets unless the probe views find them cluttered (then
+    the visible-line drawings, and no hidden-line pass)."""
+    from ..errors import warn
+
+    cfg, clean = ctx.cfg, ctx.inputs["clean"]
+    cams, kinds, probe = training_cameras(cfg), train_kinds(clean), None
+    t0 = time.perf_counter()
+    if cfg.render.hidden_lines:
+        probe = clutter_probe(clean, cams, cfg, ctx.out / "_clutter_probe", threads=ctx.cores)
+        if probe["targets"] == "visible lines":
+            kinds = tuple(k for k in kinds if k != "freestyle")
+            warn(f"{Path(ctx.mesh).name}: its hidden lines cover {100 * probe['mean']:.0f} % of the surface in the "
+                 f"training views (render.hidden_clutter_max = {probe['max']:g}): stage I's targets are the "
+                 f"visible-line drawings")
+    t_probe = time.perf_counter() - t0
+    out = _runner(training_cameras, kinds)(ctx)
+    if probe is not None:
+        if probe["targets"] == "visible lines":
+            visible_targets(ctx.out, len(cams))
+        out["hidden_clutter"] = probe
+        out["timings"] = {"clutter_probe": round(t_probe, 3), **out["timings"]}
+        info = json.loads((ctx.out / "render_info.json").read_text())
+        atomic_write_json(ctx.out / "render_info.json", {**info, "hidden_clutter": probe})
+    return out
+
+
 def _runner(cameras, kinds, samples=lambda cfg: 0, texture_lines: bool = False):
     """The run function of a render stage; ``kinds`` is a tuple or a function of the clean folder; with
     ``texture_lines`` the texture lines of the albedo renders (metrics.md's settings) are found here, beside the
@@ -165,9 +231,9 @@ class _ProgressBar:
 
 # version 4: the albedo kind (RGBA: its alpha is the surface mask) for a mesh with an appearance (the kinds follow
 # the clean folder, keyed by its key)
+# version 5: the opened edges erased; 6: the targets are the visible lines where the hidden lines clutter
 TRAIN = Stage(name="render_train", task="RenderTrain", title="render training views", inputs=("clean",),
-              claims=RENDER_CLAIMS + ("views.*",), externals=(), version=5,  # 5: the opened edges erased
-              run=_runner(training_cameras, train_kinds))
+              claims=RENDER_CLAIMS + ("views.*", "render.hidden_clutter_max"), externals=(), version=6, run=_train)
 # version 5: the texture lines of the albedo renders (texture_lines.npz) for the evaluation
 NOVEL = Stage(name="render_novel", task="RenderNovel", title="render novel views", inputs=("clean",),
               claims=RENDER_CLAIMS + ("views.radius", "views.fov_deg", "eval.res"), externals=(), version=6,
