@@ -286,10 +286,10 @@ def test_import_a_smoke_result_onto_the_mesh_it_came_from(tmp_path_factory, addo
     """Acceptance: spot's smoke result imported onto spot.obj as Blender imports it (default axes: y-up file,
     the object turned 90 degrees, its vertices in the file's coordinates) and then moved: the curves match
     curves.json in the object's coordinates and their ends lie on its surface."""
-    from result_helpers import smoke_result
+    from result_helpers import shared_cache, smoke_result
 
     root = tmp_path_factory.mktemp("addon")
-    result = smoke_result(root)
+    result = smoke_result(root, cache=shared_cache(tmp_path_factory))
     mesh = json.loads((result / ".wir3d-run.json").read_text())["mesh"]
     assert Path(mesh).resolve() == shared_mesh("spot").resolve()
     job = {"zip": str(addon_zip), "mesh": mesh, "import": str(result),

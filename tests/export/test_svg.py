@@ -274,9 +274,9 @@ def test_svg_opens_in_inkscape_and_its_hidden_layer_deletes(tmp_path, clean_fold
 
 @pytest.mark.slow
 def test_svg_of_a_textured_result_matches_curves_json(tmp_path_factory):
-    from result_helpers import smoke_result
+    from result_helpers import shared_cache, smoke_result
 
-    out = smoke_result(tmp_path_factory.mktemp("svg"))
+    out = smoke_result(tmp_path_factory.mktemp("svg"), cache=shared_cache(tmp_path_factory))
     doc = json.loads((out / "curves.json").read_text())
     kinds = [_kind(c["stage"], c.get("texture", False)) for c in doc["curves"]]
     assert "texture" in kinds and "stage-1" in kinds and "stage-2" in kinds, kinds  # spot is textured
