@@ -93,9 +93,9 @@ def erase_cut_lines(out_dir: Path) -> int:
 
 
 def render(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, kinds: tuple[str, ...],
-           threads: int = 0, progress=None, surface_samples: int = 0) -> dict:
+           threads: int = 0, progress=None, surface_samples: int = 0, erase_cut: bool = True) -> dict:
     """Blender renders of the cleaned mesh's render copy for ``cameras``; writes ``render_info.json``.
-    ``surface_samples`` > 0 replaces ``render.surface_samples``."""
+    ``surface_samples`` > 0 replaces ``render.surface_samples``; ``erase_cut`` False keeps the opened edges' lines."""
     from ..raster import stroke_width_px
     from ..render import RenderSettings, render_views
 
@@ -107,7 +107,7 @@ def render(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, k
                               surface_samples=surface_samples or r.surface_samples,
                               device=r.device)
     tex = clean_dir / "texture.png"
-    cut = "freestyle" in kinds and has_cut_edges(clean_dir)
+    cut = erase_cut and "freestyle" in kinds and has_cut_edges(clean_dir)
     t0 = time.perf_counter()
     info = render_views(clean_dir / "render_mesh.npz", cameras, out_dir, settings=settings,
                         texture=tex if tex.is_file() else None, kinds=kinds + (("freestyle_cut",) if cut else ()),
@@ -123,8 +123,7 @@ def render(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, k
 
 def clutter_probe(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, threads: int = 0) -> dict:
     """The hidden lines' clutter (:func:`pipeline.render.clutter.hidden_clutter`) of the probe views among the
-    training ``cameras``, rendered into ``out_dir`` (removed after) as the training renders would be (the opened
-    edges erased); ``{"views", "clutter", "mean", "max", "targets"}`` with ``targets`` "hidden lines" or "visible
+    training ``cameras``, rendered into ``out_dir`` (removed after); ``{"views", "clutter", "mean", "max", "targets"}`` with ``targets`` "hidden lines" or "visible
     lines" (the mean above ``render.hidden_clutter_max``)."""
     import shutil
 
@@ -133,8 +132,10 @@ def clutter_probe(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: 
 
     v = cfg.views
     views = [i for i in probe_views(v.n_elev, v.n_azim) if i < len(cameras)]
+    # the drawings as Freestyle makes them, the borders the interior removal opened included: where those are many
+    # (a car's cabin removed), erasing them punches holes into every line they cross, and the drawing is clutter
     render(clean_dir, [cameras[i] for i in views], cfg, out_dir, ("freestyle", "freestyle_visible", "depth"),
-           threads=threads)
+           threads=threads, erase_cut=False)
     c = hidden_clutter(load_line_ink(out_dir, "freestyle"), load_line_ink(out_dir, "freestyle_visible"),
                        load_depth(out_dir))
     shutil.rmtree(out_dir, ignore_errors=True)
