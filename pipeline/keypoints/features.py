@@ -65,7 +65,8 @@ def texture_colours(uv: np.ndarray, image) -> np.ndarray:
     """(V, 3) RGB in [0, 1] of ``image`` (PIL image or (H, W, 3) array) at per-vertex UVs (bilinear, v up,
     repeating outside [0, 1])."""
     check_shape(uv, ["V", "2"], "uv")
-    img = np.asarray(image.convert("RGB") if hasattr(image, "convert") else image, dtype=np.float64)[..., :3] / 255.0
+    img = np.asarray(image.convert("RGB") if hasattr(image, "convert") else image)[..., :3]  # kept as it is: a
+    # 4096^2 photo is 400 MB as float64
     H, W = img.shape[:2]
     u, v = (np.asarray(uv[:, k], dtype=np.float64) for k in (0, 1))
     u = np.where((u >= 0) & (u <= 1), u, u % 1.0)  # repeat outside [0, 1]; 1.0 itself is the last texel
@@ -74,8 +75,8 @@ def texture_colours(uv: np.ndarray, image) -> np.ndarray:
     x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
     fx, fy = (x - x0)[:, None], (y - y0)[:, None]
 
-    def at(yy, xx):
-        return img[np.clip(yy, 0, H - 1), np.clip(xx, 0, W - 1)]
+    def at(yy, xx):  # only the texels sampled become floats (the same values as the whole image's / 255)
+        return np.asarray(img[np.clip(yy, 0, H - 1), np.clip(xx, 0, W - 1)], dtype=np.float64) / 255.0
 
     return ((1 - fy) * ((1 - fx) * at(y0, x0) + fx * at(y0, x0 + 1))
             + fy * ((1 - fx) * at(y0 + 1, x0) + fx * at(y0 + 1, x0 + 1)))

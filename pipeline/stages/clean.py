@@ -48,8 +48,10 @@ def clean_appearance(clean_dir: Path) -> tuple[np.ndarray, np.ndarray, np.ndarra
         uv = d["uv"] if "uv" in d.files else None
         colors = d["colors"] if "colors" in d.files else None
     tex = Path(clean_dir) / "texture.png"
-    image = np.asarray(Image.open(tex).convert("RGB"), np.float64) / 255.0 if tex.is_file() and uv is not None \
-        else None
+    image = None
+    if tex.is_file() and uv is not None:  # divided in place: one float64 copy of the image (a 4096^2 photo: 400 MB)
+        image = np.asarray(Image.open(tex).convert("RGB"), np.float64)
+        image /= 255.0
     return V, F, uv, image, colors
 
 
