@@ -18,7 +18,6 @@
 from __future__ import annotations
 
 import os
-import shutil
 import sys
 import time
 from contextlib import contextmanager
@@ -44,6 +43,14 @@ def _is_tty(stream: TextIO) -> bool:
         return bool(stream.isatty())
     except (AttributeError, ValueError):
         return False
+
+
+def _columns(stream: TextIO) -> int:
+    """The width of the terminal ``stream`` is (not $COLUMNS, which a parent process may have set for itself)."""
+    try:
+        return os.get_terminal_size(stream.fileno()).columns or 100
+    except (AttributeError, ValueError, OSError):
+        return 100
 
 
 def _real_stderr() -> TextIO:
@@ -103,7 +110,7 @@ class StageProgress:
         loss = parts.get("total")
         postfix = f", loss {loss:.4f}" if isinstance(loss, (int, float)) else ""
         fmt = (_FORMAT if bar else _PLAIN).replace("{postfix}", postfix)
-        width = self.width or min(110, shutil.get_terminal_size((100, 24)).columns or 100)
+        width = self.width or min(120, _columns(self.stream))
         rate = self.rate(done, now)  # None at the first report: the time left is "?" (the setup is no iteration)
         return tqdm.format_meter(done, max(total, 1), now - self.t0, ncols=width if bar else None,
                                  prefix=f"wir3d: {self.title}", bar_format=fmt, rate=rate,

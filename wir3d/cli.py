@@ -178,7 +178,7 @@ def _input_problem(task) -> UserError | None:
 
 
 def _run_task(name: str, args: argparse.Namespace) -> int:
-    from .runner import build, configure, quiet_env, up_to_date
+    from .runner import LUIGI_SETTINGS, build, configure, quiet_env, up_to_date
 
     configure(args.workers, args.scheduler)
     task = _task(name, args)
@@ -191,6 +191,9 @@ def _run_task(name: str, args: argparse.Namespace) -> int:
         from tasks import say
 
         say(f"done: {_out(task)}: up to date (written by an earlier run; nothing to do)", final=True)
+    elif status == int(LUIGI_SETTINGS["retcode"]["scheduling_error"]):  # luigi logs why at a level not shown
+        print("wir3d: error: the run could not be scheduled (a task's requires() or complete() raised); "
+              "WIR3D_VERBOSE=1 shows the traceback", file=sys.stderr)
     return status
 
 

@@ -24,7 +24,7 @@ from conftest import REPO, shared_mesh
 
 pytestmark = pytest.mark.slow
 WIR3D = Path(sys.executable).parent / "wir3d"
-PROGRESS = re.compile(r"wir3d: (.+?\)): (?:\s*\d+%\|[^|]*\| )?iteration (\d+)/(\d+), loss [\d.]+, "
+PROGRESS = re.compile(r"wir3d: (.+?\)): (?:\s*\d+%\|[^|]*\| )?iteration (\d+)/(\d+), loss \S+, "
                       r"(\d\d:\d\d) elapsed, (\S+) left")
 
 
@@ -100,7 +100,7 @@ def test_in_a_terminal_the_progress_line_is_redrawn_with_the_iteration_and_the_t
     draws = [PROGRESS.search(d) for d in text.split("\r")]
     draws = [m for m in draws if m]
     stage1 = [(int(m.group(2)), m.group(5)) for m in draws if m.group(1).startswith("stage I (")]
-    assert len(stage1) >= 2 and [i for i, _ in stage1] == sorted({i for i, _ in stage1}), stage1  # redrawn, counting up
+    assert len(stage1) >= 2 and [i for i, _ in stage1] == sorted({i for i, _ in stage1}), text  # redrawn, counting up
     assert any(m.group(1).startswith("stage II (") for m in draws)
     assert all(re.fullmatch(r"\d\d:\d\d|\?", left) for _, left in stage1)
     assert "\x1b[K" in text                                                       # the line is cleared, not appended
