@@ -49,14 +49,11 @@ class RenderConfig:
 
     hidden_lines: bool = True
     """Freestyle contours drawn through the surface (the paper's renders)"""
-    hidden_clutter_max: float = 0.2
-    """stage I's targets keep the hidden lines unless these cover more than this share of the surface's pixels (the
-    mean over four probe views; pipeline/render/clutter.py): above it (a CAD assembly's inner parts through its
-    walls: 0.38) every training target is its visible-line drawing; one solid's hidden lines cover 0.02-0.09"""
-    hidden_clutter_max: float = 0.2
-    """stage I's targets keep the hidden lines unless these cover more than this share of the surface's pixels (the
-    mean over four probe views; pipeline/render/clutter.py): above it (a CAD assembly's inner parts through its
-    walls: 0.38) every training target is its visible-line drawing; one solid's hidden lines cover 0.02-0.09"""
+    hidden_layers_max: float = 3.0
+    """stage I's targets keep the hidden lines unless these draw through more surface layers than this (the mean
+    over the training views of the surface crossings of the rays through the pixels the shape covers;
+    pipeline/render/clutter.py): above it (a CAD assembly's inner parts: car 3.9, engine 6.3) every training target
+    is its visible-line drawing; one solid's far side is 2, every shared quality and held-out mesh 2.05-2.62"""
     line_width_at_512: float = 3.0
     """stroke width of target lines and curve renders, in pixels at 512^2 (authors: diffvg half-width 1.5)"""
     crease_angle_deg: float = 134.43
@@ -175,20 +172,20 @@ class StageConfig:
     and salient texture lines: idle strokes leave, texture strokes compete (pipeline/stages/strokes.py)"""
     stroke_min_gain: float = 0.0
     """that choice keeps a stroke only where leaving it out lowers the training views' F by more than this"""
+    stroke_max_turning: float = 2.25
+    """...and turns on average (radians per stroke and training view) at most this, or as the geometric curves"""
     texture_max_line_loss: float = 0.02
     """texture strokes take geometric strokes' places while these still draw the Freestyle lines within this F"""
     texture_min_contrast: float = 0.2
-    """a colour edge is a pattern a texture stroke may draw where its contrast on the surface (mesh/salience.py) is
-    at least this (largest channel difference of the mean colours either side, within 0.02)"""
+    """a colour edge is a pattern a texture stroke may draw where its contrast on the surface is at least this"""
     outline_share: float = 0.0
     """with init "evidence": the share of the stage's curves that start on outlines (the visible contours of a few
     key training views lifted to 3D), which stable evidence misses because a silhouette slides with the view"""
     outline_views: int = 4
     """key views (evenly spaced azimuths at the middle elevation) whose lifted contours seed outline curves"""
     outline_support: float = 0.0
-    """outline candidates are weighted by their line support across all training views (share of their
-    samples within 2 px of each view's Freestyle lines, averaged) to this power: silhouettes of one view only,
-    interior strokes from every other side, lose to outlines many views draw (0 = all weigh the same)"""
+    """outline candidates are weighted by their line support across all training views (share of their samples within
+    2 px of each view's Freestyle lines, averaged) to this power: outlines many views draw first (0 = all the same)"""
     outline_fit_tol: float = 0.02
     """outline chains are split until their cubic passes within this distance of every point (normalised units)"""
     outline_max_turn: float = 60.0
@@ -214,9 +211,8 @@ class StageConfig:
     coverage_points: int = 2000
     """surface samples (a fixed subset of init_surface_points) the coverage term scores"""
     coverage_floor: float = 0.0
-    """precision guard of the coverage term (0 = off; pipeline/optimize/guard.py): at every validation the
-    line precision of all curves on the training views is measured; below this floor the coverage weight
-    halves (to 0), above it, while coverage exceeds coverage_target, it doubles, up to w_coverage_max"""
+    """precision guard of the coverage term (0 = off; optimize/guard.py): at every validation, below this training-view
+    line precision the coverage weight halves, above it, while coverage exceeds coverage_target, it doubles"""
     coverage_floor_px: float = 2.0
     """tolerance of that precision, in pixels of the training renders"""
     w_coverage_max: float = 0.0
@@ -234,14 +230,11 @@ class StageConfig:
     select_swap_lam: float = 0.0
     """the weight of coverage (squared normalised units) against line F in those swaps"""
     select_swap_mu: float = 0.0
-    """the weight of the set's mean turning (radians per curve and training view) against line F in those
-    swaps: curly candidates must earn their place, which leaves room under select_max_turning"""
+    """the weight of the set's mean turning (radians per curve and training view) against line F in those swaps"""
     select_chords: bool = False
-    """the final choice's pool also holds surface chords through the parts of the surface the curves cover
-    worst (pipeline/optimize/select.py: coverage_candidates)"""
+    """the final choice's pool also holds surface chords through the worst-covered parts (optimize/select.py)"""
     select_mesh_contours: bool = False
-    """the final choice's pool also holds pieces of the mesh's exact contour generators for the training views
-    (pipeline/evidence/contours.py): on the surface, smooth, seen and hidden parts"""
+    """the final choice's pool also holds pieces of the mesh's exact contour generators (evidence/contours.py)"""
     select_max_turning: float = 0.0
     """the final choice's sets turn on average (radians per curve and training view) at most this much or as
     much as the optimised curves, whichever is more (0 = no more than the optimised curves)"""

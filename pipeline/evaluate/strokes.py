@@ -55,7 +55,7 @@ def stroke_gains(curves: torch.Tensor, cameras, lines: np.ndarray, *, width_at_5
     cand, view, pix, val = stroke_footprints(curves.float(), cameras, width=stroke_width_px(res, width_at_512),
                                              samples=recommended_samples(res), chunk=8)
     size = res * res
-    logs = np.maximum(np.log1p(-np.minimum(val, 1.0)), _LOG_FLOOR)
+    logs = np.log(np.maximum(1.0 - val, np.exp(_LOG_FLOOR)))
     total = np.zeros(V * size)
     np.add.at(total, view * size + pix, logs)
     thr = np.log(0.5)

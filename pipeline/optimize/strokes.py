@@ -106,8 +106,8 @@ class SetInk:
 
 
 def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget: int, *, max_loss: float,
-                   min_gain: float = 0.0, allowed: np.ndarray | None = None, swap_outs: int = 6,
-                   max_steps: int = 1000) -> tuple[list[int], dict]:
+                   min_gain: float = 0.0, allowed: np.ndarray | None = None, turning: np.ndarray | None = None,
+                   max_turning: float = np.inf, swap_outs: int = 6, max_steps: int = 1000) -> tuple[list[int], dict]:
     """The strokes kept (module docstring): indices into ``union``'s candidates, ascending.
 
     Args:
@@ -119,6 +119,9 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
             minus this.
         min_gain: a stroke is kept only where its gain (F with it minus F without it) is above this.
         allowed: (N,) bool, the candidates that may join (default all); the geometric curves start in the set.
+        turning: (N,) each candidate's mean turning in the views (radians, :func:`pipeline.optimize.select.curve_tangle`):
+            an addition or a swap keeps the set's mean turning at most ``max_turning`` or the geometric curves' own,
+            whichever is more (the final choice's tangle bound, as in :func:`pipeline.optimize.select.choose`).
         swap_outs: a swap takes out one of this many members of smallest gain.
     Returns:
         the kept indices and a record: ``f`` (criterion) and ``f_geometry`` (guard) before and after, the steps
@@ -127,6 +130,8 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
     if geometry.n != n_geometric or union.n < n_geometric:
         raise ValueError(f"tables of {union.n} and {geometry.n} candidates for {n_geometric} geometric curves")
     ok = np.ones(union.n, bool) if allowed is None else np.asarray(allowed, bool).copy()
+    turn = np.zeros(union.n) if turning is None else np.asarray(turning, np.float64)
+    cap = max(float(max_turning), float(turn[:n_geometric].mean()) if n_geometric else 0.0)
     u = SetInk(union, range(n_geometric))
     g = SetInk(geometry, range(n_geometric))
     f_geo0, f0 = g.f(), u.f()
@@ -142,8 +147,10 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
         if j < n_geometric:
             g.add(j, sign)
 
-    def best_in(fu: float) -> tuple[float, int]:
-        score = np.where(ok & (geo_after_add() >= f_geo0 - max_loss), u.f_added() - fu, -np.inf)
+    def best_in(fu: float, size: int) -> tuple[float, int]:
+        """The best candidate to join the members (``size`` members after it joins) and its gain."""
+        tangle = (turn[u.members].sum() + turn) / size <= cap
+        score = np.where(ok & tangle & (geo_after_add() >= f_geo0 - max_loss), u.f_added() - fu, -np.inf)
         score[u.members] = -np.inf
         j = int(np.argmax(score))
         return float(score[j]), j
@@ -159,7 +166,7 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
             steps.append(["remove", j])
             continue
         if len(u.members) < budget:
-            gain, j = best_in(fu)
+            gain, j = best_in(fu, len(u.members) + 1)
             if gain > min_gain:
                 toggle(j, 1)
                 steps.append(["add", j])
@@ -168,7 +175,7 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
         for k in np.argsort(gains, kind="stable")[: int(swap_outs)]:
             out = members[int(k)]
             toggle(out, -1)
-            gain, j = best_in(fu)
+            gain, j = best_in(fu, len(u.members) + 1)
             if j != out and gain > best[0]:
                 best = (gain, out, j)
             toggle(out, 1)

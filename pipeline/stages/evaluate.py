@@ -9,7 +9,7 @@ from ..config.schema import Config
 from ..io.atomic import atomic_write_json
 from .clean import load_clean_mesh
 from .optimize import read_stage_output
-from .strokes import final_curves_stage
+from .strokes import final_curves_stage, read_colour_edges
 from .registry import Stage, StageContext, Timings
 
 __all__ = ["STAGE"]
@@ -41,17 +41,21 @@ def texture_line_metrics(novel, visible_inks: list, textured: bool, lines=None) 
     return {"line_precision_texture": None, "line_recall_texture": None, **vis, "texture_lines_note": note}
 
 
-def texture_recall_metrics(clean_dir, curves) -> dict:
+def texture_recall_metrics(clean_dir, curves, points=None) -> dict:
     """``texture_recall`` of metrics.md (on the surface, independent of renders), the number of texture edge
-    points it counts, and ``texture_note`` where it is null."""
+    points it counts, and ``texture_note`` where it is null; ``points``: those points where the final strokes
+    found them already (:func:`pipeline.stages.strokes.read_colour_edges`, the same function of the same mesh)."""
     from ..evaluate.texture import NO_APPEARANCE, texture_edge_points, texture_recall
     from .clean import clean_appearance
     from .render import has_appearance
 
     if not has_appearance(clean_dir):
         return {"texture_recall": None, "texture_note": NO_APPEARANCE}
-    V, F, uv, image, colors = clean_appearance(clean_dir)
-    pts = texture_edge_points(V, F, uv, image, colors)
+    if points is not None:
+        pts = np.asarray(points, np.float64)
+    else:
+        V, F, uv, image, colors = clean_appearance(clean_dir)
+        pts = texture_edge_points(V, F, uv, image, colors)
     out = {"texture_recall": texture_recall(pts, curves.double()), "texture_edge_points": int(len(pts))}
     if out["texture_recall"] is None:
         out["texture_note"] = "no colour edge found on the surface (one uniform colour)"
@@ -144,7 +148,8 @@ def run(ctx: StageContext) -> dict:
                 ink224 = render_curves(curves, [c.with_res(224) for c in novel.cameras], width_at_512=width)
                 m.update(perceptual_metrics(ink224, resize224(novel.surface), weights_dir=cfg.run.weights_dir or None))
     with t("texture"):
-        m.update(texture_recall_metrics(ctx.inputs["clean"], curves))
+        m.update(texture_recall_metrics(ctx.inputs["clean"], curves,
+                                        read_colour_edges(ctx.inputs[final_curves_stage(cfg)])))
     with t("turntable"):
         write_turntable(ctx.out / "turntable.gif", curves, load_render_set(ctx.inputs["render_turntable"]), scene,
                         width_at_512=width, hidden=cfg.eval.turntable_hidden)

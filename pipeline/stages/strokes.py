@@ -15,8 +15,10 @@ final geometric curves):
    chains (no cut at turns), a chain whose ends meet closed into a ring, each fitted by connected cubics split
    where one misses a point by more than ``stage2.evidence_fit_tol``: long strokes, closed rings;
 3. **the choice**: a stroke whose leaving out costs at most ``stage2.stroke_min_gain`` leaves; texture candidates
-   join or take the places of geometric strokes while F rises and the geometric strokes kept still draw the
-   Freestyle lines within ``stage2.texture_max_line_loss`` of the geometric curves' F.
+   join or take the places of geometric strokes while F rises, the geometric strokes kept still draw the
+   Freestyle lines within ``stage2.texture_max_line_loss`` of the geometric curves' F and the set turns on
+   average no more than ``stage2.stroke_max_turning`` (or the geometric curves): rings and arcs on the pattern turn,
+   tangles do not come back.
 
 A mesh without an appearance (or with ``texture_min_contrast`` above every edge's contrast) gets no texture
 candidate: only idle strokes leave. In the graph only where ``stage2.stroke_choice`` is on (:func:`strokes_active`).
@@ -35,7 +37,7 @@ from .registry import Stage, StageContext, Timings
 from .select import optimised
 
 __all__ = ["STAGE", "strokes_active", "final_curves_stage", "CURVE_STAGES", "texture_curves", "salient_edges",
-           "texture_target", "DRAW_RADIUS"]
+           "read_colour_edges", "texture_target", "DRAW_RADIUS", "EDGES_FILE"]
 
 #: the stages that write a result's curves, in order; the last one in the graph holds the final curves
 CURVE_STAGES = ("stage2", "select", "polish", "strokes")
@@ -43,6 +45,8 @@ CURVE_STAGES = ("stage2", "select", "polish", "strokes")
 DRAW_RADIUS = 0.02
 #: a colour-edge point projects into a training view where its depth is within this of the view's depth map
 VISIBLE_TOL = 0.03
+#: a texture stroke turns by at most this (degrees, its end directions): a ring is four quarter arcs, not two halves
+MAX_PIECE_TURN = 140.0
 
 
 def strokes_active(cfg: Config) -> bool:
@@ -59,9 +63,13 @@ def _inputs(cfg: Config) -> tuple[str, ...]:
     return ("clean", "render_train", geometric_curves_stage(cfg))
 
 
-def salient_edges(clean_dir, min_contrast: float, seed: int) -> tuple[np.ndarray, int]:
-    """(P, 3) the cleaned mesh's colour-edge points of contrast at least ``min_contrast`` ((0, 3) without an
-    appearance) and the number of colour-edge points before that filter."""
+#: the cleaned mesh's colour-edge points (P, 3) and their contrast (P,), written for the evaluation's texture_recall
+EDGES_FILE = "colour_edges.npz"
+
+
+def salient_edges(clean_dir, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """The cleaned mesh's colour-edge points (P, 3) (:func:`pipeline.mesh.colour_edges.texture_edge_points`, what
+    ``texture_recall`` counts; (0, 3) without an appearance) and the contrast of each on the surface (P,)."""
     from ..mesh.colour_edges import texture_edge_points
     from ..mesh.salience import edge_contrast, surface_colour_samples
     from .clean import clean_appearance
@@ -69,9 +77,20 @@ def salient_edges(clean_dir, min_contrast: float, seed: int) -> tuple[np.ndarray
     V, F, uv, image, colors = clean_appearance(clean_dir)
     points = texture_edge_points(V, F, uv, image, colors)
     if not len(points):
-        return points, 0
+        return points, np.zeros(0)
     samples, rgb = surface_colour_samples(V, F, uv, image, colors, seed=seed)
-    return points[edge_contrast(points, samples, rgb) >= float(min_contrast)], int(len(points))
+    return points, edge_contrast(points, samples, rgb)
+
+
+def read_colour_edges(folder) -> np.ndarray | None:
+    """The colour-edge points (P, 3) a FinalStrokes folder wrote, or None where it wrote none."""
+    from pathlib import Path
+
+    path = Path(folder) / EDGES_FILE
+    if not path.is_file():
+        return None
+    with np.load(path) as d:
+        return d["points"]
 
 
 def texture_target(points: np.ndarray, renders) -> np.ndarray:
@@ -100,8 +119,9 @@ def texture_curves(points: np.ndarray, fit_tol: float, frozen: torch.Tensor | No
     The points are traced into chains (:func:`pipeline.evidence.chains.trace_chains` on a 0.01 voxel grid, never
     cut at a turn); a chain whose ends lie within 3 of its median steps of each other is a closed border, closed
     into a ring; each chain is split where one cubic misses a point by more than ``fit_tol``
-    (:func:`pipeline.evidence.chains.split_fit`) and every piece fitted with its ends pinned, so the pieces of a
-    chain join end to end (a ring's last piece ends where its first begins). No shortest length: an eye or a dark
+    (:func:`pipeline.evidence.chains.split_fit`) or turns by more than :data:`MAX_PIECE_TURN` (halved), and every
+    piece fitted with its ends pinned, so the pieces of a chain join end to end (a ring's last piece ends where its
+    first begins). No shortest length: an eye or a dark
     hoof is a short stroke."""
     from scipy.spatial import cKDTree
 
@@ -124,11 +144,25 @@ def texture_curves(points: np.ndarray, fit_tol: float, frozen: torch.Tensor | No
             x = np.concatenate([x, x[:1]])
         members = []
         for _ctrl, a, b in split_fit(x, fit_tol=fit_tol, min_points=3, iters=10):
-            out.append(fit_bezier(x[a:b]))
-            members.append(len(out) - 1)
+            for lo, hi in _halve_turns(x, a, b):
+                out.append(fit_bezier(x[lo:hi]))
+                members.append(len(out) - 1)
         groups.append([members, bool(closed)])
     curves = torch.from_numpy(np.stack(out).astype(np.float32)) if out else torch.zeros(0, 4, 3)
     return curves, groups
+
+
+def _halve_turns(x: np.ndarray, a: int, b: int, max_turn_deg: float = MAX_PIECE_TURN) -> list[tuple[int, int]]:
+    """The chain piece ``x[a:b]`` as slices halved (sharing their cut point) until the chord directions of each
+    half's first and last thirds turn by at most ``max_turn_deg``."""
+    seg = x[a:b]
+    k = max(1, len(seg) // 3)
+    u, v = seg[k] - seg[0], seg[-1] - seg[-1 - k]
+    cos = float(u @ v) / max(float(np.linalg.norm(u) * np.linalg.norm(v)), 1e-12)
+    if len(seg) < 7 or np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))) <= max_turn_deg:
+        return [(a, b)]
+    mid = a + (b - a) // 2
+    return _halve_turns(x, a, mid + 1, max_turn_deg) + _halve_turns(x, mid, b, max_turn_deg)
 
 
 def choose(curves: torch.Tensor, cfg: Config, renders, points: np.ndarray, timings: Timings
@@ -161,13 +195,13 @@ def choose(curves: torch.Tensor, cfg: Config, renders, points: np.ndarray, timin
         if len(cand):
             target = np.maximum(lines, texture_target(points, renders))
             union = ink_table(pool, renders.cameras, target, width=width, tol_px=st.coverage_floor_px, footprints=fp)
-    allowed = np.ones(len(pool), bool)
-    if len(cand):
-        with timings("tangle"):
-            allowed[len(curves):] = curve_tangle(cand, renders.cameras)[1] <= st.select_max_loops
+    with timings("tangle"):
+        turning, loops = curve_tangle(pool, renders.cameras)
+        allowed = np.concatenate([np.ones(len(curves), bool), loops[len(curves):] <= st.select_max_loops])
     with timings("choose"):
         kept, rec = choose_strokes(union, geo, len(curves), int(cfg.run.n_curves), max_loss=st.texture_max_line_loss,
-                                   min_gain=st.stroke_min_gain, allowed=allowed)
+                                   min_gain=st.stroke_min_gain, allowed=allowed, turning=turning,
+                                   max_turning=st.stroke_max_turning)
     record.update(rec)
     texture_of = [j - len(curves) if j >= len(curves) else -1 for j in kept]
     record["removed"] = [j for j in range(len(curves)) if j not in kept]
@@ -189,9 +223,17 @@ def run(ctx: StageContext) -> dict:
     texture: dict | None = {"stop": "no appearance"}
     points = np.zeros((0, 3))
     if textured:
+        import io
+
+        from ..io.atomic import atomic_write_bytes
+
         with timings("colour_edges"):
-            points, n_edges = salient_edges(ctx.inputs["clean"], st.texture_min_contrast, cfg.run.seed)
-        texture = {"colour_edge_points": n_edges, "salient_points": int(len(points))}
+            edges, contrast = salient_edges(ctx.inputs["clean"], cfg.run.seed)
+            points = edges[contrast >= float(st.texture_min_contrast)]
+            buf = io.BytesIO()
+            np.savez(buf, points=edges, contrast=contrast)
+            atomic_write_bytes(ctx.out / EDGES_FILE, buf.getvalue())
+        texture = {"colour_edge_points": int(len(edges)), "salient_points": int(len(points))}
     if not len(curves) or renders.freestyle is None:
         kept, texture_of, record = curves, [-1] * len(curves), {"stop": "no curves" if not len(curves)
                                                                   else "no Freestyle renders"}

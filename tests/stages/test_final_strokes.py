@@ -32,10 +32,10 @@ def great_circle(r: float = 0.8) -> torch.Tensor:
     return torch.tensor(np.stack(out), dtype=torch.float32)
 
 
-def _cfg(**over):
+def _cfg(n_curves: int = 12, **over):
     from pipeline.config import load_config
 
-    return load_config("cpu", {"run.n_curves": 12, **{f"stage2.{k}": v for k, v in over.items()}})
+    return load_config("cpu", {"run.n_curves": n_curves, **{f"stage2.{k}": v for k, v in over.items()}})
 
 
 @pytest.fixture(scope="module")
@@ -218,7 +218,7 @@ def test_each_dark_spot_is_drawn_by_one_closed_ring(case, tmp_path):
     app = _uv_sphere(_spot_texture())
     # the geometric curves: the silhouette circle of the views (a great circle through the poles)
     inputs = _stage_folders(tmp_path, case[4], textured=True, appearance=app)
-    summary, stage, after = _run(inputs, tmp_path, **{"texture_max_line_loss": 0.5})
+    summary, stage, after = _run(inputs, tmp_path, n_curves=40, texture_max_line_loss=0.5)
     tex_idx = stage["texture"]["texture_curves"]
     tex = torch.tensor(after["curves"])[tex_idx].double()
     samples = evaluate(tex, 256).numpy()
