@@ -50,10 +50,8 @@ class RenderConfig:
     hidden_lines: bool = True
     """Freestyle contours drawn through the surface (the paper's renders)"""
     hidden_layers_max: float = 3.0
-    """stage I's targets keep the hidden lines unless these draw through more surface layers than this (the mean
-    over the training views of the surface crossings of the rays through the pixels the shape covers;
-    pipeline/render/clutter.py): above it (a CAD assembly's inner parts: car 3.9, engine 6.3) every training target
-    is its visible-line drawing; one solid's far side is 2, every shared quality and held-out mesh 2.05-2.62"""
+    """stage I's targets are the visible lines where the hidden ones draw through more surface layers than this (mean
+    over the training views; pipeline/render/clutter.py: CAD car 3.9, engine 6.3; one solid about 2)"""
     line_width_at_512: float = 3.0
     """stroke width of target lines and curve renders, in pixels at 512^2 (authors: diffvg half-width 1.5)"""
     crease_angle_deg: float = 134.43

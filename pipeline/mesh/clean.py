@@ -85,7 +85,7 @@ from ..geometry.frame import Frame, up_rotation
 from ..io.atomic import atomic_open, atomic_write_text
 from .interior import MIN_AREA_FRACTION, find_hidden_faces
 from .load import META_KEY, load_mesh
-from .pieces import drop_faces, find_floaters, hole_report, transfer_edges
+from .pieces import drop_faces, find_floaters, hole_report
 from .repair import decimate, repair, work_copy
 from .topology import topology_stats, welded_faces
 
@@ -123,7 +123,7 @@ class CleanResult:
     work_colors: np.ndarray | None = None
     # (M, 2) vertex pairs of the edges the interior removal opened (kept faces that met removed ones) or None
     cut_edges: np.ndarray | None = None
-    render_cut_edges: np.ndarray | None = None   # the same edges on the render copy's vertices (decimated or not)
+    render_cut_edges: np.ndarray | None = None   # the same edges on the render copy (None where it is decimated)
 
     @property
     def textured(self) -> bool:
@@ -256,7 +256,7 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
         else:
             rV, rF, ruv, rcol = src
         decimated = True
-        rcut = transfer_edges(Vn, cut, rV, rF)  # the opened edges, on the copy's vertices
+        rcut = None  # a decimated copy has other vertices: its drawings keep the opened edges (see pieces.py)
         warn(f"{path.name} has {len(F)} faces: Blender renders use a decimated copy of {len(rF)} faces "
              f"(mesh.decimate_above = {decimate_above}); the optimisation and metrics use the full mesh")
     t_dec = time.perf_counter() - t2

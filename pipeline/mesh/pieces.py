@@ -1,5 +1,4 @@
-"""Loose pieces and holes of a cleaned mesh: the floaters CleanMesh removes, the holes it reports, and the edges of
-one mesh carried onto a decimated copy of it.
+"""Loose pieces and holes of a cleaned mesh: the floaters CleanMesh removes and the holes it reports.
 
 Floaters (:func:`find_floaters`)
     A photogrammetry mesh comes with small loose fragments around its surface (foam_disc_scan: 49 pieces of 4 to
@@ -15,17 +14,18 @@ Holes (:func:`hole_report`)
     The boundary loops of the mesh (edges of one face, chained), with their length relative to the bounding-box
     diagonal: reported, not filled (Freestyle draws a hole's rim as a border line, which a scan's open edge is).
 
-Edges onto a decimated copy (:func:`transfer_edges`)
-    The edges the interior removal opened (``cut_edges``) are erased from the line drawings by their Freestyle
-    edge marks; a decimated render copy has other vertices, so its boundary edges that lie on those edges (within
-    ``tol`` x the bounding-box diagonal, at both ends and the middle) get the marks instead.
+Not carried onto a decimated render copy: the edges the interior removal opened (``cut_edges``), erased from the
+    hidden-line drawings where the render copy is the mesh itself. Carried onto the engine's decimated copy by
+    position (4,810 edges) they cost a Freestyle pass per render set, and where they are that many the erasure
+    punches holes into every line they cross (the ShapeNet car's, whose copy is not decimated: hidden-only ink on
+    0.46 of its surface pixels as Freestyle draws it, 0.12 once erased).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["find_floaters", "drop_faces", "hole_report", "transfer_edges", "boundary_edges"]
+__all__ = ["find_floaters", "drop_faces", "hole_report", "boundary_edges"]
 
 
 def _components(V: np.ndarray, F: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
@@ -119,28 +119,3 @@ def hole_report(V: np.ndarray, F: np.ndarray) -> dict:
     return {"holes": int(len(rel)), "boundary_edges": int(len(b)),
             "longest": [round(float(x), 4) for x in rel[:5]],
             "small": int((rel < 0.05).sum())}
-
-
-def transfer_edges(V: np.ndarray, edges: np.ndarray | None, V2: np.ndarray, F2: np.ndarray,
-                   tol: float = 1e-4) -> np.ndarray | None:
-    """The boundary edges of the mesh (V2, F2) that lie on the edges ``edges`` (M, 2) of vertices ``V`` (both ends
-    and the midpoint within ``tol`` x the bounding-box diagonal of ``V`` of a point sampled densely along them), as
-    (K, 2) vertex pairs into ``V2``; None when there are none."""
-    from scipy.spatial import cKDTree
-
-    if edges is None or len(edges) == 0 or len(F2) == 0:
-        return None
-    diag = float(np.linalg.norm(V.max(0) - V.min(0))) or 1.0
-    a, b = V[edges[:, 0]], V[edges[:, 1]]
-    step = 2.0 * tol * diag                     # samples this far apart: every point of a segment within tol of one
-    n = np.clip(np.ceil(np.linalg.norm(b - a, axis=1) / step).astype(np.int64), 1, 4096)
-    seg = np.repeat(np.arange(len(edges)), n + 1)
-    t = (np.arange(len(seg)) - np.repeat(np.cumsum(n + 1) - (n + 1), n + 1)) / np.repeat(n, n + 1)
-    pts = a[seg] * (1.0 - t)[:, None] + b[seg] * t[:, None]
-    cand = boundary_edges(F2, len(V2))
-    if len(cand) == 0:
-        return None
-    probe = np.stack([V2[cand[:, 0]], 0.5 * (V2[cand[:, 0]] + V2[cand[:, 1]]), V2[cand[:, 1]]], axis=1)
-    d, _ = cKDTree(pts).query(probe.reshape(-1, 3), distance_upper_bound=2.0 * tol * diag)
-    on = np.isfinite(d).reshape(-1, 3).all(axis=1)
-    return cand[on] if on.any() else None

@@ -93,9 +93,9 @@ def erase_cut_lines(out_dir: Path) -> int:
 
 
 def render(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, kinds: tuple[str, ...],
-           threads: int = 0, progress=None, surface_samples: int = 0, erase_cut: bool = True) -> dict:
+           threads: int = 0, progress=None, surface_samples: int = 0) -> dict:
     """Blender renders of the cleaned mesh's render copy for ``cameras``; writes ``render_info.json``.
-    ``surface_samples`` > 0 replaces ``render.surface_samples``; ``erase_cut`` False keeps the opened edges' lines."""
+    ``surface_samples`` > 0 replaces ``render.surface_samples``."""
     from ..raster import stroke_width_px
     from ..render import RenderSettings, render_views
 
@@ -107,7 +107,7 @@ def render(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, k
                               surface_samples=surface_samples or r.surface_samples,
                               device=r.device)
     tex = clean_dir / "texture.png"
-    cut = erase_cut and "freestyle" in kinds and has_cut_edges(clean_dir)
+    cut = "freestyle" in kinds and has_cut_edges(clean_dir)
     t0 = time.perf_counter()
     info = render_views(clean_dir / "render_mesh.npz", cameras, out_dir, settings=settings,
                         texture=tex if tex.is_file() else None, kinds=kinds + (("freestyle_cut",) if cut else ()),
@@ -121,27 +121,19 @@ def render(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, k
     return info
 
 
-def clutter_probe(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, threads: int = 0) -> dict:
-    """The hidden lines' clutter (:func:`pipeline.render.clutter.hidden_clutter`) of the probe views among the
-    training ``cameras``, rendered into ``out_dir`` (removed after); ``{"views", "clutter", "mean", "max", "targets"}`` with ``targets`` "hidden lines" or "visible
-    lines" (the mean above ``render.hidden_clutter_max``)."""
-    import shutil
+def hidden_layers(clean_dir: Path, cameras: list[Camera], cfg: Config) -> dict:
+    """The layers the hidden-line drawings of the training ``cameras`` draw through
+    (:func:`pipeline.render.clutter.depth_complexity` of the render copy): ``{"layers", "max", "targets"}`` with
+    ``targets`` "hidden lines" or "visible lines" (the mean over the views above ``render.hidden_layers_max``)."""
+    import numpy as np
 
-    from ..render.clutter import hidden_clutter, probe_views
-    from ..render.targets import load_depth, load_line_ink
+    from ..render.clutter import depth_complexity
 
-    v = cfg.views
-    views = [i for i in probe_views(v.n_elev, v.n_azim) if i < len(cameras)]
-    # the drawings as Freestyle makes them, the borders the interior removal opened included: where those are many
-    # (a car's cabin removed), erasing them punches holes into every line they cross, and the drawing is clutter
-    render(clean_dir, [cameras[i] for i in views], cfg, out_dir, ("freestyle", "freestyle_visible", "depth"),
-           threads=threads, erase_cut=False)
-    c = hidden_clutter(load_line_ink(out_dir, "freestyle"), load_line_ink(out_dir, "freestyle_visible"),
-                       load_depth(out_dir))
-    shutil.rmtree(out_dir, ignore_errors=True)
-    mean, top = float(c.mean()), cfg.render.hidden_clutter_max
-    return {"views": views, "clutter": [round(float(x), 4) for x in c], "mean": round(mean, 4), "max": top,
-            "targets": "visible lines" if mean > top else "hidden lines"}
+    with np.load(Path(clean_dir) / "render_mesh.npz") as d:
+        per_view = depth_complexity(d["vertices"], d["faces"], cameras)
+    mean, top = float(per_view.mean()), cfg.render.hidden_layers_max
+    return {"layers": round(mean, 3), "views_min_max": [round(float(per_view.min()), 3), round(float(per_view.max()), 3)],
+            "max": top, "targets": "visible lines" if mean > top else "hidden lines"}
 
 
 def visible_targets(out_dir: Path, n_views: int) -> None:
@@ -155,35 +147,35 @@ def visible_targets(out_dir: Path, n_views: int) -> None:
     shutil.copytree(out_dir / "freestyle_visible", out_dir / "freestyle")
     meta = json.loads((out_dir / "cameras.json").read_text())
     meta["kinds"] = ["freestyle"] + meta["kinds"]
-    meta["freestyle_targets"] = "visible lines (hidden lines clutter: render.hidden_clutter_max)"
+    meta["freestyle_targets"] = "visible lines (the hidden lines clutter: render.hidden_layers_max)"
     atomic_write_json(out_dir / "cameras.json", meta)
     make_contact_sheet(out_dir, n_views, out_dir / "contact_sheet.png")
 
 
 def _train(ctx: StageContext) -> dict:
-    """The training renders: the hidden-line drawings as targets unless the probe views find them cluttered (then
-    the visible-line drawings, and no hidden-line pass)."""
+    """The training renders: the hidden-line drawings as targets unless they draw through too many layers (then the
+    visible-line drawings, and no hidden-line pass)."""
     from ..errors import warn
 
     cfg, clean = ctx.cfg, ctx.inputs["clean"]
-    cams, kinds, probe = training_cameras(cfg), train_kinds(clean), None
+    cams, kinds, layers = training_cameras(cfg), train_kinds(clean), None
     t0 = time.perf_counter()
     if cfg.render.hidden_lines:
-        probe = clutter_probe(clean, cams, cfg, ctx.out / "_clutter_probe", threads=ctx.cores)
-        if probe["targets"] == "visible lines":
+        layers = hidden_layers(clean, cams, cfg)
+        if layers["targets"] == "visible lines":
             kinds = tuple(k for k in kinds if k != "freestyle")
-            warn(f"{Path(ctx.mesh).name}: its hidden lines cover {100 * probe['mean']:.0f} % of the surface in the "
-                 f"training views (render.hidden_clutter_max = {probe['max']:g}): stage I's targets are the "
-                 f"visible-line drawings")
-    t_probe = time.perf_counter() - t0
+            warn(f"{Path(ctx.mesh).name}: its hidden-line drawings draw through {layers['layers']:.1f} surface "
+                 f"layers (render.hidden_layers_max = {layers['max']:g}): stage I's targets are the visible-line "
+                 f"drawings")
+    t_layers = time.perf_counter() - t0
     out = _runner(training_cameras, kinds)(ctx)
-    if probe is not None:
-        if probe["targets"] == "visible lines":
+    if layers is not None:
+        if layers["targets"] == "visible lines":
             visible_targets(ctx.out, len(cams))
-        out["hidden_clutter"] = probe
-        out["timings"] = {"clutter_probe": round(t_probe, 3), **out["timings"]}
+        out["hidden_layers"] = layers
+        out["timings"] = {"layers": round(t_layers, 3), **out["timings"]}
         info = json.loads((ctx.out / "render_info.json").read_text())
-        atomic_write_json(ctx.out / "render_info.json", {**info, "hidden_clutter": probe})
+        atomic_write_json(ctx.out / "render_info.json", {**info, "hidden_layers": layers})
     return out
 
 
@@ -234,7 +226,7 @@ class _ProgressBar:
 # the clean folder, keyed by its key)
 # version 5: the opened edges erased; 6: the targets are the visible lines where the hidden lines clutter
 TRAIN = Stage(name="render_train", task="RenderTrain", title="render training views", inputs=("clean",),
-              claims=RENDER_CLAIMS + ("views.*", "render.hidden_clutter_max"), externals=(), version=6, run=_train)
+              claims=RENDER_CLAIMS + ("views.*", "render.hidden_layers_max"), externals=(), version=6, run=_train)
 # version 5: the texture lines of the albedo renders (texture_lines.npz) for the evaluation
 NOVEL = Stage(name="render_novel", task="RenderNovel", title="render novel views", inputs=("clean",),
               claims=RENDER_CLAIMS + ("views.radius", "views.fov_deg", "eval.res"), externals=(), version=6,
