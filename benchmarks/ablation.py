@@ -23,7 +23,8 @@ from .quality import QUALITY_MESHES, REPO, mesh_path, merged_rows
 
 #: component -> (what it is, the --set that removes it from the cpu default)
 COMPONENTS: dict[str, tuple[str, str]] = {
-    "texture": ("texture strokes (stage TextureStrokes)", "stage2.texture_strokes=false"),
+    "texture": ("texture strokes (FinalStrokes' texture candidates)", "stage2.texture_min_contrast=2"),
+    "strokes": ("the final budgeted choice of strokes (stage FinalStrokes)", "stage2.stroke_choice=false"),
     "polish": ("final polish (stage Polish)", "stage2.polish_steps=0"),
     "swaps": ("final choice: swaps with the pool (stage SelectCurves)", "stage2.select_swaps=0"),
     "mesh_contours": ("mesh contour generators in the final choice's pool", "stage2.select_mesh_contours=false"),

@@ -35,7 +35,8 @@ VARIANTS: dict[str, tuple[str, str]] = {
     "one_stage": ("no_stage1", "stage2.w_adherence=0"),
     "3doodle": ("3doodle", ""),
     "interior": ("cpu", "mesh.remove_interior=false"),
-    "texture_off": ("cpu", "stage2.texture_strokes=false"),
+    "texture_off": ("cpu", "stage2.texture_min_contrast=2"),   # no colour edge is salient: no texture candidate
+    "strokes_off": ("cpu", "stage2.stroke_choice=false"),      # no final budgeted choice: the polished curves
 }
 
 #: the shared meshes whose file is not Y-up (../shared/meshes/README.md): run with ``--up`` so the views orbit upright

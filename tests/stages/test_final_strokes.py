@@ -287,3 +287,52 @@ def test_the_keypoints_read_the_texture_lines_of_a_textured_mesh(case):
     assert np.array_equal(ev["points"][geo], stage_ev["points"][stage_ev["kind"] == 0])
     tex = ev["points"][~geo]
     assert len(tex) > 100 and np.abs(tex[:, 1]).max() < 0.04                 # the equator, not the shading
+
+
+def _box_on_plane():
+    """The lines of a box standing on a large plane (its 12 edges and the plane's border, hidden parts drawn as the
+    hidden-line renders draw them) and the geometric curves of a run: those lines, a second stroke on one box
+    edge and four dashes lying on the plane, off every line (what the coverage term used to buy)."""
+    from tests.optimize.test_select import _segment
+
+    y0, s, h, p = -0.35, 0.22, 0.45, 0.9
+    bottom = [(-s, y0, -s), (s, y0, -s), (s, y0, s), (-s, y0, s)]
+    top = [(x, y0 + h, z) for x, _, z in bottom]
+    edges = [_segment(bottom[i], bottom[(i + 1) % 4]) for i in range(4)] + \
+        [_segment(top[i], top[(i + 1) % 4]) for i in range(4)] + [_segment(bottom[i], top[i]) for i in range(4)]
+    rim = [(-p, y0, -p), (p, y0, -p), (p, y0, p), (-p, y0, p)]
+    border = [_segment(rim[i], rim[(i + 1) % 4]) for i in range(4)]
+    dup = [_segment((-s + 0.004, y0 + h, -s), (s - 0.004, y0 + h, -s))]
+    dashes = [_segment((x - 0.12, y0, z), (x + 0.12, y0, z)) for x, z in ((-0.55, -0.5), (0.55, 0.45), (0.5, -0.55),
+                                                                          (-0.5, 0.55))]
+    lines = torch.tensor(edges + border, dtype=torch.float32)
+    return lines, torch.tensor(edges + border + dup + dashes, dtype=torch.float32), (y0, s, p)
+
+
+def test_a_box_on_a_large_plane_keeps_no_stroke_inside_the_plane(tmp_path):
+    from pipeline.render.curves import render_curves
+    from pipeline.stages.optimize import write_curves
+
+    cams, _depth, _sil, _eq = make_scene()
+    lines, curves, (y0, s, p) = _box_on_plane()
+    ink = render_curves(lines, cams, width_at_512=3.0)[:, 0].numpy()
+    render = write_render_folder(tmp_path / "render", cams, np.full((len(cams), cams[0].res, cams[0].res), np.inf,
+                                                                    np.float32), (ink > 0.5).astype(np.float32))
+    shutil.copytree(render / "freestyle_visible", render / "freestyle")
+    clean = tmp_path / "clean"
+    clean.mkdir()
+    np.savez(clean / "mesh.npz", vertices=np.eye(3), faces=np.array([[0, 1, 2]]))
+    np.savez(clean / "render_mesh.npz", V=np.eye(3), F=np.array([[0, 1, 2]]))
+    polish = tmp_path / "polish"
+    polish.mkdir()
+    write_curves(polish, curves, [1] * 10 + [2] * (len(curves) - 10))
+    summary, stage, after = _run({"clean": clean, "render_train": render, "polish": polish}, tmp_path,
+                                 n_curves=len(curves))
+    kept = torch.tensor(after["curves"]).double()
+    pts = evaluate(kept, 32).numpy()
+    on_plane = np.abs(pts[..., 1] - y0) < 0.01
+    ring = np.maximum(np.abs(pts[..., 0]), np.abs(pts[..., 2]))       # the square "radius" on the plane
+    inside = on_plane & (ring < p - 0.1) & (ring > s + 0.1)
+    assert not inside.any(axis=1).any()                                # no stroke inside the plane
+    assert 16 - 1 <= len(kept) <= 16                                   # the box and the border; the second stroke leaves
+    assert set(stage["strokes"]["removed"]) >= {17, 18, 19, 20}
