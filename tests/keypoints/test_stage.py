@@ -124,7 +124,7 @@ def test_fit_sdf_and_detect_keypoints_sit_upstream_of_stage2():
     assert "keypoints" not in STAGES["stage2"].input_names(load_config("3doodle"))  # no localized loss, no init
     assert "sdf" not in STAGES["stage2"].input_names(load_config("no_sdf"))
     ext = {"mesh": "m" * 16, "keypoints": "", "encoder_stage1": "lines", "encoder_stage2": "lines"}
-    after = {"stage1", "stage2", "select", "polish", "texture", "eval"}
+    after = {"stage1", "stage2", "select", "polish", "strokes", "eval"}
 
     def changed(over, ext2=None, base=cfg):
         a, b = keys_for(base, ext), keys_for(load_config("cpu", {**base_over(base), **over}), ext2 or ext)

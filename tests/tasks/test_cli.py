@@ -112,7 +112,9 @@ def test_smoke_end_to_end(tmp_path, spot_path):
     assert set(m["seconds"]) >= {"clean", "render_train", "stage1", "stage2", "eval"}
     sel = m["stage2"]["select"]  # the final choice from the pool (smoke turns it on)
     n_tex = m["n_texture_curves"]  # spot's texture strokes join the final choice's curves
-    assert sel["kept"] in {"optimised", *sel["greedy"]} and sum(sel["sources"].values()) == len(pts) - n_tex < sel["pool"]
+    removed = m["stage2"]["strokes"]["removed"]  # the final strokes: idle geometric strokes leave, at most N in all
+    assert sel["kept"] in {"optimised", *sel["greedy"]} and sum(sel["sources"].values()) == len(pts) - n_tex + len(removed)
+    assert len(pts) <= 14 and 0.0 <= m["idle_strokes"] <= 1.0 and m["stroke_gain_min"] <= m["stroke_gain_median"]
     assert n_tex >= 1 and m["stage2"]["texture_strokes"]["texture_curves"] == list(range(len(pts) - n_tex, len(pts)))
     assert m["texture_recall"] is not None and "strokes" in m["seconds"]
     assert [c["texture"] for c in doc["curves"]] == [False] * (len(pts) - n_tex) + [True] * n_tex
