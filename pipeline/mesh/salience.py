@@ -9,8 +9,9 @@ vertex colours are all one colour field):
 - the surface is sampled densely with its colour (:func:`surface_colour_samples`: the texture through the UVs
   times the vertex colours, the solid colour of an atlas tile);
 - around each edge point, the samples within ``radius`` (0.02 in the normalised frame, the tolerance a stroke
-  draws within) are split by the plane through the point across the local direction of colour change; the
-  **contrast** is the largest channel difference of the two halves' mean colours (:func:`edge_contrast`).
+  draws within) are split in two by a line through the point in the tangent plane, in 8 directions; the
+  **contrast** is the largest channel difference of the two halves' mean colours, over those directions
+  (:func:`edge_contrast`).
 
 A step between two flat colours of heights h differs by about h; a smooth gradient of slope s by about
 s * radius (a hue ramp round a sphere: ~0.02); grain, texels and noise average out in each half; a UV seam is no
@@ -25,6 +26,7 @@ __all__ = ["surface_colour_samples", "edge_contrast", "SALIENCE_RADIUS", "SAMPLE
 
 SALIENCE_RADIUS = 0.02      # neighbourhood of an edge point (normalised frame): the tolerance a stroke draws within
 SAMPLE_DENSITY = 40_000     # colour samples per unit of surface area (~50 within a radius-0.02 disc)
+DIRECTIONS = 8              # directions in the tangent plane the neighbourhood is split across
 _MAX_SAMPLES = 1_500_000
 
 
@@ -63,10 +65,9 @@ def surface_colour_samples(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, 
 def edge_contrast(points: np.ndarray, samples: np.ndarray, rgb: np.ndarray, *,
                   radius: float = SALIENCE_RADIUS, chunk: int = 4096) -> np.ndarray:
     """(P,) the contrast of each edge point (module docstring): the largest channel difference between the mean
-    colours of the samples (S, 3) with colours ``rgb`` (S, 3) on either side of the plane through the point across
-    the local direction of colour change (the spatial direction of the neighbourhood's colour covariance,
-    ``sum (x - p)(c - c_mean)^T``, its first singular vector); 0 where fewer than 8 samples lie within ``radius``.
-    """
+    colours of the samples (S, 3) with colours ``rgb`` (S, 3) on either side of a line through the point in its
+    tangent plane (the two principal axes of the neighbours within ``radius``), the largest over
+    :data:`DIRECTIONS` directions; 0 where fewer than 8 samples lie within ``radius``."""
     from scipy.spatial import cKDTree
 
     points = np.asarray(points, np.float64)
@@ -84,20 +85,22 @@ def edge_contrast(points: np.ndarray, samples: np.ndarray, rgb: np.ndarray, *,
         idx = np.concatenate([np.asarray(h, np.int64) for h in hits])
         dx = samples[idx] - p[owner]                                          # (M, 3)
         col = rgb[idx]
-        cnt = np.maximum(sizes, 1)[:, None]
-        mean_c = np.zeros((len(p), 3))
-        np.add.at(mean_c, owner, col)
-        dc = col - (mean_c / cnt)[owner]
-        cov = np.zeros((len(p), 3, 3))                                        # (space, colour)
-        np.add.at(cov, owner, dx[:, :, None] * dc[:, None, :])
-        u = np.linalg.svd(cov)[0][:, :, 0]                                    # direction of colour change
-        side = (dx * u[owner]).sum(1) > 0
-        n_pos = np.bincount(owner, weights=side, minlength=len(p))
-        n_neg = sizes - n_pos
-        m_pos, m_neg = np.zeros((len(p), 3)), np.zeros((len(p), 3))
-        np.add.at(m_pos, owner[side], col[side])
-        np.add.at(m_neg, owner[~side], col[~side])
-        ok = (sizes >= 8) & (n_pos >= 2) & (n_neg >= 2)
-        diff = np.abs(m_pos / np.maximum(n_pos, 1)[:, None] - m_neg / np.maximum(n_neg, 1)[:, None]).max(1)
+        # the tangent plane: the two principal axes of the neighbours' offsets
+        n = len(p)
+        cov = np.stack([np.bincount(owner, weights=dx[:, i] * dx[:, j], minlength=n)
+                        for i in range(3) for j in range(3)], 1).reshape(n, 3, 3)
+        axes = np.linalg.eigh(cov)[1]                                         # ascending: axes[..., 0] the normal
+        e1, e2 = axes[:, :, 2][owner], axes[:, :, 1][owner]
+        a1, a2 = (dx * e1).sum(1), (dx * e2).sum(1)
+        diff = np.zeros(n)
+        ok = sizes >= 8
+        for theta in np.arange(DIRECTIONS) * np.pi / DIRECTIONS:               # the split across each direction
+            side = np.cos(theta) * a1 + np.sin(theta) * a2 > 0
+            n_pos = np.bincount(owner, weights=side, minlength=n)
+            n_neg = sizes - n_pos
+            s_pos = np.stack([np.bincount(owner, weights=col[:, c] * side, minlength=n) for c in range(3)], 1)
+            s_all = np.stack([np.bincount(owner, weights=col[:, c], minlength=n) for c in range(3)], 1)
+            d = np.abs(s_pos / np.maximum(n_pos, 1)[:, None] - (s_all - s_pos) / np.maximum(n_neg, 1)[:, None]).max(1)
+            diff = np.maximum(diff, np.where((n_pos >= 2) & (n_neg >= 2), d, 0.0))
         out[lo:lo + chunk] = np.where(ok, diff, 0.0)
     return out
