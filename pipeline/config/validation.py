@@ -79,6 +79,9 @@ def validate(cfg: Config) -> None:
             need(getattr(st, k) > 0, f"{name}.{k} must be > 0")
         need(0 <= st.polish_visible <= 1, f"{name}.polish_visible must be in [0, 1], got {st.polish_visible}")
         need(0 <= st.select_max_loops <= 1, f"{name}.select_max_loops must be in [0, 1], got {st.select_max_loops}")
+        for k in ("stroke_min_gain", "stroke_max_turning", "texture_min_contrast"):
+            need(getattr(st, k) >= 0, f"{name}.{k} must be >= 0 (every step of the final strokes raises F), "
+                                      f"got {getattr(st, k)}")
     need(cfg.stage1.enabled or cfg.stage2.enabled, "at least one of stage1 / stage2 must be enabled")
     both = cfg.stage1.enabled and cfg.stage2.enabled
     need((2 if both else 1) <= cfg.run.n_curves <= 1000,

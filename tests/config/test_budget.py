@@ -37,3 +37,9 @@ def test_a_budget_no_stage_can_split_is_refused():
     assert stage_curves(load_config("no_stage1", {"run.n_curves": 1}), 2) == 1
     with pytest.raises(ConfigError, match="share"):
         load_config("cpu", {"stage1.share": 1.0})
+
+
+def test_the_final_strokes_refuse_a_negative_gain_or_bound():
+    for key in ("stage2.stroke_min_gain", "stage2.stroke_max_turning", "stage2.texture_min_contrast"):
+        with pytest.raises(ConfigError, match=key.split(".")[1]):
+            load_config("cpu", {key: -0.5})
