@@ -174,7 +174,7 @@ class StageConfig:
     """...and turns on average (radians per stroke and training view) at most this, or as the geometric curves"""
     texture_max_line_loss: float = 0.02
     """texture strokes take geometric strokes' places while these still draw the Freestyle lines within this F"""
-    texture_min_contrast: float = 0.2
+    texture_min_contrast: float = 0.15
     """a colour edge is a pattern a texture stroke may draw where its contrast on the surface is at least this"""
     outline_share: float = 0.0
     """with init "evidence": the share of the stage's curves that start on outlines (the visible contours of a few

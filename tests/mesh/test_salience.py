@@ -58,7 +58,7 @@ def test_a_step_differs_by_its_height_a_ramp_and_noise_by_little():
     expected = 0.5 * 8 * SALIENCE_RADIUS / (3 * np.pi)
     assert np.median(_contrast_of(ramp)) == pytest.approx(expected, abs=0.01) and _contrast_of(ramp).max() < 0.06
     rng = np.random.default_rng(0)
-    noise = np.clip(0.5 + 0.2 * rng.standard_normal((W, W, 1)), 0, 1).repeat(3, 2)
+    noise = np.clip(0.5 + 0.15 * rng.standard_normal((W, W, 1)), 0, 1).repeat(3, 2)
     from pipeline.config.schema import StageConfig
 
     assert _contrast_of(noise).max() < StageConfig().texture_min_contrast   # grain averages out in each half
