@@ -125,12 +125,6 @@ def repair(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, merge_tolerance:
         if nme == 0:
             break
     m = ms.current_mesh()
-    left = topology_stats(m.vertex_number(), m.face_matrix())["non_manifold_edges"]
-    if left:  # the split leaves some (shapenet_car: 135 edges it adds no vertex to): drop their extra faces
-        _, df = run("meshing_repair_non_manifold_edges", method="Remove Faces")
-        run("meshing_remove_unreferenced_vertices")
-        record(f"repaired {left} non-manifold edges that splitting left by removing {df} faces")
-        m = ms.current_mesh()
     V2 = np.array(m.vertex_matrix(), dtype=np.float64)
     F2 = np.array(m.face_matrix(), dtype=np.int64)
     F2, n_flipped = orient_coherently(V2, F2)
