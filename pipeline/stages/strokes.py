@@ -47,6 +47,9 @@ DRAW_RADIUS = 0.02
 VISIBLE_TOL = 0.03
 #: a texture stroke turns by at most this (degrees, its end directions): a ring is four quarter arcs, not two halves
 MAX_PIECE_TURN = 140.0
+#: a texture candidate may cross itself in at most this share of the training views (one of 48): a ring piece seen
+#: edge-on can project into a loop, and at a low level one looping stroke is a large share of the strokes
+MAX_TEXTURE_LOOPS = 0.021
 
 
 def strokes_active(cfg: Config) -> bool:
@@ -197,7 +200,7 @@ def choose(curves: torch.Tensor, cfg: Config, renders, points: np.ndarray, timin
             union = ink_table(pool, renders.cameras, target, width=width, tol_px=st.coverage_floor_px, footprints=fp)
     with timings("tangle"):
         turning, loops = curve_tangle(pool, renders.cameras)
-        allowed = np.concatenate([np.ones(len(curves), bool), loops[len(curves):] <= st.select_max_loops])
+        allowed = np.concatenate([np.ones(len(curves), bool), loops[len(curves):] <= min(st.select_max_loops, MAX_TEXTURE_LOOPS)])
     with timings("choose"):
         kept, rec = choose_strokes(union, geo, len(curves), int(cfg.run.n_curves), max_loss=st.texture_max_line_loss,
                                    min_gain=st.stroke_min_gain, allowed=allowed, turning=turning,
@@ -257,4 +260,4 @@ def run(ctx: StageContext) -> dict:
 STAGE = Stage(name="strokes", task="FinalStrokes", title="final strokes", inputs=_inputs,
               claims=("stage2.stroke_*", "stage2.texture_*", "stage2.evidence_fit_tol", "stage2.coverage_floor_px",
                       "stage2.select_max_loops", "run.n_curves", "run.seed", "render.line_width_at_512"),
-              externals=(), version=2, run=run)
+              externals=(), version=3, run=run)
