@@ -336,3 +336,17 @@ def test_a_box_on_a_large_plane_keeps_no_stroke_inside_the_plane(tmp_path):
     assert not inside.any(axis=1).any()                                # no stroke inside the plane
     assert 16 - 1 <= len(kept) <= 16                                   # the box and the border; the second stroke leaves
     assert set(stage["strokes"]["removed"]) >= {17, 18, 19, 20}
+
+
+def test_no_texture_stroke_runs_along_a_line_a_geometric_stroke_draws(case, tmp_path):
+    """The colour border is the equator; a geometric curve already on it leaves no texture stroke to draw it again."""
+    t = np.linspace(0, 2 * np.pi, 5)
+    ring = []
+    for a, b in zip(t[:-1], t[1:]):                       # the equator as four quarter Béziers
+        p0, p3 = np.array([np.cos(a), 0, np.sin(a)]), np.array([np.cos(b), 0, np.sin(b)])
+        t0, t3 = np.array([-np.sin(a), 0, np.cos(a)]), np.array([-np.sin(b), 0, np.cos(b)])
+        ring.append(0.8 * np.stack([p0, p0 + K * t0, p3 - K * t3, p3]))
+    curves = torch.cat([great_circle(), torch.tensor(np.stack(ring), dtype=torch.float32)])
+    inputs = _stage_folders(tmp_path, case[4], textured=True, curves=curves)
+    summary, stage, _ = _run(inputs, tmp_path, n_curves=12, texture_max_line_loss=0.5)
+    assert summary["texture_strokes"] == 0 and stage["strokes"].get("candidates", 0) == 0
