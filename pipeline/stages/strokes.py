@@ -171,8 +171,8 @@ def _halve_turns(x: np.ndarray, a: int, b: int, max_turn_deg: float = MAX_PIECE_
 def choose(curves: torch.Tensor, cfg: Config, renders, points: np.ndarray, timings: Timings
            ) -> tuple[torch.Tensor, list[int], dict]:
     """The strokes kept of the geometric ``curves`` (G, 4, 3) and the texture candidates on the salient colour-edge
-    ``points`` (P, 3; none: only idle strokes leave): the kept curves (geometric first), for each whether it is a
-    texture stroke's index into the candidates (-1: geometric) and the record (module docstring)."""
+    ``points`` (P, 3; none: only idle strokes leave): the kept curves (the geometric ones first), their indices
+    into the geometric curves followed by the candidates (ascending) and the record (module docstring)."""
     from ..optimize.ink import ink_table, stroke_footprints
     from ..optimize.select import curve_tangle
     from ..optimize.strokes import choose_strokes
@@ -200,15 +200,15 @@ def choose(curves: torch.Tensor, cfg: Config, renders, points: np.ndarray, timin
             union = ink_table(pool, renders.cameras, target, width=width, tol_px=st.coverage_floor_px, footprints=fp)
     with timings("tangle"):
         turning, loops = curve_tangle(pool, renders.cameras)
-        allowed = np.concatenate([np.ones(len(curves), bool), loops[len(curves):] <= min(st.select_max_loops, MAX_TEXTURE_LOOPS)])
+        loops_ok = loops[len(curves):] <= min(st.select_max_loops, MAX_TEXTURE_LOOPS)
+        allowed = np.concatenate([np.ones(len(curves), bool), loops_ok])
     with timings("choose"):
         kept, rec = choose_strokes(union, geo, len(curves), int(cfg.run.n_curves), max_loss=st.texture_max_line_loss,
                                    min_gain=st.stroke_min_gain, allowed=allowed, turning=turning,
                                    max_turning=st.stroke_max_turning)
     record.update(rec)
-    texture_of = [j - len(curves) if j >= len(curves) else -1 for j in kept]
     record["removed"] = [j for j in range(len(curves)) if j not in kept]
-    return pool[kept], texture_of, record
+    return pool[kept], kept, record
 
 
 def run(ctx: StageContext) -> dict:
@@ -238,15 +238,12 @@ def run(ctx: StageContext) -> dict:
             atomic_write_bytes(ctx.out / EDGES_FILE, buf.getvalue())
         texture = {"colour_edge_points": int(len(edges)), "salient_points": int(len(points))}
     if not len(curves) or renders.freestyle is None:
-        kept, texture_of, record = curves, [-1] * len(curves), {"stop": "no curves" if not len(curves)
-                                                                  else "no Freestyle renders"}
+        kept, index = curves, list(range(len(curves)))
+        record = {"stop": "no curves" if not len(curves) else "no Freestyle renders"}
     else:
-        kept, texture_of, record = choose(curves, cfg, renders, points, timings)
-    geo_kept = [j for j in range(len(curves)) if j not in record.get("removed", [])]
-    labels = [stages[j] for j in geo_kept] + [2] * sum(t >= 0 for t in texture_of)
-    order = [i for i, t in enumerate(texture_of) if t < 0] + [i for i, t in enumerate(texture_of) if t >= 0]
-    kept = kept[order] if len(kept) else kept
-    n_geo = len(geo_kept)
+        kept, index, record = choose(curves, cfg, renders, points, timings)
+    n_geo = sum(j < len(curves) for j in index)                  # the geometric strokes come first (ascending)
+    labels = [stages[j] for j in index[:n_geo]] + [2] * (len(index) - n_geo)
     if textured:
         texture.update(added=len(kept) - n_geo, texture_curves=list(range(n_geo, len(kept))))
     with timings("write"):
