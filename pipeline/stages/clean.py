@@ -71,6 +71,6 @@ def load_work_mesh(clean_dir: Path) -> tuple[np.ndarray, np.ndarray, bool]:
 
 # version 4: one closed component skips the interior search (mesh_meta.json says so); 5: the edges the interior
 # removal opened (``cut_edges`` in mesh.npz / render_mesh.npz), which the renders leave out of the line drawings;
-# 6: floaters removed (mesh.floater_size), holes reported, the opened edges carried onto a decimated render copy
+# 6: floaters removed (mesh.floater_size), holes reported; 7: the non-manifold edges the split leaves are kept again
 STAGE = Stage(name="clean", task="CleanMesh", title="clean mesh", inputs=(), claims=("mesh.*",),
-              externals=("mesh",), version=6, run=run)
+              externals=("mesh",), version=7, run=run)
