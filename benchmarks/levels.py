@@ -64,7 +64,7 @@ def geometric_line_f(run) -> float | None:
     keep = [i for i in range(len(run.curves)) if i not in tex]
     if not keep:
         return None
-    novel = load_render_set(run.stage_folder("render_novel"))
+    novel = load_render_set(run.made_folder("render_novel"))
     ink = render_curves(run.curves[keep].float(), novel.cameras, width_at_512=run.cfg.render.line_width_at_512)
     return float(line_scores(list(ink[:, 0].numpy()), list(novel.freestyle[:, 0].numpy()), taus=(4.0,))["line_f"])
 
@@ -80,8 +80,8 @@ def picture(runs: list[tuple[int, object]], png: Path) -> None:
     from pipeline.stages.clean import load_clean_mesh
 
     first = runs[0][1]
-    novel = load_render_set(first.stage_folder("render_novel"))
-    V, F, _ = load_clean_mesh(first.stage_folder("clean"))
+    novel = load_render_set(first.made_folder("render_novel"))
+    V, F, _ = load_clean_mesh(first.made_folder("clean"))
     scene = raycasting_scene(V, F)
     views = [min(range(len(novel.cameras)), key=lambda i: abs(novel.cameras[i].elev - 20.0)
                  + abs((novel.cameras[i].azim - a + 180.0) % 360.0 - 180.0)) for a in AZIMUTHS]

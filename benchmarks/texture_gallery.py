@@ -32,8 +32,8 @@ def sheet(result: Path, out: Path) -> Path:
     from pipeline.stages.clean import load_clean_mesh
 
     run = open_result(result)
-    novel = load_render_set(run.stage_folder("render_novel"))
-    V, F, _ = load_clean_mesh(run.stage_folder("clean"))
+    novel = load_render_set(run.made_folder("render_novel"))
+    V, F, _ = load_clean_mesh(run.made_folder("clean"))
     scene = raycasting_scene(V, F)
     tex = set(((run.metrics.get("stage2") or {}).get("texture_strokes") or {}).get("texture_curves", []))
     curves = run.curves.float()

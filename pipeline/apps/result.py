@@ -92,6 +92,27 @@ class RunResult:
         keys = stage_keys(STAGES, self.cfg, self.externals(), (name,))
         return stage_folder(self.mesh_hash, name, keys[name])
 
+    def made_folder(self, name: str) -> Path:
+        """The cache folder of stage ``name`` this result was made from: the inputs each stage folder recorded
+        (``stage_info.json``), followed from the run's final stage (its key in ``.wir3d-run.json``), so a
+        benchmark finds a result's renders after the code changed their keys; :meth:`stage_folder` where the
+        chain is gone."""
+        from ..io.cache import stage_folder
+        from ..stages import FINAL
+        from ..stages.registry import STAGE_INFO
+
+        todo, seen = [(FINAL, self.key)] if self.key else [], set()
+        while todo:
+            stage, key = todo.pop()
+            folder = stage_folder(self.mesh_hash, stage, key)
+            if stage == name and folder.is_dir():
+                return folder
+            if (stage, key) in seen:
+                continue
+            seen.add((stage, key))
+            todo += list(_json(folder / STAGE_INFO).get("inputs", {}).items())
+        return self.stage_folder(name)
+
 
 def _json(path: Path) -> dict:
     try:
