@@ -8,7 +8,8 @@ and after, from finished result folders.
     /usr/bin/time -v .venv/bin/luigi --module tasks Abstract --mesh ../shared/meshes/<mesh>/<file> --preset cpu \
         --out <result> [--up=-z] > <log> 2>&1
 
-A row is ``mesh|label|result folder|time log`` (the log may be left out). ``--gallery NAME=BEFORE,AFTER`` writes
+A row is ``mesh|label|result folder|time log`` (the log may be left out; ``cpu_s`` is its user + system seconds:
+the work of a run, which the load of other runs on the same cores changes less than its wall time). ``--gallery NAME=BEFORE,AFTER`` writes
 ``docs/gallery/complex-NAME.png``: four turntable frames (curves beside the surface render, parts behind the surface
 grey) of the result before over the same frames after. The table has, per row, the wall seconds
 and peak GB of the run, the seconds of the training renders, crossings, visible line precision / recall, loop rate,
@@ -25,7 +26,7 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-COLUMNS = ["wall_s", "peak_gb", "render_train_s", "crossings", "line_precision_visible", "line_recall_visible",
+COLUMNS = ["wall_s", "cpu_s", "peak_gb", "render_train_s", "crossings", "line_precision_visible", "line_recall_visible",
            "loop_rate", "line_f", "turning", "n_curves", "n_texture_curves", "floaters_removed", "targets"]
 
 
@@ -39,12 +40,12 @@ def time_log(path: Path) -> dict:
     if m:
         parts = [float(x) for x in m.group(1).split(":")]
         out["wall_s"] = round(sum(p * 60 ** i for i, p in enumerate(reversed(parts))), 1)
+    cpu = [float(x) for x in re.findall(r"(?:User|System) time \(seconds\): ([\d.]+)", text)]
+    if cpu:
+        out["cpu_s"] = round(sum(cpu), 1)
     m = re.search(r"Maximum resident set size \(kbytes\): (\d+)", text)
     if m:
-        out["peak_gb"] = round(int(m.group(1)) / 1024 ** 2, 2)
-    m = re.search(r"hidden lines cover (\d+) %", text)
-    if m:
-        out["targets"] = f"visible lines (hidden {m.group(1)} %)"
+        out["peak_gb"] = round(int(m.group(1)) / 1e6, 2)
     return out
 
 
@@ -55,7 +56,9 @@ def row(spec: str) -> dict:
     r.update({k: m.get(k) for k in COLUMNS if k in m})
     r["render_train_s"] = (m.get("seconds") or {}).get("render_train")
     r["floaters_removed"] = ((m.get("mesh") or {}).get("floaters") or {}).get("removed")
-    r["targets"] = "hidden lines"
+    layers = [w for w in m.get("warnings") or [] if "surface layers" in w]
+    r["targets"] = (f"visible lines ({re.search(r'through ([0-9.]+) surface', layers[0]).group(1)} layers)"
+                    if layers else "hidden lines")
     r.update(time_log(Path(log[0])) if log and log[0] else {})
     r["warnings"] = m.get("warnings")
     return r
