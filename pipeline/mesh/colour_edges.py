@@ -53,7 +53,7 @@ def _face_id_map(tri: np.ndarray, W: int, H: int, solid: np.ndarray) -> np.ndarr
         t = tri[f] - 0.5  # PIL puts pixel centres at integer coordinates
         draw.polygon([(float(t[0, 0]), float(t[0, 1])), (float(t[1, 0]), float(t[1, 1])),
                       (float(t[2, 0]), float(t[2, 1]))], fill=int(f) + 1)
-    return np.asarray(img, dtype=np.int64)
+    return np.asarray(img, dtype=np.int32)      # 4 bytes a texel: a 4096^2 atlas's map is 64 MB, not 128
 
 
 def _covering_faces(tri: np.ndarray, use: np.ndarray, p: np.ndarray, cell: float = 8.0
@@ -96,7 +96,7 @@ def _covering_faces(tri: np.ndarray, use: np.ndarray, p: np.ndarray, cell: float
 
 def _image_edges(image: np.ndarray, covered: np.ndarray) -> np.ndarray:
     """(H, W) bool: Canny edges (luminance and each channel) in covered texels >= CHART_MARGIN from a border."""
-    from scipy.ndimage import distance_transform_edt
+    from scipy.ndimage import binary_erosion
     from skimage.feature import canny
 
     H, W = covered.shape
@@ -105,8 +105,13 @@ def _image_edges(image: np.ndarray, covered: np.ndarray) -> np.ndarray:
     out = np.zeros((H, W), dtype=bool)
     for ch in (lum, image[..., 0], image[..., 1], image[..., 2]):
         out |= canny(ch, sigma=sigma, low_threshold=EDGE_LOW, high_threshold=EDGE_HIGH, mask=covered)
-    # (distance between texel centres: > 3 leaves at least 3 whole texels between an edge texel and the border)
-    return out & (distance_transform_edt(np.pad(covered, 1))[1:-1, 1:-1] > CHART_MARGIN)
+    # (distance between texel centres: > 3 leaves at least 3 whole texels between an edge texel and the border);
+    # the texels farther than the margin from every uncovered one are the erosion by the disc of that radius, the
+    # same set as a distance transform's > margin at a bit per texel instead of eight bytes
+    r = int(np.floor(CHART_MARGIN))
+    dy, dx = np.mgrid[-r:r + 1, -r:r + 1]
+    inner = binary_erosion(np.pad(covered, 1), structure=dy * dy + dx * dx <= CHART_MARGIN ** 2, border_value=0)
+    return out & inner[1:-1, 1:-1]
 
 
 def _barycentric(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
