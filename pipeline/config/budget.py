@@ -9,15 +9,21 @@ every preset works for N from 4 to 160 without a second key.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from .schema import Config
+    from .schema import Config, StageConfig
 
-__all__ = ["stage_curves", "outline_count", "pool_size", "swap_count", "MIN_POOL"]
+__all__ = ["stage_curves", "outline_count", "pool_size", "swap_count", "stage_settings", "MIN_POOL",
+           "COVERAGE_REFERENCE"]
 
 #: candidates per source in the final choice's pool at N <= 40; above, 10 per stroke of the budget
 MIN_POOL = 400
+#: the budget the coverage settings are set for (the paper's 40 curves): the mean squared distance from the surface
+#: to N strokes scales as 1 / N^2, so below it the coverage target is raised and the coverage weights lowered by
+#: (40 / N)^2 (:func:`stage_settings`); above it they stay
+COVERAGE_REFERENCE = 40
 
 
 def stage_curves(cfg: Config, stage: int) -> int:
@@ -49,3 +55,17 @@ def pool_size(cfg: Config) -> int:
 def swap_count(cfg: Config, n_kept: int) -> int:
     """The final choice's largest number of swaps: ``stage2.select_swaps`` per kept curve."""
     return int(round(float(cfg.stage2.select_swaps) * int(n_kept)))
+
+
+def stage_settings(cfg: Config, stage: int) -> StageConfig:
+    """Stage ``stage``'s settings (``cfg.stage1`` / ``cfg.stage2``) at the run's budget: below
+    :data:`COVERAGE_REFERENCE` strokes the coverage target times (40 / N)^2 and the coverage weights of the final
+    choice's swaps and the polish divided by it, so that few strokes draw the most salient lines instead of
+    spreading to a coverage only many can reach (cow at N = 10: line precision 0.76 -> 0.85 with the target alone)."""
+    st = cfg.stage1 if stage == 1 else cfg.stage2
+    n = int(cfg.run.n_curves)
+    if n >= COVERAGE_REFERENCE:
+        return st
+    s = (COVERAGE_REFERENCE / n) ** 2
+    return dataclasses.replace(st, coverage_target=st.coverage_target * s, select_swap_lam=st.select_swap_lam / s,
+                               polish_lam=st.polish_lam / s, polish_lam_max=st.polish_lam_max / s)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import torch
 
-from ..config.budget import outline_count, stage_curves
+from ..config.budget import outline_count, stage_curves, stage_settings
 from ..config.schema import Config, StageConfig
 from ..errors import warn
 from ..evidence.outlines import outline_curves
@@ -97,7 +97,7 @@ def optimize(stage: int, ctx: StageContext) -> dict:
     from ..render.targets import load_render_set
 
     cfg = ctx.cfg
-    st: StageConfig = cfg.stage1 if stage == 1 else cfg.stage2
+    st: StageConfig = stage_settings(cfg, stage)
     timings = Timings()
     with timings("load"):
         V, F, meta = load_clean_mesh(ctx.inputs["clean"])

@@ -43,3 +43,16 @@ def test_the_final_strokes_refuse_a_negative_gain_or_bound():
     for key in ("stage2.stroke_min_gain", "stage2.stroke_max_turning", "stage2.texture_min_contrast"):
         with pytest.raises(ConfigError, match=key.split(".")[1]):
             load_config("cpu", {key: -0.5})
+
+
+def test_below_forty_strokes_the_coverage_settings_scale_with_the_budget():
+    from pipeline.config.budget import stage_settings
+
+    base = load_config("cpu")
+    eighty = load_config("cpu", {"run.n_curves": 80})
+    assert stage_settings(base, 2) is base.stage2 and stage_settings(eighty, 2) is eighty.stage2  # 40 and above
+    ten = stage_settings(load_config("cpu", {"run.n_curves": 10}), 2)
+    assert ten.coverage_target == pytest.approx(16 * base.stage2.coverage_target)
+    assert ten.select_swap_lam == pytest.approx(base.stage2.select_swap_lam / 16)
+    assert ten.polish_lam_max == pytest.approx(base.stage2.polish_lam_max / 16)
+    assert ten.lr == base.stage2.lr and ten.w_coverage == base.stage2.w_coverage
