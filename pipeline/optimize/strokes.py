@@ -8,11 +8,14 @@ training views). :func:`choose_strokes` is a local search from the geometric cur
 
 1. **prune** the stroke of the smallest gain while that gain is at most ``min_gain`` (a dash on a flat face, a
    second stroke on a line another draws: ink the set reads as well without) or the set holds more than the budget;
+   where the prunes leave the set turning more than its tangle bound (below), the stroke of smallest gain among
+   those turning more than the set's mean leaves for good (**untangle**);
 2. **add**, while the set holds fewer than the budget, the candidate that raises F most (by more than
    ``min_gain``);
 3. **swap** one of the ``swap_outs`` strokes of smallest gain for the candidate that raises F most;
 
-until no step raises F by more than ``min_gain``. Every step raises F, so it ends; at the end every stroke's gain
+until no step raises F by more than ``min_gain``. Every step but an untangle raises F and an untangled stroke does
+not come back, so it ends; at the end every stroke's gain
 is above ``min_gain`` and the set holds at most the budget. A guard keeps what the geometric strokes draw alone:
 their line F against the Freestyle lines stays within ``max_loss`` of the geometric curves' own (texture strokes
 may take the places of geometric ones only while the shape is still drawn).
@@ -125,7 +128,8 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
         swap_outs: a swap takes out one of this many members of smallest gain.
     Returns:
         the kept indices and a record: ``f`` (criterion) and ``f_geometry`` (guard) before and after, the steps
-        (``["remove", j]``, ``["add", j]``, ``["swap", out, in]``), the gains of the kept strokes, ``stop``.
+        (``["remove", j]``, ``["untangle", j]``, ``["add", j]``, ``["swap", out, in]``), the gains of the kept
+        strokes, ``stop``.
     """
     if geometry.n != n_geometric or union.n < n_geometric:
         raise ValueError(f"tables of {union.n} and {geometry.n} candidates for {n_geometric} geometric curves")
@@ -164,6 +168,15 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
             j = u.members[k]
             toggle(j, -1)
             steps.append(["remove", j])
+            continue
+        mean_turn = float(turn[u.members].mean()) if u.members else 0.0
+        if mean_turn > cap + 1e-12:         # the prunes left the set over its tangle bound (straight idle strokes went)
+            curly = [q for q, j in enumerate(u.members) if turn[j] > mean_turn]
+            q = min(curly, key=lambda i: gains[i])
+            j = u.members[q]
+            toggle(j, -1)
+            ok[j] = False                     # it does not come back: every later step raises F
+            steps.append(["untangle", j])
             continue
         if len(u.members) < budget:
             gain, j = best_in(fu, len(u.members) + 1)

@@ -122,3 +122,16 @@ def test_tables_of_other_candidates_are_refused(tables):
     union, geo, _, _ = tables
     with pytest.raises(ValueError, match="geometric"):
         choose_strokes(union, geo, 5, 6, max_loss=0.1)
+
+
+def test_prunes_that_leave_the_set_over_its_tangle_bound_untangle_it(tables):
+    union, geo, _, _ = tables
+    turning = np.array([0.1, 3.0, 3.0, 0.1, 0.1, 0.1, 0.5, 0.5, 0.5, 0.5, 0.5])   # two curly edges, straight others
+    cap = max(1.0, turning[:6].mean())
+    kept, rec = choose_strokes(union, geo, 6, 6, max_loss=1.0, min_gain=0.0, turning=turning, max_turning=1.0)
+    assert turning[kept].mean() <= cap + 1e-9
+    untangled = [s[1] for s in rec["steps"] if s[0] == "untangle"]
+    assert untangled and set(untangled) <= {1, 2} and not set(untangled) & set(kept)
+    # without the bound the curly edges stay
+    free, _ = choose_strokes(union, geo, 6, 6, max_loss=1.0, min_gain=0.0, turning=turning, max_turning=10.0)
+    assert {1, 2} <= set(free)
