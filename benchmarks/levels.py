@@ -148,6 +148,33 @@ def write_table(a, rows: list[dict], cmds: list[str]) -> None:
     table.with_suffix(".md").write_text("\n".join(lines))
 
 
+def merge(a) -> int:
+    """The table of the rows of earlier runs' JSON tables (``--merge``; the last row of a mesh and level wins), in
+    the order of ``--meshes`` and ``--levels``, and each mesh's picture from those rows' result folders."""
+    from pipeline.apps.result import open_result
+
+    found: dict[tuple[str, int], tuple[dict, str]] = {}
+    for f in a.merge:
+        d = json.loads(Path(f).read_text())
+        for row, cmd in zip(d["rows"], d["commands"]):
+            found[(row["mesh"], row["n"])] = (row, cmd)
+    stems = [mesh_path(m).stem for m in a.meshes]
+    keys = sorted(found, key=lambda k: (stems.index(k[0]) if k[0] in stems else len(stems), k[1]))
+    keys = [k for k in keys if k[0] in stems and k[1] in a.levels]
+    rows, cmds = [found[k][0] for k in keys], [found[k][1] for k in keys]
+    write_table(a, rows, cmds)
+    if not a.no_gallery:
+        for stem in dict.fromkeys(r["mesh"] for r in rows):
+            runs = []
+            for r, c in zip(rows, cmds):
+                if r["mesh"] == stem and r.get("ok"):
+                    argv = shlex.split(c)
+                    runs.append((r["n"], open_result(REPO / argv[argv.index("--out") + 1])))
+            if runs:
+                picture(runs, REPO / "docs" / "gallery" / f"levels-{stem}.png")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     from pipeline.apps.result import open_result
 
@@ -158,7 +185,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--table", default="benchmarks/results/levels-cpu")
     ap.add_argument("--set", default="", help="config overrides for every run")
     ap.add_argument("--no-gallery", action="store_true")
+    ap.add_argument("--merge", nargs="+", help="write the table (and the pictures) from these JSON tables of earlier "
+                    "runs instead, the last row of each mesh and level winning")
     a = ap.parse_args(argv)
+    if a.merge:
+        return merge(a)
     rows, cmds = [], []
     for name in a.meshes:
         mesh = mesh_path(name)
