@@ -2,34 +2,50 @@
 derives from it.
 
 A result holds at most N strokes, geometric and texture strokes together (a closed ring of k cubics counts k).
-Stage I makes ``round(N * stage1.share)`` curves, stage II the rest (one stage alone makes all N); the outline
-starts, the final choice's pool and swaps and the texture candidates scale with the counts derived here, so
-every preset works for N from 4 to 160 without a second key.
+The geometric stages optimise M = max(N, ``run.optimise_min``) curves where FinalStrokes makes the final choice
+(``stage2.stroke_choice``), N otherwise: stage I makes ``round(M * stage1.share)``, stage II the rest (one stage
+alone makes all M); the outline starts, the final choice's pool and swaps scale with the counts derived here, so
+every preset works for N from 4 to 160. Below ``optimise_min`` the result is the N strokes of the optimised M that
+draw the lines best: the levels nest (fewer strokes are the most salient of the same lines, not a coarser
+optimisation spread thin), and a lower level reuses the cached optimisation (the stages see M, not N:
+:func:`budget_params`).
 """
 
 from __future__ import annotations
 
-import dataclasses
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from .schema import Config, StageConfig
+    from .schema import Config
 
-__all__ = ["stage_curves", "outline_count", "pool_size", "swap_count", "stage_settings", "MIN_POOL",
-           "COVERAGE_REFERENCE"]
+__all__ = ["optimised_curves", "budget_params", "BUDGET_KEYS", "stage_curves", "outline_count", "pool_size", "swap_count",
+           "MIN_POOL"]
 
-#: candidates per source in the final choice's pool at N <= 40; above, 10 per stroke of the budget
+#: candidates per source in the final choice's pool at M <= 40; above, 10 per optimised curve
 MIN_POOL = 400
-#: the budget the coverage settings are set for (the paper's 40 curves): the mean squared distance from the surface
-#: to N strokes scales as 1 / N^2, so below it the coverage target is raised and the coverage weights lowered by
-#: (40 / N)^2 (:func:`stage_settings`); above it they stay
-COVERAGE_REFERENCE = 40
+
+
+#: the config keys :func:`budget_params` reads
+BUDGET_KEYS = ("run.n_curves", "run.optimise_min", "stage2.stroke_choice")
+
+
+def optimised_curves(cfg: Config) -> int:
+    """M, the curves the geometric stages optimise: max(N, ``run.optimise_min``) where FinalStrokes chooses the N
+    strokes (``stage2.stroke_choice``), N where the polished curves are the result."""
+    n = int(cfg.run.n_curves)
+    return max(n, int(cfg.run.optimise_min)) if cfg.stage2.stroke_choice else n
+
+
+def budget_params(cfg: Config) -> dict[str, int]:
+    """The budget as the geometric stages see it, for their cache keys (:attr:`pipeline.stages.registry.Stage.params`):
+    ``run.n_curves`` is M, so N = 10 and N = 40 share the optimisation where ``optimise_min`` is 40."""
+    return {"run.n_curves": optimised_curves(cfg)}
 
 
 def stage_curves(cfg: Config, stage: int) -> int:
-    """The curves stage ``stage`` (1 or 2) makes: N split by ``stage1.share`` when both stages run (each at
-    least one), all N for a stage that runs alone, 0 for a disabled one."""
-    n = int(cfg.run.n_curves)
+    """The curves stage ``stage`` (1 or 2) makes: M (:func:`optimised_curves`) split by ``stage1.share`` when both
+    stages run (each at least one), all M for a stage that runs alone, 0 for a disabled one."""
+    n = optimised_curves(cfg)
     one, two = cfg.stage1.enabled, cfg.stage2.enabled
     if stage == 1:
         if not one:
@@ -49,23 +65,9 @@ def outline_count(cfg: Config, stage: int) -> int:
 
 def pool_size(cfg: Config) -> int:
     """Candidates per source (outlines, evidence chains, mesh contour pieces) in the final choice's pool."""
-    return max(MIN_POOL, 10 * int(cfg.run.n_curves))
+    return max(MIN_POOL, 10 * optimised_curves(cfg))
 
 
 def swap_count(cfg: Config, n_kept: int) -> int:
     """The final choice's largest number of swaps: ``stage2.select_swaps`` per kept curve."""
     return int(round(float(cfg.stage2.select_swaps) * int(n_kept)))
-
-
-def stage_settings(cfg: Config, stage: int) -> StageConfig:
-    """Stage ``stage``'s settings (``cfg.stage1`` / ``cfg.stage2``) at the run's budget: below
-    :data:`COVERAGE_REFERENCE` strokes the coverage target times (40 / N)^2 and the coverage weights of the final
-    choice's swaps and the polish divided by it, so that few strokes draw the most salient lines instead of
-    spreading to a coverage only many can reach (cow at N = 10: line precision 0.76 -> 0.85 with the target alone)."""
-    st = cfg.stage1 if stage == 1 else cfg.stage2
-    n = int(cfg.run.n_curves)
-    if n >= COVERAGE_REFERENCE:
-        return st
-    s = (COVERAGE_REFERENCE / n) ** 2
-    return dataclasses.replace(st, coverage_target=st.coverage_target * s, select_swap_lam=st.select_swap_lam / s,
-                               polish_lam=st.polish_lam / s, polish_lam_max=st.polish_lam_max / s)

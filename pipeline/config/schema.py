@@ -319,10 +319,14 @@ class RunConfig:
     n_curves: int = 40
     """the abstraction level N (--curves): the most strokes a result holds, geometric and texture strokes together
     (paper: 20 + 20); the stages' counts, starts, pool and final choice derive from it (config/budget.py)"""
+    optimise_min: int = 0
+    """where FinalStrokes chooses the strokes (stage2.stroke_choice), the geometric stages optimise at least this many
+    curves and the result keeps the N that draw the lines best: the levels nest and share one optimisation
+    (config/budget.py; paper: 0, it optimises the N curves it draws)"""
     seed: int = 0
     """seeds every random choice"""
-    threads: int = 0
-    """torch threads; 0 = cores / luigi workers (does not change results)"""
+    threads: int = 1
+    """torch threads (1: fastest for these small tensors); 0 = cores / luigi workers (does not change results)"""
     encoder: str = "auto"
     """auto | clip | lines | clip-random (auto: CLIP if its weights are on disk, else the line loss)"""
     weights_dir: str = ""

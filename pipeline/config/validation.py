@@ -86,4 +86,5 @@ def validate(cfg: Config) -> None:
     both = cfg.stage1.enabled and cfg.stage2.enabled
     need((2 if both else 1) <= cfg.run.n_curves <= 1000,
          f"run.n_curves (--curves) must be in [{2 if both else 1}, 1000], got {cfg.run.n_curves}")
+    need(0 <= cfg.run.optimise_min <= 1000, f"run.optimise_min must be in [0, 1000], got {cfg.run.optimise_min}")
     validate_sections(cfg, need)

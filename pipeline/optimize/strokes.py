@@ -8,8 +8,8 @@ training views). :func:`choose_strokes` is a local search from the geometric cur
 
 1. **prune** the stroke of the smallest gain while that gain is at most ``min_gain`` (a dash on a flat face, a
    second stroke on a line another draws: ink the set reads as well without) or the set holds more than the budget;
-   where the prunes leave the set turning more than its tangle bound (below), the stroke of smallest gain among
-   those turning more than the set's mean leaves for good (**untangle**);
+   where the prunes leave the set over its tangle bounds (below: its mean turning, its mean loop share), the stroke
+   of smallest gain among those over the set's mean leaves for good (**untangle**);
 2. **add**, while the set holds fewer than the budget, the candidate that raises F most (by more than
    ``min_gain``);
 3. **swap** one of the ``swap_outs`` strokes of smallest gain for the candidate that raises F most;
@@ -110,7 +110,8 @@ class SetInk:
 
 def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget: int, *, max_loss: float,
                    min_gain: float = 0.0, allowed: np.ndarray | None = None, turning: np.ndarray | None = None,
-                   max_turning: float = np.inf, swap_outs: int = 6, max_steps: int = 1000) -> tuple[list[int], dict]:
+                   max_turning: float = np.inf, loops: np.ndarray | None = None, max_loops: float = np.inf,
+                   swap_outs: int = 6, max_steps: int = 1000) -> tuple[list[int], dict]:
     """The strokes kept (module docstring): indices into ``union``'s candidates, ascending.
 
     Args:
@@ -121,10 +122,14 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
         max_loss: the geometric strokes kept draw the Freestyle lines with F at least the geometric curves' own
             minus this.
         min_gain: a stroke is kept only where its gain (F with it minus F without it) is above this.
-        allowed: (N,) bool, the candidates that may join (default all); the geometric curves start in the set.
+        allowed: (N,) bool, the candidates that may be kept (default all); the allowed geometric curves start in
+            the set, and the guard and the bounds are those of the allowed geometric curves.
         turning: (N,) each candidate's mean turning in the views (radians, :func:`pipeline.optimize.select.curve_tangle`):
             an addition or a swap keeps the set's mean turning at most ``max_turning`` or the geometric curves' own,
             whichever is more (the final choice's tangle bound, as in :func:`pipeline.optimize.select.choose`).
+        loops: (N,) each candidate's share of the views in which it crosses itself; the set's mean stays at most
+            ``max_loops`` or the geometric curves' own, whichever is more (at a low level one looping stroke is a
+            large share of the strokes).
         swap_outs: a swap takes out one of this many members of smallest gain.
     Returns:
         the kept indices and a record: ``f`` (criterion) and ``f_geometry`` (guard) before and after, the steps
@@ -135,9 +140,12 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
         raise ValueError(f"tables of {union.n} and {geometry.n} candidates for {n_geometric} geometric curves")
     ok = np.ones(union.n, bool) if allowed is None else np.asarray(allowed, bool).copy()
     turn = np.zeros(union.n) if turning is None else np.asarray(turning, np.float64)
-    cap = max(float(max_turning), float(turn[:n_geometric].mean()) if n_geometric else 0.0)
-    u = SetInk(union, range(n_geometric))
-    g = SetInk(geometry, range(n_geometric))
+    start = [j for j in range(n_geometric) if ok[j]]
+    cap = max(float(max_turning), float(turn[start].mean()) if start else 0.0)
+    loop = np.zeros(union.n) if loops is None else np.asarray(loops, np.float64)
+    loop_cap = max(float(max_loops), float(loop[start].mean()) if start else 0.0)
+    u = SetInk(union, start)
+    g = SetInk(geometry, start)
     f_geo0, f0 = g.f(), u.f()
     steps: list[list[int]] = []
 
@@ -153,7 +161,7 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
 
     def best_in(fu: float, size: int) -> tuple[float, int]:
         """The best candidate to join the members (``size`` members after it joins) and its gain."""
-        tangle = (turn[u.members].sum() + turn) / size <= cap
+        tangle = ((turn[u.members].sum() + turn) / size <= cap) & ((loop[u.members].sum() + loop) / size <= loop_cap)
         score = np.where(ok & tangle & (geo_after_add() >= f_geo0 - max_loss), u.f_added() - fu, -np.inf)
         score[u.members] = -np.inf
         j = int(np.argmax(score))
@@ -169,9 +177,11 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
             toggle(j, -1)
             steps.append(["remove", j])
             continue
-        mean_turn = float(turn[u.members].mean()) if u.members else 0.0
-        if mean_turn > cap + 1e-12:         # the prunes left the set over its tangle bound (straight idle strokes went)
-            curly = [q for q, j in enumerate(u.members) if turn[j] > mean_turn]
+        over = [(a, a[u.members].mean()) for a, c in ((turn, cap), (loop, loop_cap))
+                if u.members and a[u.members].mean() > c + 1e-12]
+        if over:                            # the prunes left the set over a tangle bound (straight idle strokes went)
+            a, mean = over[0]
+            curly = [q for q, j in enumerate(u.members) if a[j] > mean]
             q = min(curly, key=lambda i: gains[i])
             j = u.members[q]
             toggle(j, -1)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import torch
 
-from ..config.budget import outline_count, stage_curves, stage_settings
+from ..config.budget import BUDGET_KEYS, budget_params, outline_count, stage_curves
 from ..config.schema import Config, StageConfig
 from ..errors import warn
 from ..evidence.outlines import outline_curves
@@ -97,7 +97,7 @@ def optimize(stage: int, ctx: StageContext) -> dict:
     from ..render.targets import load_render_set
 
     cfg = ctx.cfg
-    st: StageConfig = stage_settings(cfg, stage)
+    st: StageConfig = cfg.stage1 if stage == 1 else cfg.stage2
     timings = Timings()
     with timings("load"):
         V, F, meta = load_clean_mesh(ctx.inputs["clean"])
@@ -317,15 +317,15 @@ def read_stage_output(path: Path) -> tuple[torch.Tensor, list[int]]:
     return torch.tensor(d["curves"], dtype=torch.float32).reshape(-1, 4, 3), list(d["stages"])
 
 
-_COMMON = ("run.n_curves", "stage1.share", "stage1.enabled", "stage2.enabled", "run.seed", "run.weights_dir", "render.line_width_at_512", "run.amp", "sdf.backend")
+_COMMON = ("stage1.share", "stage1.enabled", "stage2.enabled", "run.seed", "run.weights_dir", "render.line_width_at_512", "run.amp", "sdf.backend")
 
 STAGE1 = Stage(name="stage1", task="StageI", title="stage I", inputs=_inputs(1),
-               claims=("stage1.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON, externals=("encoder_stage1", "device"), version=7,
+               claims=("stage1.*", "render.canny_sigma", "render.canny_low", "render.canny_high") + _COMMON, externals=("encoder_stage1", "device"), version=7, params=budget_params, params_read=BUDGET_KEYS,
                run=lambda ctx: optimize(1, ctx), checkpointed=True)
 STAGE2 = Stage(name="stage2", task="StageII", title="stage II", inputs=_inputs(2),
                # the final choice, the polish and the texture strokes are stages of their own (select.py, polish.py,
                # texture.py) with their keys
                claims=("stage2.*", "!stage2.select_*", "!stage2.polish_*", "!stage2.texture_*", "!stage2.stroke_*", "render.canny_sigma",
                        "render.canny_low", "render.canny_high") + _COMMON,
-               externals=("encoder_stage2", "keypoints", "device"), version=20,
+               externals=("encoder_stage2", "keypoints", "device"), version=20, params=budget_params, params_read=BUDGET_KEYS,
                run=lambda ctx: optimize(2, ctx), checkpointed=True)

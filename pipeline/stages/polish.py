@@ -8,7 +8,6 @@ only where ``stage2.polish_steps > 0`` (:func:`polish_active`).
 
 from __future__ import annotations
 
-from ..config.budget import stage_settings
 from ..config.schema import Config
 from ..io.atomic import atomic_write_json
 from .clean import load_clean_mesh
@@ -40,7 +39,7 @@ def run(ctx: StageContext) -> dict:
     from ..render.targets import load_render_set
 
     cfg = ctx.cfg
-    st = stage_settings(cfg, 2)
+    st = cfg.stage2
     timings = Timings()
     prev = "select" if "select" in ctx.inputs else "stage2"
     with timings("load"):
@@ -63,4 +62,4 @@ def run(ctx: StageContext) -> dict:
 
 
 STAGE = Stage(name="polish", task="Polish", title="final polish", inputs=_inputs,
-              claims=("stage2.polish_*", "stage2.select_swap_lam", "run.n_curves"), externals=(), version=2, run=run)
+              claims=("stage2.polish_*", "stage2.select_swap_lam"), externals=(), version=2, run=run)

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..config.budget import pool_size
+from ..config.budget import BUDGET_KEYS, budget_params, pool_size
 from ..config.schema import Config, StageConfig
 from ..evidence.outlines import outline_curves
 from .clean import load_work_mesh
@@ -191,7 +191,7 @@ def read_pool(folder: Path) -> tuple[dict[str, torch.Tensor], dict[str, tuple[np
 def _claims() -> tuple[str, ...]:
     return ("stage2.outline_fit_tol", "stage2.outline_max_turn", "stage2.outline_smooth", "stage2.init_min_length",
             "stage2.evidence_min_stability", "stage2.select_mesh_contours", "stage2.min_length", "stage2.w_length",
-            "stage2.coverage_floor_px", "stage2.select_max_loops", "run.seed", "render.line_width_at_512", "run.n_curves")
+            "stage2.coverage_floor_px", "stage2.select_max_loops", "run.seed", "render.line_width_at_512")
 
 
 def _inputs(cfg: Config) -> tuple[str, ...]:
@@ -200,4 +200,4 @@ def _inputs(cfg: Config) -> tuple[str, ...]:
 
 # version 2: with the candidates' ink table; 3: and the coverage distances of those the final choice may take
 STAGE = Stage(name="pool", task="CandidatePool", title="candidate pool", inputs=_inputs, claims=_claims(),
-              externals=(), version=3, run=run)
+              externals=(), version=3, run=run, params=budget_params, params_read=BUDGET_KEYS)

@@ -113,6 +113,11 @@ class Stage:
         version: code version; bump it when the stage's code changes its results.
         run: ``run(ctx) -> dict`` writing the stage's files into ``ctx.out``; the dict goes into stage_info.
         checkpointed: the stage resumes from a checkpoint file beside its folder.
+        params: ``params(cfg) -> {dotted key: value}``, values the stage sees in place of the config's (in its key
+            beside the claims): the geometric stages see the optimised count, not the budget
+            (:func:`pipeline.config.budget.budget_params`).
+        params_read: the config keys ``params`` reads (for the walk of the schema: they change the key through its
+            values).
     """
 
     name: str
@@ -124,6 +129,8 @@ class Stage:
     version: int
     run: Callable[[StageContext], dict]
     checkpointed: bool = False
+    params: Callable[[Config], dict[str, Any]] | None = None
+    params_read: tuple[str, ...] = ()
 
     def input_names(self, cfg: Config) -> tuple[str, ...]:
         return tuple(self.inputs(cfg)) if callable(self.inputs) else tuple(self.inputs)
@@ -149,8 +156,11 @@ def expand_claims(claims: tuple[str, ...]) -> list[str]:
 
 
 def stage_params(stage: Stage, cfg: Config) -> dict[str, Any]:
-    """The claimed config values of ``stage``: {dotted key: value}."""
-    return {k: cfg.get(k) for k in expand_claims(stage.claims)}
+    """The claimed config values of ``stage`` and its :attr:`Stage.params`: {dotted key: value}."""
+    out = {k: cfg.get(k) for k in expand_claims(stage.claims)}
+    if stage.params is not None:
+        out.update(stage.params(cfg))
+    return out
 
 
 def stage_keys(stages: dict[str, Stage], cfg: Config, externals: dict[str, str],

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import torch
 
-from ..config.budget import stage_curves, stage_settings, swap_count
+from ..config.budget import BUDGET_KEYS, budget_params, stage_curves, swap_count
 from ..config.schema import Config, StageConfig
 from ..io.atomic import atomic_write_json
 from .clean import load_clean_mesh
@@ -78,7 +78,7 @@ def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Confi
     from ..optimize.select import choose, curve_tangle, surface_distances
     from ..raster import stroke_width_px
 
-    st: StageConfig = stage_settings(cfg, stage)
+    st: StageConfig = cfg.stage1 if stage == 1 else cfg.stage2
     t = timings if timings is not None else Timings()
     with t("distances"):
         surface = coverage_samples(cfg, V, F)
@@ -175,4 +175,5 @@ def _pool_order(n_own: int, made: dict, raw: dict, extra: dict):
 
 
 STAGE = Stage(name="select", task="SelectCurves", title="final choice", inputs=("clean", "render_train", "pool", "stage2"),
-              claims=("stage2.select_*", "stage2.init", "run.n_curves", "stage1.share", "stage1.enabled", "stage2.enabled"), externals=(), version=2, run=run)
+              claims=("stage2.select_*", "stage2.init", "stage1.share", "stage1.enabled", "stage2.enabled"), externals=(), version=2, run=run,
+              params=budget_params, params_read=BUDGET_KEYS)

@@ -47,9 +47,22 @@ DRAW_RADIUS = 0.02
 VISIBLE_TOL = 0.03
 #: a texture stroke turns by at most this (degrees, its end directions): a ring is four quarter arcs, not two halves
 MAX_PIECE_TURN = 140.0
-#: a texture candidate may cross itself in at most this share of the training views (one of 48): a ring piece seen
-#: edge-on can project into a loop, and at a low level one looping stroke is a large share of the strokes
-MAX_TEXTURE_LOOPS = 0.021
+#: a texture candidate may cross itself in at most this share of the views of the training band (:func:`loop_views`),
+#: and the strokes kept on average too: a ring piece seen edge-on can project into a loop, and at a low level one
+#: looping stroke is a large share of the strokes
+MAX_LOOPS = 0.021
+
+
+def loop_views(cfg: Config) -> list:
+    """The views in which a stroke's loops are counted: the training views' band of elevations and the same
+    distance, twice as dense in elevation and three times in azimuth (cpu: 7 x 48 in place of 3 x 16), so that a
+    stroke crossing itself only between two training views is seen to (a loop is a property of the 3D curve and
+    the view direction, not of the training set)."""
+    from ..geometry.cameras import view_grid
+
+    v = cfg.views
+    return view_grid(2 * int(v.n_elev) + 1, 3 * int(v.n_azim), (float(v.elev_min), float(v.elev_max)),
+                     float(v.radius), float(v.fov_deg), int(v.res))
 
 
 def strokes_active(cfg: Config) -> bool:
@@ -199,13 +212,14 @@ def choose(curves: torch.Tensor, cfg: Config, renders, points: np.ndarray, timin
             target = np.maximum(lines, texture_target(points, renders))
             union = ink_table(pool, renders.cameras, target, width=width, tol_px=st.coverage_floor_px, footprints=fp)
     with timings("tangle"):
-        turning, loops = curve_tangle(pool, renders.cameras)
-        loops_ok = loops[len(curves):] <= min(st.select_max_loops, MAX_TEXTURE_LOOPS)
+        turning, _ = curve_tangle(pool, renders.cameras)
+        _, loops = curve_tangle(pool, loop_views(cfg))
+        loops_ok = loops[len(curves):] <= min(st.select_max_loops, MAX_LOOPS)
         allowed = np.concatenate([np.ones(len(curves), bool), loops_ok])
     with timings("choose"):
         kept, rec = choose_strokes(union, geo, len(curves), int(cfg.run.n_curves), max_loss=st.texture_max_line_loss,
                                    min_gain=st.stroke_min_gain, allowed=allowed, turning=turning,
-                                   max_turning=st.stroke_max_turning)
+                                   max_turning=st.stroke_max_turning, loops=loops, max_loops=MAX_LOOPS)
     record.update(rec)
     record["removed"] = [j for j in range(len(curves)) if j not in kept]
     return pool[kept], kept, record
@@ -256,5 +270,5 @@ def run(ctx: StageContext) -> dict:
 
 STAGE = Stage(name="strokes", task="FinalStrokes", title="final strokes", inputs=_inputs,
               claims=("stage2.stroke_*", "stage2.texture_*", "stage2.evidence_fit_tol", "stage2.coverage_floor_px",
-                      "stage2.select_max_loops", "run.n_curves", "run.seed", "render.line_width_at_512"),
-              externals=(), version=4, run=run)
+                      "stage2.select_max_loops", "views.*", "run.n_curves", "run.seed", "render.line_width_at_512"),
+              externals=(), version=5, run=run)

@@ -135,3 +135,19 @@ def test_prunes_that_leave_the_set_over_its_tangle_bound_untangle_it(tables):
     # without the bound the curly edges stay
     free, _ = choose_strokes(union, geo, 6, 6, max_loss=1.0, min_gain=0.0, turning=turning, max_turning=10.0)
     assert {1, 2} <= set(free)
+
+
+def test_the_loop_bound_holds_for_the_set_as_for_its_turning(tables):
+    union, geo, _, _ = tables
+    loops = np.zeros(union.n)
+    loops[[1, 2]] = 0.2                                     # two edges cross themselves from some side
+    cap = max(0.05, loops[:6].mean())
+    kept, rec = choose_strokes(union, geo, 6, 6, max_loss=1.0, min_gain=0.0, loops=loops, max_loops=0.05)
+    assert loops[kept].mean() <= cap + 1e-9
+    untangled = [s[1] for s in rec["steps"] if s[0] == "untangle"]
+    assert untangled and set(untangled) <= {1, 2} and not set(untangled) & set(kept)
+    loops[6] = 1.0                                          # an arm that loops everywhere never joins
+    kept_b, _ = choose_strokes(union, geo, 6, 6, max_loss=1.0, min_gain=0.0, loops=loops, max_loops=0.05)
+    assert 6 not in kept_b
+    free, _ = choose_strokes(union, geo, 6, 6, max_loss=1.0, min_gain=0.0, loops=loops, max_loops=1.0)
+    assert {1, 2, 6} <= set(free)

@@ -36,7 +36,7 @@ def _changed(over: dict, ext: dict | None = None) -> set[str]:
 def test_every_config_key_is_claimed_or_declared_result_free():
     claimed = set()
     for st in STAGES.values():
-        claimed |= set(expand_claims(st.claims))
+        claimed |= set(expand_claims(st.claims)) | set(st.params_read)
     unclaimed = set(all_keys()) - claimed - set(NOT_RESULT_KEYS)
     assert not unclaimed, f"config keys no stage claims (a stale cache would follow): {sorted(unclaimed)}"
     assert not (claimed & set(NOT_RESULT_KEYS)), "a key cannot both change results and not"
@@ -99,9 +99,11 @@ def test_a_stage2_key_changes_stage2_and_downstream_only(key, value):
 
 
 def test_the_budget_changes_every_curve_stage_not_the_renders():
-    changed = _changed({"run.n_curves": 20})
-    assert {"stage1", "stage2", "select", "polish", "strokes", "eval"} <= changed
+    changed = _changed({"run.n_curves": 80})
+    assert {"pool", "stage1", "stage2", "select", "polish", "strokes", "eval"} <= changed
     assert not {"clean", "render_train", "render_novel", "evidence"} & changed
+    # below optimise_min (40 in cpu) a level is the final choice of the same optimised curves
+    assert _changed({"run.n_curves": 20}) == {"strokes", "eval"}
 
 
 def test_a_stage1_key_changes_stage1_stage2_and_eval():
