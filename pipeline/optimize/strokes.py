@@ -16,9 +16,10 @@ training views). :func:`choose_strokes` is a local search from the geometric cur
 
 until no step raises F by more than ``min_gain``. Every step but an untangle raises F and an untangled stroke does
 not come back, so it ends; at the end every stroke's gain
-is above ``min_gain`` and the set holds at most the budget. A guard keeps what the geometric strokes draw alone:
-their line F against the Freestyle lines stays within ``max_loss`` of the geometric curves' own (texture strokes
-may take the places of geometric ones only while the shape is still drawn).
+is above ``min_gain`` and the set holds at most the budget. A guard keeps what the geometric strokes draw: no
+candidate joins where it leaves their line F against the Freestyle lines more than ``max_loss`` below that of the
+geometric strokes chosen alone at the same budget (texture strokes take the places of geometric ones only while
+the shape is still drawn; at a low level, where the shape takes every stroke, none does).
 """
 
 from __future__ import annotations
@@ -119,8 +120,9 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
             candidates) against the lines of the criterion (Freestyle united with the texture lines).
         geometry: ink table of the ``n_geometric`` geometric curves alone against the Freestyle lines (the guard).
         budget: the most strokes kept.
-        max_loss: the geometric strokes kept draw the Freestyle lines with F at least the geometric curves' own
-            minus this.
+        max_loss: a candidate joins only where the geometric strokes kept then draw the Freestyle lines with F at
+            least that of the geometric strokes chosen alone at this budget minus this, or a geometric curve joins that
+            draws more of the shape.
         min_gain: a stroke is kept only where its gain (F with it minus F without it) is above this.
         allowed: (N,) bool, the candidates that may be kept (default all); the allowed geometric curves start in
             the set, and the guard and the bounds are those of the allowed geometric curves.
@@ -144,6 +146,13 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
     cap = max(float(max_turning), float(turn[start].mean()) if start else 0.0)
     loop = np.zeros(union.n) if loops is None else np.asarray(loops, np.float64)
     loop_cap = max(float(max_loops), float(loop[start].mean()) if start else 0.0)
+    f_ref = -np.inf                         # no texture candidate: nothing to guard
+    if union.n > n_geometric:               # the guard's reference: the geometric strokes chosen alone at this budget
+        _, alone = choose_strokes(geometry, geometry, n_geometric, budget, max_loss=np.inf, min_gain=min_gain,
+                                  allowed=ok[:n_geometric], turning=turn[:n_geometric], max_turning=max_turning,
+                                  loops=loop[:n_geometric], max_loops=max_loops, swap_outs=swap_outs,
+                                  max_steps=max_steps)
+        f_ref = alone["f"][-1]
     u = SetInk(union, start)
     g = SetInk(geometry, start)
     f_geo0, f0 = g.f(), u.f()
@@ -162,7 +171,9 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
     def best_in(fu: float, size: int) -> tuple[float, int]:
         """The best candidate to join the members (``size`` members after it joins) and its gain."""
         tangle = ((turn[u.members].sum() + turn) / size <= cap) & ((loop[u.members].sum() + loop) / size <= loop_cap)
-        score = np.where(ok & tangle & (geo_after_add() >= f_geo0 - max_loss), u.f_added() - fu, -np.inf)
+        after = geo_after_add()             # within the guard, or drawing more of the shape than before
+        guard = (after >= f_ref - max_loss) | (after > g.f() + 1e-12)
+        score = np.where(ok & tangle & guard, u.f_added() - fu, -np.inf)
         score[u.members] = -np.inf
         j = int(np.argmax(score))
         return float(score[j]), j
@@ -212,6 +223,7 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
     kept = sorted(u.members)
     gains = dict(zip(u.members, u.f() - u.f_removed()))
     record = {"f": [round(f0, 5), round(u.f(), 5)], "f_geometry": [round(f_geo0, 5), round(g.f(), 5)],
+              "f_geometry_alone": None if f_ref == -np.inf else round(float(f_ref), 5),
               "steps": steps, "gains": [round(float(gains[j]), 5) for j in kept], "stop": stop}
     return kept, record
 

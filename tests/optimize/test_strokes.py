@@ -76,10 +76,15 @@ def test_the_choice_is_a_local_optimum_within_the_budget_and_the_guard(tables, b
     union, geo, _, _ = tables
     n_geo, min_gain = 6, 1e-4
     kept, rec = choose_strokes(union, geo, n_geo, budget, max_loss=max_loss, min_gain=min_gain)
-    f_geo0 = _f(geo, range(n_geo))
+    alone, _ = choose_strokes(geo, geo, n_geo, budget, max_loss=np.inf, min_gain=min_gain)  # the guard's reference
+    f_ref = _f(geo, alone)
+    assert rec["f_geometry_alone"] == pytest.approx(f_ref, abs=1e-5)
 
-    def admissible(s):
-        return len(s) <= budget and _f(geo, [j for j in s if j < n_geo]) >= f_geo0 - max_loss - 1e-12
+    def fg(s):
+        return _f(geo, [j for j in s if j < n_geo])
+
+    def admissible(s, before):
+        return len(s) <= budget and (fg(s) >= f_ref - max_loss - 1e-12 or fg(s) > fg(before) + 1e-12)
 
     assert len(kept) <= budget
     f = _f(union, kept)
@@ -89,10 +94,10 @@ def test_the_choice_is_a_local_optimum_within_the_budget_and_the_guard(tables, b
     rest = [j for j in range(union.n) if j not in kept]
     for j in rest:                                           # no addition within the budget and the guard pays
         s = kept + [j]
-        assert not (admissible(s) and _f(union, s) > f + min_gain)
+        assert not (admissible(s, kept) and _f(union, s) > f + min_gain)
     for i, j in itertools.product(kept, rest):               # no swap of the weakest (all of them here) pays
         s = [k for k in kept if k != i] + [j]
-        assert not (admissible(s) and _f(union, s) > f + min_gain)
+        assert not (admissible(s, s[:-1]) and _f(union, s) > f + min_gain)
 
 
 def test_the_duplicate_and_the_dash_leave_and_the_cross_arms_come_in(tables):
