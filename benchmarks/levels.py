@@ -6,7 +6,7 @@ Each (mesh, N) is one ``Abstract`` run of preset ``cpu`` with ``--curves N`` (th
 come from the cache). The table (``benchmarks/results/levels-cpu.md`` and ``.json``) has, per run, the strokes
 drawn (texture strokes among them), line precision / recall / F, the line F of the geometric strokes alone
 (``line_f_geometric``: the texture strokes left out, scored like line F on the same novel views), texture_recall,
-the Stroke value numbers, the tangle and the stage seconds; then the checks of the levels (line precision at the
+the Stroke value numbers, the tangle and the wall seconds of the command (cached stages cost nothing); then the checks of the levels (line precision at the
 lowest level no lower than at 40 less 0.02, line F rising from the lowest level to 40, loop rate <= 0.02 and
 turning <= 2.3 at every level). ``docs/gallery/levels-<mesh>.png`` is the paper's figure: the same three novel
 views in rows, one column per N, geometric strokes black and texture strokes purple over the faded surface.
@@ -136,11 +136,12 @@ def write_table(a, rows: list[dict], cmds: list[str]) -> None:
              "Definitions: `../shared/notes/metrics.md`; `line_f_geometric`: line F of the strokes that are not texture "
              "strokes. Made by `python -m benchmarks.levels " + " ".join(["--meshes", *a.meshes, "--levels",
                                                                            *map(str, a.levels)]) + "`.", "",
-             "| mesh | N | stages s | " + " | ".join(c.replace("line_", "") for c in COLUMNS) + " |",
+             "| mesh | N | wall s | " + " | ".join(c.replace("line_", "") for c in COLUMNS) + " |",
              "|---|---|---|" + "---|" * len(COLUMNS)]
     for r in rows:
         vals = ["" if r.get(c) is None else (f"{r[c]:.4f}" if isinstance(r[c], float) else str(r[c])) for c in COLUMNS]
-        lines.append(f"| {r['mesh']} | {r['n']} | {r.get('stages_s', r.get('error', ''))} | " + " | ".join(vals) + " |")
+        cell = r.get("wall_s") if r.get("ok") else r.get("error", "")
+        lines.append(f"| {r['mesh']} | {r['n']} | {cell} | " + " | ".join(vals) + " |")
     lines += ["", f"Checks (lowest level against N = 40): precision P(N={min(a.levels)}) >= P(40) - 0.02; line F rises "
                   f"from N = {min(a.levels)} to 40; loop rate <= 0.02 and turning <= 2.3 at every N:", "",
               "| mesh | precision low / 40 | line F low -> 40 | worst loop rate / turning |", "|---|---|---|---|",
