@@ -18,8 +18,9 @@ until no step raises F by more than ``min_gain``. Every step but an untangle rai
 not come back, so it ends; at the end every stroke's gain
 is above ``min_gain`` and the set holds at most the budget. A guard keeps what the geometric strokes draw: no
 candidate joins where it leaves their line F against the Freestyle lines more than ``max_loss`` below that of the
-geometric strokes chosen alone at the same budget (texture strokes take the places of geometric ones only while
-the shape is still drawn; at a low level, where the shape takes every stroke, none does).
+geometric curves, or, where the budget cannot hold them all, of the geometric strokes chosen alone at that budget
+(texture strokes take the places of geometric ones only while the shape is still drawn; at a low level, where the
+shape takes every stroke, none does).
 """
 
 from __future__ import annotations
@@ -121,8 +122,8 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
         geometry: ink table of the ``n_geometric`` geometric curves alone against the Freestyle lines (the guard).
         budget: the most strokes kept.
         max_loss: a candidate joins only where the geometric strokes kept then draw the Freestyle lines with F at
-            least that of the geometric strokes chosen alone at this budget minus this, or a geometric curve joins that
-            draws more of the shape.
+            least that of the allowed geometric curves (where more of them than ``budget``: of the geometric strokes
+            chosen alone at this budget) minus this, or a geometric curve joins that draws more of the shape.
         min_gain: a stroke is kept only where its gain (F with it minus F without it) is above this.
         allowed: (N,) bool, the candidates that may be kept (default all); the allowed geometric curves start in
             the set, and the guard and the bounds are those of the allowed geometric curves.
@@ -147,7 +148,9 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
     loop = np.zeros(union.n) if loops is None else np.asarray(loops, np.float64)
     loop_cap = max(float(max_loops), float(loop[start].mean()) if start else 0.0)
     f_ref = -np.inf                         # no texture candidate: nothing to guard
-    if union.n > n_geometric:               # the guard's reference: the geometric strokes chosen alone at this budget
+    if union.n > n_geometric and len(start) <= budget:  # the guard's reference: the geometric curves as they are
+        f_ref = SetInk(geometry, start).f()
+    elif union.n > n_geometric:             # or, where the budget cannot hold them, the best of them it holds
         _, alone = choose_strokes(geometry, geometry, n_geometric, budget, max_loss=np.inf, min_gain=min_gain,
                                   allowed=ok[:n_geometric], turning=turn[:n_geometric], max_turning=max_turning,
                                   loops=loop[:n_geometric], max_loops=max_loops, swap_outs=swap_outs,
@@ -223,7 +226,7 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
     kept = sorted(u.members)
     gains = dict(zip(u.members, u.f() - u.f_removed()))
     record = {"f": [round(f0, 5), round(u.f(), 5)], "f_geometry": [round(f_geo0, 5), round(g.f(), 5)],
-              "f_geometry_alone": None if f_ref == -np.inf else round(float(f_ref), 5),
+              "f_geometry_reference": None if f_ref == -np.inf else round(float(f_ref), 5),
               "steps": steps, "gains": [round(float(gains[j]), 5) for j in kept], "stop": stop}
     return kept, record
 

@@ -271,4 +271,4 @@ def run(ctx: StageContext) -> dict:
 STAGE = Stage(name="strokes", task="FinalStrokes", title="final strokes", inputs=_inputs,
               claims=("stage2.stroke_*", "stage2.texture_*", "stage2.evidence_fit_tol", "stage2.coverage_floor_px",
                       "stage2.select_max_loops", "views.*", "run.n_curves", "run.seed", "render.line_width_at_512"),
-              externals=(), version=6, run=run)
+              externals=(), version=7, run=run)

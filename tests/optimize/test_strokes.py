@@ -76,9 +76,12 @@ def test_the_choice_is_a_local_optimum_within_the_budget_and_the_guard(tables, b
     union, geo, _, _ = tables
     n_geo, min_gain = 6, 1e-4
     kept, rec = choose_strokes(union, geo, n_geo, budget, max_loss=max_loss, min_gain=min_gain)
-    alone, _ = choose_strokes(geo, geo, n_geo, budget, max_loss=np.inf, min_gain=min_gain)  # the guard's reference
-    f_ref = _f(geo, alone)
-    assert rec["f_geometry_alone"] == pytest.approx(f_ref, abs=1e-5)
+    if budget >= n_geo:                                      # the guard's reference: the geometric curves,
+        f_ref = _f(geo, range(n_geo))
+    else:                                                    # or the best of them the budget holds
+        alone, _ = choose_strokes(geo, geo, n_geo, budget, max_loss=np.inf, min_gain=min_gain)
+        f_ref = _f(geo, alone)
+    assert rec["f_geometry_reference"] == pytest.approx(f_ref, abs=1e-5)
 
     def fg(s):
         return _f(geo, [j for j in s if j < n_geo])
