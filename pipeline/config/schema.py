@@ -168,7 +168,7 @@ class StageConfig:
     stroke_choice: bool = False
     """the final choice of at most run.n_curves strokes by their gain in training-view line F against the Freestyle
     and salient texture lines: idle strokes leave, texture strokes compete (pipeline/stages/strokes.py)"""
-    stroke_min_gain: float = 0.0005
+    stroke_min_gain: float = 0.0
     """that choice keeps a stroke only where leaving it out lowers the training views' F by more than this"""
     stroke_max_turning: float = 2.25
     """...and turns on average (radians per stroke and training view) at most this, or as the geometric curves"""
