@@ -340,7 +340,8 @@ class RunConfig:
 
 
 def _stage2_defaults() -> StageConfig:
-    return StageConfig(clip_model="RN50x16", fc_weight=75.0, lpips_weight=0.1, w_adherence=1.0, canny_targets=True)
+    return StageConfig(clip_model="RN50x16", fc_weight=75.0, lpips_weight=0.1, w_adherence=1.0, canny_targets=True,
+                       stroke_min_gain=0.0005)
 
 
 @dataclass
