@@ -130,10 +130,9 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
         turning: (N,) each candidate's mean turning in the views (radians, :func:`pipeline.optimize.select.curve_tangle`):
             an addition or a swap keeps the set's mean turning at most ``max_turning`` or the geometric curves' own,
             whichever is more (the final choice's tangle bound, as in :func:`pipeline.optimize.select.choose`).
-        loops: (N,) or (N, R) each candidate's share of the views in which it crosses itself, in each of R groups
-            of views (the rings of a view band: a viewer orbiting at one elevation); the set's mean in every group
-            stays at most ``max_loops`` or the geometric curves' own in their worst group, whichever is more (at a
-            low level one looping stroke is a large share of the strokes, and its loops gather at some elevations).
+        loops: (N,) each candidate's share of the views in which it crosses itself; the set's mean stays at most
+            ``max_loops`` or the geometric curves' own, whichever is more (at a low level one looping stroke is a
+            large share of the strokes).
         swap_outs: a swap takes out one of this many members of smallest gain.
     Returns:
         the kept indices and a record: ``f`` (criterion) and ``f_geometry`` (guard) before and after, the steps
@@ -146,8 +145,8 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
     turn = np.zeros(union.n) if turning is None else np.asarray(turning, np.float64)
     start = [j for j in range(n_geometric) if ok[j]]
     cap = max(float(max_turning), float(turn[start].mean()) if start else 0.0)
-    loop = np.zeros((union.n, 1)) if loops is None else np.asarray(loops, np.float64).reshape(union.n, -1)
-    loop_cap = max(float(max_loops), float(loop[start].mean(0).max()) if start else 0.0)
+    loop = np.zeros(union.n) if loops is None else np.asarray(loops, np.float64)
+    loop_cap = max(float(max_loops), float(loop[start].mean()) if start else 0.0)
     f_ref = -np.inf                         # no texture candidate: nothing to guard
     if union.n > n_geometric and len(start) <= budget:  # the guard's reference: the geometric curves as they are
         f_ref = SetInk(geometry, start).f()
@@ -174,8 +173,7 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
 
     def best_in(fu: float, size: int) -> tuple[float, int]:
         """The best candidate to join the members (``size`` members after it joins) and its gain."""
-        tangle = (((turn[u.members].sum() + turn) / size <= cap)
-                  & (((loop[u.members].sum(0) + loop) / size).max(1) <= loop_cap))
+        tangle = ((turn[u.members].sum() + turn) / size <= cap) & ((loop[u.members].sum() + loop) / size <= loop_cap)
         after = geo_after_add()             # within the guard, or drawing more of the shape than before
         guard = (after >= f_ref - max_loss) | (after > g.f() + 1e-12)
         score = np.where(ok & tangle & guard, u.f_added() - fu, -np.inf)
@@ -193,8 +191,7 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
             toggle(j, -1)
             steps.append(["remove", j])
             continue
-        ring = int(np.argmax(loop[u.members].mean(0))) if u.members else 0   # the group of views looped most
-        over = [(a, a[u.members].mean()) for a, c in ((turn, cap), (loop[:, ring], loop_cap))
+        over = [(a, a[u.members].mean()) for a, c in ((turn, cap), (loop, loop_cap))
                 if u.members and a[u.members].mean() > c + 1e-12]
         if over:                            # the prunes left the set over a tangle bound (straight idle strokes went)
             a, mean = over[0]

@@ -48,8 +48,8 @@ VISIBLE_TOL = 0.03
 #: a texture stroke turns by at most this (degrees, its end directions): a ring is four quarter arcs, not two halves
 MAX_PIECE_TURN = 140.0
 #: a texture candidate may cross itself in at most this share of the views of the training band (:func:`loop_views`),
-#: and the strokes kept on average too, in every ring of its elevations: a ring piece seen edge-on can project into
-#: a loop, and at a low level one looping stroke is a large share of the strokes
+#: and the strokes kept on average too: a ring piece seen edge-on can project into a loop, and at a low level one
+#: looping stroke is a large share of the strokes
 MAX_LOOPS = 0.021
 
 
@@ -187,7 +187,7 @@ def choose(curves: torch.Tensor, cfg: Config, renders, points: np.ndarray, timin
     ``points`` (P, 3; none: only idle strokes leave): the kept curves (the geometric ones first), their indices
     into the geometric curves followed by the candidates (ascending) and the record (module docstring)."""
     from ..optimize.ink import ink_table, stroke_footprints
-    from ..optimize.select import curve_loops, curve_tangle
+    from ..optimize.select import curve_tangle
     from ..optimize.strokes import choose_strokes
     from ..raster import stroke_width_px
 
@@ -213,17 +213,13 @@ def choose(curves: torch.Tensor, cfg: Config, renders, points: np.ndarray, timin
             union = ink_table(pool, renders.cameras, target, width=width, tol_px=st.coverage_floor_px, footprints=fp)
     with timings("tangle"):
         turning, _ = curve_tangle(pool, renders.cameras)
-        views = loop_views(cfg)
-        looped = curve_loops(pool, views, per_view=True)             # (V, G + T)
-        loops = looped.mean(axis=0)                                  # over the band: the candidates' bound
-        elev = np.array([c.elev for c in views])                     # per ring of the band: the set's bound
-        ring_loops = np.stack([looped[elev == e].mean(axis=0) for e in np.unique(elev)], axis=1)
+        _, loops = curve_tangle(pool, loop_views(cfg))
         loops_ok = loops[len(curves):] <= min(st.select_max_loops, MAX_LOOPS)
         allowed = np.concatenate([np.ones(len(curves), bool), loops_ok])
     with timings("choose"):
         kept, rec = choose_strokes(union, geo, len(curves), int(cfg.run.n_curves), max_loss=st.texture_max_line_loss,
                                    min_gain=st.stroke_min_gain, allowed=allowed, turning=turning,
-                                   max_turning=st.stroke_max_turning, loops=ring_loops, max_loops=MAX_LOOPS)
+                                   max_turning=st.stroke_max_turning, loops=loops, max_loops=MAX_LOOPS)
     record.update(rec)
     record["removed"] = [j for j in range(len(curves)) if j not in kept]
     return pool[kept], kept, record
@@ -275,4 +271,4 @@ def run(ctx: StageContext) -> dict:
 STAGE = Stage(name="strokes", task="FinalStrokes", title="final strokes", inputs=_inputs,
               claims=("stage2.stroke_*", "stage2.texture_*", "stage2.evidence_fit_tol", "stage2.coverage_floor_px",
                       "stage2.select_max_loops", "views.*", "run.n_curves", "run.seed", "render.line_width_at_512"),
-              externals=(), version=8, run=run)
+              externals=(), version=9, run=run)

@@ -159,16 +159,3 @@ def test_the_loop_bound_holds_for_the_set_as_for_its_turning(tables):
     assert 6 not in kept_b
     free, _ = choose_strokes(union, geo, 6, 6, max_loss=1.0, min_gain=0.0, loops=loops, max_loops=1.0)
     assert {1, 2, 6} <= set(free)
-
-
-def test_the_loop_bound_holds_in_every_group_of_views(tables):
-    union, geo, _, _ = tables
-    rings = np.zeros((union.n, 2))
-    rings[[1, 2], 0] = 0.2                                  # two edges loop, but only from the lower ring
-    kept, rec = choose_strokes(union, geo, 6, 6, max_loss=1.0, min_gain=0.0, loops=rings, max_loops=0.05)
-    cap = max(0.05, rings[:6].mean(0).max())
-    assert (rings[kept].mean(0) <= cap + 1e-9).all()
-    untangled = [s[1] for s in rec["steps"] if s[0] == "untangle"]
-    assert untangled and set(untangled) <= {1, 2}
-    band, _ = choose_strokes(union, geo, 6, 6, max_loss=1.0, min_gain=0.0, loops=rings.mean(1), max_loops=0.05)
-    assert {1, 2} <= set(band)                              # averaged over both rings they stay under the bound
