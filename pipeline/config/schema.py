@@ -1,9 +1,8 @@
 """The typed configuration of a run: one dataclass tree, every field documented where it is defined.
 
-A preset (``configs/*.toml``, loaded by :mod:`pipeline.config.presets`) mirrors this tree. Lengths are in
-the normalised frame (unit sphere), resolutions and widths in pixels. The dataclass defaults are the
-paper's settings where the paper states one; the ``cpu`` preset lists its deviations with their reasons.
-"""
+A preset (``configs/*.toml``, loaded by :mod:`pipeline.config.presets`) mirrors this tree. Lengths are in the
+normalised frame (unit sphere), resolutions and widths in pixels. The dataclass defaults are the paper's settings
+where the paper states one; the ``cpu`` preset lists its deviations with their reasons."""
 
 from __future__ import annotations
 
@@ -166,8 +165,7 @@ class StageConfig:
     init_min_length: float = 0.05
     """shortest curve fitted to an evidence or outline chain that may start a curve (arc length, normalised units)"""
     stroke_choice: bool = False
-    """the final choice of at most run.n_curves strokes by their gain in training-view line F against the Freestyle
-    and salient texture lines: idle strokes leave, texture strokes compete (pipeline/stages/strokes.py)"""
+    """at most run.n_curves strokes chosen by their gain in training-view line F (pipeline/stages/strokes.py)"""
     stroke_min_gain: float = 0.0
     """that choice keeps a stroke only where leaving it out lowers the training views' F by more than this"""
     stroke_max_turning: float = 2.25
@@ -320,9 +318,8 @@ class RunConfig:
     """the abstraction level N (--curves): the most strokes a result holds, geometric and texture strokes together
     (paper: 20 + 20); the stages' counts, starts, pool and final choice derive from it (config/budget.py)"""
     optimise_min: int = 0
-    """where FinalStrokes chooses the strokes (stage2.stroke_choice), the geometric stages optimise at least this many
-    curves and the result keeps the N that draw the lines best: the levels nest and share one optimisation
-    (config/budget.py; paper: 0, it optimises the N curves it draws)"""
+    """with stage2.stroke_choice the geometric stages optimise at least this many curves and FinalStrokes keeps the N
+    that draw the lines best: nested levels, one optimisation (config/budget.py; paper: 0)"""
     seed: int = 0
     """seeds every random choice"""
     threads: int = 1
@@ -335,13 +332,12 @@ class RunConfig:
     """auto | cpu | cuda: where curves, projection, rasterizer, losses, CLIP, LPIPS and the SDF run (auto:
     CUDA when available); recorded in metrics.json"""
     amp: bool = True
-    """half precision for the CLIP encoders on CUDA (the authors keep CLIP fp16 on the GPU); no effect on
-    the CPU"""
+    """half precision for the CLIP encoders on CUDA (the authors keep CLIP fp16 on the GPU); none on the CPU"""
 
 
 def _stage2_defaults() -> StageConfig:
-    return StageConfig(clip_model="RN50x16", fc_weight=75.0, lpips_weight=0.1, w_adherence=1.0, canny_targets=True,
-                       stroke_min_gain=0.0005)
+    return StageConfig(clip_model="RN50x16", fc_weight=75.0, lpips_weight=0.1, w_adherence=1.0,
+                       canny_targets=True, stroke_min_gain=0.0005)
 
 
 @dataclass

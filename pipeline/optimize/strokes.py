@@ -195,7 +195,7 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
                 if u.members and a[u.members].mean() > c + 1e-12]
         if over:                            # the prunes left the set over a tangle bound (straight idle strokes went)
             a, mean = over[0]
-            curly = [q for q, j in enumerate(u.members) if a[j] > mean]
+            curly = [q for q, j in enumerate(u.members) if a[j] >= mean - 1e-12]  # the max is >= the mean
             q = min(curly, key=lambda i: gains[i])
             j = u.members[q]
             toggle(j, -1)

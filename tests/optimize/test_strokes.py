@@ -159,3 +159,12 @@ def test_the_loop_bound_holds_for_the_set_as_for_its_turning(tables):
     assert 6 not in kept_b
     free, _ = choose_strokes(union, geo, 6, 6, max_loss=1.0, min_gain=0.0, loops=loops, max_loops=1.0)
     assert {1, 2, 6} <= set(free)
+
+
+def test_a_lone_stroke_over_the_tangle_bound_is_untangled(tables):
+    union, geo, _, _ = tables
+    loops = np.full(union.n, 0.3)
+    loops[5] = 0.0                                          # the start's mean (0.25) is the bound
+    for budget in (1, 2):                                   # the strokes left are all at 0.3: each is the set's mean
+        kept, rec = choose_strokes(union, geo, 6, budget, max_loss=1.0, min_gain=0.0, loops=loops, max_loops=0.01)
+        assert not kept or loops[kept].mean() <= loops[:6].mean() + 1e-9
