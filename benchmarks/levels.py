@@ -6,9 +6,9 @@ Each (mesh, N) is one ``Abstract`` run of preset ``cpu`` with ``--curves N`` (th
 come from the cache). The table (``benchmarks/results/levels-cpu.md`` and ``.json``) has, per run, the strokes
 drawn (texture strokes among them), line precision / recall / F, the line F of the geometric strokes alone
 (``line_f_geometric``: the texture strokes left out, scored like line F on the same novel views), texture_recall,
-the Stroke value numbers, the tangle and the wall seconds of the command (cached stages cost nothing); then the checks of the levels (line precision at the
-lowest level no lower than at 40 less 0.02, line F rising from the lowest level to 40, loop rate <= 0.02 and
-turning <= 2.3 at every level). ``docs/gallery/levels-<mesh>.png`` is the paper's figure: the same three novel
+the Stroke value numbers, the tangle and the wall seconds of the command (cached stages cost nothing); then the
+checks of the levels (line precision at the lowest level no lower than at 40 less 0.02, line F rising from the
+lowest level to 40, loop rate <= 0.02 and turning <= 2.3 at every level). ``docs/gallery/levels-<mesh>.png`` is the paper's figure: the same three novel
 views in rows, one column per N, geometric strokes black and texture strokes purple over the faded surface.
 """
 

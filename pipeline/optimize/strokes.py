@@ -144,21 +144,21 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
     ok = np.ones(union.n, bool) if allowed is None else np.asarray(allowed, bool).copy()
     turn = np.zeros(union.n) if turning is None else np.asarray(turning, np.float64)
     start = [j for j in range(n_geometric) if ok[j]]
-    cap = max(float(max_turning), float(turn[start].mean()) if start else 0.0)
     loop = np.zeros(union.n) if loops is None else np.asarray(loops, np.float64)
-    loop_cap = max(float(max_loops), float(loop[start].mean()) if start else 0.0)
+    tangle_of = np.stack([turn, loop])      # (2, N): the two tangle measures, each bounded on the set's mean
+    caps = np.maximum([float(max_turning), float(max_loops)], tangle_of[:, start].mean(axis=1) if start else 0.0)
+    u = SetInk(union, start)
+    g = SetInk(geometry, start)
+    f_geo0, f0 = g.f(), u.f()
     f_ref = -np.inf                         # no texture candidate: nothing to guard
     if union.n > n_geometric and len(start) <= budget:  # the guard's reference: the geometric curves as they are
-        f_ref = SetInk(geometry, start).f()
+        f_ref = f_geo0
     elif union.n > n_geometric:             # or, where the budget cannot hold them, the best of them it holds
         _, alone = choose_strokes(geometry, geometry, n_geometric, budget, max_loss=np.inf, min_gain=min_gain,
                                   allowed=ok[:n_geometric], turning=turn[:n_geometric], max_turning=max_turning,
                                   loops=loop[:n_geometric], max_loops=max_loops, swap_outs=swap_outs,
                                   max_steps=max_steps)
         f_ref = alone["f"][-1]
-    u = SetInk(union, start)
-    g = SetInk(geometry, start)
-    f_geo0, f0 = g.f(), u.f()
     steps: list[list[int]] = []
 
     def geo_after_add() -> np.ndarray:
@@ -173,7 +173,7 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
 
     def best_in(fu: float, size: int) -> tuple[float, int]:
         """The best candidate to join the members (``size`` members after it joins) and its gain."""
-        tangle = ((turn[u.members].sum() + turn) / size <= cap) & ((loop[u.members].sum() + loop) / size <= loop_cap)
+        tangle = ((tangle_of[:, u.members].sum(axis=1)[:, None] + tangle_of) / size <= caps[:, None]).all(axis=0)
         after = geo_after_add()             # within the guard, or drawing more of the shape than before
         guard = (after >= f_ref - max_loss) | (after > g.f() + 1e-12)
         score = np.where(ok & tangle & guard, u.f_added() - fu, -np.inf)
@@ -191,10 +191,10 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
             toggle(j, -1)
             steps.append(["remove", j])
             continue
-        over = [(a, a[u.members].mean()) for a, c in ((turn, cap), (loop, loop_cap))
-                if u.members and a[u.members].mean() > c + 1e-12]
-        if over:                            # the prunes left the set over a tangle bound (straight idle strokes went)
-            a, mean = over[0]
+        means = tangle_of[:, u.members].mean(axis=1) if u.members else caps
+        over = np.flatnonzero(means > caps + 1e-12)
+        if len(over):                       # the prunes left the set over a tangle bound (straight idle strokes went)
+            a, mean = tangle_of[over[0]], means[over[0]]
             curly = [q for q, j in enumerate(u.members) if a[j] >= mean - 1e-12]  # the max is >= the mean
             q = min(curly, key=lambda i: gains[i])
             j = u.members[q]

@@ -187,7 +187,7 @@ def choose(curves: torch.Tensor, cfg: Config, renders, points: np.ndarray, timin
     ``points`` (P, 3; none: only idle strokes leave): the kept curves (the geometric ones first), their indices
     into the geometric curves followed by the candidates (ascending) and the record (module docstring)."""
     from ..optimize.ink import ink_table, stroke_footprints
-    from ..optimize.select import curve_tangle
+    from ..optimize.select import curve_loops, curve_turning
     from ..optimize.strokes import choose_strokes
     from ..raster import stroke_width_px
 
@@ -212,8 +212,8 @@ def choose(curves: torch.Tensor, cfg: Config, renders, points: np.ndarray, timin
             target = np.maximum(lines, texture_target(points, renders))
             union = ink_table(pool, renders.cameras, target, width=width, tol_px=st.coverage_floor_px, footprints=fp)
     with timings("tangle"):
-        turning, _ = curve_tangle(pool, renders.cameras)
-        _, loops = curve_tangle(pool, loop_views(cfg))
+        turning = curve_turning(pool, renders.cameras)
+        loops = curve_loops(pool, loop_views(cfg))
         loops_ok = loops[len(curves):] <= min(st.select_max_loops, MAX_LOOPS)
         allowed = np.concatenate([np.ones(len(curves), bool), loops_ok])
     with timings("choose"):
