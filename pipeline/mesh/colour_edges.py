@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["EDGE_SIGMA_PER_1024", "EDGE_LOW", "EDGE_HIGH", "CHART_MARGIN", "COLOR_STEP", "VOXEL",
-           "texture_edge_points"]
+           "texture_edge_points", "unit_colours"]
 
 EDGE_SIGMA_PER_1024 = 2.0   # Canny sigma of a texture image: 2 px per 1024 px of its side
 EDGE_LOW, EDGE_HIGH = 0.04, 0.1
@@ -25,6 +25,7 @@ CHART_MARGIN = 3.0          # texels from a chart border (an uncovered texel)
 COLOR_STEP = 0.1            # a vertex / material colour border: a channel differs by more than this
 VOXEL = 0.005               # thinning: one point per voxel of this side (normalised frame)
 _SOLID_AREA = 1e-3          # a UV triangle under this many texels^2 is a solid colour (an atlas colour tile)
+_STRIP_ROWS = 512           # texel rows per strip of the Canny pass (a 4096-wide strip's float64 array: 17 MB)
 
 
 def _thin(points: np.ndarray, voxel: float = VOXEL) -> np.ndarray:
@@ -94,17 +95,88 @@ def _covering_faces(tri: np.ndarray, use: np.ndarray, p: np.ndarray, cell: float
     return pair_k[hit], faces[pair_f[hit]]
 
 
+def unit_colours(x: np.ndarray) -> np.ndarray:
+    """Texel values as float64 colours in [0, 1]: uint8 ones (0..255, as a texture file holds them) divided by 255,
+    float ones as they are. The same numbers as converting the whole image first: each texel is divided alone."""
+    return x.astype(np.float64) / 255.0 if x.dtype == np.uint8 else x.astype(np.float64)
+
+
+def _channels(strip: np.ndarray) -> list:
+    """The Canny channels of a strip of image rows (h, W, 3+): luminance, R, G, B as (h, W) float64, made lazily."""
+    def make(c: int) -> np.ndarray:
+        if c:
+            return np.ascontiguousarray(unit_colours(strip[..., c - 1]))
+        r, g, b = (unit_colours(strip[..., k]) for k in range(3))
+        return 0.299 * r + 0.587 * g + 0.114 * b
+    return [lambda c=c: make(c) for c in range(4)]
+
+
+def _canny_marks(image: np.ndarray, covered: np.ndarray, sigma: float) -> np.ndarray | None:
+    """(H, W) uint8: bit c (c = 0 luminance, 1..3 R, G, B) set where channel c's Canny (scikit-image's, ``mask`` =
+    ``covered``) keeps a local maximum >= EDGE_LOW, bit 4 + c where it is also >= EDGE_HIGH; None where this
+    scikit-image has not the step it is made of.
+
+    The same numbers as ``canny`` on the whole image, made in strips of rows with a halo wider than every filter
+    reaches (the Gaussian's truncation radius, the Sobel, the suppression's neighbours), so no full-size float
+    image exists (a 4096^2 one is 134 MB); the mask's Gaussian (the bleed-over) is made once for the 4 channels."""
+    try:
+        from skimage.feature._canny_cy import _nonmaximum_suppression_bilinear as suppress
+    except ImportError:  # pragma: no cover - another scikit-image: the caller runs canny on the whole image
+        return None
+    from scipy import ndimage as ndi
+
+    H, W = covered.shape
+    halo = int(4.0 * sigma + 0.5) + 4               # gaussian truncate 4 (canny's), + Sobel + suppression + margin
+    step = _STRIP_ROWS
+    marks = np.zeros((H, W), np.uint8)
+    square = ndi.generate_binary_structure(2, 2)
+    gauss = dict(sigma=sigma, mode="constant", cval=0.0, truncate=4.0)
+    for a in range(0, H, step):
+        b = min(H, a + step)
+        lo, hi = max(0, a - halo), min(H, b + halo)
+        m = covered[lo:hi]
+        if not m[a - lo:b - lo].any():             # no covered texel: the eroded mask suppresses every one
+            continue
+        eroded = ndi.binary_erosion(m, square, border_value=0)
+        bleed = ndi.gaussian_filter(m.astype(np.float64), **gauss)
+        bleed += np.finfo(np.float64).eps
+        for c, channel in enumerate(_channels(image[lo:hi])):
+            smoothed = ndi.gaussian_filter(np.where(m, channel(), 0.0), **gauss)
+            smoothed /= bleed
+            jsobel = ndi.sobel(smoothed, axis=1)
+            isobel = ndi.sobel(smoothed, axis=0)
+            del smoothed
+            magnitude = isobel * isobel
+            magnitude += jsobel * jsobel
+            np.sqrt(magnitude, out=magnitude)
+            kept = suppress(isobel, jsobel, magnitude, eroded, EDGE_LOW)[a - lo:b - lo]
+            marks[a:b] |= ((kept > 0).view(np.uint8) << c) | ((kept >= EDGE_HIGH).view(np.uint8) << (4 + c))
+    return marks
+
+
 def _image_edges(image: np.ndarray, covered: np.ndarray) -> np.ndarray:
-    """(H, W) bool: Canny edges (luminance and each channel) in covered texels >= CHART_MARGIN from a border."""
-    from scipy.ndimage import binary_erosion
+    """(H, W) bool: Canny edges (luminance and each channel) in covered texels >= CHART_MARGIN from a border.
+
+    ``image`` (H, W, 3+) uint8 (0..255) or float in [0, 1]."""
+    from scipy.ndimage import binary_erosion, label
     from skimage.feature import canny
 
     H, W = covered.shape
     sigma = EDGE_SIGMA_PER_1024 * max(H, W) / 1024.0
-    lum = 0.299 * image[..., 0] + 0.587 * image[..., 1] + 0.114 * image[..., 2]
     out = np.zeros((H, W), dtype=bool)
-    for ch in (lum, image[..., 0], image[..., 1], image[..., 2]):
-        out |= canny(ch, sigma=sigma, low_threshold=EDGE_LOW, high_threshold=EDGE_HIGH, mask=covered)
+    marks = _canny_marks(image, covered, sigma)
+    for c in range(4):
+        if marks is None:  # pragma: no cover - the whole image at once (the same edges)
+            out |= canny(_channels(image)[c](), sigma=sigma, low_threshold=EDGE_LOW, high_threshold=EDGE_HIGH,
+                         mask=covered)
+            continue
+        # canny's hysteresis: the 8-connected components of the local maxima >= low that hold one >= high
+        labels, count = label(marks & np.uint8(1 << c), np.ones((3, 3), bool))
+        if count:
+            good = np.zeros(count + 1, bool)
+            good[np.unique(labels[marks & np.uint8(16 << c) > 0])] = True
+            out |= good[labels]
+        del labels
     # (distance between texel centres: > 3 leaves at least 3 whole texels between an edge texel and the border);
     # the texels farther than the margin from every uncovered one are the erosion by the disc of that radius, the
     # same set as a distance transform's > margin at a bit per texel instead of eight bytes
@@ -127,11 +199,11 @@ def _barycentric(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
 
 
 def _sample(image: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    """(K, 3) nearest-texel colours at texel coordinates (K, 2)."""
+    """(K, 3) nearest-texel colours in [0, 1] at texel coordinates (K, 2) of ``image`` (H, W, 3+)."""
     H, W = image.shape[:2]
     j = np.clip(np.floor(xy[:, 0]).astype(np.int64), 0, W - 1)
     i = np.clip(np.floor(xy[:, 1]).astype(np.int64), 0, H - 1)
-    return image[i, j]
+    return unit_colours(image[i, j, :3])
 
 
 def _colour_edges(V: np.ndarray, F: np.ndarray, corner: np.ndarray, mid_colour: np.ndarray,
@@ -170,7 +242,8 @@ def texture_edge_points(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None = No
 
     Args:
         V: (N, 3) vertices in the normalised frame; F: (M, 3) faces.
-        uv: (N, 2) per-vertex UVs (v up) or None; image: (H, W, 3) float in [0, 1] (the texture or atlas) or None.
+        uv: (N, 2) per-vertex UVs (v up) or None; image: (H, W, 3) the texture or atlas, uint8 (0..255, read as
+            / 255) or float in [0, 1], or None.
         colors: (N, 3) per-vertex colours in [0, 1] (sRGB-encoded, multiplied with the texture) or None.
 
     Returns:
@@ -185,7 +258,7 @@ def texture_edge_points(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None = No
     pairs_ok = np.ones(M, dtype=bool)
     textured = uv is not None and image is not None
     if textured:
-        img = np.asarray(image, np.float64)[..., :3]
+        img = np.asarray(image)                     # uint8 or float: converted a strip / a texel at a time
         H, W = img.shape[:2]
         tri = _face_uv_px(np.asarray(uv, np.float64), F, W, H)
         d1, d2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]

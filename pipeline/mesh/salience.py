@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .colour_edges import unit_colours
+
 __all__ = ["surface_colour_samples", "edge_contrast", "SALIENCE_RADIUS", "SAMPLE_DENSITY"]
 
 SALIENCE_RADIUS = 0.02      # neighbourhood of an edge point (normalised frame): the tolerance a stroke draws within
@@ -34,9 +36,9 @@ def surface_colour_samples(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, 
                            colors: np.ndarray | None, *, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Area-uniform samples of the surface with their colour: points (S, 3) and RGB (S, 3) in [0, 1].
 
-    The colour is the texture at the interpolated UV (nearest texel, a repeated texture wrapped) times the
-    interpolated vertex colours (either may be missing; neither: white). About :data:`SAMPLE_DENSITY` samples per
-    unit of area (at most 1.5 M)."""
+    The colour is the texture ``image`` (H, W, 3+; uint8 0..255 read as / 255, or float in [0, 1]) at the
+    interpolated UV (nearest texel, a repeated texture wrapped) times the interpolated vertex colours (either may
+    be missing; neither: white). About :data:`SAMPLE_DENSITY` samples per unit of area (at most 1.5 M)."""
     V, F = np.asarray(V, np.float64), np.asarray(F, np.int64)
     a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
     area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
@@ -49,14 +51,14 @@ def surface_colour_samples(V: np.ndarray, F: np.ndarray, uv: np.ndarray | None, 
     points = np.einsum("nk,nkd->nd", w, V[F[f]])
     rgb = np.ones((n, 3))
     if uv is not None and image is not None:
-        img = np.asarray(image, np.float64)[..., :3]
+        img = np.asarray(image)                     # uint8 or float: only the sampled texels are converted
         H, W = img.shape[:2]
         fuv = np.asarray(uv, np.float64)[F[f]]                           # (n, 3, 2)
         fuv = fuv - np.floor(fuv.min(axis=1, keepdims=True) + 1e-9)       # a repeated texture's first repeat
         p = np.einsum("nk,nkd->nd", w, fuv)
         j = np.clip(np.floor(p[:, 0] * W).astype(np.int64), 0, W - 1)
         i = np.clip(np.floor((1.0 - p[:, 1]) * H).astype(np.int64), 0, H - 1)
-        rgb = rgb * img[i, j]
+        rgb = rgb * unit_colours(img[i, j, :3])
     if colors is not None:
         rgb = rgb * np.einsum("nk,nkd->nd", w, np.asarray(colors, np.float64)[F[f]])
     return points, rgb

@@ -40,7 +40,8 @@ def load_clean_mesh(clean_dir: Path) -> tuple[np.ndarray, np.ndarray, dict]:
 
 def clean_appearance(clean_dir: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None,
                                                np.ndarray | None]:
-    """(V, F, uv, image (H, W, 3) float in [0, 1], colors) of the full-resolution cleaned mesh in ``clean_dir``."""
+    """(V, F, uv, image (H, W, 3) uint8 as the file holds it (0..255; the colour edges and samples read it as
+    / 255, a texel at a time), colors) of the full-resolution cleaned mesh in ``clean_dir``."""
     from PIL import Image
 
     with np.load(Path(clean_dir) / "mesh.npz") as d:
@@ -49,9 +50,9 @@ def clean_appearance(clean_dir: Path) -> tuple[np.ndarray, np.ndarray, np.ndarra
         colors = d["colors"] if "colors" in d.files else None
     tex = Path(clean_dir) / "texture.png"
     image = None
-    if tex.is_file() and uv is not None:  # divided in place: one float64 copy of the image (a 4096^2 photo: 400 MB)
-        image = np.asarray(Image.open(tex).convert("RGB"), np.float64)
-        image /= 255.0
+    if tex.is_file() and uv is not None:  # uint8: a 4096^2 photo is 50 MB (as float64 it was 400 MB)
+        with Image.open(tex) as im:
+            image = np.asarray(im if im.mode == "RGB" else im.convert("RGB"), np.uint8)
     return V, F, uv, image, colors
 
 
