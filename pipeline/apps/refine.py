@@ -139,7 +139,7 @@ def _subset(renders, views: list[int]):
     pick = (lambda t: None if t is None else t[views])
     return RenderSet([renders.cameras[v] for v in views], pick(renders.freestyle), pick(renders.surface),
                      pick(renders.depth), pick(renders.freestyle_visible), pick(renders.albedo),
-                     pick(renders.albedo_mask), visible_targets=renders.visible_targets)
+                     pick(renders.albedo_mask))
 
 
 def _stage_config(cfg: Config, st: RefineConfig, n_views: int):

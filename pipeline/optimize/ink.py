@@ -16,8 +16,7 @@ import torch
 
 from ..checks import check_shape
 
-__all__ = ["InkTable", "HIDDEN_DEPTH_TOL", "seen_samples", "occluder_depth", "stroke_footprints", "ink_table",
-           "concat_tables", "table_part", "table_subset"]
+__all__ = ["InkTable", "stroke_footprints", "ink_table", "concat_tables", "table_part", "table_subset"]
 
 
 @dataclass(frozen=True)
@@ -48,64 +47,13 @@ def _disk(radius: float) -> list[tuple[int, int]]:
     return [(dy, dx) for dy in range(-r, r + 1) for dx in range(-r, r + 1) if dy * dy + dx * dx <= radius * radius]
 
 
-#: a curve sample is hidden where it lies more than this behind the surface a view's depth map holds at its pixel
-#: (normalised frame; the largest depth of the pixel's 3 x 3 neighbourhood, so that a stroke on a silhouette or a
-#: crease counts as seen)
-HIDDEN_DEPTH_TOL = 0.03
-
-
-def seen_samples(uv: np.ndarray, depth: np.ndarray, view: np.ndarray, far_depth: np.ndarray,
-                 tol: float = HIDDEN_DEPTH_TOL) -> np.ndarray:
-    """Which projected curve samples a view sees.
-
-    Args:
-        uv: (B, S, 2) pixel coordinates (u = column, v = row) of S samples of B polylines.
-        depth: (B, S) their planar depth; ``view`` (B,) the view of each polyline.
-        far_depth: (V, R, R) each view's depth map (``inf`` = background) after a 3 x 3 maximum filter
-            (:func:`occluder_depth`).
-    Returns:
-        (B, S) bool: in front of the camera and, inside the image, at most ``tol`` behind ``far_depth``.
-    """
-    res = far_depth.shape[-1]
-    col, row = np.floor(uv[..., 0]).astype(np.int64), np.floor(uv[..., 1]).astype(np.int64)
-    inside = (row >= 0) & (row < res) & (col >= 0) & (col < res)
-    vv = np.broadcast_to(view[:, None], row.shape)
-    surf = np.full(row.shape, np.inf, np.float32)
-    surf[inside] = far_depth[vv[inside], row[inside], col[inside]]
-    return (depth > 1e-6) & (depth <= surf + tol)
-
-
-def occluder_depth(depth: np.ndarray) -> np.ndarray:
-    """(V, R, R) depth maps (``inf`` = background) after the 3 x 3 maximum filter :func:`seen_samples` reads."""
-    from scipy.ndimage import maximum_filter
-
-    return maximum_filter(np.asarray(depth, np.float32), size=(1, 3, 3), mode="nearest")
-
-
-def _visible_polylines(uv: torch.Tensor, seen: np.ndarray, side: int) -> torch.Tensor:
-    """(B, P, S, 2) canvases of the (B, S, 2) polylines ``uv`` cut to their runs of seen samples (``seen`` (B, S)):
-    each run its own polyline (the samples outside it collapse onto its ends), P the most runs of one polyline; the
-    canvases with fewer runs are padded with a point far outside the canvas (the rasteriser draws nothing there)."""
-    from ..evaluate.lines import _visible_runs
-
-    B, S = seen.shape
-    c, s0, s1 = _visible_runs(seen)
-    slot = np.arange(len(c)) - np.searchsorted(c, c)
-    out = torch.full((B, max(1, int(slot.max()) + 1 if len(c) else 1), S, 2), -float(side) - 1000.0, dtype=uv.dtype)
-    if len(c):
-        idx = np.clip(np.arange(S)[None], s0[:, None], s1[:, None])
-        out[torch.from_numpy(c), torch.from_numpy(slot)] = uv[torch.from_numpy(c)[:, None], torch.from_numpy(idx)]
-    return out
-
-
-def stroke_footprints(curves: torch.Tensor, cameras: Sequence, *, width: float, samples: int = 64, chunk: int = 16,
-                      depth: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def stroke_footprints(curves: torch.Tensor, cameras: Sequence, *, width: float, samples: int = 64, chunk: int = 16
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Each curve (N, 4, 3) rasterised alone into every view (the run's rasteriser, :mod:`pipeline.raster`): one
     entry per (curve, view, pixel) it covers, ``(cand, view, pix, value)`` (M,) with ``pix`` the flat index
     ``row * res + col`` and ``value`` its coverage in (0, 1]; the rasteriser composes curves by union, so the ink of a
     set is ``1 - prod (1 - value)`` over its curves. Each curve is drawn in a window around its stroke (shifted by
-    whole pixels), not on a whole view. With the views' ``depth`` maps (V, R, R; ``inf`` = background), only the
-    parts of a curve the surface does not hide are drawn (:func:`seen_samples`; what a viewer sees of it)."""
+    whole pixels), not on a whole view."""
     from ..geometry.cameras import project
     from ..geometry.curves import evaluate
     from ..raster import rasterize_polylines
@@ -114,22 +62,16 @@ def stroke_footprints(curves: torch.Tensor, cameras: Sequence, *, width: float, 
     t = torch.linspace(0.0, 1.0, samples, dtype=torch.float32)
     cand, view, pix, val = [], [], [], []
     pad = float(np.ceil(width)) + 2.0   # the ink of a stroke lies within width / 2 + 1 px of its polyline
-    far = None if depth is None else occluder_depth(depth)
     with torch.no_grad():
         for i in range(0, len(curves), chunk):
-            uv, dep = project(evaluate(curves[i : i + chunk].float(), t), cameras)     # (V, k, S, 2), (V, k, S)
+            uv, _ = project(evaluate(curves[i : i + chunk].float(), t), cameras)     # (V, k, S, 2)
             k = uv.shape[1]
             # every (candidate, view) pair is its own canvas: one call draws the chunk's candidates apart
             uv = uv.transpose(0, 1).reshape(k * V, samples, 2)
             lo = torch.floor(uv.amin(dim=1) - pad).clamp(0.0, float(res))       # (kV, 2) window corner (x, y)
             hi = torch.ceil(uv.amax(dim=1) + pad).clamp(0.0, float(res))
             side = int(min(res, max(1.0, float((hi - lo).amax()))))
-            lines = (uv - lo[:, None]).reshape(k * V, 1, samples, 2)
-            if far is not None:
-                seen = seen_samples(uv.numpy(), dep.transpose(0, 1).reshape(k * V, samples).numpy(),
-                                    np.tile(np.arange(V), k), far)
-                lines = _visible_polylines(lines[:, 0], seen, side)
-            cover = rasterize_polylines(lines, side, width)[:, 0].numpy()       # the runs of one curve composed
+            cover = rasterize_polylines((uv - lo[:, None]).reshape(k * V, 1, samples, 2), side, width)[:, 0].numpy()
             c, r, q = np.nonzero(cover > 0)
             lo_np = lo.numpy().astype(np.int64)
             row, col = r + lo_np[c, 1], q + lo_np[c, 0]
@@ -144,8 +86,7 @@ def stroke_footprints(curves: torch.Tensor, cameras: Sequence, *, width: float, 
 
 
 def ink_table(curves: torch.Tensor, cameras: Sequence, lines: np.ndarray, *, width: float, tol_px: float,
-              samples: int = 64, chunk: int = 16, footprints: tuple | None = None,
-              depth: np.ndarray | None = None) -> InkTable:
+              samples: int = 64, chunk: int = 16, footprints: tuple | None = None) -> InkTable:
     """Rasterise each candidate alone into every view (the run's rasteriser and stroke width).
 
     Args:
@@ -156,8 +97,6 @@ def ink_table(curves: torch.Tensor, cameras: Sequence, lines: np.ndarray, *, wid
         samples: points per curve for the polylines; ``chunk`` candidates are drawn per rasteriser call.
         footprints: the curves' :func:`stroke_footprints` at these settings, made before (the same table for
             several line sets from one rasterisation).
-        depth: (V, R, R) the views' depth maps: only what the surface does not hide of each curve is drawn
-            (:func:`stroke_footprints`; for visible-line targets).
     """
     from ..evidence.select import line_neighbourhoods
 
@@ -168,7 +107,7 @@ def ink_table(curves: torch.Tensor, cameras: Sequence, lines: np.ndarray, *, wid
     near = line_neighbourhoods(target, tol_px).reshape(V, -1)
     flat_target = target.reshape(V, -1)
     cand_a, view_a, pix_a, value = footprints if footprints is not None else \
-        stroke_footprints(curves, cameras, width=width, samples=samples, chunk=chunk, depth=depth)
+        stroke_footprints(curves, cameras, width=width, samples=samples, chunk=chunk)
     ink = value > 0.5
     cand_a, view_a, pix_a = cand_a[ink], view_a[ink], pix_a[ink]
     rows, cols = pix_a // res, pix_a % res

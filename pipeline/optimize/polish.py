@@ -51,9 +51,7 @@ class PolishTargets:
     dist / dist_visible: (V, 1, R, R) pixel distance to their lines and to the visible-only lines (or None);
     line_px: V (L, 2) subsets of line pixel positions (x, y); scene: raycasting scene of the mesh;
     cover: (P, 3) coverage samples; dense: (Q, 3) adherence samples; score: (S, 3) samples of the hard coverage;
-    width: stroke width in pixels at R; depth: (V, R, R) depth maps where the hard scores count only what the
-    surface does not hide of each curve (visible-line targets, :meth:`pipeline.render.targets.RenderSet.hiding_depth`)
-    or None.
+    width: stroke width in pixels at R.
     """
 
     cameras: Sequence[Any]
@@ -66,7 +64,6 @@ class PolishTargets:
     dense: np.ndarray
     score: np.ndarray
     width: float
-    depth: np.ndarray | None = None
 
 
 def polish_targets(renders, V: np.ndarray, F: np.ndarray, *, width: float, seed: int) -> PolishTargets:
@@ -92,8 +89,7 @@ def polish_targets(renders, V: np.ndarray, F: np.ndarray, *, width: float, seed:
         scene=raycasting_scene(V, F),
         cover=torch.tensor(np.asarray(sample_surface(V, F, n=8000, seed=seed + 1)), dtype=torch.float32),
         dense=np.asarray(sample_surface(V, F, n=300_000, seed=seed + 2)),
-        score=np.asarray(sample_surface(V, F, n=20000, seed=seed + 3), dtype=np.float64), width=float(width),
-        depth=renders.hiding_depth())
+        score=np.asarray(sample_surface(V, F, n=20000, seed=seed + 3), dtype=np.float64), width=float(width))
 
 
 def sampled_adherence(points: torch.Tensor, dense: np.ndarray, tree: Any) -> torch.Tensor:
@@ -119,7 +115,7 @@ def _hard(curves: torch.Tensor, tg: PolishTargets, tol_px: float) -> dict[str, f
     ``tol_px`` and coverage on ``tg.score``."""
     from .select import ink_table, set_scores, surface_distances
 
-    table = ink_table(curves, tg.cameras, tg.lines, tol_px=tol_px, width=tg.width, depth=tg.depth)
+    table = ink_table(curves, tg.cameras, tg.lines, tol_px=tol_px, width=tg.width)
     return set_scores(table, surface_distances(curves, tg.score), range(len(curves)))
 
 

@@ -39,8 +39,6 @@ class RenderSet:
         depth: (V, R, R) planar depth (inf = background) or None.
         albedo: (V, 3, R, R) RGB in [0, 1], the unlit base colour (white background), or None.
         albedo_mask: (V, R, R) bool, where the albedo render sees the surface (its alpha), or None.
-        visible_targets: whether ``freestyle`` holds the visible-line drawings (the training targets of a mesh
-            whose hidden lines clutter, ``cameras.json`` ``freestyle_targets``), not the hidden-line ones.
     """
 
     cameras: list[Camera]
@@ -50,17 +48,10 @@ class RenderSet:
     freestyle_visible: torch.Tensor | None = None
     albedo: torch.Tensor | None = None
     albedo_mask: torch.Tensor | None = None
-    visible_targets: bool = False
 
     @property
     def res(self) -> int:
         return self.cameras[0].res
-
-    def hiding_depth(self) -> np.ndarray | None:
-        """(V, R, R) the depth maps a choice of strokes scores against where the targets are the visible lines
-        (a stroke's ink there is what the surface does not hide of it, :func:`pipeline.optimize.ink.ink_table`);
-        None where they hold the hidden lines too (every stroke drawn whole) or there are no depth maps."""
-        return self.depth.numpy() if self.visible_targets and self.depth is not None else None
 
 
 def _meta(folder: Path) -> dict:
@@ -132,8 +123,7 @@ def load_render_set(folder: str | Path) -> RenderSet:
     if (folder / "albedo").is_dir():
         rgb, mask = load_albedo(folder)
         ab, am = torch.from_numpy(rgb), torch.from_numpy(mask)
-    visible = str(_meta(folder).get("freestyle_targets", "")).startswith("visible")
-    return RenderSet(cams, fs, sf, dp, fv, ab, am, visible_targets=visible)
+    return RenderSet(cams, fs, sf, dp, fv, ab, am)
 
 
 def canny_ink(rgb: torch.Tensor, *, sigma: float = 1.5, low: float = 0.05, high: float = 0.15) -> torch.Tensor:

@@ -62,4 +62,4 @@ def run(ctx: StageContext) -> dict:
 
 
 STAGE = Stage(name="polish", task="Polish", title="final polish", inputs=_inputs,
-              claims=("stage2.polish_*", "stage2.select_swap_lam"), externals=(), version=3, run=run)
+              claims=("stage2.polish_*", "stage2.select_swap_lam"), externals=(), version=2, run=run)

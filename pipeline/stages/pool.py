@@ -159,14 +159,13 @@ def raw_candidates(cfg: Config, stage: int, renders, ev: dict, *, contours: bool
 
 def pool_ink_table(cfg: Config, renders, curves: torch.Tensor):
     """The final choice's :func:`pipeline.optimize.select.ink_table` of ``curves`` (N, 4, 3): drawn into the training
-    views (where the targets are the visible lines, only what the surface does not hide of each), scored against
-    :func:`target_lines` at ``stage2.coverage_floor_px``."""
+    views, scored against :func:`target_lines` at ``stage2.coverage_floor_px``."""
     from ..optimize.ink import ink_table
     from ..raster import stroke_width_px
 
     return ink_table(curves, renders.cameras, target_lines(cfg, renders)[:, 0].numpy(),
                      tol_px=cfg.stage2.coverage_floor_px,
-                     width=stroke_width_px(renders.res, cfg.render.line_width_at_512), depth=renders.hiding_depth())
+                     width=stroke_width_px(renders.res, cfg.render.line_width_at_512))
 
 
 def read_pool(folder: Path) -> tuple[dict[str, torch.Tensor], dict[str, tuple[np.ndarray, np.ndarray]], object,
@@ -201,4 +200,4 @@ def _inputs(cfg: Config) -> tuple[str, ...]:
 
 # version 2: with the candidates' ink table; 3: and the coverage distances of those the final choice may take
 STAGE = Stage(name="pool", task="CandidatePool", title="candidate pool", inputs=_inputs, claims=_claims(),
-              externals=(), version=4, run=run, params=budget_params, params_read=BUDGET_KEYS)
+              externals=(), version=3, run=run, params=budget_params, params_read=BUDGET_KEYS)

@@ -101,8 +101,7 @@ def select_final(curves: torch.Tensor, stages: list[int], stage: int, cfg: Confi
         if pool is None:
             table = ink_table(pool_curves, renders.cameras, target_lines(cfg, renders)[:, 0].numpy(),
                               tol_px=st.coverage_floor_px,
-                              width=stroke_width_px(renders.res, cfg.render.line_width_at_512),
-                              depth=renders.hiding_depth())
+                              width=stroke_width_px(renders.res, cfg.render.line_width_at_512))
         else:  # the pool's candidates were drawn by the pool stage: only the optimised curves and the chords here
             parts, at = [pool_ink_table(cfg, renders, curves.float())], 0
             for k, v in raw.items():
@@ -176,5 +175,5 @@ def _pool_order(n_own: int, made: dict, raw: dict, extra: dict):
 
 
 STAGE = Stage(name="select", task="SelectCurves", title="final choice", inputs=("clean", "render_train", "pool", "stage2"),
-              claims=("stage2.select_*", "stage2.init", "stage1.share", "stage1.enabled", "stage2.enabled"), externals=(), version=3, run=run,
+              claims=("stage2.select_*", "stage2.init", "stage1.share", "stage1.enabled", "stage2.enabled"), externals=(), version=2, run=run,
               params=budget_params, params_read=BUDGET_KEYS)

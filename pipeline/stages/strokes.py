@@ -203,7 +203,7 @@ def choose(curves: torch.Tensor, cfg: Config, renders, points: np.ndarray, timin
     pool = torch.cat([curves.float(), cand])
     width = stroke_width_px(renders.res, cfg.render.line_width_at_512)
     with timings("ink_table"):  # one rasterisation, two tables: against the criterion's lines and the Freestyle lines
-        fp = stroke_footprints(pool, renders.cameras, width=width, depth=renders.hiding_depth())
+        fp = stroke_footprints(pool, renders.cameras, width=width)
         geo_fp = tuple(a[fp[0] < len(curves)] for a in fp)
         geo = ink_table(curves.float(), renders.cameras, lines, width=width, tol_px=st.coverage_floor_px,
                         footprints=geo_fp)
@@ -271,4 +271,4 @@ def run(ctx: StageContext) -> dict:
 STAGE = Stage(name="strokes", task="FinalStrokes", title="final strokes", inputs=_inputs,
               claims=("stage2.stroke_*", "stage2.texture_*", "stage2.evidence_fit_tol", "stage2.coverage_floor_px",
                       "stage2.select_max_loops", "views.*", "run.n_curves", "run.seed", "render.line_width_at_512"),
-              externals=(), version=10, run=run)
+              externals=(), version=9, run=run)
