@@ -100,12 +100,14 @@ def curve_turning(curves: torch.Tensor, cameras: Sequence, samples: int = 64) ->
     return polyline_turning(_polylines(curves, cameras, samples)).mean(axis=0)
 
 
-def curve_loops(curves: torch.Tensor, cameras: Sequence, samples: int = 64) -> np.ndarray:
+def curve_loops(curves: torch.Tensor, cameras: Sequence, samples: int = 64, per_view: bool = False) -> np.ndarray:
     """(N,) share of the views in which each curve, as a projected polyline of ``samples`` points, crosses
-    itself: the ``loop_rate`` of metrics.md, per curve (:func:`pipeline.evaluate.lines.polyline_loops`)."""
+    itself: the ``loop_rate`` of metrics.md, per curve (:func:`pipeline.evaluate.lines.polyline_loops`); with
+    ``per_view`` the (V, N) bool of which curve crosses itself in which view."""
     from ..evaluate.lines import polyline_loops
 
-    return polyline_loops(_polylines(curves, cameras, samples)).mean(axis=0)
+    looped = polyline_loops(_polylines(curves, cameras, samples))
+    return looped if per_view else looped.mean(axis=0)
 
 
 def curve_tangle(curves: torch.Tensor, cameras: Sequence, samples: int = 64) -> tuple[np.ndarray, np.ndarray]:

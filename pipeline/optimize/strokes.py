@@ -8,8 +8,9 @@ training views). :func:`choose_strokes` is a local search from the geometric cur
 
 1. **prune** the stroke of the smallest gain while that gain is at most ``min_gain`` (a dash on a flat face, a
    second stroke on a line another draws: ink the set reads as well without) or the set holds more than the budget;
-   where the prunes leave the set over its tangle bounds (below: its mean turning, its mean loop share), the stroke
-   of smallest gain among those over the set's mean leaves for good (**untangle**);
+   where the prunes leave the set over its tangle bounds (below: its mean turning, its mean loop share in each group
+   of views), a stroke leaves for good (**untangle**): the one of smallest gain whose leaving brings the set within
+   the bound, or, where none does, the most tangled one (each untangle takes the fewest strokes);
 2. **add**, while the set holds fewer than the budget, the candidate that raises F most (by more than
    ``min_gain``);
 3. **swap** one of the ``swap_outs`` strokes of smallest gain for the candidate that raises F most;
@@ -113,7 +114,8 @@ class SetInk:
 def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget: int, *, max_loss: float,
                    min_gain: float = 0.0, allowed: np.ndarray | None = None, turning: np.ndarray | None = None,
                    max_turning: float = np.inf, loops: np.ndarray | None = None, max_loops: float = np.inf,
-                   swap_outs: int = 6, max_steps: int = 1000) -> tuple[list[int], dict]:
+                   start: Sequence[int] | None = None, swap_outs: int = 6, max_steps: int = 1000
+                   ) -> tuple[list[int], dict]:
     """The strokes kept (module docstring): indices into ``union``'s candidates, ascending.
 
     Args:
@@ -130,9 +132,12 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
         turning: (N,) each candidate's mean turning in the views (radians, :func:`pipeline.optimize.select.curve_tangle`):
             an addition or a swap keeps the set's mean turning at most ``max_turning`` or the geometric curves' own,
             whichever is more (the final choice's tangle bound, as in :func:`pipeline.optimize.select.choose`).
-        loops: (N,) each candidate's share of the views in which it crosses itself; the set's mean stays at most
-            ``max_loops`` or the geometric curves' own, whichever is more (at a low level one looping stroke is a
-            large share of the strokes).
+        loops: (N,) or (N, R) each candidate's share of the views in which it crosses itself, in each of R groups
+            of views (the rings of a view band: a viewer orbiting at one elevation); the set's mean in every group
+            stays at most ``max_loops`` or the geometric curves' own there, whichever is more (at a low level one
+            looping stroke is a large share of the strokes, and its loops gather at some elevations).
+        start: the geometric curves the set starts from (default all; the others, e.g. trimmed copies of looping
+            ones, are geometric candidates: they count in the guard's table).
         swap_outs: a swap takes out one of this many members of smallest gain.
     Returns:
         the kept indices and a record: ``f`` (criterion) and ``f_geometry`` (guard) before and after, the steps
@@ -143,10 +148,12 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
         raise ValueError(f"tables of {union.n} and {geometry.n} candidates for {n_geometric} geometric curves")
     ok = np.ones(union.n, bool) if allowed is None else np.asarray(allowed, bool).copy()
     turn = np.zeros(union.n) if turning is None else np.asarray(turning, np.float64)
-    start = [j for j in range(n_geometric) if ok[j]]
-    loop = np.zeros(union.n) if loops is None else np.asarray(loops, np.float64)
-    tangle_of = np.stack([turn, loop])      # (2, N): the two tangle measures, each bounded on the set's mean
-    caps = np.maximum([float(max_turning), float(max_loops)], tangle_of[:, start].mean(axis=1) if start else 0.0)
+    first = range(n_geometric) if start is None else [int(j) for j in start]
+    start = [j for j in first if ok[j]]
+    loop = np.zeros((union.n, 1)) if loops is None else np.asarray(loops, np.float64).reshape(union.n, -1)
+    tangle_of = np.vstack([turn[None], loop.T])   # (1 + R, N): turning, loops per group, each bounded on the mean
+    limits = [float(max_turning)] + [float(max_loops)] * loop.shape[1]
+    caps = np.maximum(limits, tangle_of[:, start].mean(axis=1) if start else 0.0)
     u = SetInk(union, start)
     g = SetInk(geometry, start)
     f_geo0, f0 = g.f(), u.f()
@@ -156,7 +163,7 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
     elif union.n > n_geometric:             # or, where the budget cannot hold them, the best of them it holds
         _, alone = choose_strokes(geometry, geometry, n_geometric, budget, max_loss=np.inf, min_gain=min_gain,
                                   allowed=ok[:n_geometric], turning=turn[:n_geometric], max_turning=max_turning,
-                                  loops=loop[:n_geometric], max_loops=max_loops, swap_outs=swap_outs,
+                                  loops=loop[:n_geometric], max_loops=max_loops, start=first, swap_outs=swap_outs,
                                   max_steps=max_steps)
         f_ref = alone["f"][-1]
     steps: list[list[int]] = []
@@ -194,9 +201,11 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
         means = tangle_of[:, u.members].mean(axis=1) if u.members else caps
         over = np.flatnonzero(means > caps + 1e-12)
         if len(over):                       # the prunes left the set over a tangle bound (straight idle strokes went)
-            a, mean = tangle_of[over[0]], means[over[0]]
-            curly = [q for q, j in enumerate(u.members) if a[j] >= mean - 1e-12]  # the max is >= the mean
-            q = min(curly, key=lambda i: gains[i])
+            a, cap = tangle_of[over[0], u.members], caps[over[0]]
+            n = len(a)                        # the set's mean without each member: which leaving ends it
+            within = np.flatnonzero((a.sum() - a) / max(n - 1, 1) <= cap + 1e-12)
+            # the one of smallest gain whose leaving brings the set within the bound, else the most tangled one
+            q = int(min(within, key=lambda i: gains[i])) if len(within) else int(np.lexsort((gains, -a))[0])
             j = u.members[q]
             toggle(j, -1)
             ok[j] = False                     # it does not come back: every later step raises F

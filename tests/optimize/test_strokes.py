@@ -168,3 +168,24 @@ def test_a_lone_stroke_over_the_tangle_bound_is_untangled(tables):
     for budget in (1, 2):                                   # the strokes left are all at 0.3: each is the set's mean
         kept, rec = choose_strokes(union, geo, 6, budget, max_loss=1.0, min_gain=0.0, loops=loops, max_loops=0.01)
         assert not kept or loops[kept].mean() <= loops[:6].mean() + 1e-9
+
+
+def test_the_loop_bound_holds_in_every_group_of_views_not_only_on_their_average(tables):
+    union, geo, _, _ = tables
+    rings = np.zeros((union.n, 2))
+    rings[[1, 2], 0] = 0.2                                  # two edges loop, but only from the low ring of views
+    # on the average of the two rings the set stays within the bound after the prunes: nothing is untangled
+    kept_avg, rec_avg = choose_strokes(union, geo, 6, 6, max_loss=1.0, min_gain=0.0, loops=rings.mean(1),
+                                       max_loops=0.05)
+    assert not [s for s in rec_avg["steps"] if s[0] == "untangle"] and {1, 2} <= set(kept_avg)
+    kept, rec = choose_strokes(union, geo, 6, 6, max_loss=1.0, min_gain=0.0, loops=rings, max_loops=0.05)
+    untangled = [s[1] for s in rec["steps"] if s[0] == "untangle"]
+    assert untangled and set(untangled) <= {1, 2}
+    assert rings[kept, 0].mean() <= max(0.05, rings[:6, 0].mean()) + 1e-9
+
+
+def test_a_start_set_leaves_the_other_geometric_curves_as_candidates(tables):
+    union, geo, _, _ = tables
+    kept, rec = choose_strokes(union, geo, 6, 6, max_loss=1.0, min_gain=0.0, start=[0, 1, 2, 4, 5])
+    assert rec["f"][0] == pytest.approx(SetInk(union, [0, 1, 2, 4, 5]).f(), abs=1e-5)   # the record rounds
+    assert 3 in kept                                        # the edge left out of the start comes in
