@@ -35,6 +35,23 @@ def evaluate(curves: torch.Tensor, t: torch.Tensor | int) -> torch.Tensor:
     return torch.einsum("sk,nkd->nsd", bernstein(t.to(curves.dtype)), curves)
 
 
+def sub_curves(curves: torch.Tensor, a: torch.Tensor | float, b: torch.Tensor | float) -> torch.Tensor:
+    """The pieces of the cubics (N, 4, 3) between parameters ``a`` and ``b`` (floats or (N,)), as cubics (N, 4, 3)
+    of their own: piece(s) = curve(a + s (b - a)) for s in [0, 1] (control points by blossoming)."""
+    check_shape(curves, ["N", "4", "3"], "curves")
+    n = len(curves)
+    a = torch.as_tensor(a, dtype=curves.dtype).expand(n).reshape(n, 1, 1)
+    b = torch.as_tensor(b, dtype=curves.dtype).expand(n).reshape(n, 1, 1)
+
+    def blossom(u1: torch.Tensor, u2: torch.Tensor, u3: torch.Tensor) -> torch.Tensor:
+        p = curves
+        for u in (u1, u2, u3):      # de Casteljau with a parameter of its own at each level
+            p = (1.0 - u) * p[:, :-1] + u * p[:, 1:]
+        return p[:, 0]
+
+    return torch.stack([blossom(a, a, a), blossom(a, a, b), blossom(a, b, b), blossom(b, b, b)], dim=1)
+
+
 def lengths(curves: torch.Tensor, samples: int = 64) -> torch.Tensor:
     """Polyline length of each curve with ``samples`` points: (N,)."""
     p = evaluate(curves, samples)

@@ -114,7 +114,8 @@ class SetInk:
 def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget: int, *, max_loss: float,
                    min_gain: float = 0.0, allowed: np.ndarray | None = None, turning: np.ndarray | None = None,
                    max_turning: float = np.inf, loops: np.ndarray | None = None, max_loops: float = np.inf,
-                   swap_outs: int = 6, max_steps: int = 1000) -> tuple[list[int], dict]:
+                   start: Sequence[int] | None = None, swap_outs: int = 6, max_steps: int = 1000
+                   ) -> tuple[list[int], dict]:
     """The strokes kept (module docstring): indices into ``union``'s candidates, ascending.
 
     Args:
@@ -135,6 +136,8 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
             of views (the rings of a view band: a viewer orbiting at one elevation); the set's mean in every group
             stays at most ``max_loops`` or the geometric curves' own there, whichever is more (at a low level one
             looping stroke is a large share of the strokes, and its loops gather at some elevations).
+        start: the geometric curves the set starts from (default all; the others, e.g. trimmed copies of looping
+            ones, are geometric candidates: they count in the guard's table).
         swap_outs: a swap takes out one of this many members of smallest gain.
     Returns:
         the kept indices and a record: ``f`` (criterion) and ``f_geometry`` (guard) before and after, the steps
@@ -145,7 +148,8 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
         raise ValueError(f"tables of {union.n} and {geometry.n} candidates for {n_geometric} geometric curves")
     ok = np.ones(union.n, bool) if allowed is None else np.asarray(allowed, bool).copy()
     turn = np.zeros(union.n) if turning is None else np.asarray(turning, np.float64)
-    start = [j for j in range(n_geometric) if ok[j]]
+    first = range(n_geometric) if start is None else [int(j) for j in start]
+    start = [j for j in first if ok[j]]
     loop = np.zeros((union.n, 1)) if loops is None else np.asarray(loops, np.float64).reshape(union.n, -1)
     tangle_of = np.vstack([turn[None], loop.T])   # (1 + R, N): turning, loops per group, each bounded on the mean
     limits = [float(max_turning)] + [float(max_loops)] * loop.shape[1]
@@ -159,7 +163,7 @@ def choose_strokes(union: InkTable, geometry: InkTable, n_geometric: int, budget
     elif union.n > n_geometric:             # or, where the budget cannot hold them, the best of them it holds
         _, alone = choose_strokes(geometry, geometry, n_geometric, budget, max_loss=np.inf, min_gain=min_gain,
                                   allowed=ok[:n_geometric], turning=turn[:n_geometric], max_turning=max_turning,
-                                  loops=loop[:n_geometric], max_loops=max_loops, swap_outs=swap_outs,
+                                  loops=loop[:n_geometric], max_loops=max_loops, start=first, swap_outs=swap_outs,
                                   max_steps=max_steps)
         f_ref = alone["f"][-1]
     steps: list[list[int]] = []

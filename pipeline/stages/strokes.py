@@ -47,9 +47,11 @@ DRAW_RADIUS = 0.02
 VISIBLE_TOL = 0.03
 #: a texture stroke turns by at most this (degrees, its end directions): a ring is four quarter arcs, not two halves
 MAX_PIECE_TURN = 140.0
+#: the shares of a looping stroke's parameter range a trimmed copy of it may leave out at one end
+TRIMS = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4)
 #: a texture candidate may cross itself in at most this share of the views of the training band (:func:`loop_views`),
-#: and the strokes kept on average too, in every ring of its elevations: a ring piece seen edge-on can project into
-#: a loop, at a low level one looping stroke is a large share of the strokes, and its loops gather at some elevations
+#: and the strokes kept on average too: a ring piece seen edge-on can project into a loop, and at a low level one
+#: looping stroke is a large share of the strokes
 MAX_LOOPS = 0.021
 
 
@@ -181,11 +183,36 @@ def _halve_turns(x: np.ndarray, a: int, b: int, max_turn_deg: float = MAX_PIECE_
     return _halve_turns(x, a, mid + 1, max_turn_deg) + _halve_turns(x, mid, b, max_turn_deg)
 
 
+def trimmed_copies(curves: torch.Tensor, views: list) -> tuple[torch.Tensor, list[int]]:
+    """For each of the ``curves`` (G, 4, 3) that crosses itself in some of the ``views`` (:func:`loop_views`), the longest of its pieces [0, 1 - s] and [s, 1] (s in :data:`TRIMS`) that crosses itself
+    in none of those views: (k, 4, 3) geometric candidates and the index of the curve each was cut from. A stroke
+    that loops where it is seen edge-on can so give up its looping end rather than its place."""
+    from ..geometry.curves import sub_curves
+    from ..optimize.select import curve_loops
+
+    loopy = np.flatnonzero(curve_loops(curves, views, per_view=True).any(axis=0))
+    if not len(loopy):
+        return torch.zeros(0, 4, 3), []
+    parents = np.repeat(loopy, 2 * len(TRIMS))
+    cut = np.tile(np.concatenate([TRIMS, -np.asarray(TRIMS)]), len(loopy))   # > 0: the end cut, < 0: the start
+    a, b = np.where(cut < 0, -cut, 0.0), np.where(cut > 0, 1.0 - cut, 1.0)
+    pieces = sub_curves(curves[torch.from_numpy(parents)].double(), torch.from_numpy(a), torch.from_numpy(b)).float()
+    clean = ~curve_loops(pieces, views, per_view=True).any(axis=0)
+    keep = []
+    for j in loopy:
+        for side in (1, -1):                # the shortest cut that leaves no loop, from each end
+            rows = [q for q in np.flatnonzero((parents == j) & (np.sign(cut) == side) & clean)]
+            if rows:
+                keep.append(min(rows, key=lambda q: abs(cut[q])))
+    return pieces[keep], [int(parents[q]) for q in keep]
+
+
 def choose(curves: torch.Tensor, cfg: Config, renders, points: np.ndarray, timings: Timings
-           ) -> tuple[torch.Tensor, list[int], dict]:
-    """The strokes kept of the geometric ``curves`` (G, 4, 3) and the texture candidates on the salient colour-edge
-    ``points`` (P, 3; none: only idle strokes leave): the kept curves (the geometric ones first), their indices
-    into the geometric curves followed by the candidates (ascending) and the record (module docstring)."""
+           ) -> tuple[torch.Tensor, list[int], list[int], dict]:
+    """The strokes kept of the geometric ``curves`` (G, 4, 3), their :func:`trimmed_copies` and the texture
+    candidates on the salient colour-edge ``points`` (P, 3; none: only idle strokes leave or loops are cut): the kept
+    curves (the geometric ones first), for each the index of the geometric curve it is or was cut from (-1: a
+    texture stroke) and the record (module docstring)."""
     from ..optimize.ink import ink_table, stroke_footprints
     from ..optimize.select import curve_loops, curve_turning
     from ..optimize.strokes import choose_strokes
@@ -194,18 +221,24 @@ def choose(curves: torch.Tensor, cfg: Config, renders, points: np.ndarray, timin
     st = cfg.stage2
     lines = renders.freestyle[:, 0].numpy()
     record: dict = {"budget": int(cfg.run.n_curves), "geometric": int(len(curves))}
+    views = loop_views(cfg)
+    with timings("tangle"):
+        trims, parents = trimmed_copies(curves.float(), views)
+    record["trimmed_copies"] = len(trims)
+    geometric = torch.cat([curves.float(), trims])
+    G = len(geometric)
     cand, groups = torch.zeros(0, 4, 3), []
     if len(points):
         with timings("candidates"):
             cand, groups = texture_curves(points, st.evidence_fit_tol, curves)
         record["candidates"] = int(len(cand))
         record["rings"] = int(sum(closed for _, closed in groups))
-    pool = torch.cat([curves.float(), cand])
+    pool = torch.cat([geometric, cand])
     width = stroke_width_px(renders.res, cfg.render.line_width_at_512)
     with timings("ink_table"):  # one rasterisation, two tables: against the criterion's lines and the Freestyle lines
         fp = stroke_footprints(pool, renders.cameras, width=width)
-        geo_fp = tuple(a[fp[0] < len(curves)] for a in fp)
-        geo = ink_table(curves.float(), renders.cameras, lines, width=width, tol_px=st.coverage_floor_px,
+        geo_fp = tuple(a[fp[0] < G] for a in fp)
+        geo = ink_table(geometric, renders.cameras, lines, width=width, tol_px=st.coverage_floor_px,
                         footprints=geo_fp)
         union = geo
         if len(cand):
@@ -213,19 +246,21 @@ def choose(curves: torch.Tensor, cfg: Config, renders, points: np.ndarray, timin
             union = ink_table(pool, renders.cameras, target, width=width, tol_px=st.coverage_floor_px, footprints=fp)
     with timings("tangle"):
         turning = curve_turning(pool, renders.cameras)
-        views = loop_views(cfg)
         looped = curve_loops(pool, views, per_view=True)             # (V, G + T)
         elev = np.array([c.elev for c in views])                     # per ring of the band: the set's bound
         ring_loops = np.stack([looped[elev == e].mean(axis=0) for e in np.unique(elev)], axis=1)
-        loops_ok = looped[:, len(curves):].mean(axis=0) <= min(st.select_max_loops, MAX_LOOPS)
-        allowed = np.concatenate([np.ones(len(curves), bool), loops_ok])
+        loops_ok = looped[:, G:].mean(axis=0) <= min(st.select_max_loops, MAX_LOOPS)
+        allowed = np.concatenate([np.ones(G, bool), loops_ok])
     with timings("choose"):
-        kept, rec = choose_strokes(union, geo, len(curves), int(cfg.run.n_curves), max_loss=st.texture_max_line_loss,
+        kept, rec = choose_strokes(union, geo, G, int(cfg.run.n_curves), max_loss=st.texture_max_line_loss,
                                    min_gain=st.stroke_min_gain, allowed=allowed, turning=turning,
-                                   max_turning=st.stroke_max_turning, loops=ring_loops, max_loops=MAX_LOOPS)
+                                   max_turning=st.stroke_max_turning, loops=ring_loops, max_loops=MAX_LOOPS,
+                                   start=range(len(curves)))
     record.update(rec)
     record["removed"] = [j for j in range(len(curves)) if j not in kept]
-    return pool[kept], kept, record
+    record["trimmed"] = [parents[j - len(curves)] for j in kept if len(curves) <= j < G]
+    origin = list(range(len(curves))) + parents
+    return pool[kept], [origin[j] if j < G else -1 for j in kept], record
 
 
 def run(ctx: StageContext) -> dict:
@@ -259,7 +294,7 @@ def run(ctx: StageContext) -> dict:
         record = {"stop": "no curves" if not len(curves) else "no Freestyle renders"}
     else:
         kept, index, record = choose(curves, cfg, renders, points, timings)
-    n_geo = sum(j < len(curves) for j in index)                  # the geometric strokes come first (ascending)
+    n_geo = sum(j >= 0 for j in index)                           # the geometric strokes come first
     labels = [stages[j] for j in index[:n_geo]] + [2] * (len(index) - n_geo)
     if textured:
         texture.update(added=len(kept) - n_geo, texture_curves=list(range(n_geo, len(kept))))
@@ -274,4 +309,4 @@ def run(ctx: StageContext) -> dict:
 STAGE = Stage(name="strokes", task="FinalStrokes", title="final strokes", inputs=_inputs,
               claims=("stage2.stroke_*", "stage2.texture_*", "stage2.evidence_fit_tol", "stage2.coverage_floor_px",
                       "stage2.select_max_loops", "views.*", "run.n_curves", "run.seed", "render.line_width_at_512"),
-              externals=(), version=12, run=run)
+              externals=(), version=13, run=run)

@@ -183,3 +183,9 @@ def test_the_loop_bound_holds_in_every_group_of_views_not_only_on_their_average(
     assert untangled and set(untangled) <= {1, 2}
     assert rings[kept, 0].mean() <= max(0.05, rings[:6, 0].mean()) + 1e-9
 
+
+def test_a_start_set_leaves_the_other_geometric_curves_as_candidates(tables):
+    union, geo, _, _ = tables
+    kept, rec = choose_strokes(union, geo, 6, 6, max_loss=1.0, min_gain=0.0, start=[0, 1, 2, 4, 5])
+    assert rec["f"][0] == pytest.approx(SetInk(union, [0, 1, 2, 4, 5]).f(), abs=1e-5)   # the record rounds
+    assert 3 in kept                                        # the edge left out of the start comes in

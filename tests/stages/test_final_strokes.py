@@ -351,3 +351,24 @@ def test_no_texture_stroke_runs_along_a_line_a_geometric_stroke_draws(case, tmp_
     summary, stage, _ = _run(inputs, tmp_path, n_curves=12, texture_max_line_loss=0.5)
     assert summary["texture_strokes"] == 0 and stage["strokes"].get("candidates", 0) == 0
 
+
+def test_a_looping_stroke_gets_trimmed_copies_that_do_not_loop():
+    from pipeline.geometry.cameras import view_grid
+    from pipeline.geometry.curves import evaluate
+    from pipeline.optimize.select import curve_loops
+    from pipeline.stages.strokes import trimmed_copies
+
+    views = view_grid(3, 12, (0.0, 30.0), 2.2, 60.0, 128)
+    # a cubic whose control polygon crosses itself: a loop from above; a plain arc beside it
+    loop = [(-0.5, 0.0, 0.2), (0.9, 0.0, -0.5), (-0.9, 0.0, -0.5), (0.5, 0.0, 0.2)]
+    arc = [(-0.5, 0.3, 0.0), (-0.2, 0.5, 0.0), (0.2, 0.5, 0.0), (0.5, 0.3, 0.0)]
+    curves = torch.tensor([loop, arc], dtype=torch.float32)
+    looped = curve_loops(curves, views, per_view=True)
+    assert looped[:, 0].any() and not looped[:, 1].any()
+    pieces, parents = trimmed_copies(curves, views)
+    assert parents and set(parents) == {0}
+    assert not curve_loops(pieces, views, per_view=True).any()
+    # each copy is a piece of its curve: its points lie on the curve's dense samples
+    dense = evaluate(curves[:1].double(), 4001)[0]
+    for p in evaluate(pieces.double(), 33):
+        assert torch.cdist(p, dense).min(dim=1).values.max() < 2e-3
