@@ -184,8 +184,8 @@ def _halve_turns(x: np.ndarray, a: int, b: int, max_turn_deg: float = MAX_PIECE_
 
 
 def trimmed_copies(curves: torch.Tensor, views: list) -> tuple[torch.Tensor, list[int]]:
-    """For each of the ``curves`` (G, 4, 3) that crosses itself in some of the ``views`` (:func:`loop_views`), the longest of its pieces [0, 1 - s] and [s, 1] (s in :data:`TRIMS`) that crosses itself
-    in none of those views: (k, 4, 3) geometric candidates and the index of the curve each was cut from. A stroke
+    """For each of the ``curves`` (G, 4, 3) that crosses itself in some of the ``views`` (:func:`loop_views`), the
+    longest of its pieces [0, 1 - s] and [s, 1] (s in :data:`TRIMS`) that crosses itself in none of those views: (k, 4, 3) geometric candidates and the index of the curve each was cut from. A stroke
     that loops where it is seen edge-on can so give up its looping end rather than its place."""
     from ..geometry.curves import sub_curves
     from ..optimize.select import curve_loops
@@ -201,14 +201,14 @@ def trimmed_copies(curves: torch.Tensor, views: list) -> tuple[torch.Tensor, lis
     keep = []
     for j in loopy:
         for side in (1, -1):                # the shortest cut that leaves no loop, from each end
-            rows = [q for q in np.flatnonzero((parents == j) & (np.sign(cut) == side) & clean)]
-            if rows:
+            rows = np.flatnonzero((parents == j) & (np.sign(cut) == side) & clean)
+            if len(rows):
                 keep.append(min(rows, key=lambda q: abs(cut[q])))
     return pieces[keep], [int(parents[q]) for q in keep]
 
 
 def choose(curves: torch.Tensor, cfg: Config, renders, points: np.ndarray, timings: Timings
-           ) -> tuple[torch.Tensor, list[int], list[int], dict]:
+           ) -> tuple[torch.Tensor, list[int], dict]:
     """The strokes kept of the geometric ``curves`` (G, 4, 3), their :func:`trimmed_copies` and the texture
     candidates on the salient colour-edge ``points`` (P, 3; none: only idle strokes leave or loops are cut): the kept
     curves (the geometric ones first), for each the index of the geometric curve it is or was cut from (-1: a
