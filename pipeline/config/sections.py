@@ -34,6 +34,9 @@ class MeshConfig:
     """loose pieces (vertices welded by position) whose bounding-box diagonal is below this share of the mesh's are
     removed: a scan's floaters (foam_disc_scan: 49 pieces under 0.4 %), two pixels or less of a training view;
     0 keeps them"""
+    ground_share: float = 0.25
+    """a plane holding at least this share of the surface (a scan's bench, a floor) and tilted 5-45 degrees from
+    the up axis is levelled (:mod:`pipeline.mesh.ground`; foam_disc_scan's bench: 27 %, 24 degrees); 0 never"""
 
 
 @dataclass

@@ -1,44 +1,37 @@
 """The CleanMesh work: load, validate, repair (pymeshlab), normalise, decimate a render copy (and, for scans, a work
 copy), write.
 
-``clean_mesh(path)`` is the whole stage (the luigi task ``CleanMesh`` just calls it and
-:func:`write_clean_mesh`).
+``clean_mesh(path)`` is the whole stage (the luigi task ``CleanMesh`` calls it and :func:`write_clean_mesh`).
 
 Loading
-    * OBJ files are read by our own small parser (``pipeline.mesh.obj``). trimesh's OBJ loader silently
-      drops unreferenced vertices, splits vertices by normal index (a flat-shaded OBJ becomes a
-      triangle soup), and crashes or drops faces on bad indices, so neither the "as stored" counts
-      nor the validation could be trusted through it. Polygons are fan-triangulated; ``vt``
-      indices are kept; the ``mtllib``/``usemtl``/``Kd``/``map_Kd`` chain is resolved by hand and the
-      images opened with PIL.
+    * OBJ files are read by our own small parser (``pipeline.mesh.obj``): trimesh's OBJ loader silently drops
+      unreferenced vertices, splits vertices by normal index and crashes or drops faces on bad indices. Polygons
+      are fan-triangulated, ``vt`` indices kept, the ``mtllib``/``usemtl``/``Kd``/``map_Kd`` chain resolved by hand.
     * Appearance (``pipeline.mesh.appearance``): one texture image covering every face is kept as it is;
       several images or colour-only materials become one atlas (``texture.png``) with UVs remapped into
       their tiles; per-vertex colours (``colors``, multiplied with the texture) come from PLY / OBJ / glTF
       vertex or face colours. ``mesh_meta.json``'s ``appearance`` records what was found.
-    * PLY / OFF / STL / GLB / GLTF go through ``trimesh.load(process=False)``; a Scene is baked
-      (transforms applied) and concatenated; textures come from ``material.baseColorTexture``
-      (glTF) or ``material.image``.
-    * Every format is validated on the raw arrays: faces exist, indices in range, coordinates
-      finite, non-zero extent, not every face degenerate. Problems raise :class:`InputError`.
+    * PLY / OFF / STL / GLB / GLTF go through ``trimesh.load(process=False)``; a Scene is baked and concatenated;
+      textures come from ``material.baseColorTexture`` (glTF) or ``material.image``.
+    * Every format is validated on the raw arrays: faces exist, indices in range, coordinates finite, non-zero
+      extent, not every face degenerate. Problems raise :class:`InputError`.
 
 Repair (pymeshlab, counts before/after logged)
-    remove unreferenced vertices -> weld duplicate vertices -> merge vertices closer than
-    ``merge_tolerance`` x bbox diagonal -> remove zero-area faces -> remove duplicate faces (also
-    the opposite-winding copies of double-sided meshes) -> repair non-manifold edges (remove
-    faces) and vertices (split), repeated until clean -> remove unreferenced vertices.
+    remove unreferenced vertices -> weld duplicate vertices -> merge vertices closer than ``merge_tolerance`` x
+    bbox diagonal -> remove zero-area and duplicate faces (also the opposite-winding copies of double-sided
+    meshes) -> repair non-manifold edges and vertices, repeated until clean -> remove unreferenced vertices.
 
     Textured and coloured meshes carry per-vertex UVs and colours (vertices split at seams). Welding by position would
-    merge the two sides of a seam and lose UVs, so for them welding is done in numpy on the pair
-    (position, UV) and the tolerance merge is skipped. The original vertex index rides through
-    pymeshlab in the per-vertex quality, so UVs are looked up exactly afterwards, also for vertices
-    that pymeshlab created by splitting non-manifold vertices.
+    merge the two sides of a seam and lose UVs, so for them welding is done in numpy on the pair (position, UV) and
+    the tolerance merge is skipped. The original vertex index rides through pymeshlab in the per-vertex quality,
+    so UVs are looked up exactly afterwards, also for the vertices split at non-manifold vertices.
 
 Frame
     The loaded vertices are first rotated by ``R`` = :func:`pipeline.geometry.frame.up_rotation` of ``up``
-    (the file's up axis to +Y; not applied for ``up = "y"``), before the repair, so a rotated file is
-    cleaned exactly as its y-up copy. The result is in the normalised frame of
-    :func:`pipeline.geometry.cameras.normalization` (bbox centre, largest vertex norm 1) of the rotated
-    vertices: ``original = R.T @ (normalised * scale + center)`` (:class:`pipeline.geometry.frame.Frame`).
+    (the file's up axis to +Y; not applied for ``up = "y"``), then levelled where a large ground plane is
+    tilted (:mod:`pipeline.mesh.ground`, ``ground_share``), before the repair, so a rotated file is cleaned
+    exactly as its y-up copy. The result is in the normalised frame (bbox centre, largest vertex norm 1) of the
+    rotated vertices: ``original = R.T @ (normalised * scale + center)`` (:class:`pipeline.geometry.frame.Frame`).
 
 Floaters and holes (:mod:`pipeline.mesh.pieces`)
     Loose pieces under ``floater_size`` of the bbox diagonal are removed (``floaters``); holes are reported.
@@ -51,18 +44,16 @@ Hidden interiors (``remove_interior``)
     (a scan, a sculpture) has no inside to hide and skips the ray casts.
 
 Decimation
-    Meshes with more than ``decimate_above`` faces get a decimated copy (quadric edge collapse to
-    ``decimate_target`` faces) for rendering only; textured meshes use the texture-aware variant
-    on wedge UVs. The full-resolution cleaned mesh stays the geometric reference.
+    Meshes with more than ``decimate_above`` faces get a decimated copy (quadric edge collapse to ``decimate_target``
+    faces, texture-aware on wedge UVs) for rendering only; the full cleaned mesh stays the geometric reference.
 
 Work copy (scans)
     Meshes with more than ``work_faces`` faces (default 300k, above every shared mesh) also get a work copy of
     ``work_target`` faces (:func:`pipeline.mesh.repair.work_copy`: vertex clustering, then quadric collapse),
     written as ``work_mesh.npz``; keypoint detection and the mesh contours work on it
     (:func:`pipeline.stages.clean.load_work_mesh`, keypoints mapped back to the nearest full-mesh vertex), and
-    the render copy is decimated from it rather than from the full mesh. The repair, the interior removal, the
-    optimisation's distances and the metrics' surface sampling keep the full mesh. At or below ``work_faces``
-    nothing is made and every stage takes exactly the old path.
+    the render copy is decimated from it. The repair, the interior removal, the optimisation's distances and the
+    metrics' surface sampling keep the full mesh. At or below ``work_faces`` nothing is made.
 
 pymeshlab is imported lazily inside functions: importing it before ``bpy`` breaks ``bpy``.
 """
@@ -85,6 +76,7 @@ from ..geometry.frame import Frame, up_rotation
 from ..io.atomic import atomic_open, atomic_write_text
 from .interior import MIN_AREA_FRACTION, find_hidden_faces
 from .load import META_KEY, load_mesh
+from .ground import ground_rotation
 from .pieces import drop_faces, find_floaters, hole_report
 from .repair import decimate, repair, work_copy
 from .topology import topology_stats, welded_faces
@@ -142,7 +134,7 @@ class CleanResult:
 def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 25000,
                merge_tolerance: float = 1e-6, up: str = "y", remove_interior: bool = True,
                work_faces: int | None = 300000, work_target: int = 25000, floater_size: float = 0.01,
-               log: Callable[[str], None] | None = None) -> CleanResult:
+               ground_share: float = 0.25, log: Callable[[str], None] | None = None) -> CleanResult:
     """Load, validate, repair, normalise and (for rendering) decimate a mesh file.
 
     Args:
@@ -157,6 +149,7 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
         work_target: face count of that copy.
         floater_size: loose pieces smaller than this share of the bounding-box diagonal are removed
             (:func:`pipeline.mesh.pieces.find_floaters`; 0 keeps them).
+        ground_share: a tilted plane holding this share of the surface is levelled (:mod:`.ground`; 0: never).
         log: called with one human-readable line per step.
 
     Raises:
@@ -184,6 +177,13 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
         V = V @ rotation.T
         say(f"up axis {up}: rotated to +y")
     F = np.asarray(mesh.faces, dtype=np.int64)
+    level, ground = ground_rotation(V, F, ground_share)
+    if level is not None:
+        V, rotation = V @ level.T, level if rotation is None else level @ rotation
+        msg = (f"{path.name}: its ground plane ({100 * ground['share']:.0f} % of the surface) was tilted "
+               f"{ground['tilt_deg']:.1f}° from the up axis: levelled (mesh.ground_share = {ground_share:g})")
+        warnings.append(msg)
+        warn(msg)
     uv = texture = None
     if info["textured"]:
         uv = np.asarray(mesh.visual.uv, dtype=np.float64)
@@ -277,11 +277,12 @@ def clean_mesh(path, *, decimate_above: int = 30000, decimate_target: int = 2500
                         "textured": ruv is not None, **({"colors": True} if rcol is not None else {})},
         "interior": interior,
         "floaters": floaters,
+        "ground": ground,
         "holes": holes,
         "parameters": {"decimate_above": decimate_above, "decimate_target": decimate_target,
                        **({} if work is None else {"work_faces": work_faces, "work_target": work_target}),
                        "merge_tolerance": merge_tolerance, "up": up, "remove_interior": remove_interior,
-                       "floater_size": floater_size},
+                       "floater_size": floater_size, "ground_share": ground_share},
         "warnings": warnings,
     }
     if work is not None:

@@ -100,13 +100,18 @@ def curve_turning(curves: torch.Tensor, cameras: Sequence, samples: int = 64) ->
     return polyline_turning(_polylines(curves, cameras, samples)).mean(axis=0)
 
 
-def curve_loops(curves: torch.Tensor, cameras: Sequence, samples: int = 64, per_view: bool = False) -> np.ndarray:
+def curve_loops(curves: torch.Tensor, cameras: Sequence, samples: int = 64, per_view: bool = False,
+                chunk: int = 16) -> np.ndarray:
     """(N,) share of the views in which each curve, as a projected polyline of ``samples`` points, crosses
     itself: the ``loop_rate`` of metrics.md, per curve (:func:`pipeline.evaluate.lines.polyline_loops`); with
-    ``per_view`` the (V, N) bool of which curve crosses itself in which view."""
+    ``per_view`` the (V, N) bool of which curve crosses itself in which view. ``chunk`` curves at a time (a
+    polyline's loops are its own: the same values, in bounded memory over hundreds of views)."""
     from ..evaluate.lines import polyline_loops
 
-    looped = polyline_loops(_polylines(curves, cameras, samples))
+    check_shape(curves, ["N", "4", "3"], "curves")
+    looped = np.zeros((len(cameras), len(curves)), dtype=bool)
+    for i in range(0, len(curves), chunk):
+        looped[:, i : i + chunk] = polyline_loops(_polylines(curves[i : i + chunk], cameras, samples))
     return looped if per_view else looped.mean(axis=0)
 
 

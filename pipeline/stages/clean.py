@@ -23,7 +23,7 @@ def run(ctx: StageContext) -> dict:
     res = clean_mesh(ctx.mesh, decimate_above=m.decimate_above, decimate_target=m.decimate_target,
                      merge_tolerance=m.merge_tolerance, up=m.up, remove_interior=m.remove_interior,
                      work_faces=m.work_faces, work_target=m.work_target, floater_size=m.floater_size,
-                     log=ctx.log)
+                     ground_share=m.ground_share, log=ctx.log)
     paths = write_clean_mesh(res, ctx.out)
     meta_path = ctx.out / "mesh_meta.json"
     meta = json.loads(meta_path.read_text())
@@ -73,5 +73,6 @@ def load_work_mesh(clean_dir: Path) -> tuple[np.ndarray, np.ndarray, bool]:
 # version 4: one closed component skips the interior search (mesh_meta.json says so); 5: the edges the interior
 # removal opened (``cut_edges`` in mesh.npz / render_mesh.npz), which the renders leave out of the line drawings;
 # 6: floaters removed (mesh.floater_size), holes reported; 7: the non-manifold edges the split leaves are kept again
+# 8: a tilted ground plane levelled (mesh.ground_share)
 STAGE = Stage(name="clean", task="CleanMesh", title="clean mesh", inputs=(), claims=("mesh.*",),
-              externals=("mesh",), version=7, run=run)
+              externals=("mesh",), version=8, run=run)

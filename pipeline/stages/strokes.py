@@ -185,26 +185,27 @@ def _halve_turns(x: np.ndarray, a: int, b: int, max_turn_deg: float = MAX_PIECE_
 
 def trimmed_copies(curves: torch.Tensor, views: list) -> tuple[torch.Tensor, list[int]]:
     """For each of the ``curves`` (G, 4, 3) that crosses itself in some of the ``views`` (:func:`loop_views`), the
-    longest of its pieces [0, 1 - s] and [s, 1] (s in :data:`TRIMS`) that crosses itself in none of those views: (k, 4, 3) geometric candidates and the index of the curve each was cut from. A stroke
-    that loops where it is seen edge-on can so give up its looping end rather than its place."""
+    longest of its pieces [0, 1 - s] and [s, 1] (s in :data:`TRIMS`) that crosses itself in none of those views:
+    (k, 4, 3) geometric candidates (by curve, the end cut before the start cut) and the index of the curve each was
+    cut from. A stroke that loops where it is seen edge-on can so give up its looping end rather than its place."""
     from ..geometry.curves import sub_curves
     from ..optimize.select import curve_loops
 
-    loopy = np.flatnonzero(curve_loops(curves, views, per_view=True).any(axis=0))
-    if not len(loopy):
-        return torch.zeros(0, 4, 3), []
-    parents = np.repeat(loopy, 2 * len(TRIMS))
-    cut = np.tile(np.concatenate([TRIMS, -np.asarray(TRIMS)]), len(loopy))   # > 0: the end cut, < 0: the start
-    a, b = np.where(cut < 0, -cut, 0.0), np.where(cut > 0, 1.0 - cut, 1.0)
-    pieces = sub_curves(curves[torch.from_numpy(parents)].double(), torch.from_numpy(a), torch.from_numpy(b)).float()
-    clean = ~curve_loops(pieces, views, per_view=True).any(axis=0)
-    keep = []
-    for j in loopy:
-        for side in (1, -1):                # the shortest cut that leaves no loop, from each end
-            rows = np.flatnonzero((parents == j) & (np.sign(cut) == side) & clean)
-            if len(rows):
-                keep.append(min(rows, key=lambda q: abs(cut[q])))
-    return pieces[keep], [int(parents[q]) for q in keep]
+    todo = [(int(j), side) for j in np.flatnonzero(curve_loops(curves, views, per_view=True).any(axis=0))
+            for side in (1, -1)]              # (curve, end cut: 1 its end, -1 its start)
+    found = []                                # (curve, end, piece)
+    for cut in TRIMS:                         # the shortest cut first; a (curve, end) is done once one is clean
+        if not todo:
+            break
+        j = torch.tensor([c for c, _ in todo])
+        a = torch.tensor([cut if side < 0 else 0.0 for _, side in todo], dtype=torch.float64)
+        b = torch.tensor([1.0 - cut if side > 0 else 1.0 for _, side in todo], dtype=torch.float64)
+        piece = sub_curves(curves[j].double(), a, b).float()
+        clean = ~curve_loops(piece, views, per_view=True).any(axis=0)
+        found += [(c, side, piece[q]) for q, ((c, side), ok) in enumerate(zip(todo, clean)) if ok]
+        todo = [t for t, ok in zip(todo, clean) if not ok]
+    found.sort(key=lambda f: (f[0], -f[1]))
+    return (torch.stack([f[2] for f in found]) if found else torch.zeros(0, 4, 3)), [f[0] for f in found]
 
 
 def choose(curves: torch.Tensor, cfg: Config, renders, points: np.ndarray, timings: Timings
