@@ -41,8 +41,8 @@ _STARTED = time.time()  # epoch seconds: the stages that started after it ran in
 #: help of the ``--up`` parameter (Abstract, Batch); each parameter's description is its row of the README's table
 #: and its ``wir3d --help`` line
 UP_HELP = ("the file's up axis, x y z -x -y -z (mesh.up, default y; many STL / CAD files are z-up; write --up=-z): "
-           "it is turned to +Y before normalising, so the views orbit it; every export stays in the file's own "
-           "coordinates")
+           "it is turned to +Y before normalising, so the views orbit it (a scan whose ground plane is still tilted "
+           "5-45° is levelled: mesh.ground_share); every export stays in the file's own coordinates")
 SET_HELP = 'override any config key, e.g. --set "stage1.iterations=400 render.hidden_lines=false"'
 PRESET_HELP = "a preset: a file in configs/, e.g. cpu (the default), smoke, paper"
 
