@@ -17,11 +17,12 @@ final geometric curves):
 3. **the choice**: a stroke whose leaving out costs at most ``stage2.stroke_min_gain`` leaves; texture candidates
    join or take the places of geometric strokes while F rises, the geometric strokes kept still draw the
    Freestyle lines within ``stage2.texture_max_line_loss`` of the geometric curves' F and the set turns on
-   average no more than ``stage2.stroke_max_turning`` (or the geometric curves): rings and arcs on the pattern turn,
-   tangles do not come back.
+   average no more than ``stage2.stroke_max_turning`` (or the geometric curves) and crosses itself in at most
+   :data:`MAX_LOOPS` of the views of each elevation ring of :func:`loop_views`: rings and arcs on the pattern turn,
+   tangles do not come back; a geometric stroke that loops is also a candidate as its :func:`trimmed_copies`.
 
 A mesh without an appearance (or with ``texture_min_contrast`` above every edge's contrast) gets no texture
-candidate: only idle strokes leave. In the graph only where ``stage2.stroke_choice`` is on (:func:`strokes_active`).
+candidate: only idle strokes leave (or looping ones give way to their trimmed copies). In the graph only where ``stage2.stroke_choice`` is on (:func:`strokes_active`).
 """
 
 from __future__ import annotations
