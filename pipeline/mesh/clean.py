@@ -75,8 +75,8 @@ from ..geometry.cameras import normalization
 from ..geometry.frame import Frame, up_rotation
 from ..io.atomic import atomic_open, atomic_write_text
 from .interior import MIN_AREA_FRACTION, find_hidden_faces
-from .load import META_KEY, load_mesh
 from .ground import ground_rotation
+from .load import META_KEY, load_mesh
 from .pieces import drop_faces, find_floaters, hole_report
 from .repair import decimate, repair, work_copy
 from .topology import topology_stats, welded_faces

@@ -5,9 +5,9 @@ plane it stands on can still be tilted (foam_disc_scan: 24.6° at ``--up=-z``), 
 the up axis at 0-30° of elevation, then see the bench edge-on on one side and from below on the other. Where the
 largest plane of the surface (open3d RANSAC on area-uniform samples, refitted to its inliers) holds at least
 ``mesh.ground_share`` of the surface and is tilted by :data:`MIN_TILT` to :data:`MAX_TILT` degrees from the up axis,
-the mesh is turned about the horizontal axis through both normals so that plane is level. A closed shape's largest plane holds far less
-(every shared quality and held-out mesh: at most 0.26, and those stand within 0.1° of level or at 90°: a seat, a
-wing, a face of fandisk).
+the mesh is turned about the horizontal axis through both normals so that plane is level. A closed shape's largest
+plane holds far less (every shared quality and held-out mesh: at most 0.26, and those stand within 0.1° of level
+or at 90°: a seat, a wing, a face of fandisk).
 """
 
 from __future__ import annotations

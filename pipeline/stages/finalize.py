@@ -76,8 +76,8 @@ def finalize(cfg: Config, folders: dict[str, Path], out: Path, run_started: floa
                    "polish": {k: v for k, v in (polished.get("polish") or {}).items() if k != "checks"} or None,
                    "strokes": final.get("strokes"), "texture_strokes": textured},
         "n_texture_curves": len((textured or {}).get("texture_curves", [])),
-        "mesh": {k: meta.get(k) for k in ("source", "textured", "appearance", "interior", "floaters", "holes", "ground")
-                 if k in meta},
+        "mesh": {k: meta.get(k) for k in ("source", "textured", "appearance", "interior", "floaters", "holes",
+                                          "ground") if k in meta},
     })
     last = s2 if not s2.get("encoder_info", {}).get("skipped") else s1
     for k in ("device", "sdf_backend", "sdf_kind", "sdf_fit_error"):

@@ -22,7 +22,8 @@ final geometric curves):
    tangles do not come back; a geometric stroke that loops is also a candidate as its :func:`trimmed_copies`.
 
 A mesh without an appearance (or with ``texture_min_contrast`` above every edge's contrast) gets no texture
-candidate: only idle strokes leave (or looping ones give way to their trimmed copies). In the graph only where ``stage2.stroke_choice`` is on (:func:`strokes_active`).
+candidate: only idle strokes leave (or looping ones give way to their trimmed copies). In the graph only where
+``stage2.stroke_choice`` is on (:func:`strokes_active`).
 """
 
 from __future__ import annotations
@@ -51,8 +52,8 @@ MAX_PIECE_TURN = 140.0
 #: the shares of a looping stroke's parameter range a trimmed copy of it may leave out at one end
 TRIMS = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4)
 #: a texture candidate may cross itself in at most this share of the views of the training band (:func:`loop_views`),
-#: and the strokes kept on average too: a ring piece seen edge-on can project into a loop, and at a low level one
-#: looping stroke is a large share of the strokes
+#: and the strokes kept on average too, in every ring of its elevations: a ring piece seen edge-on can project into
+#: a loop, at a low level one looping stroke is a large share of the strokes, and its loops gather at some elevations
 MAX_LOOPS = 0.021
 
 
@@ -184,16 +185,20 @@ def _halve_turns(x: np.ndarray, a: int, b: int, max_turn_deg: float = MAX_PIECE_
     return _halve_turns(x, a, mid + 1, max_turn_deg) + _halve_turns(x, mid, b, max_turn_deg)
 
 
-def trimmed_copies(curves: torch.Tensor, views: list) -> tuple[torch.Tensor, list[int]]:
-    """For each of the ``curves`` (G, 4, 3) that crosses itself in some of the ``views`` (:func:`loop_views`), the
-    longest of its pieces [0, 1 - s] and [s, 1] (s in :data:`TRIMS`) that crosses itself in none of those views:
-    (k, 4, 3) geometric candidates (by curve, the end cut before the start cut) and the index of the curve each was
+def trimmed_copies(curves: torch.Tensor, views: list, looped: np.ndarray | None = None
+                   ) -> tuple[torch.Tensor, list[int]]:
+    """For each of the ``curves`` (G, 4, 3) that crosses itself in some of the ``views`` (:func:`loop_views`;
+    ``looped`` (V, G): :func:`pipeline.optimize.select.curve_loops` per view of those curves there, counted here
+    where not given), the longest of its pieces [0, 1 - s] and [s, 1] (s in :data:`TRIMS`) that crosses itself in
+    none of those views: (k, 4, 3) geometric candidates (by curve, the end cut before the start cut) and the index of the curve each was
     cut from. A stroke that loops where it is seen edge-on can so give up its looping end rather than its place."""
     from ..geometry.curves import sub_curves
     from ..optimize.select import curve_loops
 
-    todo = [(int(j), side) for j in np.flatnonzero(curve_loops(curves, views, per_view=True).any(axis=0))
-            for side in (1, -1)]              # (curve, end cut: 1 its end, -1 its start)
+    if looped is None:
+        looped = curve_loops(curves, views, per_view=True)
+    # (curve, end cut: 1 its end, -1 its start)
+    todo = [(int(j), side) for j in np.flatnonzero(looped.any(axis=0)) for side in (1, -1)]
     found = []                                # (curve, end, piece)
     for cut in TRIMS:                         # the shortest cut first; a (curve, end) is done once one is clean
         if not todo:
@@ -225,7 +230,8 @@ def choose(curves: torch.Tensor, cfg: Config, renders, points: np.ndarray, timin
     record: dict = {"budget": int(cfg.run.n_curves), "geometric": int(len(curves))}
     views = loop_views(cfg)
     with timings("tangle"):
-        trims, parents = trimmed_copies(curves.float(), views)
+        looped_geo = curve_loops(curves.float(), views, per_view=True)     # (V, G0): counted once, used twice
+        trims, parents = trimmed_copies(curves.float(), views, looped_geo)
     record["trimmed_copies"] = len(trims)
     geometric = torch.cat([curves.float(), trims])
     G = len(geometric)
@@ -248,7 +254,10 @@ def choose(curves: torch.Tensor, cfg: Config, renders, points: np.ndarray, timin
             union = ink_table(pool, renders.cameras, target, width=width, tol_px=st.coverage_floor_px, footprints=fp)
     with timings("tangle"):
         turning = curve_turning(pool, renders.cameras)
-        looped = curve_loops(pool, views, per_view=True)             # (V, G + T)
+        # (V, G + T): the copies loop in none of the views (that is how they were cut); the candidates counted here
+        looped = np.concatenate([looped_geo, np.zeros((len(views), len(trims)), bool),
+                                 curve_loops(cand, views, per_view=True) if len(cand) else
+                                 np.zeros((len(views), 0), bool)], axis=1)
         elev = np.array([c.elev for c in views])                     # per ring of the band: the set's bound
         ring_loops = np.stack([looped[elev == e].mean(axis=0) for e in np.unique(elev)], axis=1)
         loops_ok = looped[:, G:].mean(axis=0) <= min(st.select_max_loops, MAX_LOOPS)
