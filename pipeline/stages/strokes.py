@@ -191,7 +191,8 @@ def trimmed_copies(curves: torch.Tensor, views: list, looped: np.ndarray | None 
     ``looped`` (V, G): :func:`pipeline.optimize.select.curve_loops` per view of those curves there, counted here
     where not given), the longest of its pieces [0, 1 - s] and [s, 1] (s in :data:`TRIMS`) that crosses itself in
     none of those views: (k, 4, 3) geometric candidates (by curve, the end cut before the start cut) and the index
-    of the curve each was cut from. A stroke that loops where it is seen edge-on can so give up its looping end rather than its place."""
+    of the curve each was cut from. A stroke that loops where it is seen edge-on can so give up its looping end
+    rather than its place."""
     from ..geometry.curves import sub_curves
     from ..optimize.select import curve_loops
 
