@@ -75,8 +75,11 @@ def has_cut_edges(clean_dir: Path) -> bool:
 
 def erase_cut_lines(out_dir: Path) -> int:
     """Erase from each ``freestyle/`` line drawing the strokes of the opened edges (``freestyle_cut/``, grown by a
-    pixel for their anti-aliased rims): they lie inside other parts and are no line of the shape (the border
-    Freestyle sees there is the removal's, not the model's). Returns the pixels erased."""
+    pixel for their anti-aliased rims) where they are hidden: there they lie inside other parts and are no line of
+    the shape (the border Freestyle sees there is the removal's, not the model's). Where the view's visible-line
+    drawing (``freestyle_visible/``, rendered beside it) inks the same pixels, the line is one a viewer sees (a
+    window frame whose pane was removed, a leg's junction seen from below) and stays: a hidden-line drawing holds
+    every visible line. Returns the pixels erased."""
     import numpy as np
     from PIL import Image
     from scipy.ndimage import binary_dilation
@@ -86,8 +89,10 @@ def erase_cut_lines(out_dir: Path) -> int:
         cut = binary_dilation(np.asarray(Image.open(f).convert("L")) < 255, iterations=1)
         target = Path(out_dir) / "freestyle" / f.name
         lines = np.asarray(Image.open(target).convert("L")).copy()
-        n += int((cut & (lines < 255)).sum())
-        lines[cut] = 255
+        seen = Path(out_dir) / "freestyle_visible" / f.name
+        keep = np.asarray(Image.open(seen).convert("L")) if seen.is_file() else np.full_like(lines, 255)
+        n += int((cut & (lines < 255) & (keep == 255)).sum())
+        lines[cut] = np.maximum(lines[cut], keep[cut])   # what the visible drawing inks there, no more
         Image.fromarray(lines).save(target)
     return n
 
@@ -224,12 +229,13 @@ class _ProgressBar:
 
 # version 4: the albedo kind (RGBA: its alpha is the surface mask) for a mesh with an appearance (the kinds follow
 # the clean folder, keyed by its key)
-# version 5: the opened edges erased; 6: the targets are the visible lines where the hidden lines clutter
+# version 5: the opened edges erased; 6: the targets are the visible lines where the hidden lines clutter;
+# 7: the opened edges erased only where hidden
 TRAIN = Stage(name="render_train", task="RenderTrain", title="render training views", inputs=("clean",),
-              claims=RENDER_CLAIMS + ("views.*", "render.hidden_layers_max"), externals=(), version=6, run=_train)
-# version 5: the texture lines of the albedo renders (texture_lines.npz) for the evaluation
+              claims=RENDER_CLAIMS + ("views.*", "render.hidden_layers_max"), externals=(), version=7, run=_train)
+# version 5: the texture lines of the albedo renders (texture_lines.npz) for the evaluation; 7: as TRAIN's
 NOVEL = Stage(name="render_novel", task="RenderNovel", title="render novel views", inputs=("clean",),
-              claims=RENDER_CLAIMS + ("views.radius", "views.fov_deg", "eval.res"), externals=(), version=6,
+              claims=RENDER_CLAIMS + ("views.radius", "views.fov_deg", "eval.res"), externals=(), version=7,
               run=_runner(novel_cameras, novel_kinds, texture_lines=True))
 TURNTABLE = Stage(name="render_turntable", task="RenderTurntable", title="render turntable", inputs=("clean",),
                   claims=RENDER_CLAIMS + ("views.radius", "views.fov_deg", "eval.turntable_views",
