@@ -145,6 +145,7 @@ def line_scores(curve_inks: Sequence[Any], target_inks: Sequence[Any],
 # ----------------------------------------------------------------------------------------------
 
 _REL_EPS = 1e-9  # segments shorter than this times the coordinate scale are treated as zero-length
+_LOOP_TURN_MARGIN = 1e-6  # radians: polyline_loops pairs the segments of polylines turning by more than pi less this
 
 
 def _candidate_pairs(lo: np.ndarray, hi: np.ndarray, group: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -259,9 +260,15 @@ def polyline_loops(polylines: np.ndarray) -> np.ndarray:
     looped = np.zeros(V * N, dtype=bool)
     if S >= 4:
         scale = 1.0 + float(np.abs(p).max())
-        _, valid = _segments(p, scale)
-        ci, _, hit = _crossings(p, valid, scale, np.arange(V * N))
-        looped[ci[hit]] = True
+        seg, valid = _segments(p, scale)
+        # A polyline that crosses itself closes a polygon at the crossing, whose corner there turns by less than
+        # pi: its other corners, turns of the polyline, make up more than 2 pi - pi. One that turns by at most pi in
+        # all cannot cross itself, and only the others are paired (the same answer, a fraction of the pairs).
+        may = np.flatnonzero(_turning(seg, valid) > np.pi - _LOOP_TURN_MARGIN)
+        if len(may):
+            q = p.reshape(V * N, 1, S, 2)[may]
+            ci, _, hit = _crossings(q, valid[may], scale, np.arange(len(may)))
+            looped[may[ci[hit]]] = True
     return looped.reshape(V, N)
 
 

@@ -209,7 +209,11 @@ def project_points(points: torch.Tensor, w2c: torch.Tensor, focal: float, res: i
     lead = [1] * (points.ndim - 2)
     R = w2c[:, :3, :3].reshape(V, *lead, 3, 3)
     t = w2c[:, :3, 3].reshape(V, *lead, 3)
-    pc = (R @ points.unsqueeze(-1)).squeeze(-1) + t
+    return _perspective((R @ points.unsqueeze(-1)).squeeze(-1) + t, focal, res)
+
+
+def _perspective(pc: torch.Tensor, focal: float, res: int | float) -> tuple[torch.Tensor, torch.Tensor]:
+    """(uv, depth) of camera-frame points ``pc`` (..., 3): :func:`project_points` after the rigid transform."""
     depth = -pc[..., 2]
     # Clamp keeps points at/behind the camera plane from producing inf/NaN gradients.
     z = depth.clamp_min(1e-6)
@@ -235,5 +239,12 @@ def project(points: torch.Tensor, cameras: Sequence[Camera]) -> tuple[torch.Tens
     if any(c.res != res or c.fov_deg != cameras[0].fov_deg for c in cameras):
         raise ValueError("all cameras of one call must share res and fov")
     w2c = _w2c_tensor(cameras, points.dtype, points.device)
+    if points.ndim >= 2 and points.shape[-1] == 3 and not (torch.is_grad_enabled() and points.requires_grad):
+        # Without gradients the points are multiplied by every view's rotation at once, (M, 3) @ (V, 3, 3)^T: the
+        # numbers of project_points' per-point products of the points copied V times (bit for bit here), in a
+        # third of the time over hundreds of views (FinalStrokes' loop views).
+        V = len(cameras)
+        pc = points.reshape(1, -1, 3) @ w2c[:, :3, :3].transpose(1, 2) + w2c[:, None, :3, 3]
+        return _perspective(pc.reshape(V, *points.shape), cameras[0].focal_px, res)
     return project_points(points.unsqueeze(0).expand(len(cameras), *points.shape), w2c,
                           cameras[0].focal_px, res)

@@ -352,3 +352,29 @@ def test_render_visible_curves_skips_lone_visible_sample(cube_scene):
     torch.testing.assert_close(ink, expected, atol=1e-6, rtol=0)
     u, v = uv[0, 0].tolist()
     assert float(ink[0, 0, int(v), int(u)]) == 0.0
+
+
+def test_polyline_loops_agrees_with_every_pairing_of_the_tangle_stats():
+    """polyline_loops pairs only the segments of polylines that turn by more than pi (one that turns less cannot
+    cross itself); per polyline it gives what tangle_stats' pairing of all segments finds, on random cubics (many
+    loop, many turn by about pi) and on a U-turn of exactly pi and a curl."""
+    from pipeline.evaluate.lines import _segments, _turning, polyline_loops, tangle_stats
+
+    rng = np.random.default_rng(3)
+    t = np.linspace(0.0, 1.0, 64)[:, None]
+    basis = np.stack([(1 - t) ** 3, 3 * t * (1 - t) ** 2, 3 * t ** 2 * (1 - t), t ** 3], axis=-1)[:, 0]  # (64, 4)
+    ctrl = rng.normal(size=(6, 50, 4, 2)) * 50.0
+    cubics = np.einsum("sk,vnkd->vnsd", basis, ctrl)
+    u = np.linspace(0.0, np.pi, 64)
+    u_turn = np.stack([np.cos(u), np.sin(u)], -1) * 40.0
+    w = np.linspace(-1.5, 1.5, 64)
+    curl = np.stack([w ** 2 - 1.0, w * (w ** 2 - 1.0)], -1) * 30.0               # crosses itself at w = -1, 1
+    extra = np.stack([u_turn, curl])[None].repeat(6, axis=0)
+    p = np.concatenate([cubics, extra], axis=1)                                # (6, 52, 64, 2)
+    got = polyline_loops(p)
+    want = np.array([[tangle_stats(p[v, n][None, None])["loop_rate"] > 0 for n in range(p.shape[1])]
+                     for v in range(p.shape[0])])
+    assert np.array_equal(got, want)
+    turn = _turning(*_segments(p, 1.0 + float(np.abs(p).max()))).reshape(p.shape[:2])
+    assert 0.05 < want.mean() < 0.9 and ((turn > 2.5) & (turn < 4.0) & ~want).sum() > 10   # a hard test
+    assert not got[:, -2].any() and got[:, -1].all()                            # the U-turn, the curl

@@ -173,3 +173,20 @@ def test_normalization_rejects_degenerate_input():
         normalization(np.zeros((0, 3)))
     with pytest.raises(ValueError):
         normalization(np.zeros((4, 2)))
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_project_without_gradients_gives_the_differentiable_projection(dtype):
+    """Without gradients project multiplies the points by all the views' rotations at once; with them it runs the
+    differentiable per-view core: the same pixels and depths (and the gradients flow only through the core)."""
+    cams = view_grid(5, 24, (-10.0, 40.0), 2.2, 60.0, 224)
+    pts = (torch.rand(7, 33, 3, generator=torch.Generator().manual_seed(1)) - 0.5).to(dtype)
+    with torch.no_grad():
+        uv0, d0 = project(pts, cams)
+    grad_pts = pts.clone().requires_grad_(True)
+    uv1, d1 = project(grad_pts, cams)
+    assert uv1.requires_grad and uv0.shape == uv1.shape == (120, 7, 33, 2) and d0.shape == (120, 7, 33)
+    tol = 1e-4 if dtype == torch.float32 else 1e-9
+    assert torch.allclose(uv0, uv1.detach(), atol=tol, rtol=0) and torch.allclose(d0, d1.detach(), atol=tol, rtol=0)
+    uv2, _ = project(pts, cams)                   # no gradient wanted: the same fast path, grad mode on
+    assert not uv2.requires_grad and torch.allclose(uv2, uv0, atol=0, rtol=0)
