@@ -101,14 +101,12 @@ def unit_colours(x: np.ndarray) -> np.ndarray:
     return x.astype(np.float64) / 255.0 if x.dtype == np.uint8 else x.astype(np.float64)
 
 
-def _channels(strip: np.ndarray) -> list:
-    """The Canny channels of a strip of image rows (h, W, 3+): luminance, R, G, B as (h, W) float64, made lazily."""
-    def make(c: int) -> np.ndarray:
-        if c:
-            return np.ascontiguousarray(unit_colours(strip[..., c - 1]))
-        r, g, b = (unit_colours(strip[..., k]) for k in range(3))
-        return 0.299 * r + 0.587 * g + 0.114 * b
-    return [lambda c=c: make(c) for c in range(4)]
+def _channel(strip: np.ndarray, c: int) -> np.ndarray:
+    """Canny channel ``c`` of a strip of image rows (h, W, 3+): 0 luminance, 1..3 R, G, B, as (h, W) float64."""
+    if c:
+        return np.ascontiguousarray(unit_colours(strip[..., c - 1]))
+    r, g, b = (unit_colours(strip[..., k]) for k in range(3))
+    return 0.299 * r + 0.587 * g + 0.114 * b
 
 
 def _canny_marks(image: np.ndarray, covered: np.ndarray, sigma: float) -> np.ndarray | None:
@@ -140,8 +138,8 @@ def _canny_marks(image: np.ndarray, covered: np.ndarray, sigma: float) -> np.nda
         eroded = ndi.binary_erosion(m, square, border_value=0)
         bleed = ndi.gaussian_filter(m.astype(np.float64), **gauss)
         bleed += np.finfo(np.float64).eps
-        for c, channel in enumerate(_channels(image[lo:hi])):
-            smoothed = ndi.gaussian_filter(np.where(m, channel(), 0.0), **gauss)
+        for c in range(4):
+            smoothed = ndi.gaussian_filter(np.where(m, _channel(image[lo:hi], c), 0.0), **gauss)
             smoothed /= bleed
             jsobel = ndi.sobel(smoothed, axis=1)
             isobel = ndi.sobel(smoothed, axis=0)
@@ -167,7 +165,7 @@ def _image_edges(image: np.ndarray, covered: np.ndarray) -> np.ndarray:
     marks = _canny_marks(image, covered, sigma)
     for c in range(4):
         if marks is None:  # pragma: no cover - the whole image at once (the same edges)
-            out |= canny(_channels(image)[c](), sigma=sigma, low_threshold=EDGE_LOW, high_threshold=EDGE_HIGH,
+            out |= canny(_channel(image, c), sigma=sigma, low_threshold=EDGE_LOW, high_threshold=EDGE_HIGH,
                          mask=covered)
             continue
         # canny's hysteresis: the 8-connected components of the local maxima >= low that hold one >= high
