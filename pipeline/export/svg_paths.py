@@ -8,7 +8,7 @@ segments where the projection allows.
   (:data:`BISECT_STEPS` halvings: 1/256 of a sample spacing).
 * :func:`fit_segments` draws one run. A perspective projection of a cubic Bézier is a *rational* cubic, not a
   cubic, but the cubic whose control points are the projected control points of the run's sub-curve (de
-  Casteljau splitting, :func:`subcurve`) has the same ends and end tangents and is close when the run is
+  Casteljau splitting, :func:`pipeline.geometry.curves.sub_curves`) has the same ends and end tangents and is close when the run is
   short or shallow in depth. It is kept when it lies within :data:`FIT_TOL_PX` (0.25 px) of the projected
   curve: the symmetric Hausdorff distance between the two, each sampled at :data:`CHECK_SAMPLES` parameters
   and read as a polyline. Otherwise the run is halved and each half fitted again, down to
@@ -26,8 +26,9 @@ import numpy as np
 import torch
 
 from ..geometry.cameras import Camera, project
+from ..geometry.curves import sub_curves
 
-__all__ = ["FIT_TOL_PX", "MAX_DEPTH", "CHECK_SAMPLES", "BISECT_STEPS", "bezier_points", "subcurve",
+__all__ = ["FIT_TOL_PX", "MAX_DEPTH", "CHECK_SAMPLES", "BISECT_STEPS", "bezier_points",
            "visibility_runs", "hausdorff_px", "fit_segments", "start_point", "path_data"]
 
 #: largest distance (pixels) between a run's projection and the cubic segments drawn for it
@@ -50,17 +51,6 @@ def bezier_points(P: np.ndarray, t: np.ndarray) -> np.ndarray:
     if P.ndim == 2:
         return b @ P
     return np.einsum("kj,kjd->kd", b, P)
-
-
-def subcurve(P: np.ndarray, a: float, b: float) -> np.ndarray:
-    """(4, D) control points of the part ``[a, b]`` of the cubic ``P`` (4, D), by blossoming (de Casteljau):
-    the k-th point is the blossom of (3 - k) times ``a`` and k times ``b``."""
-    def blossom(u1: float, u2: float, u3: float) -> np.ndarray:
-        q = (1 - u1) * P[:-1] + u1 * P[1:]
-        q = (1 - u2) * q[:-1] + u2 * q[1:]
-        return (1 - u3) * q[0] + u3 * q[1]
-
-    return np.stack([blossom(a, a, a), blossom(a, a, b), blossom(a, b, b), blossom(b, b, b)])
 
 
 def _hidden(points: np.ndarray, eye: np.ndarray, scene: Any, margin: float) -> np.ndarray:
@@ -131,7 +121,7 @@ def fit_segments(P: np.ndarray, a: float, b: float, cam: Camera, tol: float = FI
     projection of ``P(a)``, each next one where the previous ends."""
     ts = np.linspace(a, b, CHECK_SAMPLES)
     uvt, dt = _project(cam, bezier_points(P, ts))
-    uvq, dq = _project(cam, subcurve(P, a, b))
+    uvq, dq = _project(cam, sub_curves(torch.from_numpy(np.asarray(P, np.float64))[None], a, b)[0].numpy())
     if (dq > _IN_FRONT).all() and (dt > _IN_FRONT).all():
         cubic = bezier_points(uvq, np.linspace(0.0, 1.0, CHECK_SAMPLES))
         if hausdorff_px(cubic, uvt) <= tol:

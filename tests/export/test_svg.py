@@ -24,7 +24,8 @@ from pipeline.export import ExportContext
 from pipeline.export.context import STAGE_COLORS, TEXTURE_COLOR
 from pipeline.export.curves_json import STAGE_REFINE
 from pipeline.export.svg import HIDDEN_STYLE, SVG_HIDDEN_MARGIN, svg_document, write_svgs
-from pipeline.export.svg_paths import FIT_TOL_PX, bezier_points, fit_segments, hausdorff_px, subcurve
+from pipeline.export.svg_paths import FIT_TOL_PX, bezier_points, fit_segments, hausdorff_px
+from pipeline.geometry.curves import sub_curves
 from pipeline.geometry.cameras import Camera, novel_views, project
 from pipeline.geometry.distance import raycasting_scene
 from pipeline.geometry.frame import Frame
@@ -178,7 +179,7 @@ def test_svg_groups_hidden_parts_and_cubic_segments(tmp_path, clean_folder):
 def test_subcurve_and_the_cubic_fit():
     g = np.random.default_rng(3)
     P = g.normal(size=(4, 3)) * 0.5
-    Q = subcurve(P, 0.2, 0.7)
+    Q = sub_curves(torch.from_numpy(P)[None], 0.2, 0.7)[0].numpy()
     s = np.linspace(0, 1, 9)
     assert np.allclose(bezier_points(Q, s), bezier_points(P, 0.2 + 0.5 * s))
     cam = Camera(10.0, 30.0, 2.2, 60.0, 512)
