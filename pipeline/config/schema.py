@@ -53,6 +53,9 @@ class RenderConfig:
     over the training views; pipeline/render/clutter.py: CAD car 3.9, engine 6.3; one solid about 2)"""
     line_width_at_512: float = 3.0
     """stroke width of target lines and curve renders, in pixels at 512^2 (authors: diffvg half-width 1.5)"""
+    min_line_at_512: float = 9.0
+    """training line drawings leave out Freestyle chains shorter than this (pixels at 512^2; 9 = three line widths):
+    a noisy scan's crease specks (0: every chain; the metrics' drawings always draw every chain)"""
     crease_angle_deg: float = 134.43
     """Freestyle crease angle in degrees (Blender's default)"""
     freestyle_samples: int = 30

@@ -8,6 +8,10 @@ largest plane of the surface (open3d RANSAC on area-uniform samples, refitted to
 the mesh is turned about the horizontal axis through both normals so that plane is level. A closed shape's largest
 plane holds far less (every shared quality and held-out mesh: at most 0.26, and those stand within 0.1° of level
 or at 90°: a seat, a wing, a face of fandisk).
+
+The record also says where that plane lies (``height``, its y in the levelled frame) and how much of the surface
+lies under it (``below``): a ground carries the shape, so nearly nothing lies under it (a seat has the legs). The
+line drawings leave out the borders a scan's cut through its ground leaves (:mod:`pipeline.render.ground_lines`).
 """
 
 from __future__ import annotations
@@ -21,6 +25,9 @@ __all__ = ["MIN_TILT", "MAX_TILT", "ground_rotation"]
 MIN_TILT, MAX_TILT = 5.0, 45.0
 #: surface samples the plane is fitted to; its points lie within this share of the bounding-box diagonal
 SAMPLES, TOLERANCE = 20000, 0.005
+#: a scan's ground is ragged: its own bumps and cut edge stay within this share of the bounding-box diagonal (ten
+#: times the fit's tolerance); surface further under the plane lies below the ground
+RAGGED = 0.05
 
 
 def ground_rotation(V: np.ndarray, F: np.ndarray, share: float, seed: int = 0
@@ -30,7 +37,9 @@ def ground_rotation(V: np.ndarray, F: np.ndarray, share: float, seed: int = 0
     Returns:
         the rotation (None where the largest plane holds less than ``share`` of the area, stands within
         :data:`MIN_TILT` of level or beyond :data:`MAX_TILT`, or ``share`` is 0) and the record
-        ``{"share", "tilt_deg", "levelled"}`` of that plane (None where ``share`` is 0 or there is no face).
+        ``{"share", "tilt_deg", "levelled", "height", "below"}`` of that plane (None where ``share`` is 0 or there
+        is no face): ``height`` its y after the rotation (input units), ``below`` the share of the surface samples
+        more than :data:`RAGGED` under it.
     """
     if share <= 0 or len(F) == 0:
         return None, None
@@ -46,8 +55,12 @@ def ground_rotation(V: np.ndarray, F: np.ndarray, share: float, seed: int = 0
     n = np.linalg.svd(on - on.mean(axis=0), full_matrices=False)[2][2]  # the least-squares plane of the inliers
     n = n * (1.0 if n[1] >= 0 else -1.0)                               # the side the up axis points to
     tilt = float(np.degrees(np.arccos(np.clip(n[1], -1.0, 1.0))))
-    record = {"share": round(len(inliers) / len(pts), 4), "tilt_deg": round(tilt, 2), "levelled": False}
+    side = (np.asarray(pts, np.float64) - on.mean(axis=0)) @ n    # signed heights above the plane
+    record = {"share": round(len(inliers) / len(pts), 4), "tilt_deg": round(tilt, 2), "levelled": False,
+              "height": float(on.mean(axis=0) @ n), "below": round(float((side < -RAGGED * diag).mean()), 4)}
     if record["share"] < share or not MIN_TILT <= tilt <= MAX_TILT:
+        if tilt < MIN_TILT:
+            record["height"] = float(on[:, 1].mean())
         return None, record
     axis = np.cross(n, [0.0, 1.0, 0.0])
     axis /= np.linalg.norm(axis)

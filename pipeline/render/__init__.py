@@ -71,6 +71,7 @@ class RenderSettings:
         freestyle_samples: Cycles samples of a line view (16 gives anti-aliased strokes).
         surface_samples: Cycles samples of a surface view.
         edge_types: Freestyle edge types, any of :data:`EDGE_TYPES`.
+        min_line_px: Freestyle chains shorter than this (pixels, 2D) are not drawn (0: every chain).
         grey: base colour of an untextured surface.
         device: ``cpu``, ``cuda`` or ``auto``: Cycles on the GPU (OptiX, else CUDA) where Blender finds one
             (``auto`` only tries on a machine with an NVIDIA device node); the result names the backend.
@@ -83,6 +84,7 @@ class RenderSettings:
     freestyle_samples: int = 16
     surface_samples: int = 16
     edge_types: tuple[str, ...] = ("silhouette", "border", "crease", "contour")
+    min_line_px: float = 0.0
     grey: float = 0.7
     device: str = "cpu"
 
@@ -112,6 +114,8 @@ def _check_inputs(mesh_npz: Path, cameras: list, settings: RenderSettings, textu
         raise ValueError("freestyle_samples and surface_samples must be >= 1")
     if settings.device not in ("cpu", "cuda", "auto"):
         raise ValueError(f"device must be cpu, cuda or auto, got {settings.device!r}")
+    if not settings.min_line_px >= 0:
+        raise ValueError(f"min_line_px must be >= 0, got {settings.min_line_px}")
     if not settings.line_width_px > 0:
         raise ValueError(f"line_width_px must be > 0, got {settings.line_width_px}")
     with np.load(mesh_npz) as data:

@@ -73,6 +73,6 @@ def load_work_mesh(clean_dir: Path) -> tuple[np.ndarray, np.ndarray, bool]:
 # version 4: one closed component skips the interior search (mesh_meta.json says so); 5: the edges the interior
 # removal opened (``cut_edges`` in mesh.npz / render_mesh.npz), which the renders leave out of the line drawings;
 # 6: floaters removed (mesh.floater_size), holes reported; 7: the non-manifold edges the split leaves are kept again
-# 8: a tilted ground plane levelled (mesh.ground_share)
+# 8: a tilted ground plane levelled (mesh.ground_share); 9: the ground's height and the surface under it recorded
 STAGE = Stage(name="clean", task="CleanMesh", title="clean mesh", inputs=(), claims=("mesh.*",),
-              externals=("mesh",), version=8, run=run)
+              externals=("mesh",), version=9, run=run)

@@ -98,9 +98,10 @@ def erase_cut_lines(out_dir: Path) -> int:
 
 
 def render(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, kinds: tuple[str, ...],
-           threads: int = 0, progress=None, surface_samples: int = 0) -> dict:
+           threads: int = 0, progress=None, surface_samples: int = 0, min_line_at_512: float = 0.0) -> dict:
     """Blender renders of the cleaned mesh's render copy for ``cameras``; writes ``render_info.json``.
-    ``surface_samples`` > 0 replaces ``render.surface_samples``."""
+    ``surface_samples`` > 0 replaces ``render.surface_samples``; the line drawings leave out Freestyle chains
+    shorter than ``min_line_at_512`` (pixels at 512^2, scaled; 0: none)."""
     from ..raster import stroke_width_px
     from ..render import RenderSettings, render_views
 
@@ -110,6 +111,7 @@ def render(clean_dir: Path, cameras: list[Camera], cfg: Config, out_dir: Path, k
                               hidden_lines=r.hidden_lines, crease_angle_deg=r.crease_angle_deg,
                               freestyle_samples=r.freestyle_samples,
                               surface_samples=surface_samples or r.surface_samples,
+                              min_line_px=stroke_width_px(res, min_line_at_512) if min_line_at_512 > 0 else 0.0,
                               device=r.device)
     tex = clean_dir / "texture.png"
     cut = "freestyle" in kinds and has_cut_edges(clean_dir)
@@ -159,8 +161,12 @@ def visible_targets(out_dir: Path, n_views: int) -> None:
 
 def _train(ctx: StageContext) -> dict:
     """The training renders: the hidden-line drawings as targets unless they draw through too many layers (then the
-    visible-line drawings, and no hidden-line pass)."""
+    visible-line drawings, and no hidden-line pass); their drawings leave out chains shorter than
+    ``render.min_line_at_512`` and a scan's ground border (:mod:`pipeline.render.ground_lines`)."""
     from ..errors import warn
+    from ..raster import stroke_width_px
+    from ..render import make_contact_sheet
+    from ..render.ground_lines import erase_ground_borders
 
     cfg, clean = ctx.cfg, ctx.inputs["clean"]
     cams, kinds, layers = training_cameras(cfg), train_kinds(clean), None
@@ -173,27 +179,34 @@ def _train(ctx: StageContext) -> dict:
                  f"layers (render.hidden_layers_max = {layers['max']:g}): stage I's targets are the visible-line "
                  f"drawings")
     t_layers = time.perf_counter() - t0
-    out = _runner(training_cameras, kinds)(ctx)
+    out = _runner(training_cameras, kinds, shortest=lambda c: c.render.min_line_at_512)(ctx)
     if layers is not None:
         if layers["targets"] == "visible lines":
             visible_targets(ctx.out, len(cams))
         out["hidden_layers"] = layers
         out["timings"] = {"layers": round(t_layers, 3), **out["timings"]}
-        info = json.loads((ctx.out / "render_info.json").read_text())
-        atomic_write_json(ctx.out / "render_info.json", {**info, "hidden_layers": layers})
+    t0 = time.perf_counter()
+    ground = erase_ground_borders(ctx.out, clean, cams, stroke_width_px(cams[0].res, cfg.render.line_width_at_512))
+    if ground is not None:
+        make_contact_sheet(ctx.out, len(cams), ctx.out / "contact_sheet.png")
+        out["ground_borders"] = ground
+        out["timings"]["ground_borders"] = round(time.perf_counter() - t0, 3)
+    info = json.loads((ctx.out / "render_info.json").read_text())
+    atomic_write_json(ctx.out / "render_info.json", {**info, **({} if layers is None else {"hidden_layers": layers}),
+                                                      **({} if ground is None else {"ground_borders": ground})})
     return out
 
 
-def _runner(cameras, kinds, samples=lambda cfg: 0, texture_lines: bool = False):
+def _runner(cameras, kinds, samples=lambda cfg: 0, texture_lines: bool = False, shortest=lambda cfg: 0.0):
     """The run function of a render stage; ``kinds`` is a tuple or a function of the clean folder; with
     ``texture_lines`` the texture lines of the albedo renders (metrics.md's settings) are found here, beside the
-    optimisation, not in the evaluation."""
+    optimisation, not in the evaluation; ``shortest(cfg)``: the shortest chain drawn (pixels at 512^2)."""
     def run(ctx: StageContext) -> dict:
         cams = cameras(ctx.cfg)
         k = kinds(ctx.inputs["clean"]) if callable(kinds) else kinds
         bar = _ProgressBar(ctx, len(cams))
         info = render(ctx.inputs["clean"], cams, ctx.cfg, ctx.out, k, threads=ctx.cores, progress=bar,
-                      surface_samples=samples(ctx.cfg))
+                      surface_samples=samples(ctx.cfg), min_line_at_512=shortest(ctx.cfg))
         bar.close()
         timings = {"setup": round(float(info.get("setup_s") or 0.0), 3),
                    **{k: round(v, 3) for k, v in info["kind_seconds"].items()}}
@@ -230,9 +243,11 @@ class _ProgressBar:
 # version 4: the albedo kind (RGBA: its alpha is the surface mask) for a mesh with an appearance (the kinds follow
 # the clean folder, keyed by its key)
 # version 5: the opened edges erased; 6: the targets are the visible lines where the hidden lines clutter;
-# 7: the opened edges erased only where hidden
+# 7: the opened edges erased only where hidden; 8: chains under render.min_line_at_512 left out, a ground's border
+# erased
 TRAIN = Stage(name="render_train", task="RenderTrain", title="render training views", inputs=("clean",),
-              claims=RENDER_CLAIMS + ("views.*", "render.hidden_layers_max"), externals=(), version=7, run=_train)
+              claims=RENDER_CLAIMS + ("views.*", "render.hidden_layers_max", "render.min_line_at_512"), externals=(),
+              version=8, run=_train)
 # version 5: the texture lines of the albedo renders (texture_lines.npz) for the evaluation; 7: as TRAIN's
 NOVEL = Stage(name="render_novel", task="RenderNovel", title="render novel views", inputs=("clean",),
               claims=RENDER_CLAIMS + ("views.radius", "views.fov_deg", "eval.res"), externals=(), version=7,
