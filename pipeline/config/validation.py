@@ -36,6 +36,7 @@ def validate(cfg: Config) -> None:
     need(r.texture_sigma > 0 and 0 <= r.texture_low <= r.texture_high and r.texture_inset_px >= 0,
          f"render.texture_sigma must be > 0, 0 <= texture_low <= texture_high and texture_inset_px >= 0, got "
          f"{r.texture_sigma}, {r.texture_low}, {r.texture_high}, {r.texture_inset_px}")
+    need(r.min_line_at_512 >= 0, f"render.min_line_at_512 must be >= 0 (0 = every chain), got {r.min_line_at_512}")
     need(cfg.mesh.decimate_target >= 100, "mesh.decimate_target must be >= 100")
     need(100 <= cfg.mesh.work_target <= cfg.mesh.work_faces,
          f"mesh.work_target must be in [100, mesh.work_faces], got {cfg.mesh.work_target} "

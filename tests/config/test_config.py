@@ -142,6 +142,7 @@ def test_overrides_and_roundtrip():
     ({"run.encoder": "vgg"}, "run.encoder"),
     ({"stage1.lr": -1.0}, "stage1.lr"),
     ({"views.radius": 0.5}, "views.radius"),
+    ({"render.min_line_at_512": -1.0}, "render.min_line_at_512"),
     ({"stage1.nonsense": 1}, "unknown config key"),
     ({"stage1.iterations": "many"}, "integer"),
 ])
