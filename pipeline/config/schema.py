@@ -50,12 +50,11 @@ class RenderConfig:
     """Freestyle contours drawn through the surface (the paper's renders)"""
     hidden_layers_max: float = 3.0
     """stage I's targets are the visible lines where the hidden ones draw through more surface layers than this (mean
-    over the training views; pipeline/render/clutter.py: CAD car 3.9, engine 6.3; one solid about 2)"""
+    over the training views; render/clutter.py: CAD car 3.9, engine 6.3; one solid about 2)"""
     line_width_at_512: float = 3.0
     """stroke width of target lines and curve renders, in pixels at 512^2 (authors: diffvg half-width 1.5)"""
     min_line_at_512: float = 9.0
-    """training line drawings leave out Freestyle chains shorter than this (pixels at 512^2; 9 = three line widths):
-    a noisy scan's crease specks (0: every chain; the metrics' drawings always draw every chain)"""
+    """training drawings leave out Freestyle chains shorter than this, px at 512^2 (a scan's specks; 0: none)"""
     crease_angle_deg: float = 134.43
     """Freestyle crease angle in degrees (Blender's default)"""
     freestyle_samples: int = 30
@@ -69,8 +68,7 @@ class RenderConfig:
     canny_high: float = 0.2
     """Canny high hysteresis threshold"""
     texture_sigma: float = 2.0
-    """Gaussian sigma (pixels) of the texture lines of the training views' albedo renders (the metrics always use
-    metrics.md's 2 px)"""
+    """Gaussian sigma (pixels) of the training albedo renders' texture lines (the metrics: metrics.md's 2 px)"""
     texture_low: float = 0.04
     """texture lines: Canny low hysteresis threshold on the [0, 1] albedo (metrics: 0.04)"""
     texture_high: float = 0.1
@@ -78,8 +76,7 @@ class RenderConfig:
     texture_inset_px: float = 2.0
     """texture lines are kept more than this many pixels inside the silhouette (metrics: 2 px)"""
     device: str = "auto"
-    """auto | cpu | cuda: Cycles on the GPU (OptiX, else CUDA) when Blender finds one (auto, cuda: a warning
-    and the CPU without one) or always on the CPU"""
+    """auto | cuda: Cycles on the GPU (OptiX, else CUDA) where Blender finds one (else the CPU, a warning); cpu"""
 
 
 @dataclass
