@@ -159,10 +159,41 @@ def visible_targets(out_dir: Path, n_views: int) -> None:
     make_contact_sheet(out_dir, n_views, out_dir / "contact_sheet.png")
 
 
+#: the speck probe renders the visible lines of this many training views (spread over the grid) with and without the
+#: chains shorter than ``render.min_line_at_512``; above :data:`SPECKS_MAX` of their ink in such chains, the training
+#: drawings leave them out (the shared scan: 0.45; every other shared mesh at most 0.20, nefertiti's and armadillo's
+#: fine lines, which stay)
+PROBE_VIEWS, SPECKS_MAX = 8, 1.0 / 3.0
+
+
+def speck_probe(clean_dir: Path, cameras: list[Camera], cfg: Config, scratch: Path, threads: int = 0) -> dict:
+    """The share of the visible-line ink of :data:`PROBE_VIEWS` of the training ``cameras`` that chains shorter than
+    ``render.min_line_at_512`` hold (rendered with and without them into ``scratch``, removed after):
+    ``{"share", "max", "views", "left_out"}``, ``left_out`` where the share is above :data:`SPECKS_MAX`."""
+    import shutil
+
+    import numpy as np
+    from PIL import Image
+
+    views = cameras[:: max(1, len(cameras) // PROBE_VIEWS)][:PROBE_VIEWS]
+    ink = []
+    try:
+        for shortest in (0.0, cfg.render.min_line_at_512):
+            d = Path(scratch) / f"shortest-{shortest:g}"
+            render(clean_dir, views, cfg, d, ("freestyle_visible",), threads=threads, min_line_at_512=shortest)
+            ink.append(sum(int((np.asarray(Image.open(f).convert("L")) < 128).sum())
+                           for f in sorted((d / "freestyle_visible").glob("*.png"))))
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    share = 1.0 - ink[1] / max(ink[0], 1)
+    return {"share": round(share, 4), "max": round(SPECKS_MAX, 4), "views": len(views), "left_out": share > SPECKS_MAX}
+
+
 def _train(ctx: StageContext) -> dict:
     """The training renders: the hidden-line drawings as targets unless they draw through too many layers (then the
     visible-line drawings, and no hidden-line pass); their drawings leave out chains shorter than
-    ``render.min_line_at_512`` and a scan's ground border (:mod:`pipeline.render.ground_lines`)."""
+    ``render.min_line_at_512`` where those clutter (:func:`speck_probe`) and a scan's ground border
+    (:mod:`pipeline.render.ground_lines`)."""
     from ..errors import warn
     from ..raster import stroke_width_px
     from ..render import make_contact_sheet
@@ -179,7 +210,19 @@ def _train(ctx: StageContext) -> dict:
                  f"layers (render.hidden_layers_max = {layers['max']:g}): stage I's targets are the visible-line "
                  f"drawings")
     t_layers = time.perf_counter() - t0
-    out = _runner(training_cameras, kinds, shortest=lambda c: c.render.min_line_at_512)(ctx)
+    t0, specks = time.perf_counter(), None
+    if cfg.render.min_line_at_512 > 0:
+        specks = speck_probe(clean, cams, cfg, ctx.out / "speck_probe", threads=ctx.cores)
+        if specks["left_out"]:
+            warn(f"{Path(ctx.mesh).name}: chains shorter than {cfg.render.min_line_at_512:g} px (at 512^2) hold "
+                 f"{100 * specks['share']:.0f} % of its line drawings' ink (a noisy surface's specks; above "
+                 f"{100 * SPECKS_MAX:.0f} %): the training drawings leave them out (render.min_line_at_512)")
+    t_specks = time.perf_counter() - t0
+    shortest = cfg.render.min_line_at_512 if specks and specks["left_out"] else 0.0
+    out = _runner(training_cameras, kinds, shortest=lambda c: shortest)(ctx)
+    if specks is not None:
+        out["specks"] = specks
+        out["timings"]["speck_probe"] = round(t_specks, 3)
     if layers is not None:
         if layers["targets"] == "visible lines":
             visible_targets(ctx.out, len(cams))
@@ -193,6 +236,7 @@ def _train(ctx: StageContext) -> dict:
         out["timings"]["ground_borders"] = round(time.perf_counter() - t0, 3)
     info = json.loads((ctx.out / "render_info.json").read_text())
     atomic_write_json(ctx.out / "render_info.json", {**info, **({} if layers is None else {"hidden_layers": layers}),
+                                                      **({} if specks is None else {"specks": specks}),
                                                       **({} if ground is None else {"ground_borders": ground})})
     return out
 
@@ -244,10 +288,10 @@ class _ProgressBar:
 # the clean folder, keyed by its key)
 # version 5: the opened edges erased; 6: the targets are the visible lines where the hidden lines clutter;
 # 7: the opened edges erased only where hidden; 8: chains under render.min_line_at_512 left out, a ground's border
-# erased
+# erased; 9: the short chains left out only where they hold more than SPECKS_MAX of the ink
 TRAIN = Stage(name="render_train", task="RenderTrain", title="render training views", inputs=("clean",),
               claims=RENDER_CLAIMS + ("views.*", "render.hidden_layers_max", "render.min_line_at_512"), externals=(),
-              version=8, run=_train)
+              version=9, run=_train)
 # version 5: the texture lines of the albedo renders (texture_lines.npz) for the evaluation; 7: as TRAIN's
 NOVEL = Stage(name="render_novel", task="RenderNovel", title="render novel views", inputs=("clean",),
               claims=RENDER_CLAIMS + ("views.radius", "views.fov_deg", "eval.res"), externals=(), version=7,

@@ -19,12 +19,12 @@ from pipeline.render.ground_lines import MAX_BELOW, border_masks, erase_ground_b
 N = 20  # the bench: N x N cells over [-1, 1]^2 at y = 0
 
 
-def _bench() -> tuple[np.ndarray, np.ndarray]:
-    g = np.linspace(-1.0, 1.0, N + 1)
+def _bench(n: int = N) -> tuple[np.ndarray, np.ndarray]:
+    g = np.linspace(-1.0, 1.0, n + 1)
     x, z = np.meshgrid(g, g)
     V = np.stack([x.ravel(), np.zeros(x.size), z.ravel()], axis=1)
-    q = np.arange((N + 1) ** 2).reshape(N + 1, N + 1)[:-1, :-1].ravel()
-    return V, np.concatenate([np.stack([q, q + N + 1, q + 1], 1), np.stack([q + 1, q + N + 1, q + N + 2], 1)])
+    q = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)[:-1, :-1].ravel()
+    return V, np.concatenate([np.stack([q, q + n + 1, q + 1], 1), np.stack([q + 1, q + n + 1, q + n + 2], 1)])
 
 
 def _scene(legs: bool = False, tilt_deg: float = 0.0) -> trimesh.Trimesh:
@@ -170,3 +170,25 @@ def test_chains_shorter_than_min_line_px_are_not_drawn(tmp_path):
     with pytest.raises(ValueError, match="min_line_px"):
         render_views(tmp_path / "clean-m0" / "render_mesh.npz", cams, tmp_path / "bad",
                      settings=RenderSettings(res=96, min_line_px=-1.0), kinds=("freestyle",))
+
+
+def test_the_speck_probe_leaves_out_a_noisy_surfaces_specks_and_keeps_a_clean_shapes_lines(tmp_path):
+    """A bench whose vertices the scanner's noise moves (crease specks everywhere) against a clean box."""
+    from pipeline.config.presets import load_config
+    from pipeline.stages.render import SPECKS_MAX, speck_probe
+
+    cfg = load_config("cpu")
+    cams = [make_camera(e, a, res=224) for e in (15.0, 30.0) for a in (20.0, 110.0, 200.0, 290.0)]
+    V, F = _bench(60)
+    noisy = V.copy()
+    noisy[:, 1] += np.random.default_rng(0).normal(0.0, 0.006, len(V))
+    shares = {}
+    for name, mesh in (("noisy", trimesh.Trimesh(noisy, F, process=False)),
+                       ("box", trimesh.creation.box(extents=(1.0, 0.8, 0.8)))):
+        clean = tmp_path / f"clean-{name}"
+        mesh.export(tmp_path / f"{name}.obj")
+        write_clean_mesh(clean_mesh(tmp_path / f"{name}.obj", remove_interior=False, ground_share=0.0), clean)
+        shares[name] = speck_probe(clean, cams, cfg, tmp_path / f"probe-{name}", threads=1)
+        assert not (tmp_path / f"probe-{name}").exists()         # the scratch renders are gone
+    assert shares["noisy"]["left_out"] and shares["noisy"]["share"] > SPECKS_MAX
+    assert not shares["box"]["left_out"] and shares["box"]["share"] < 0.05
