@@ -69,12 +69,14 @@ def ground_borders(V: np.ndarray, F: np.ndarray, height: float) -> np.ndarray:
                                    directed=False)
     diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
     off = np.abs(P[:, 1] - height)
-    keep = np.zeros(len(border), bool)
-    for c in np.unique(loop[border[:, 0]]):
-        mine = loop[border[:, 0]] == c
-        if np.median(off[np.unique(border[mine])]) <= RAGGED * diag:
-            keep |= mine
-    return P[border[keep]]
+    on = np.unique(border)                               # the border's vertices, grouped by their loop
+    order = np.argsort(loop[on], kind="stable")
+    labels, dist = loop[on][order], off[on][order]
+    first = np.flatnonzero(np.r_[True, labels[1:] != labels[:-1]])
+    median = np.array([np.median(d) for d in np.split(dist, first[1:])])
+    flat = np.zeros(loop.max() + 1, bool)
+    flat[labels[first]] = median <= RAGGED * diag
+    return P[border[flat[loop[border[:, 0]]]]]
 
 
 def border_masks(segments: np.ndarray, camera: Camera, depth: np.ndarray, width_px: float
