@@ -6,10 +6,10 @@ bounding-box diagonals long), a ragged outline of no object. CleanMesh finds the
 (:func:`pipeline.mesh.ground.ground_rotation`); :func:`ground_height` says whether it is a ground (it holds
 ``mesh.ground_share`` of the surface, stands level after the levelling, and at most :data:`MAX_BELOW` of the surface
 lies under it: a seat has the legs). The border loops of the render copy that lie on it (their vertices' median
-distance within :data:`pipeline.mesh.ground.RAGGED` of the bounding-box diagonal) are erased from the training views' drawings: from
-the visible-line drawing where a depth test finds them visible, from the hidden-line drawing wherever they run
-except where the visible drawing still inks (a hidden-line drawing holds every visible line). A mesh without such
-a ground renders as before.
+distance within :data:`pipeline.mesh.ground.RAGGED` of the bounding-box diagonal) are erased from the training
+views' drawings: from the visible-line drawing where a depth test finds them visible, from the hidden-line drawing
+wherever they run except where the visible drawing still inks (a hidden-line drawing holds every visible line). A
+mesh without such a ground renders as before.
 """
 
 from __future__ import annotations

@@ -231,8 +231,8 @@ def _train(ctx: StageContext) -> dict:
     t0 = time.perf_counter()
     ground = erase_ground_borders(ctx.out, clean, cams, stroke_width_px(cams[0].res, cfg.render.line_width_at_512))
     if ground is not None:
-        warn(f"{Path(ctx.mesh).name}: the {ground['edges']} border edges on its ground (a scan's cut through its bench) "
-             f"are left out of the training drawings (pipeline/render/ground_lines.py)")
+        warn(f"{Path(ctx.mesh).name}: the {ground['edges']} border edges on its ground (a scan's cut through its "
+             f"bench) are left out of the training drawings (pipeline/render/ground_lines.py)")
         make_contact_sheet(ctx.out, len(cams), ctx.out / "contact_sheet.png")
         out["ground_borders"] = ground
         out["timings"]["ground_borders"] = round(time.perf_counter() - t0, 3)
