@@ -93,25 +93,32 @@ def boundary_edges(F: np.ndarray, n_vertices: int) -> np.ndarray:
     return np.stack([b // n_vertices, b % n_vertices], axis=1)
 
 
-def hole_report(V: np.ndarray, F: np.ndarray) -> dict:
-    """The boundary loops of a mesh (vertices welded by position): how many, their edges, and the lengths of the
-    longest ones as a share of the bounding-box diagonal."""
+def boundary_loops(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The boundary of a mesh with its vertices welded by position (UV and colour seams are no boundary): the welded
+    positions (n, 3), the boundary edges (B, 2) on them and each edge's loop label (B,)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
     from .topology import welded_faces
 
-    if len(F) == 0:
-        return {"holes": 0, "boundary_edges": 0}
     n, Fw = welded_faces(V, F)
     Vw = np.zeros((n, 3))
     Vw[Fw.ravel()] = V[np.asarray(F).ravel()]
     b = boundary_edges(Fw, n)
     if len(b) == 0:
+        return Vw, b, np.zeros(0, np.int64)
+    _, lab = connected_components(coo_matrix((np.ones(len(b)), (b[:, 0], b[:, 1])), shape=(n, n)), directed=False)
+    return Vw, b, lab[b[:, 0]]
+
+
+def hole_report(V: np.ndarray, F: np.ndarray) -> dict:
+    """The boundary loops of a mesh (vertices welded by position): how many, their edges, and the lengths of the
+    longest ones as a share of the bounding-box diagonal."""
+    if len(F) == 0:
         return {"holes": 0, "boundary_edges": 0}
-    g = coo_matrix((np.ones(len(b)), (b[:, 0], b[:, 1])), shape=(n, n))
-    _, lab = connected_components(g, directed=False)
-    loop = lab[b[:, 0]]
+    Vw, b, loop = boundary_loops(V, F)
+    if len(b) == 0:
+        return {"holes": 0, "boundary_edges": 0}
     length = np.bincount(np.unique(loop, return_inverse=True)[1].reshape(-1),
                          weights=np.linalg.norm(Vw[b[:, 0]] - Vw[b[:, 1]], axis=1))
     diag = float(np.linalg.norm(V.max(0) - V.min(0))) or 1.0

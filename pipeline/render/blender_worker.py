@@ -287,7 +287,7 @@ def configure_pass(sc, ob, kind: str, s: dict, comp) -> None:
         ls.visibility = "VISIBLE"
         for name, attr in EDGE_TYPES.items():
             setattr(ls, attr, name == "edge_mark" if kind == "freestyle_cut" else name in set(s["edge_types"]))
-        shortest = 0.0 if kind == "freestyle_cut" else float(s.get("min_line_px", 0.0))
+        shortest = 0.0 if kind == "freestyle_cut" else float(s["min_line_px"])
         ls.linestyle.use_length_min = shortest > 0   # chains of fewer pixels are not drawn (the cut edges all are)
         ls.linestyle.length_min = shortest
         r.use_freestyle = True

@@ -33,12 +33,12 @@ def ground_height(meta: dict) -> float | None:
     """The ground's y in the normalised frame of the cleaned mesh whose ``mesh_meta.json`` is ``meta``, or None
     where CleanMesh found no ground (no plane of ``mesh.ground_share``, one tilted beyond the levelling, or one with
     more than :data:`MAX_BELOW` of the surface under it)."""
-    from ..mesh.ground import MAX_TILT, MIN_TILT
+    from ..mesh.ground import MIN_TILT
 
     g, share = meta.get("ground"), float((meta.get("parameters") or {}).get("ground_share", 0.0))
     if not g or "height" not in g or share <= 0 or g["share"] < share or g.get("below", 1.0) > MAX_BELOW:
         return None
-    if not (g["levelled"] or g["tilt_deg"] < MIN_TILT) or g["tilt_deg"] > MAX_TILT:
+    if not (g["levelled"] or g["tilt_deg"] < MIN_TILT):   # levelled: it stood within MAX_TILT; else level already
         return None
     norm = meta["normalization"]
     return (float(g["height"]) - float(norm["center"][1])) / float(norm["scale"])
@@ -48,35 +48,24 @@ def ground_borders(V: np.ndarray, F: np.ndarray, height: float) -> np.ndarray:
     """The border edges (k, 2, 3) of the mesh ``V`` (n, 3), ``F`` (m, 3) (welded by position: a textured copy's
     UV seams are no border) whose loop lies on the plane y = ``height`` (its vertices' median distance within
     :data:`pipeline.mesh.ground.RAGGED` of the bounding-box diagonal); (0, 2, 3) where none does."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     from ..mesh.ground import RAGGED
+    from ..mesh.pieces import boundary_loops
 
-    _, weld = np.unique(np.round(np.asarray(V, np.float64), 9), axis=0, return_inverse=True)
-    weld = weld.ravel()
-    Fw = weld[np.asarray(F, np.int64)]
-    E = np.sort(np.concatenate([Fw[:, [0, 1]], Fw[:, [1, 2]], Fw[:, [2, 0]]]), axis=1)
-    E = E[E[:, 0] != E[:, 1]]
-    edges, count = np.unique(E, axis=0, return_counts=True)
-    border = edges[count == 1]
+    P, border, loop = boundary_loops(np.asarray(V, np.float64), F)
     if len(border) == 0:
         return np.zeros((0, 2, 3))
-    P = np.zeros((weld.max() + 1, 3))
-    P[weld] = V
-    n = len(P)
-    _, loop = connected_components(coo_matrix((np.ones(len(border)), (border[:, 0], border[:, 1])), shape=(n, n)),
-                                   directed=False)
     diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
     off = np.abs(P[:, 1] - height)
+    vertex_loop = np.zeros(len(P), np.int64)
+    vertex_loop[border] = loop[:, None]
     on = np.unique(border)                               # the border's vertices, grouped by their loop
-    order = np.argsort(loop[on], kind="stable")
-    labels, dist = loop[on][order], off[on][order]
+    order = np.argsort(vertex_loop[on], kind="stable")
+    labels, dist = vertex_loop[on][order], off[on][order]
     first = np.flatnonzero(np.r_[True, labels[1:] != labels[:-1]])
     median = np.array([np.median(d) for d in np.split(dist, first[1:])])
     flat = np.zeros(loop.max() + 1, bool)
     flat[labels[first]] = median <= RAGGED * diag
-    return P[border[flat[loop[border[:, 0]]]]]
+    return P[border[flat[loop]]]
 
 
 def border_masks(segments: np.ndarray, camera: Camera, depth: np.ndarray, width_px: float
